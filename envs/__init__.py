@@ -1,0 +1,1 @@
+"""rdpe_envs: Gymnasium and TorchRL environments built on rdpe_torch."""

@@ -1,0 +1,197 @@
+"""Sorting particles into cells: Morton keys, one stable sort, and the cell table.
+
+Every particle of every world gets the key ``world << (D * bits) | morton(cell)``, so a single
+``torch.sort(stable=True)`` orders all worlds at once and the particles of one cell form one
+contiguous run of the sorted order (in ascending particle index, by stability). A cell's run is
+found with ``torch.searchsorted`` on the sorted keys. Two table layouts answer "where is the run
+of cell c":
+
+* **dense**: the start and end of every cell of every world, ``2 * B * prod(shape)`` int64,
+  built by one ``searchsorted`` of all cell keys; a lookup is an index computation and a gather.
+* **sparse**: nothing is stored beyond the sorted keys; each lookup is a ``searchsorted``.
+
+``table="auto"`` takes dense while the table holds at most ``max(2**16, 8 * M)`` cells
+(M = particles of all worlds), sparse beyond, so memory stays proportional to the particles
+however large the region is. Dead particles get a sentinel key that sorts after every real key
+and is never looked up: they belong to no cell.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Literal
+
+import torch
+from torch import Tensor
+
+from .grid import Grid
+from .morton import morton_encode
+
+SENTINEL_KEY = 1 << 62
+"""Key of dead particles: above every real key (real keys use at most 62 bits)."""
+
+TableKind = Literal["auto", "dense", "sparse"]
+
+
+@dataclass(frozen=True)
+class CellTable:
+    """Particles of all worlds sorted by cell. Built once per step by :meth:`SpatialHash.build`.
+
+    Attributes:
+        grid: the grid the table was built on.
+        num_worlds: B, the number of worlds sharing the table.
+        order: ``[M]`` int64, sorted position -> flat particle index (``world * N + n``).
+        keys: ``[M]`` int64 sorted keys; dead particles hold :data:`SENTINEL_KEY` and come last.
+        cells: ``[M, D]`` int64 cell coordinates of the sorted particles.
+        world: ``[M]`` int64 world of the sorted particles.
+        start, end: dense layout only, ``[B * prod(shape)]`` int64 run of each cell
+            (world-major, then ``x + nx * (y + ny * z)``); ``None`` for the sparse layout.
+    """
+
+    grid: Grid
+    num_worlds: int
+    order: Tensor
+    keys: Tensor
+    cells: Tensor
+    world: Tensor
+    start: Tensor | None
+    end: Tensor | None
+
+    @property
+    def num_particles(self) -> int:
+        """M, the particles of all worlds (alive or not)."""
+        return self.order.shape[0]
+
+    @property
+    def key_shift(self) -> int:
+        return self.grid.dim * self.grid.morton_bits
+
+    def ranges(self, cells: Tensor, world: Tensor, offsets: Tensor) -> tuple[Tensor, Tensor]:
+        """Runs ``[start, end)`` in sorted order of the cells at ``cells + offsets``.
+
+        Args:
+            cells: ``[Q, D]`` int64 query cells.
+            world: ``[Q]`` int64 world of each query.
+            offsets: ``[O, D]`` int64 offsets (from :meth:`Grid.offsets`).
+
+        Returns:
+            ``start, end``, each ``[Q, O]`` int64. Cells outside an open axis give empty runs.
+        """
+        grid = self.grid
+        shape = torch.tensor(grid.shape, dtype=torch.int64, device=cells.device)
+        nb = cells[:, None, :] + offsets[None, :, :]
+        inside = torch.ones(nb.shape[:2], dtype=torch.bool, device=cells.device)
+        if any(grid.periodic):
+            nb = torch.where(torch.tensor(grid.periodic, device=cells.device), torch.remainder(nb, shape), nb)
+        if not all(grid.periodic):
+            inside = ((nb >= 0) & (nb < shape)).all(-1)
+            nb = torch.minimum(nb.clamp(min=0), shape - 1)
+        if self.start is not None:
+            stride = [1]
+            for n in grid.shape[:-1]:
+                stride.append(stride[-1] * n)
+            lin = (nb * torch.tensor(stride, dtype=torch.int64, device=cells.device)).sum(-1)
+            slot = world[:, None] * grid.num_cells + lin
+            start = self.start[slot]
+            end = self.end[slot]
+        else:
+            key = (world[:, None] << self.key_shift) | morton_encode(nb)
+            start = torch.searchsorted(self.keys, key)
+            end = torch.searchsorted(self.keys, key, right=True)
+        end = torch.where(inside, end, start)
+        return start, end
+
+
+class SpatialHash:
+    """Sorts the particles of B worlds into the cells of one :class:`Grid`.
+
+    Args:
+        grid: the cells.
+        num_worlds: B, worlds whose particles share one sort (their keys differ in the high bits).
+        table: cell-table layout, ``"dense"``, ``"sparse"`` or ``"auto"`` (see the module docstring).
+    """
+
+    def __init__(self, grid: Grid, num_worlds: int = 1, table: TableKind = "auto") -> None:
+        if not isinstance(grid, Grid):
+            raise TypeError(f"grid: expected a Grid, got {type(grid).__name__}")
+        if not (isinstance(num_worlds, int) and num_worlds >= 1):
+            raise ValueError(f"num_worlds: expected a positive int, got {num_worlds!r}")
+        if table not in ("auto", "dense", "sparse"):
+            raise ValueError(f"table: expected 'auto', 'dense' or 'sparse', got {table!r}")
+        world_bits = (num_worlds - 1).bit_length()
+        cell_bits = grid.dim * grid.morton_bits
+        if cell_bits + world_bits > 62:
+            raise ValueError(
+                f"grid: {grid.shape} cells need {cell_bits} key bits and {num_worlds} worlds need "
+                f"{world_bits}, more than the 62 of an int64 key; use larger cells or fewer worlds"
+            )
+        self.grid = grid
+        self.num_worlds = num_worlds
+        self.table = table
+        self._all_keys: dict[torch.device, Tensor] = {}
+
+    def uses_dense(self, num_particles: int) -> bool:
+        """Whether :meth:`build` takes the dense layout for ``num_particles`` particles."""
+        if self.table != "auto":
+            return self.table == "dense"
+        return self.num_worlds * self.grid.num_cells <= max(1 << 16, 8 * num_particles)
+
+    def _cell_keys(self, device: torch.device) -> Tensor:
+        """Keys of every cell of every world, world-major, then ``x + nx * (y + ny * z)``."""
+        keys = self._all_keys.get(device)
+        if keys is None:
+            grid = self.grid
+            axes = [torch.arange(n, dtype=torch.int64, device=device) for n in grid.shape]
+            coords = torch.stack(torch.meshgrid(*reversed(axes), indexing="ij")[::-1], dim=-1)
+            morton = morton_encode(coords.reshape(-1, grid.dim))
+            worlds = torch.arange(self.num_worlds, dtype=torch.int64, device=device)
+            keys = ((worlds[:, None] << (grid.dim * grid.morton_bits)) | morton[None, :]).reshape(-1)
+            self._all_keys[device] = keys
+        return keys
+
+    def build(self, pos: Tensor, alive: Tensor | None = None, world: Tensor | None = None) -> CellTable:
+        """Sort particles into cells.
+
+        Args:
+            pos: ``[B, N, D]`` positions of B worlds, or ``[M, D]`` flat positions with ``world``.
+            alive: optional bool mask (``[B, N]`` or ``[M]``); dead particles belong to no cell.
+            world: ``[M]`` int64 world ids for flat positions (any order); default all 0.
+                Must be in ``[0, num_worlds)``; out-of-range ids are not checked here.
+
+        Returns:
+            The :class:`CellTable`. No host synchronization happens here.
+        """
+        grid = self.grid
+        if pos.dim() == 3:
+            if pos.shape[0] != self.num_worlds:
+                raise ValueError(f"pos: expected {self.num_worlds} worlds, got shape {tuple(pos.shape)}")
+            if world is not None:
+                raise ValueError("world: only for flat [M, D] positions; [B, N, D] positions imply it")
+            num_per_world = pos.shape[1]
+            flat = pos.reshape(-1, pos.shape[-1])
+            world = torch.arange(self.num_worlds, device=pos.device).repeat_interleave(num_per_world)
+        elif pos.dim() == 2:
+            flat = pos
+            if world is None:
+                if self.num_worlds != 1:
+                    raise ValueError("world: required for flat positions when num_worlds > 1")
+                world = torch.zeros(flat.shape[0], dtype=torch.int64, device=pos.device)
+            elif world.shape != (flat.shape[0],):
+                raise ValueError(f"world: expected shape ({flat.shape[0]},), got {tuple(world.shape)}")
+            world = world.to(torch.int64)
+        else:
+            raise ValueError(f"pos: expected [B, N, D] or [M, D], got shape {tuple(pos.shape)}")
+        if flat.shape[-1] != grid.dim:
+            raise ValueError(f"pos: expected {grid.dim} coordinates per particle, got {flat.shape[-1]}")
+
+        cells = grid.cell_coords(flat)
+        keys = (world << (grid.dim * grid.morton_bits)) | morton_encode(cells)
+        if alive is not None:
+            keys = torch.where(alive.reshape(-1), keys, torch.full_like(keys, SENTINEL_KEY))
+        keys, order = torch.sort(keys, stable=True)
+        start = end = None
+        if self.uses_dense(flat.shape[0]):
+            all_keys = self._cell_keys(flat.device)
+            start = torch.searchsorted(keys, all_keys)
+            end = torch.searchsorted(keys, all_keys, right=True)
+        return CellTable(grid, self.num_worlds, order, keys, cells[order], world[order], start, end)
