@@ -1,5 +1,12 @@
-"""rdpe_torch: a tensor-backed particle engine for ML pipelines."""
+"""rdpe_torch: a tensor-backed particle engine for ML pipelines.
 
+Build a :class:`Simulation` from rules (:mod:`rdpe_torch.rules`), step it, read its
+:class:`ParticleState` back. The spatial hash and :func:`radius_graph` are usable on their own.
+"""
+
+from . import rules
+from .presets import PRESETS, make
+from .simulation import NonFiniteStateError, Simulation
 from .spatial import (
     Grid,
     NeighborCapacity,
@@ -10,16 +17,32 @@ from .spatial import (
     find_neighbors,
     radius_graph,
 )
+from .spawn import Box, Disk, Gaussian, Lattice, Shell, Spawn, SpawnContext, Sphere
+from .state import ParticleState
 
 __version__ = "0.1.0"
 
 __all__ = [
+    "PRESETS",
+    "Box",
+    "Disk",
+    "Gaussian",
     "Grid",
+    "Lattice",
     "NeighborCapacity",
     "NeighborSearch",
     "Neighbors",
+    "NonFiniteStateError",
+    "ParticleState",
+    "Shell",
+    "Simulation",
     "SpatialHash",
+    "Spawn",
+    "SpawnContext",
+    "Sphere",
     "brute_force_pairs",
     "find_neighbors",
+    "make",
     "radius_graph",
+    "rules",
 ]

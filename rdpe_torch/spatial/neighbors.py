@@ -450,12 +450,23 @@ class NeighborSearch:
         self.slack = slack
         self.capacity: NeighborCapacity | None = None
         self.reallocations = 0
+        self.pending_overflow: Tensor | None = None
+        self.pending_needed: Tensor | None = None
 
     @property
     def grid(self) -> Grid:
         return self.hash.grid
 
-    def __call__(self, pos: Tensor, alive: Tensor | None = None, world: Tensor | None = None) -> Neighbors:
+    def __call__(
+        self, pos: Tensor, alive: Tensor | None = None, world: Tensor | None = None, *, check: bool = True
+    ) -> Neighbors:
+        """Neighbor lists of ``pos``.
+
+        With ``check`` (default) the result is always complete. With ``check=False`` nothing
+        synchronizes with the host (after the first call, which allocates): the lists use the
+        current capacity and an overflow is only recorded in ``pending_overflow``; call
+        :meth:`resolve_pending` later and redo the work if it returns True.
+        """
         table = self.hash.build(pos, alive, world)
         if self.capacity is None:
             self.capacity = estimate_capacity(table, pos, self.radius, slack=self.slack)
@@ -464,11 +475,33 @@ class NeighborSearch:
                 table, pos, self.radius, self.capacity,
                 max_neighbors=self.max_neighbors, strategy=self.strategy, method=self.method,
             )
+            if not check:
+                self._record(nbrs)
+                return nbrs
             if not bool(nbrs.overflow):
                 return nbrs
-            most, occupancy = (int(v) for v in nbrs.needed.tolist())
-            self.capacity = NeighborCapacity(
-                max(self.capacity.neighbors, round_capacity(most, self.slack)),
-                max(self.capacity.cell, round_capacity(occupancy, self.slack)),
-            )
-            self.reallocations += 1
+            self._grow(nbrs.needed)
+
+    def _record(self, nbrs: Neighbors) -> None:
+        if self.pending_overflow is None:
+            self.pending_overflow, self.pending_needed = nbrs.overflow, nbrs.needed
+        else:
+            self.pending_overflow = self.pending_overflow | nbrs.overflow
+            self.pending_needed = torch.maximum(self.pending_needed, nbrs.needed)
+
+    def _grow(self, needed: Tensor) -> None:
+        most, occupancy = (int(v) for v in needed.tolist())
+        self.capacity = NeighborCapacity(
+            max(self.capacity.neighbors, round_capacity(most, self.slack)),
+            max(self.capacity.cell, round_capacity(occupancy, self.slack)),
+        )
+        self.reallocations += 1
+
+    def resolve_pending(self) -> bool:
+        """Whether an unchecked call since the last resolve overflowed (one host sync); if so,
+        the capacity has been grown to what those calls needed."""
+        overflowed = self.pending_overflow is not None and bool(self.pending_overflow)
+        if overflowed:
+            self._grow(self.pending_needed)
+        self.pending_overflow = self.pending_needed = None
+        return overflowed

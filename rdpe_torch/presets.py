@@ -1,0 +1,148 @@
+"""Named scenes, each a short definition. ``make(name, ...)`` builds one; ``PRESETS`` lists them."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any, Callable
+
+import torch
+
+from . import rules as R
+from .simulation import Simulation
+from .spawn import Box, Disk, Lattice, Spawn, SpawnContext, Sphere
+
+
+@dataclass(frozen=True)
+class Preset:
+    """A named scene: a one-line description, defaults, and a builder."""
+
+    name: str
+    description: str
+    num_particles: int
+    dim: int
+    build: Callable[..., Simulation]
+
+
+def boids(n: int = 5000, dim: int = 3, **kw: Any) -> Simulation:
+    """rdpe's bench_neighbors flock: separation, cohesion, alignment, collisions, drag, walls."""
+    rules = [
+        R.Separate(radius=0.05, strength=3.0),
+        R.Cohere(radius=0.15, strength=1.0),
+        R.Align(radius=0.1, strength=2.0),
+        R.Collide(radius=0.02, restitution=0.8),
+        R.Drag(k=1.0),
+        R.SpeedLimit(min=0.2, max=1.5),
+        R.BounceWalls(),
+    ]
+    return Simulation(n, rules, dim=dim, bounds=0.8, spawn=Spawn(Box(), speed=(0.2, 0.6)), **kw)
+
+
+def particle_life(n: int = 3000, dim: int = 2, num_types: int = 6, seed: int = 0, **kw: Any) -> Simulation:
+    """Particle life: a random type x type attraction matrix with a repulsive core, periodic box."""
+    gen = torch.Generator().manual_seed(seed)
+    matrix = (torch.rand(num_types, num_types, generator=gen, dtype=torch.float64) * 2 - 1).tolist()
+    counts = [n // num_types + (1 if t < n % num_types else 0) for t in range(num_types)]
+    rules = [
+        R.InteractionMatrix(strength=matrix, radius=0.2, kernel="particle_life", core=0.3, core_strength=2.0),
+        R.Drag(k=2.0),
+        R.SpeedLimit(max=1.0),
+        R.WrapWalls(),
+    ]
+    return Simulation(n, rules, dim=dim, bounds=1.0, spawn=Spawn(Box(), types=counts), seed=seed, **kw)
+
+
+def infection(n: int = 3000, dim: int = 2, infected: int = 10, **kw: Any) -> Simulation:
+    """SIR epidemic: susceptible (0) catch it on contact with infected (1), who recover (2)."""
+    rules = [
+        R.Convert(from_type=0, to_type=1, trigger_type=1, radius=0.04, rate=4.0),
+        R.Convert(from_type=1, to_type=2, rate=0.1),
+        R.Separate(radius=0.03, strength=1.0),
+        R.Wander(strength=1.0, frequency=2.0),
+        R.Drag(k=0.5),
+        R.SpeedLimit(max=0.3),
+        R.BounceWalls(),
+    ]
+    spawn = Spawn(Box(), speed=(0.05, 0.2), types=[n - infected, infected, 0])
+    return Simulation(n, rules, dim=dim, bounds=1.0, spawn=spawn, **kw)
+
+
+def molecular_soup(n: int = 3000, dim: int = 3, **kw: Any) -> Simulation:
+    """Lennard-Jones soup (rdpe's molecular_soup): particles cluster into droplets."""
+    rules = [
+        R.LennardJones(epsilon=2.0, sigma=0.04, cutoff=0.1),
+        R.Drag(k=0.5),
+        R.SpeedLimit(max=2.0),
+        R.BounceWalls(),
+    ]
+    return Simulation(n, rules, dim=dim, bounds=1.0, spawn=Spawn(Lattice(jitter=0.3), speed=(0.0, 0.3)), **kw)
+
+
+def _galaxy_spawn(mass: float):
+    def spawn(ctx: SpawnContext) -> dict[str, torch.Tensor]:
+        rel = pos = Disk(radius=0.8, center=(0.0,) * ctx.scene.dim).sample(ctx)
+        r = rel.norm(dim=-1, keepdim=True).clamp(min=0.05)
+        if ctx.scene.dim == 2:
+            tangent = torch.stack([-rel[..., 1], rel[..., 0]], -1)
+        else:
+            tangent = torch.stack([-rel[..., 2], torch.zeros_like(rel[..., 0]), rel[..., 0]], -1)
+        speed = torch.sqrt(mass / r)  # circular orbits around the central mass
+        return {"pos": pos, "vel": tangent / r * speed}
+
+    return spawn
+
+
+def galaxy(n: int = 4000, dim: int = 3, **kw: Any) -> Simulation:
+    """A disk of stars orbiting a softened central mass, with short-range softened n-body gravity."""
+    mass = 1.0
+    rules = [
+        R.PointGravity(point=(0.0,) * dim, strength=mass, softening=0.05),
+        R.NBodyGravity(strength=2e-4, softening=0.02, radius=0.15),
+        R.BounceWalls(),
+    ]
+    return Simulation(n, rules, dim=dim, bounds=1.5, spawn=_galaxy_spawn(mass), **kw)
+
+
+def predator_prey(n: int = 2000, dim: int = 2, predators: int = 20, **kw: Any) -> Simulation:
+    """Predators (0) chase the nearest prey (1); prey flock and evade predators."""
+    rules = [
+        R.Chase(self_type=0, target_type=1, radius=0.3, strength=2.0),
+        R.Evade(self_type=1, threat_type=0, radius=0.2, strength=4.0),
+        R.Typed(R.Flock(radius=0.1, separation=2.0, cohesion=0.5, alignment=1.0), self_type=1, other_type=1),
+        R.Typed(R.Separate(radius=0.1, strength=2.0), self_type=0, other_type=0),
+        R.Drag(k=0.5),
+        R.Typed(R.SpeedLimit(max=0.6), self_type=0),
+        R.Typed(R.SpeedLimit(max=0.5), self_type=1),
+        R.BounceWalls(),
+    ]
+    spawn = Spawn(Box(), speed=(0.1, 0.3), types=[predators, n - predators])
+    return Simulation(n, rules, dim=dim, bounds=1.0, spawn=spawn, **kw)
+
+
+def bouncing(n: int = 500, dim: int = 3, **kw: Any) -> Simulation:
+    """Balls under gravity bouncing off the walls (restitution 0.9)."""
+    rules = [R.Gravity(g=3.0), R.Drag(k=0.05), R.BounceWalls(restitution=0.9)]
+    spawn = Spawn(Sphere(radius=0.4, center=(0.0, 0.4, 0.0)[:dim]), speed=(0.5, 1.5))
+    return Simulation(n, rules, dim=dim, bounds=1.0, spawn=spawn, **kw)
+
+
+PRESETS: dict[str, Preset] = {
+    p.name: p
+    for p in [
+        Preset("boids", "3D flock at rdpe's bench_neighbors settings", 5000, 3, boids),
+        Preset("particle_life", "6 types, random attraction matrix, periodic 2D box", 3000, 2, particle_life),
+        Preset("infection", "SIR epidemic spreading on contact (Convert)", 3000, 2, infection),
+        Preset("molecular_soup", "Lennard-Jones particles condensing into droplets", 3000, 3, molecular_soup),
+        Preset("galaxy", "stars orbiting a central mass with softened n-body gravity", 4000, 3, galaxy),
+        Preset("predator_prey", "predators chase, flocking prey evade", 2000, 2, predator_prey),
+        Preset("bouncing", "balls under gravity bouncing off the walls", 500, 3, bouncing),
+    ]
+}
+
+
+def make(name: str, num_particles: int | None = None, dim: int | None = None, **kw: Any) -> Simulation:
+    """Build the preset ``name`` (see :data:`PRESETS`); other keywords go to :class:`Simulation`."""
+    if name not in PRESETS:
+        raise ValueError(f"preset: unknown {name!r}; choose from {', '.join(PRESETS)}")
+    preset = PRESETS[name]
+    return preset.build(num_particles if num_particles is not None else preset.num_particles,
+                        dim if dim is not None else preset.dim, **kw)

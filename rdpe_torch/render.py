@@ -1,0 +1,285 @@
+"""A pure-torch renderer: particles splatted as discs into ``[B, H, W, 3]`` uint8 images.
+
+No display and no GL: screen positions come from an orthographic view (2D) or a rotated
+orthographic or perspective view (3D); every particle covers the pixels of a disc; a z-buffer
+(one deterministic ``scatter_reduce(amax)`` over packed depth-and-index keys) keeps the nearest
+particle of each pixel, so the image does not depend on write order. Runs on CPU and CUDA,
+batched over worlds.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Literal, Sequence
+
+import torch
+from torch import Tensor
+
+from .state import ParticleState
+
+# A qualitative palette for types (tab10) and control points of a perceptual colormap (viridis).
+TYPE_PALETTE = torch.tensor(
+    [[31, 119, 180], [255, 127, 14], [44, 160, 44], [214, 39, 40], [148, 103, 189],
+     [140, 86, 75], [227, 119, 194], [127, 127, 127], [188, 189, 34], [23, 190, 207]],
+    dtype=torch.uint8,
+)
+_VIRIDIS = torch.tensor(
+    [[68, 1, 84], [72, 40, 120], [62, 74, 137], [49, 104, 142], [38, 130, 142],
+     [31, 158, 137], [53, 183, 121], [109, 205, 89], [180, 222, 44], [253, 231, 37]],
+    dtype=torch.float32,
+)
+
+
+def colormap(values: Tensor) -> Tensor:
+    """Viridis colors ``[..., 3]`` uint8 of values in [0, 1] (clamped)."""
+    t = values.clamp(0, 1) * (len(_VIRIDIS) - 1)
+    lo = t.floor().long().clamp(max=len(_VIRIDIS) - 2)
+    frac = (t - lo)[..., None]
+    cmap = _VIRIDIS.to(values.device)
+    return (cmap[lo] * (1 - frac) + cmap[lo + 1] * frac).round().to(torch.uint8)
+
+
+def _rotation(azimuth: float, elevation: float) -> Tensor:
+    """World -> camera rotation (float64 [3, 3]): turn about +y by azimuth, then tilt by elevation."""
+    a, e = math.radians(azimuth), math.radians(elevation)
+    yaw = torch.tensor([[math.cos(a), 0, -math.sin(a)], [0, 1, 0], [math.sin(a), 0, math.cos(a)]], dtype=torch.float64)
+    pitch = torch.tensor([[1, 0, 0], [0, math.cos(e), -math.sin(e)], [0, math.sin(e), math.cos(e)]], dtype=torch.float64)
+    return pitch @ yaw
+
+
+@dataclass
+class Renderer:
+    """Draw particles of a box ``[lower, upper]`` into images.
+
+    Args:
+        lower, upper: the box corners (scene units), per axis.
+        size: ``(height, width)`` in pixels.
+        radius: disc radius in pixels (at the box center's depth in perspective).
+        color_by: ``"type"`` (palette), ``"speed"`` (colormap over ``[0, value_range[1]]``),
+            a user channel name (colormap over ``value_range``), or ``None`` (``color``).
+        value_range: ``(low, high)`` for the colormap; None = each frame's range.
+        color: RGB of every particle when ``color_by`` is None.
+        background, box_color: RGB; ``box_color=None`` draws no outline.
+        projection: 3D only, ``"orthographic"`` or ``"perspective"``.
+        azimuth, elevation: 3D view angles in degrees.
+    """
+
+    lower: Sequence[float]
+    upper: Sequence[float]
+    size: tuple[int, int] = (256, 256)
+    radius: float = 1.5
+    color_by: str | None = "speed"
+    value_range: tuple[float, float] | None = None
+    color: tuple[int, int, int] = (230, 230, 230)
+    background: tuple[int, int, int] = (12, 12, 20)
+    box_color: tuple[int, int, int] | None = (90, 90, 110)
+    projection: Literal["orthographic", "perspective"] = "perspective"
+    azimuth: float = 30.0
+    elevation: float = 20.0
+    _cache: dict = field(default_factory=dict, repr=False)
+
+    def __post_init__(self) -> None:
+        self.lower = tuple(float(v) for v in self.lower)
+        self.upper = tuple(float(v) for v in self.upper)
+        if len(self.lower) not in (2, 3) or len(self.upper) != len(self.lower):
+            raise ValueError(f"lower/upper: expected 2 or 3 values each, got {self.lower} and {self.upper}")
+        if not all(h > l for l, h in zip(self.lower, self.upper)):
+            raise ValueError(f"upper: expected upper > lower on every axis, got {self.lower} and {self.upper}")
+        h, w = self.size
+        if not (isinstance(h, int) and isinstance(w, int) and h >= 8 and w >= 8):
+            raise ValueError(f"size: expected (height, width) of at least 8 pixels, got {self.size}")
+        if not self.radius > 0:
+            raise ValueError(f"radius: expected a positive number of pixels, got {self.radius}")
+        if self.projection not in ("orthographic", "perspective"):
+            raise ValueError(f"projection: expected 'orthographic' or 'perspective', got {self.projection!r}")
+
+    @property
+    def dim(self) -> int:
+        return len(self.lower)
+
+    # ------------------------------------------------------------------ geometry
+    def project(self, pos: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+        """Pixel coordinates ``(col, row)`` ``[..., 2]``, depth ``[...]`` (larger = nearer) and a
+        per-point scale of the disc radius, for positions ``[..., D]``."""
+        h, w = self.size
+        lo = torch.tensor(self.lower, dtype=torch.float64, device=pos.device)
+        hi = torch.tensor(self.upper, dtype=torch.float64, device=pos.device)
+        p = (pos.to(torch.float64) - (lo + hi) / 2) / ((hi - lo).max() / 2)  # the box in [-1, 1]
+        if self.dim == 2:
+            extent = (hi - lo) / (hi - lo).max()
+            u, v = p[..., 0] / extent[0], p[..., 1] / extent[1]
+            depth = torch.zeros_like(u)
+            scale = torch.ones_like(u)
+            fit = 0.95
+        else:
+            cam = p @ _rotation(self.azimuth, self.elevation).to(pos.device).T
+            u, v, depth = cam[..., 0], cam[..., 1], cam[..., 2]
+            if self.projection == "perspective":
+                distance = 4.0
+                scale = distance / (distance - depth).clamp(min=1e-3)
+                fit = 0.4
+            else:
+                scale = torch.ones_like(u)
+                fit = 0.5
+            u, v = u * scale, v * scale
+        side = min(h, w) * fit
+        col = w / 2 + u * side
+        row = h / 2 - v * side
+        return torch.stack([col, row], -1), depth, scale
+
+    def _disc(self, radius: float, device) -> Tensor:
+        key = (radius, str(device))
+        if key not in self._cache:
+            r = int(math.ceil(radius))
+            offs = torch.stack(torch.meshgrid(torch.arange(-r, r + 1), torch.arange(-r, r + 1), indexing="ij"), -1)
+            offs = offs.reshape(-1, 2)
+            self._cache[key] = offs[(offs * offs).sum(-1) <= radius * radius + 1e-9].to(device)
+        return self._cache[key]
+
+    def _box_points(self, device) -> Tensor:
+        """Points along the box edges ``[P, D]`` (scene units)."""
+        lo, hi = self.lower, self.upper
+        dim = self.dim
+        corners = torch.tensor([[hi[a] if (c >> a) & 1 else lo[a] for a in range(dim)] for c in range(1 << dim)],
+                               dtype=torch.float64)
+        t = torch.linspace(0, 1, 2 * max(self.size))[:, None].to(torch.float64)
+        edges = []
+        for c in range(1 << dim):
+            for a in range(dim):
+                if not (c >> a) & 1:
+                    edges.append(corners[c] + t * (corners[c | (1 << a)] - corners[c]))
+        return torch.cat(edges).to(device)
+
+    # ------------------------------------------------------------------ colors
+    def colors(self, state: ParticleState) -> Tensor:
+        """``[B, N, 3]`` uint8 particle colors."""
+        b, n = state.pos.shape[:2]
+        device = state.device
+        if self.color_by is None:
+            return torch.tensor(self.color, dtype=torch.uint8, device=device).expand(b, n, 3)
+        if self.color_by == "type":
+            if state.type is None:
+                return TYPE_PALETTE[0].to(device).expand(b, n, 3)
+            return TYPE_PALETTE.to(device)[state.type % len(TYPE_PALETTE)]
+        if self.color_by == "speed":
+            values = state.vel.norm(dim=-1)
+            low = 0.0
+        else:
+            values = state.get(self.color_by)
+            if values is None or self.color_by in ("pos", "vel"):
+                raise ValueError(f"color_by: the state has no scalar channel {self.color_by!r}")
+            if values.dim() == 3:
+                values = values.norm(dim=-1)
+            low = None
+        values = values.to(torch.float32)
+        if self.value_range is not None:
+            low, high = self.value_range
+        else:
+            high = float(values.max()) if values.numel() else 1.0
+            low = float(values.min()) if low is None and values.numel() else (low or 0.0)
+        return colormap((values - low) / max(high - low, 1e-12))
+
+    # ------------------------------------------------------------------ drawing
+    def __call__(self, state: ParticleState, worlds: Tensor | Sequence[int] | None = None) -> Tensor:
+        """Images ``[B', H, W, 3]`` uint8 of the chosen worlds (all if None), on the state's device."""
+        if state.dim != self.dim:
+            raise ValueError(f"state: {state.dim}D particles, but the renderer draws {self.dim}D")
+        if worlds is not None:
+            state = state.select_worlds(torch.as_tensor(worlds, device=state.device))
+        b, n = state.pos.shape[:2]
+        h, w = self.size
+        device = state.device
+        image = torch.tensor(self.background, dtype=torch.uint8, device=device).repeat(b, h * w, 1)
+        if self.box_color is not None:
+            pix, _, _ = self.project(self._box_points(device))
+            col, row = pix[:, 0].round().long(), pix[:, 1].round().long()
+            ok = (col >= 0) & (col < w) & (row >= 0) & (row < h)
+            image[:, (row * w + col)[ok]] = torch.tensor(self.box_color, dtype=torch.uint8, device=device)
+        if n == 0:
+            return image.reshape(b, h, w, 3)
+        alive = state.alive_mask()
+        pix, depth, scale = self.project(state.pos)
+        colors = self.colors(state)
+        # depth rank per world (nearest = largest), packed with the particle index: the z-buffer key
+        order = torch.argsort(depth, dim=1, stable=True)
+        rank = torch.empty_like(order)
+        rank.scatter_(1, order, torch.arange(n, device=device).expand(b, n))
+        key = rank * n + torch.arange(n, device=device)
+        # a disc as large as the nearest particle's; each particle keeps the offsets within its own radius
+        disc = self._disc(max(self.radius * 1.8, 0.5), device)  # [S, 2] (row, col) offsets
+        reach = (self.radius * scale).clamp(min=0.5)
+        inside = (disc * disc).sum(-1).to(torch.float64) <= reach[..., None] ** 2 + 1e-9
+        center = pix.round().long()
+        row = center[..., 1, None] + disc[:, 0]
+        col = center[..., 0, None] + disc[:, 1]
+        ok = (row >= 0) & (row < h) & (col >= 0) & (col < w) & alive[..., None] & inside
+        world = torch.arange(b, device=device)[:, None, None].expand_as(row)
+        slot = (world * (h * w) + row * w + col)[ok]
+        zbuf = torch.full((b * h * w,), -1, dtype=torch.int64, device=device)
+        zbuf.scatter_reduce_(0, slot, key[..., None].expand_as(row)[ok], reduce="amax")
+        hit = zbuf >= 0
+        winner = torch.remainder(zbuf[hit], n)
+        hit_world = torch.div(hit.nonzero().squeeze(1), h * w, rounding_mode="floor")
+        flat = image.reshape(b * h * w, 3)
+        flat[hit] = colors[hit_world, winner]
+        return flat.reshape(b, h, w, 3)
+
+    @classmethod
+    def for_scene(cls, sim, **kw) -> "Renderer":
+        """A renderer of a simulation's bounds (2D scenes get the orthographic view)."""
+        scene = sim.scene
+        kw.setdefault("color_by", "type" if sim.state.type is not None else "speed")
+        return cls(scene.lower, scene.upper, **kw)
+
+
+def _writer_modules():
+    try:
+        import imageio.v2 as imageio  # noqa: PLC0415 (the viz extra)
+    except ImportError:
+        raise ImportError("recording needs imageio: pip install 'rdpe-torch[viz]'") from None
+    return imageio
+
+
+def write_video(path: str, frames: list, fps: int = 30) -> None:
+    """Write ``[H, W, 3]`` uint8 frames (tensors or arrays) to a .gif or .mp4 file."""
+    imageio = _writer_modules()
+    frames = [f.cpu().numpy() if isinstance(f, Tensor) else f for f in frames]
+    suffix = str(path).lower().rsplit(".", 1)[-1]
+    if suffix == "gif":
+        imageio.mimsave(path, frames, duration=1000.0 / fps, loop=0)
+    elif suffix == "mp4":
+        try:
+            import imageio_ffmpeg  # noqa: F401, PLC0415
+        except ImportError:
+            raise ImportError("MP4 output needs imageio-ffmpeg: pip install 'rdpe-torch[viz]'") from None
+        imageio.mimsave(path, frames, fps=fps, macro_block_size=1)
+    else:
+        raise ValueError(f"path: expected a .gif or .mp4 file, got {path!r}")
+
+
+def record(sim, path: str, steps: int, *, every: int = 1, world: int = 0, fps: int = 30,
+           renderer: Renderer | None = None, progress: bool = False) -> int:
+    """Run ``sim`` for ``steps`` steps and write every ``every``-th frame of ``world`` to ``path``
+    (.gif or .mp4). Returns the number of frames written."""
+    renderer = renderer or Renderer.for_scene(sim)
+    _writer_modules()  # fail before simulating if the extra is missing
+    frames = [renderer(sim.state, [world])[0].cpu()]
+    bar = None
+    if progress:
+        try:
+            from tqdm.auto import tqdm  # noqa: PLC0415
+
+            bar = tqdm(total=steps, unit="step")
+        except ImportError:
+            pass
+    for i in range(steps):
+        sim.step()
+        if (i + 1) % every == 0:
+            frames.append(renderer(sim.state, [world])[0].cpu())
+        if bar is not None:
+            bar.update(1)
+    if bar is not None:
+        bar.close()
+    write_video(path, frames, fps)
+    return len(frames)

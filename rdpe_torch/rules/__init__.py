@@ -1,0 +1,45 @@
+"""rdpe's rule library on tensors. See ``docs/rules.md`` for the math and every divergence from rdpe."""
+
+from .base import PairContext, Rule, Scene, StepContext
+from .boundaries import BounceWalls, RespawnBelow, WrapWalls
+from .custom import Custom, NeighborCustom
+from .flocking import Align, Avoid, Cohere, Flock, Separate
+from .forces import (
+    AttractTo,
+    Falloff,
+    Oscillate,
+    Orbit,
+    PointGravity,
+    Pulse,
+    Radial,
+    RepelFrom,
+    Shockwave,
+    Spring,
+    Vortex,
+)
+from .interactions import (
+    Collide,
+    InteractionMatrix,
+    LennardJones,
+    Magnetism,
+    NBodyGravity,
+    Pressure,
+    SurfaceTension,
+    Viscosity,
+)
+from .lifecycle import Age, Burst, Emitter, Lifetime
+from .neighbor_base import NeighborRule
+from .noise import Curl, PositionNoise, Turbulence, Wind
+from .physics import Acceleration, Buoyancy, Drag, Friction, Gravity, SpeedLimit
+from .steering import Arrive, Flee, Seek, Wander
+from .types import Chase, Convert, Evade, Typed
+
+__all__ = [
+    "Acceleration", "Age", "Align", "Arrive", "AttractTo", "Avoid", "BounceWalls", "Buoyancy", "Burst",
+    "Chase", "Cohere", "Collide", "Convert", "Curl", "Custom", "Drag", "Emitter", "Evade", "Falloff",
+    "Flee", "Flock", "Friction", "Gravity", "InteractionMatrix", "LennardJones", "Lifetime", "Magnetism",
+    "NBodyGravity", "NeighborCustom", "NeighborRule", "Orbit", "Oscillate", "PairContext", "PointGravity",
+    "PositionNoise", "Pressure", "Pulse", "Radial", "RepelFrom", "RespawnBelow", "Rule", "Scene", "Seek",
+    "Separate", "Shockwave", "SpeedLimit", "Spring", "StepContext", "SurfaceTension", "Turbulence",
+    "Typed", "Viscosity", "Vortex", "Wander", "Wind", "WrapWalls",
+]

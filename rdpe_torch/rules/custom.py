@@ -1,0 +1,93 @@
+"""User rules as torch functions, in place of rdpe's raw WGSL."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Callable, Literal
+
+from torch import Tensor
+
+from .base import PairContext, Rule, Scene, StepContext, check_scalar
+
+
+@dataclass(frozen=True, eq=False)
+class Custom(Rule):
+    """A rule from a function of the :class:`StepContext`.
+
+    ``fn(ctx)`` may change ``ctx.vel``, ``ctx.pos`` (position stage) or channels with
+    ``ctx.set``, or return an acceleration ``[B, N, D]`` that is applied as ``v += a dt``.
+
+    Args:
+        fn: the function.
+        stage: ``"velocity"`` (before ``x += v dt``) or ``"position"`` (after it).
+        channels: channels the function reads or writes (so the scene allocates them).
+    """
+
+    fn: Callable[[StepContext], Tensor | None] = None  # type: ignore[assignment]
+    stage: Literal["velocity", "position"] = "velocity"
+    channels: tuple[str, ...] = field(default_factory=tuple)
+
+    def __post_init__(self) -> None:
+        if not callable(self.fn):
+            raise TypeError(f"Custom.fn: expected a callable, got {type(self.fn).__name__}")
+        if self.stage not in ("velocity", "position"):
+            raise ValueError(f"Custom.stage: expected 'velocity' or 'position', got {self.stage!r}")
+
+    def requires(self) -> frozenset[str]:
+        return frozenset(self.channels)
+
+    def _run(self, ctx: StepContext) -> None:
+        out = self.fn(ctx)
+        if out is not None:
+            if not isinstance(out, Tensor) or out.shape != ctx.vel.shape:
+                raise ValueError(f"Custom.fn: returned {type(out).__name__} {getattr(out, 'shape', '')}; "
+                                 f"expected None or an acceleration of shape {tuple(ctx.vel.shape)}")
+            ctx.accelerate(out)
+
+    def apply(self, ctx: StepContext) -> None:
+        if self.stage == "velocity":
+            self._run(ctx)
+
+    def constrain(self, ctx: StepContext) -> None:
+        if self.stage == "position":
+            self._run(ctx)
+
+
+@dataclass(frozen=True, eq=False)
+class NeighborCustom(Rule):
+    """A neighbor rule from a function of the :class:`PairContext` within ``radius``.
+
+    ``fn(pairs)`` returns either per-pair accelerations ``[B, N, K, D]`` (masked to the radius
+    and summed over neighbors by the engine) or per-particle accelerations ``[B, N, D]``.
+    The pair context offers ``disp`` (``x_j - x_i``), ``dist``, ``unit``, ``mask``, ``vel``
+    (neighbors' velocities), ``gather(values)`` (e.g. ``pairs.gather(ctx.state.type)``) and
+    ``ctx`` (the step context).
+    """
+
+    fn: Callable[[PairContext], Tensor] = None  # type: ignore[assignment]
+    radius: float | Tensor = 0.1
+    channels: tuple[str, ...] = field(default_factory=tuple)
+
+    def __post_init__(self) -> None:
+        if not callable(self.fn):
+            raise TypeError(f"NeighborCustom.fn: expected a callable, got {type(self.fn).__name__}")
+
+    def neighbor_radius(self) -> float | Tensor:
+        return self.radius
+
+    def requires(self) -> frozenset[str]:
+        return frozenset(self.channels)
+
+    def validate(self, scene: Scene) -> None:
+        check_scalar(self, "radius", self.radius, scene, positive=True)
+
+    def apply(self, ctx: StepContext) -> None:
+        p = ctx.pairs(self.radius)
+        out = self.fn(p)
+        if isinstance(out, Tensor) and out.shape == p.disp.shape:
+            ctx.accelerate(p.sum(out))
+        elif isinstance(out, Tensor) and out.shape == ctx.vel.shape:
+            ctx.accelerate(out)
+        else:
+            raise ValueError(f"NeighborCustom.fn: returned {type(out).__name__} {getattr(out, 'shape', '')}; "
+                             f"expected per-pair {tuple(p.disp.shape)} or per-particle {tuple(ctx.vel.shape)} accelerations")

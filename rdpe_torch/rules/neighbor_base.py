@@ -1,0 +1,22 @@
+"""Shared base of the rules that read neighbors within a radius."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from torch import Tensor
+
+from .base import Rule, Scene, check_scalar
+
+
+@dataclass(frozen=True, eq=False)
+class NeighborRule(Rule):
+    """A rule that reads the neighbors within ``radius`` (scene units; a number or ``[B]`` tensor)."""
+
+    radius: float | Tensor = 0.1
+
+    def neighbor_radius(self) -> float | Tensor:
+        return self.radius
+
+    def validate(self, scene: Scene) -> None:
+        check_scalar(self, "radius", self.radius, scene, positive=True)

@@ -1,0 +1,132 @@
+"""Noise-driven motion: Turbulence, a divergence-free Curl flow, gusty Wind and PositionNoise.
+
+rdpe uses simplex noise of position and wall-clock time; here the noise is seeded gradient
+noise (:func:`rdpe_torch.random.gradient_noise`) of position and simulated time, per world.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Sequence
+
+import torch
+from torch import Tensor
+
+from .. import random as rnd
+from .base import Rule, Scene, StepContext, check_scalar, check_vector
+from .vector_math import safe_unit
+
+Vector = Sequence[float] | Tensor
+
+
+def _noise_seed(ctx: StepContext, salt: int = 0) -> Tensor:
+    return rnd.mix32(ctx.state.seed ^ ctx._stream(salt))
+
+
+def _offsets(dim: int, amount: float, ctx: StepContext) -> Tensor:
+    """Offsets ``[D, D]`` that decorrelate the noise components: 0, amount*x, amount*y, ..."""
+    off = torch.zeros(dim, dim, dtype=ctx.dtype, device=ctx.device)
+    for k in range(1, dim):
+        off[k, k - 1] = amount
+    return off
+
+
+def noise_vector(ctx: StepContext, q: Tensor, amount: float = 100.0) -> Tensor:
+    """``[B, N, D]``: D decorrelated noise values at ``q [B, N, D]``."""
+    seed = _noise_seed(ctx)
+    off = _offsets(ctx.scene.dim, amount, ctx)
+    return torch.stack([rnd.gradient_noise(q + off[k], seed) for k in range(ctx.scene.dim)], -1)
+
+
+@dataclass(frozen=True, eq=False)
+class Turbulence(Rule):
+    """A smooth random force field, drifting in time: ``a = strength * noise(x * scale + 0.5 t)``."""
+
+    scale: float | Tensor = 1.0
+    strength: float | Tensor = 1.0
+
+    def validate(self, scene: Scene) -> None:
+        check_scalar(self, "scale", self.scale, scene, positive=True)
+        check_scalar(self, "strength", self.strength, scene)
+
+    def apply(self, ctx: StepContext) -> None:
+        q = ctx.state.pos * ctx.scalar(self.scale) + 0.5 * ctx.world_time(3)
+        ctx.accelerate(noise_vector(ctx, q) * ctx.scalar(self.strength))
+
+
+@dataclass(frozen=True, eq=False)
+class Curl(Rule):
+    """A divergence-free flow: the curl of a noise vector potential (2D: of a stream function).
+
+    rdpe's Curl mixes partials of three unrelated fields and is not divergence-free; this one
+    is, exactly (analytic gradients of the noise).
+    """
+
+    scale: float | Tensor = 1.0
+    strength: float | Tensor = 1.0
+
+    def validate(self, scene: Scene) -> None:
+        check_scalar(self, "scale", self.scale, scene, positive=True)
+        check_scalar(self, "strength", self.strength, scene)
+
+    def apply(self, ctx: StepContext) -> None:
+        scale = ctx.scalar(self.scale)
+        q = ctx.state.pos * scale
+        seed = _noise_seed(ctx)
+        if ctx.scene.dim == 2:
+            _, g = rnd.gradient_noise(q, seed, with_gradient=True)
+            flow = torch.stack([g[..., 1], -g[..., 0]], -1)
+        else:
+            off = _offsets(3, 100.0, ctx)
+            grads = [rnd.gradient_noise(q + off[k], seed, with_gradient=True)[1] for k in range(3)]
+            (ax, ay, az) = grads  # gradients of the potential's x, y, z components
+            flow = torch.stack([az[..., 1] - ay[..., 2], ax[..., 2] - az[..., 0], ay[..., 0] - ax[..., 1]], -1)
+        ctx.accelerate(flow * scale * ctx.scalar(self.strength))
+
+
+@dataclass(frozen=True, eq=False)
+class Wind(Rule):
+    """Wind along ``direction``; with ``turbulence > 0`` its strength and direction gust with noise."""
+
+    direction: Vector
+    strength: float | Tensor = 1.0
+    turbulence: float | Tensor = 0.0
+
+    def validate(self, scene: Scene) -> None:
+        check_vector(self, "direction", self.direction, scene)
+        check_scalar(self, "strength", self.strength, scene)
+        check_scalar(self, "turbulence", self.turbulence, scene, nonnegative=True)
+
+    def apply(self, ctx: StepContext) -> None:
+        unit, _, _ = safe_unit(ctx.vector(self.direction))
+        strength = ctx.scalar(self.strength)
+        turb = ctx.scalar(self.turbulence)
+        if not isinstance(turb, Tensor) and turb == 0:
+            ctx.accelerate(unit * strength)
+            return
+        q = 3.0 * ctx.state.pos + 2.0 * ctx.world_time(3)
+        gust = rnd.gradient_noise(q, _noise_seed(ctx, 1))[..., None]
+        wobble = noise_vector(ctx, q)
+        ctx.accelerate((unit + wobble * turb * 0.5) * strength * (1 + gust * turb))
+
+
+@dataclass(frozen=True, eq=False)
+class PositionNoise(Rule):
+    """Jitter positions directly (position stage): ``x += strength * noise(x * scale + t * speed) * dt``.
+
+    rdpe adds ``strength * noise`` per frame (frame-rate dependent); here ``strength`` is a
+    displacement per second.
+    """
+
+    scale: float | Tensor = 1.0
+    strength: float | Tensor = 0.1
+    speed: float | Tensor = 1.0
+
+    def validate(self, scene: Scene) -> None:
+        check_scalar(self, "scale", self.scale, scene, positive=True)
+        check_scalar(self, "strength", self.strength, scene)
+        check_scalar(self, "speed", self.speed, scene)
+
+    def constrain(self, ctx: StepContext) -> None:
+        q = ctx.pos * ctx.scalar(self.scale) + ctx.world_time(3) * ctx.scalar(self.speed)
+        ctx.pos = ctx.pos + noise_vector(ctx, q, 31.7) * ctx.scalar(self.strength) * ctx.dt

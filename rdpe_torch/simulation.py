@@ -1,0 +1,556 @@
+"""``Simulation``: a scene of rules stepped over B worlds at once.
+
+One step (see :mod:`rdpe_torch.rules.base` for the two stages):
+
+1. if any rule reads neighbors: one exact neighbor search at the largest radius of all rules
+   (the spatial hash re-allocates its capacity if a list would overflow, never truncating);
+2. the velocity stage, rules in the given order, reading the start-of-step snapshot;
+3. ``x += v dt`` for alive particles (semi-implicit Euler), or velocity Verlet's
+   kick-drift-kick for the conservative rules;
+4. the position stage (boundaries, emitters), rules in the given order;
+5. a check that positions and velocities are finite (on by default): a failure raises
+   :class:`NonFiniteStateError` naming the channel and the first offending particles, and the
+   state before the step is kept.
+
+A scene allocates only what its rules need: no spatial hash without neighbor rules, no
+``type``/``alive``/``age`` channel that no rule or spawn asks for.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import Any, Callable, Literal, Mapping, Sequence
+
+import numpy as np
+import torch
+from torch import Tensor
+
+from . import random as rnd
+from .rules.base import BUILTIN_CHANNELS, PairGeometry, Rule, Scene, StepContext
+from .spatial import Grid, NeighborSearch
+from .spawn import Spawn, SpawnContext, Spawner
+from .state import ParticleState
+
+Integrator = Literal["euler", "verlet"]
+
+
+class NonFiniteStateError(FloatingPointError):
+    """A step (or a given state) produced NaN or inf positions or velocities."""
+
+
+def _bounds(bounds: Any, dim: int) -> tuple[tuple[float, ...], tuple[float, ...]]:
+    """``bounds`` as (lower, upper) per axis: a half-size B (-> [-B, B]), a pair of numbers, or a pair of sequences."""
+    if isinstance(bounds, (int, float)):
+        if not (math.isfinite(bounds) and bounds > 0):
+            raise ValueError(f"bounds: expected a positive half-size, got {bounds}")
+        return (-float(bounds),) * dim, (float(bounds),) * dim
+    try:
+        lo, hi = bounds
+    except (TypeError, ValueError):
+        raise ValueError(f"bounds: expected a half-size or (lower, upper), got {bounds!r}") from None
+    lo = (float(lo),) * dim if isinstance(lo, (int, float)) else tuple(float(v) for v in lo)
+    hi = (float(hi),) * dim if isinstance(hi, (int, float)) else tuple(float(v) for v in hi)
+    if len(lo) != dim or len(hi) != dim:
+        raise ValueError(f"bounds: expected {dim} values per corner, got {len(lo)} and {len(hi)}")
+    if not all(math.isfinite(a) and math.isfinite(b) and b > a for a, b in zip(lo, hi)):
+        raise ValueError(f"bounds: expected finite lower < upper on every axis, got {lo} and {hi}")
+    return lo, hi
+
+
+def _check_device(device: torch.device | str) -> torch.device:
+    try:
+        device = torch.device(device)
+    except (RuntimeError, TypeError):
+        raise ValueError(f"device: not a torch device: {device!r}") from None
+    if device.type == "cuda" and not torch.cuda.is_available():
+        raise ValueError("device: CUDA was asked for, but this torch has no usable CUDA device")
+    if device.type == "cuda" and device.index is not None and device.index >= torch.cuda.device_count():
+        raise ValueError(f"device: {device} does not exist ({torch.cuda.device_count()} CUDA devices)")
+    return device
+
+
+def _move_rule(rule: Rule, device: torch.device) -> Rule:
+    changes = {}
+    for f in dataclasses.fields(rule):
+        value = getattr(rule, f.name)
+        if isinstance(value, Tensor):
+            changes[f.name] = value.to(device)
+        elif isinstance(value, Rule):
+            changes[f.name] = _move_rule(value, device)
+    return dataclasses.replace(rule, **changes) if changes else rule
+
+
+def ensure_finite(state: ParticleState, when: str) -> None:
+    """Raise :class:`NonFiniteStateError` naming each bad channel and its first (world, particle) pairs."""
+    bad_any = ~(torch.isfinite(state.pos).all() & torch.isfinite(state.vel).all())
+    if not bool(bad_any):
+        return
+    found = []
+    for name in ("vel", "pos"):
+        bad = ~torch.isfinite(getattr(state, name)).all(-1)
+        if bool(bad.any()):
+            listed = ", ".join(f"(world {w}, particle {n})" for w, n in bad.nonzero()[:5].tolist())
+            found.append(f"{name} at {listed}")
+    raise NonFiniteStateError(f"non-finite values {when}: {'; '.join(found)}; the state before it is kept")
+
+
+class Simulation:
+    """Particles of B worlds stepped by a list of rules.
+
+    Args:
+        num_particles: N, particles per world (a fixed pool; dead slots stay allocated).
+        rules: the rules, applied in this order (see the module docstring for the two stages).
+        num_worlds: B, worlds stepped together.
+        dim: 2 or 3.
+        bounds: the box: a half-size ``b`` (``[-b, b]`` on every axis, rdpe's ``with_bounds``),
+            ``(lower, upper)`` numbers, or per-axis sequences. Walls and spawns use it; a
+            :class:`WrapWalls` rule makes its axes periodic.
+        spawn: a :class:`Spawn` or a callable ``SpawnContext -> {"pos": ..., "vel": ..., ...}``.
+        dt: seconds per step. substeps: sub-steps per step (each ``dt / substeps``).
+        integrator: ``"euler"`` (semi-implicit, rdpe's) or ``"verlet"`` (velocity Verlet for the
+            conservative rules, the others applied in the first half kick).
+        seed: the base seed; world w's seed derives from it.
+        device, dtype: where and in what precision the state lives.
+        channels: user float channels, name -> components (0 for ``[B, N]``, C for ``[B, N, C]``).
+        num_types: the number of particle types, if not implied by ``spawn.types``.
+        cell_size: the spatial hash's cell (default: the largest neighbor radius; smaller is an error).
+        max_neighbors, neighbor_strategy: an optional neighbor cap (``"first"`` = rdpe's
+            candidate order, ``"nearest"``); default exact.
+        neighbor_method: ``"auto"``, ``"compact"`` or ``"padded"`` (see :func:`find_neighbors`).
+        check_finite: check positions and velocities after every step.
+    """
+
+    def __init__(
+        self,
+        num_particles: int,
+        rules: Sequence[Rule] = (),
+        *,
+        num_worlds: int = 1,
+        dim: int = 3,
+        bounds: Any = 1.0,
+        spawn: Spawner = Spawn(),
+        dt: float = 1.0 / 60.0,
+        substeps: int = 1,
+        integrator: Integrator = "euler",
+        seed: int = 0,
+        device: torch.device | str = "cpu",
+        dtype: torch.dtype = torch.float32,
+        channels: Mapping[str, int] | None = None,
+        num_types: int | None = None,
+        cell_size: float | None = None,
+        max_neighbors: int | None = None,
+        neighbor_strategy: Literal["first", "nearest"] = "nearest",
+        neighbor_method: Literal["auto", "compact", "padded"] = "auto",
+        check_finite: bool = True,
+    ) -> None:
+        if not (isinstance(num_particles, int) and num_particles >= 0):
+            raise ValueError(f"num_particles: expected a non-negative int, got {num_particles!r}")
+        if not (isinstance(num_worlds, int) and num_worlds >= 1):
+            raise ValueError(f"num_worlds: expected a positive int, got {num_worlds!r}")
+        if dim not in (2, 3):
+            raise ValueError(f"dim: expected 2 or 3, got {dim!r}")
+        if not (isinstance(dt, (int, float)) and math.isfinite(dt) and dt > 0):
+            raise ValueError(f"dt: expected a positive number of seconds, got {dt!r}")
+        if not (isinstance(substeps, int) and substeps >= 1):
+            raise ValueError(f"substeps: expected a positive int, got {substeps!r}")
+        if integrator not in ("euler", "verlet"):
+            raise ValueError(f"integrator: expected 'euler' or 'verlet', got {integrator!r}")
+        if not isinstance(dtype, torch.dtype) or not dtype.is_floating_point:
+            raise ValueError(f"dtype: expected a floating-point torch dtype, got {dtype}")
+        device = _check_device(device)
+        rules = list(rules)
+        for i, rule in enumerate(rules):
+            if not isinstance(rule, Rule):
+                raise TypeError(f"rules[{i}]: expected a Rule, got {type(rule).__name__}")
+        if isinstance(spawn, Spawn):
+            spawn.check(num_particles)
+            if num_types is None:
+                num_types = spawn.num_types
+        elif not callable(spawn):
+            raise TypeError(f"spawn: expected a Spawn or a callable, got {type(spawn).__name__}")
+        channels = dict(channels or {})
+        for name, comps in channels.items():
+            if name in BUILTIN_CHANNELS or not isinstance(comps, int) or comps < 0:
+                raise ValueError(f"channels[{name!r}]: expected a new name and a component count >= 0")
+
+        lower, upper = _bounds(bounds, dim)
+        periodic = [False] * dim
+        from .rules.boundaries import WrapWalls  # noqa: PLC0415 (rules import the scene type)
+
+        for rule in rules:
+            if isinstance(rule, WrapWalls):
+                for axis in rule.axes if rule.axes is not None else range(dim):
+                    if 0 <= axis < dim:
+                        periodic[axis] = True
+        self.scene = Scene(dim, num_worlds, num_particles, lower, upper, tuple(periodic),
+                           torch.device(device), dtype, channels, num_types)
+        self.rules = [self._bind(rule, f"rules[{i}]") for i, rule in enumerate(rules)]
+        self.needs = frozenset().union(*(r.requires() for r in self.rules)) if self.rules else frozenset()
+        for name in self.needs - set(BUILTIN_CHANNELS):
+            if name not in channels:
+                raise ValueError(f"channels: a rule needs the channel {name!r}; declare it, e.g. channels={{{name!r}: 0}}")
+        self.spawn = spawn
+        self.dt = float(dt)
+        self.substeps = substeps
+        self.integrator = integrator
+        self.check_finite = check_finite
+        self.cell_size = cell_size
+        self.max_neighbors = max_neighbors
+        self.neighbor_strategy = neighbor_strategy
+        self.neighbor_method = neighbor_method
+        self.search = self._make_search()
+        self._accel_cache: tuple[Tensor, Tensor] | None = None
+        self._checked = True
+        self.state = self._spawn(rnd.derive_seeds(seed, num_worlds, self.scene.device))
+        if check_finite:
+            ensure_finite(self.state, "in the initial state")
+
+    # ------------------------------------------------------------------ setup
+    def _bind(self, rule: Rule, where: str) -> Rule:
+        rule = rule.prepare(self.scene)
+        try:
+            rule.validate(self.scene)
+        except (ValueError, TypeError) as err:
+            raise type(err)(f"{where} ({rule.label}): {err}") from None
+        return rule
+
+    @property
+    def search_radius(self) -> float | None:
+        """The largest neighbor radius of all rules (None if no rule reads neighbors)."""
+        radii = [r.neighbor_radius() for r in self.rules]
+        radii = [float(r.max()) if isinstance(r, Tensor) else float(r) for r in radii if r is not None]
+        return max(radii) if radii else None
+
+    def _make_search(self) -> NeighborSearch | None:
+        radius = self.search_radius
+        if radius is None:
+            return None
+        scene = self.scene
+        grid = Grid.covering(radius, scene.lower, scene.upper, periodic=scene.periodic, cell_size=self.cell_size)
+        return NeighborSearch(grid, radius, scene.num_worlds, max_neighbors=self.max_neighbors,
+                              strategy=self.neighbor_strategy, method=self.neighbor_method)
+
+    def _spawn(self, seeds: Tensor) -> ParticleState:
+        scene = self.scene
+        b, n, d = scene.num_worlds, scene.num_particles, scene.dim
+        fields = dict(self.spawn(SpawnContext(scene, seeds)))
+        unknown = set(fields) - {"pos", "vel", "type", "alive", "age"} - set(scene.channels)
+        if unknown:
+            raise ValueError(f"spawn: returned unknown fields {sorted(unknown)}")
+        pos = fields.get("pos")
+        if not isinstance(pos, Tensor) or pos.shape != (b, n, d):
+            raise ValueError(f"spawn: 'pos' must be a tensor of shape {(b, n, d)}, got {getattr(pos, 'shape', pos)}")
+        pos = pos.to(device=scene.device, dtype=scene.dtype)
+        vel = fields.get("vel")
+        vel = torch.zeros_like(pos) if vel is None else vel.to(device=scene.device, dtype=scene.dtype)
+        needs = self.needs | {k for k in ("type", "alive", "age") if k in fields}
+        kw: dict[str, Any] = {}
+        if "type" in needs:
+            t = fields.get("type")
+            kw["type"] = torch.zeros(b, n, dtype=torch.int64, device=scene.device) if t is None else t.to(scene.device, torch.int64)
+        if "alive" in needs:
+            a = fields.get("alive")
+            kw["alive"] = torch.ones(b, n, dtype=torch.bool, device=scene.device) if a is None else a.to(scene.device, torch.bool)
+        if "age" in needs:
+            a = fields.get("age")
+            kw["age"] = torch.zeros(b, n, dtype=scene.dtype, device=scene.device) if a is None else a.to(scene.device, scene.dtype)
+        chans = {}
+        for name, comps in scene.channels.items():
+            value = fields.get(name)
+            shape = (b, n) if comps == 0 else (b, n, comps)
+            chans[name] = torch.zeros(shape, dtype=scene.dtype, device=scene.device) if value is None else value.to(scene.device, scene.dtype)
+        state = ParticleState(pos, vel, channels=chans, seed=seeds.to(scene.device), **kw)
+        if state.type is not None and scene.num_types is not None and n and b:
+            top = int(state.type.max())
+            if int(state.type.min()) < 0 or top >= scene.num_types:
+                raise ValueError(f"spawn: type ids must lie in [0, {scene.num_types}), got up to {top}")
+        return state
+
+    # ------------------------------------------------------------------ properties
+    @property
+    def num_worlds(self) -> int:
+        return self.scene.num_worlds
+
+    @property
+    def num_particles(self) -> int:
+        return self.scene.num_particles
+
+    @property
+    def device(self) -> torch.device:
+        return self.scene.device
+
+    @property
+    def time(self) -> Tensor:
+        """``[B]`` simulated seconds per world."""
+        return self.state.time
+
+    # ------------------------------------------------------------------ the step
+    def geometry(self, state: ParticleState) -> PairGeometry | None:
+        """The step's neighbor set as ``[B, N, K]`` views (None for scenes without neighbor rules)."""
+        if self.search is None:
+            return None
+        b, n, d = state.pos.shape
+        nbrs = self.search(state.pos, state.alive, check=self._checked)
+        flat = state.pos.reshape(b * n, d)
+        k = nbrs.width
+        disp = self.search.grid.minimum_image(flat[nbrs.index] - flat[:, None, :]).reshape(b, n, k, d)
+        return PairGeometry(nbrs.index.reshape(b, n, k), nbrs.mask.reshape(b, n, k), disp, (disp * disp).sum(-1))
+
+    def _context(self, state: ParticleState, dt: float) -> StepContext:
+        """A step context whose neighbor set is searched only if a rule asks for it."""
+        return StepContext(self.scene, state, dt, lambda: self.geometry(state))
+
+    def _conservative_acceleration(self, ctx: StepContext) -> Tensor:
+        accel = torch.zeros_like(ctx.state.pos)
+        for i, rule in enumerate(self.rules):
+            if rule.conservative:
+                ctx.rule_index = i
+                accel = accel + rule.acceleration(ctx)
+        return accel
+
+    def _finish(self, state: ParticleState, ctx: StepContext, dt: float) -> ParticleState:
+        changes: dict[str, Any] = {"pos": ctx.pos, "vel": ctx.vel, "time": state.time + dt, "step": state.step + 1}
+        chans = dict(state.channels)
+        for name, value in ctx.edits.items():
+            if name in BUILTIN_CHANNELS:
+                changes[name] = value
+            else:
+                chans[name] = value
+        changes["channels"] = chans
+        return state.replace(**changes)
+
+    def _drift(self, state: ParticleState, ctx: StepContext, dt: float, skip_conservative: bool) -> ParticleState:
+        for i, rule in enumerate(self.rules):
+            if not (skip_conservative and rule.conservative):
+                ctx.rule_index = i
+                rule.apply(ctx)
+        moving = state.alive_mask()[..., None]
+        ctx.vel = torch.where(moving, ctx.vel, state.vel)
+        ctx.pos = torch.where(moving, state.pos + ctx.vel * dt, state.pos)
+        for i, rule in enumerate(self.rules):
+            ctx.rule_index = i
+            rule.constrain(ctx)
+        return self._finish(state, ctx, dt)
+
+    def _substep(self, state: ParticleState, dt: float) -> ParticleState:
+        if self.integrator == "euler" or not any(r.conservative for r in self.rules):
+            return self._drift(state, self._context(state, dt), dt, skip_conservative=False)
+        ctx = self._context(state, dt)
+        cached = self._accel_cache
+        accel = cached[1] if cached is not None and cached[0] is state.pos else self._conservative_acceleration(ctx)
+        ctx.vel = state.vel + accel * (dt / 2)
+        mid = self._drift(state, ctx, dt, skip_conservative=True)
+        accel = self._conservative_acceleration(self._context(mid, dt))
+        vel = torch.where(mid.alive_mask()[..., None], mid.vel + accel * (dt / 2), mid.vel)
+        new = mid.replace(vel=vel)
+        self._accel_cache = (new.pos, accel)
+        return new
+
+    def advance(self, state: ParticleState, *, check: bool = True) -> ParticleState:
+        """The state one step (``substeps`` sub-steps) after ``state``; does not change ``self.state``.
+
+        With ``check=False`` nothing synchronizes with the host: a neighbor-list overflow is only
+        recorded (``self.search.pending_overflow``) and the result must then be redone.
+        """
+        self._checked = check
+        try:
+            for _ in range(self.substeps):
+                state = self._substep(state, self.dt / self.substeps)
+        finally:
+            self._checked = True
+        return state
+
+    def step(self) -> ParticleState:
+        """Advance every world by ``dt``; returns the new state (also ``self.state``).
+
+        Checked: neighbor lists are complete, and positions and velocities are finite (if
+        ``check_finite``), at the cost of host synchronizations. :meth:`run` batches them.
+        """
+        new = self.advance(self.state)
+        if self.check_finite:
+            ensure_finite(new, f"after step {int(self.state.step.max()) + 1}")
+        self.state = new
+        return new
+
+    def run(
+        self,
+        steps: int,
+        *,
+        progress: bool = False,
+        callback: Callable[[int, ParticleState], None] | None = None,
+        check_every: int | None = None,
+    ) -> ParticleState:
+        """Take ``steps`` steps; returns the final state.
+
+        Args:
+            progress: show a tqdm bar (if tqdm is installed).
+            callback: ``callback(i, state)`` after each step (forces ``check_every=1``).
+            check_every: steps between host synchronizations (default 1 on the CPU, 16
+                elsewhere). Steps in between run unchecked; at each check a neighbor overflow
+                or a non-finite value sends the block back to its first state, to be redone
+                step by step with checks (deterministic, so the result is the same as checking
+                every step).
+        """
+        if not (isinstance(steps, int) and steps >= 0):
+            raise ValueError(f"steps: expected a non-negative int, got {steps!r}")
+        if check_every is None:
+            check_every = 1 if self.device.type == "cpu" else 16
+        if callback is not None:
+            check_every = 1
+        if not (isinstance(check_every, int) and check_every >= 1):
+            raise ValueError(f"check_every: expected a positive int, got {check_every!r}")
+        bar = None
+        if progress:
+            try:
+                from tqdm.auto import tqdm  # noqa: PLC0415 (optional: the viz extra)
+
+                bar = tqdm(total=steps, unit="step")
+            except ImportError:
+                pass
+        done = 0
+        while done < steps:
+            block = min(check_every, steps - done)
+            if block == 1:
+                self.step()
+                if callback is not None:
+                    callback(done, self.state)
+            else:
+                self._run_block(block)
+            done += block
+            if bar is not None:
+                bar.update(block)
+        if bar is not None:
+            bar.close()
+        return self.state
+
+    def _run_block(self, block: int) -> None:
+        start = state = self.state
+        for _ in range(block):
+            state = self.advance(state, check=False)
+        overflowed = self.search.resolve_pending() if self.search is not None else False
+        finite = not self.check_finite or bool(torch.isfinite(state.pos).all() & torch.isfinite(state.vel).all())
+        if overflowed or not finite:
+            self.state = start
+            self._accel_cache = None
+            for _ in range(block):
+                self.step()
+        else:
+            self.state = state
+
+    def trajectory(self, steps: int, every: int = 1, fields: Sequence[str] = ("pos",)) -> dict[str, Tensor]:
+        """Run ``steps`` steps, recording ``fields`` every ``every`` steps (the start included): ``[T, B, N, ...]``."""
+        if not (isinstance(every, int) and every >= 1):
+            raise ValueError(f"every: expected a positive int, got {every!r}")
+        frames = {name: [self.state.get(name)] for name in fields}
+        for i in range(steps):
+            self.step()
+            if (i + 1) % every == 0:
+                for name in fields:
+                    frames[name].append(self.state.get(name))
+        return {name: torch.stack(values) for name, values in frames.items()}
+
+    # ------------------------------------------------------------------ control
+    def _world_mask(self, mask: Any) -> Tensor:
+        b = self.num_worlds
+        if mask is None:
+            return torch.ones(b, dtype=torch.bool, device=self.device)
+        mask = torch.as_tensor(np.asarray(mask) if not isinstance(mask, Tensor) else mask, device=self.device)
+        if mask.dtype != torch.bool or mask.shape != (b,):
+            raise ValueError(f"mask: expected a bool mask of shape ({b},), got {mask.dtype} {tuple(mask.shape)}")
+        return mask
+
+    def reset(self, mask: Any = None, seed: int | None = None) -> ParticleState:
+        """Start the worlds in ``mask`` (bool ``[B]``; all if None) afresh; the others are untouched.
+
+        Without ``seed`` each reset world moves on to the next seed of its own chain, so its new
+        episode depends only on its own history; with ``seed`` the reset worlds take the seeds a
+        new simulation with that seed would give them.
+        """
+        mask = self._world_mask(mask)
+        old = self.state.seed
+        fresh = rnd.next_seeds(old) if seed is None else rnd.derive_seeds(seed, self.num_worlds, self.device)
+        seeds = torch.where(mask, fresh, old)
+        self.state = self.state.where(mask, self._spawn(seeds))
+        self._accel_cache = None
+        return self.state
+
+    def set_state(self, state: ParticleState) -> None:
+        """Replace the state (same worlds, particles, dimension, dtype, device and channels)."""
+        if not isinstance(state, ParticleState):
+            raise TypeError(f"state: expected a ParticleState, got {type(state).__name__}")
+        mine = {k: (tuple(v.shape), v.dtype, v.device) for k, v in self.state.tensors().items()}
+        theirs = {k: (tuple(v.shape), v.dtype, v.device) for k, v in state.tensors().items()}
+        if mine != theirs:
+            diff = sorted(k for k in set(mine) | set(theirs) if mine.get(k) != theirs.get(k))
+            raise ValueError(f"state: fields {diff} differ from the scene's (shape, dtype, device)")
+        if self.check_finite:
+            ensure_finite(state, "in the given state")
+        self.state = state
+        self._accel_cache = None
+
+    def rule_index(self, rule: int | str | Rule) -> int:
+        """The position of a rule given by index, name (or class name if unique), or object."""
+        if isinstance(rule, int):
+            if not 0 <= rule < len(self.rules):
+                raise IndexError(f"rule: index {rule} out of range for {len(self.rules)} rules")
+            return rule
+        if isinstance(rule, Rule):
+            for i, r in enumerate(self.rules):
+                if r is rule:
+                    return i
+            raise ValueError(f"rule: {rule.label} is not one of this simulation's rules")
+        hits = [i for i, r in enumerate(self.rules) if r.name == rule] or [
+            i for i, r in enumerate(self.rules) if type(r).__name__ == rule]
+        if len(hits) != 1:
+            raise ValueError(f"rule: {rule!r} matches {len(hits)} rules; use an index or give rules names")
+        return hits[0]
+
+    def set_params(self, rule: int | str | Rule, **params: Any) -> Rule:
+        """Change parameters of one rule (numbers or ``[B]`` tensors for per-world values)."""
+        i = self.rule_index(rule)
+        old = self.rules[i]
+        try:
+            new = dataclasses.replace(old, **params)
+        except TypeError as err:
+            raise TypeError(f"set_params: {old.label} has no such parameter ({err})") from None
+        new = self._bind(new, f"rules[{i}]")
+        self.rules[i] = new
+        radius = self.search_radius
+        if radius is not None and (self.search is None or radius > self.search.radius):
+            self.search = self._make_search()
+        self._accel_cache = None
+        return new
+
+    def to(self, device: torch.device | str) -> "Simulation":
+        """Move the state, the rules' tensors and the neighbor search to ``device`` (in place)."""
+        device = _check_device(device)
+        self.scene = dataclasses.replace(self.scene, device=device)
+        self.rules = [_move_rule(r, device) for r in self.rules]
+        self.state = self.state.to(device)
+        self.search = self._make_search()
+        self._accel_cache = None
+        return self
+
+    # ------------------------------------------------------------------ read-back
+    def numpy(self) -> dict[str, np.ndarray]:
+        """The state as numpy arrays (copied to the CPU)."""
+        return self.state.numpy()
+
+    def energy(self, state: ParticleState | None = None) -> dict[str, Tensor]:
+        """Kinetic, potential (of the conservative rules) and total energy per world ``[B]`` (unit masses)."""
+        state = self.state if state is None else state
+        alive = state.alive_mask()
+        kinetic = 0.5 * torch.where(alive, (state.vel * state.vel).sum(-1), 0.0).sum(1)
+        ctx = self._context(state, self.dt)
+        potential = torch.zeros_like(kinetic)
+        for i, rule in enumerate(self.rules):
+            if rule.conservative:
+                ctx.rule_index = i
+                potential = potential + rule.potential(ctx)
+        return {"kinetic": kinetic, "potential": potential, "total": kinetic + potential}
+
+    def __repr__(self) -> str:
+        rules = ", ".join(r.label for r in self.rules)
+        return (f"Simulation(B={self.num_worlds}, N={self.num_particles}, D={self.scene.dim}, dt={self.dt}, "
+                f"{self.integrator}, {self.device}, rules=[{rules}])")
