@@ -118,12 +118,12 @@ class Renderer:
             if self.projection == "perspective":
                 distance = 4.0
                 scale = distance / (distance - depth).clamp(min=1e-3)
-                fit = 0.4
+                fit = 0.8
             else:
                 scale = torch.ones_like(u)
-                fit = 0.5
+                fit = 0.55  # a rotated cube spans up to sqrt(3) of its half-side
             u, v = u * scale, v * scale
-        side = min(h, w) * fit
+        side = min(h, w) / 2 * fit
         col = w / 2 + u * side
         row = h / 2 - v * side
         return torch.stack([col, row], -1), depth, scale

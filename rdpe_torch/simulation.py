@@ -118,7 +118,17 @@ class Simulation:
         max_neighbors, neighbor_strategy: an optional neighbor cap (``"first"`` = rdpe's
             candidate order, ``"nearest"``); default exact.
         neighbor_method: ``"auto"``, ``"compact"`` or ``"padded"`` (see :func:`find_neighbors`).
-        check_finite: check positions and velocities after every step.
+        check_finite: check positions and velocities after every step (see ``nan_policy``).
+        nan_policy: what a non-finite position or velocity does. ``"raise"``: the step raises
+            :class:`NonFiniteStateError` naming the channel and the first bad particles, and the
+            state before it is kept. ``"quarantine"``: the bad particles are killed (``alive``
+            cleared, position and velocity restored to their start-of-step values) and counted
+            in ``diagnostics["quarantined"]``; the step goes on, with no host synchronization.
+
+    Attributes:
+        state: the current :class:`ParticleState`.
+        diagnostics: per-world ``[B]`` running totals that rules and the step report instead of
+            dropping anything silently (e.g. ``"rules[3].unmet_emissions"``, ``"quarantined"``).
     """
 
     def __init__(
@@ -143,6 +153,7 @@ class Simulation:
         neighbor_strategy: Literal["first", "nearest"] = "nearest",
         neighbor_method: Literal["auto", "compact", "padded"] = "auto",
         check_finite: bool = True,
+        nan_policy: Literal["raise", "quarantine"] = "raise",
     ) -> None:
         if not (isinstance(num_particles, int) and num_particles >= 0):
             raise ValueError(f"num_particles: expected a non-negative int, got {num_particles!r}")
@@ -156,6 +167,8 @@ class Simulation:
             raise ValueError(f"substeps: expected a positive int, got {substeps!r}")
         if integrator not in ("euler", "verlet"):
             raise ValueError(f"integrator: expected 'euler' or 'verlet', got {integrator!r}")
+        if nan_policy not in ("raise", "quarantine"):
+            raise ValueError(f"nan_policy: expected 'raise' or 'quarantine', got {nan_policy!r}")
         if not isinstance(dtype, torch.dtype) or not dtype.is_floating_point:
             raise ValueError(f"dtype: expected a floating-point torch dtype, got {dtype}")
         device = _check_device(device)
@@ -187,6 +200,8 @@ class Simulation:
                            torch.device(device), dtype, channels, num_types)
         self.rules = [self._bind(rule, f"rules[{i}]") for i, rule in enumerate(rules)]
         self.needs = frozenset().union(*(r.requires() for r in self.rules)) if self.rules else frozenset()
+        if nan_policy == "quarantine":
+            self.needs = self.needs | {"alive"}
         for name in self.needs - set(BUILTIN_CHANNELS):
             if name not in channels:
                 raise ValueError(f"channels: a rule needs the channel {name!r}; declare it, e.g. channels={{{name!r}: 0}}")
@@ -195,6 +210,9 @@ class Simulation:
         self.substeps = substeps
         self.integrator = integrator
         self.check_finite = check_finite
+        self.nan_policy = nan_policy
+        self.diagnostics: dict[str, Tensor] = {}
+        self._pending_reports: list[dict[str, Tensor]] = []
         self.cell_size = cell_size
         self.max_neighbors = max_neighbors
         self.neighbor_strategy = neighbor_strategy
@@ -294,7 +312,8 @@ class Simulation:
         nbrs = self.search(state.pos, state.alive, check=self._checked)
         flat = state.pos.reshape(b * n, d)
         k = nbrs.width
-        disp = self.search.grid.minimum_image(flat[nbrs.index] - flat[:, None, :]).reshape(b, n, k, d)
+        neighbor_pos = flat.index_select(0, nbrs.index.reshape(-1)).reshape(b * n, k, d)
+        disp = self.search.grid.minimum_image(neighbor_pos - flat[:, None, :]).reshape(b, n, k, d)
         return PairGeometry(nbrs.index.reshape(b, n, k), nbrs.mask.reshape(b, n, k), disp, (disp * disp).sum(-1))
 
     def _context(self, state: ParticleState, dt: float) -> StepContext:
@@ -331,7 +350,18 @@ class Simulation:
         for i, rule in enumerate(self.rules):
             ctx.rule_index = i
             rule.constrain(ctx)
+        if self.check_finite and self.nan_policy == "quarantine":
+            self._quarantine(state, ctx)
+        if ctx.reports:
+            self._pending_reports.append(ctx.reports)
         return self._finish(state, ctx, dt)
+
+    def _quarantine(self, state: ParticleState, ctx: StepContext) -> None:
+        bad = ~(torch.isfinite(ctx.pos).all(-1) & torch.isfinite(ctx.vel).all(-1))
+        ctx.pos = torch.where(bad[..., None], state.pos, ctx.pos)
+        ctx.vel = torch.where(bad[..., None], state.vel, ctx.vel)
+        ctx.set("alive", ctx.alive() & ~bad)
+        ctx.reports["quarantined"] = bad.sum(1).to(self.scene.dtype)
 
     def _substep(self, state: ParticleState, dt: float) -> ParticleState:
         if self.integrator == "euler" or not any(r.conservative for r in self.rules):
@@ -367,11 +397,19 @@ class Simulation:
         Checked: neighbor lists are complete, and positions and velocities are finite (if
         ``check_finite``), at the cost of host synchronizations. :meth:`run` batches them.
         """
+        self._pending_reports = []
         new = self.advance(self.state)
-        if self.check_finite:
+        if self.check_finite and self.nan_policy == "raise":
             ensure_finite(new, f"after step {int(self.state.step.max()) + 1}")
         self.state = new
+        self._commit_reports()
         return new
+
+    def _commit_reports(self) -> None:
+        for reports in self._pending_reports:
+            for name, value in reports.items():
+                self.diagnostics[name] = self.diagnostics[name] + value if name in self.diagnostics else value
+        self._pending_reports = []
 
     def run(
         self,
@@ -426,10 +464,12 @@ class Simulation:
 
     def _run_block(self, block: int) -> None:
         start = state = self.state
+        self._pending_reports = []
         for _ in range(block):
             state = self.advance(state, check=False)
         overflowed = self.search.resolve_pending() if self.search is not None else False
-        finite = not self.check_finite or bool(torch.isfinite(state.pos).all() & torch.isfinite(state.vel).all())
+        finite = (not self.check_finite or self.nan_policy == "quarantine"
+                  or bool(torch.isfinite(state.pos).all() & torch.isfinite(state.vel).all()))
         if overflowed or not finite:
             self.state = start
             self._accel_cache = None
@@ -437,6 +477,7 @@ class Simulation:
                 self.step()
         else:
             self.state = state
+            self._commit_reports()
 
     def trajectory(self, steps: int, every: int = 1, fields: Sequence[str] = ("pos",)) -> dict[str, Tensor]:
         """Run ``steps`` steps, recording ``fields`` every ``every`` steps (the start included): ``[T, B, N, ...]``."""

@@ -47,8 +47,10 @@ def time_call(fn: Callable[[], Any], *, repeats: int = 5, warmup: int = 1, devic
 def time_interleaved(
     fns: dict[str, Callable[[], Any]], *, repeats: int = 5, warmup: int = 1, device=None
 ) -> tuple[dict[str, Timing], dict[str, Any]]:
-    """Time several callables in rounds (each round calls every one once), so that a slow spell of
-    a shared machine hits all of them alike. Returns per-name timings and last results."""
+    """Time several callables in rounds (each round calls every one), so that a slow spell of a
+    shared machine hits all of them alike. Within a round each callable gets an untimed call
+    first: switching libraries (thread pools, caches) penalizes the next call, and that penalty
+    would otherwise fall on whichever callable follows another. Returns timings and last results."""
     results: dict[str, Any] = {}
     for name, fn in fns.items():
         for _ in range(warmup):
@@ -57,6 +59,8 @@ def time_interleaved(
     times: dict[str, list[float]] = {name: [] for name in fns}
     for _ in range(repeats):
         for name, fn in fns.items():
+            fn()
+            synchronize(device)
             start = time.perf_counter()
             results[name] = fn()
             synchronize(device)

@@ -214,7 +214,9 @@ class PairContext:
     def gather(self, values: Tensor) -> Tensor:
         """Neighbor values ``[B, N, K, ...]`` of a per-particle tensor ``[B, N, ...]``."""
         b, n = values.shape[:2]
-        return values.reshape(b * n, *values.shape[2:])[self.geometry.index]
+        index = self.geometry.index
+        flat = values.reshape(b * n, *values.shape[2:]).index_select(0, index.reshape(-1))
+        return flat.reshape(*index.shape, *values.shape[2:])
 
     @property
     def vel(self) -> Tensor:
@@ -258,6 +260,7 @@ class StepContext:
         self.pos = state.pos
         self._geometry = [geometry]  # built on first use if a callable; the list is shared with children
         self.edits: dict[str, Tensor] = {}
+        self.reports: dict[str, Tensor] = {}  # shared with children (Typed)
         self.other_type: Any = None
         self.rule_index = 0
 
@@ -320,6 +323,12 @@ class StepContext:
         if "alive" in self.edits:
             return self.edits["alive"]
         return self.state.alive_mask()
+
+    def report(self, name: str, value: Tensor) -> None:
+        """Add a per-world amount ``[B]`` to the diagnostic ``name`` (e.g. emissions a full pool
+        could not take); the simulation accumulates reports in ``Simulation.diagnostics``."""
+        key = f"rules[{self.rule_index}].{name}"
+        self.reports[key] = self.reports[key] + value if key in self.reports else value
 
     def accelerate(self, acceleration: Tensor) -> None:
         """``vel += acceleration * dt``."""

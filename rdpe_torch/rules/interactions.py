@@ -309,9 +309,9 @@ class InteractionMatrix(NeighborRule):
             flat = strength.reshape(strength.shape[0], 1, t * t).expand(-1, types.shape[1], -1)
             s = torch.gather(flat, 2, pair_type)
         else:
-            s = strength.reshape(-1)[pair_type]
+            s = strength.reshape(-1).index_select(0, pair_type.reshape(-1)).reshape(pair_type.shape)
         if isinstance(self.radius, Tensor) and self.radius.dim() == 2:
-            r = self.radius.reshape(-1)[pair_type]
+            r = self.radius.reshape(-1).index_select(0, pair_type.reshape(-1)).reshape(pair_type.shape)
         else:
             r = ctx.scalar(self.radius)
         x = p.dist / r

@@ -85,7 +85,9 @@ class Emitter(Rule):
 
     Each dead slot revives with probability ``rate * dt / dead`` per step (rdpe divides by all
     slots, so its effective rate shrinks with the dead fraction). A revived particle gets
-    ``alive``, ``age = 0`` and ``type = emit_type`` (where those channels exist).
+    ``alive``, ``age = 0`` and ``type = emit_type`` (where those channels exist). The pool is
+    fixed: when fewer slots are dead than the rate asks for, the shortfall is added to
+    ``Simulation.diagnostics["rules[i].unmet_emissions"]`` (per world), never dropped silently.
 
     Shapes: ``"point"`` (at ``position``, random directions), ``"sphere"`` (on the sphere of
     ``radius`` around ``position``, moving outward), ``"box"`` (uniform in ``[lower, upper]``
@@ -147,8 +149,11 @@ class Emitter(Rule):
         alive = ctx.alive()
         dead = ~alive
         num_dead = dead.sum(1, keepdim=True).to(ctx.dtype)
-        chance = (ctx.scalar(self.rate, 2) * ctx.dt / num_dead.clamp(min=1)).clamp(max=1)
+        wanted = ctx.scalar(self.rate, 2) * ctx.dt
+        chance = (wanted / num_dead.clamp(min=1)).clamp(max=1)
         revive = dead & (ctx.uniform(ctx.scene.num_particles) < chance)
+        # a pool without enough dead slots cannot emit at the rate asked: report the shortfall
+        ctx.report("unmet_emissions", (wanted - num_dead).clamp(min=0).reshape(-1).expand(ctx.scene.num_worlds))
         _revive(ctx, revive, *self.emission(ctx), self.emit_type)
 
 
@@ -172,6 +177,7 @@ class Burst(Emitter):
         dead = ~ctx.alive()
         rank = torch.cumsum(dead.to(torch.int64), 1)
         revive = dead & (rank <= self.count) & fires[:, None]
+        ctx.report("unmet_emissions", (fires * self.count - revive.sum(1)).to(ctx.dtype))
         _revive(ctx, revive, *self.emission(ctx), self.emit_type)
 
 
