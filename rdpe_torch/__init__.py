@@ -5,8 +5,9 @@ Build a :class:`Simulation` from rules (:mod:`rdpe_torch.rules`), step it, read 
 """
 
 from . import rules
+from .module import SimModule
 from .presets import PRESETS, make
-from .simulation import NonFiniteStateError, Simulation
+from .simulation import NonFiniteStateError, Simulation, StepInfo
 from .spatial import (
     Grid,
     NeighborCapacity,
@@ -35,8 +36,10 @@ __all__ = [
     "NonFiniteStateError",
     "ParticleState",
     "Shell",
+    "SimModule",
     "Simulation",
     "SpatialHash",
+    "StepInfo",
     "Spawn",
     "SpawnContext",
     "Sphere",

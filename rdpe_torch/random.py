@@ -79,8 +79,14 @@ def normal(seed: Tensor, counter: Tensor, stream: int, shape: tuple[int, ...], d
 
 
 def mix32_int(value: int) -> int:
-    """:func:`mix32` on a Python int (for deriving stream ids)."""
-    return int(mix32(torch.tensor(value & MASK32)))
+    """:func:`mix32` on a Python int (for deriving stream ids; no tensor, no host sync)."""
+    x = value & MASK32
+    x ^= x >> 16
+    x = (x * 0x21F0AAAD) & MASK32
+    x ^= x >> 15
+    x = (x * 0x735A2D97) & MASK32
+    x ^= x >> 15
+    return x
 
 
 # ----------------------------------------------------------------------------- gradient noise

@@ -28,11 +28,32 @@ from torch import Tensor
 
 from . import random as rnd
 from .rules.base import BUILTIN_CHANNELS, PairGeometry, Rule, Scene, StepContext
-from .spatial import Grid, NeighborSearch
+from .spatial import Grid, NeighborCapacity, Neighbors, NeighborSearch, find_neighbors
 from .spawn import Spawn, SpawnContext, Spawner
 from .state import ParticleState
 
 Integrator = Literal["euler", "verlet"]
+
+
+NeighborFn = Callable[[Tensor, "Tensor | None"], Neighbors]
+
+
+@dataclasses.dataclass(frozen=True)
+class StepInfo:
+    """What a :meth:`Simulation.step_function` step reports instead of checking.
+
+    Attributes:
+        reports: per-world ``[B]`` amounts the rules reported (see ``Simulation.diagnostics``).
+        overflow: ``[]`` bool, a neighbor list or cell exceeded the capacity (None without
+            neighbor rules); the step must then be redone with ``needed``.
+        needed: ``[2]`` int64 capacity that would have fit (neighbors, cell).
+        nonfinite: ``[]`` bool, some position or velocity is NaN or inf.
+    """
+
+    reports: dict
+    overflow: "Tensor | None"
+    needed: "Tensor | None"
+    nonfinite: Tensor
 
 
 class NonFiniteStateError(FloatingPointError):
@@ -212,14 +233,12 @@ class Simulation:
         self.check_finite = check_finite
         self.nan_policy = nan_policy
         self.diagnostics: dict[str, Tensor] = {}
-        self._pending_reports: list[dict[str, Tensor]] = []
         self.cell_size = cell_size
         self.max_neighbors = max_neighbors
         self.neighbor_strategy = neighbor_strategy
         self.neighbor_method = neighbor_method
         self.search = self._make_search()
         self._accel_cache: tuple[Tensor, Tensor] | None = None
-        self._checked = True
         self.state = self._spawn(rnd.derive_seeds(seed, num_worlds, self.scene.device))
         if check_finite:
             ensure_finite(self.state, "in the initial state")
@@ -304,31 +323,40 @@ class Simulation:
         return self.state.time
 
     # ------------------------------------------------------------------ the step
-    def geometry(self, state: ParticleState) -> PairGeometry | None:
+    # The stepping core is pure: it takes the rules and a neighbor function, returns the new
+    # state and the step's reports, and changes nothing on ``self``. ``step``/``run`` (checked,
+    # re-allocating) and ``step_function`` (fixed capacity, compilable) are built on it.
+    def _default_neighbors(self, check: bool) -> NeighborFn:
+        return lambda pos, alive: self.search(pos, alive, check=check)
+
+    def geometry(self, state: ParticleState, neighbors: NeighborFn | None = None) -> PairGeometry | None:
         """The step's neighbor set as ``[B, N, K]`` views (None for scenes without neighbor rules)."""
         if self.search is None:
             return None
+        neighbors = neighbors or self._default_neighbors(check=True)
         b, n, d = state.pos.shape
-        nbrs = self.search(state.pos, state.alive, check=self._checked)
+        nbrs = neighbors(state.pos, state.alive)
         flat = state.pos.reshape(b * n, d)
         k = nbrs.width
         neighbor_pos = flat.index_select(0, nbrs.index.reshape(-1)).reshape(b * n, k, d)
         disp = self.search.grid.minimum_image(neighbor_pos - flat[:, None, :]).reshape(b, n, k, d)
         return PairGeometry(nbrs.index.reshape(b, n, k), nbrs.mask.reshape(b, n, k), disp, (disp * disp).sum(-1))
 
-    def _context(self, state: ParticleState, dt: float) -> StepContext:
+    def _context(self, state: ParticleState, dt: float, neighbors: NeighborFn) -> StepContext:
         """A step context whose neighbor set is searched only if a rule asks for it."""
-        return StepContext(self.scene, state, dt, lambda: self.geometry(state))
+        return StepContext(self.scene, state, dt, lambda: self.geometry(state, neighbors))
 
-    def _conservative_acceleration(self, ctx: StepContext) -> Tensor:
+    @staticmethod
+    def _conservative_acceleration(ctx: StepContext, rules: Sequence[Rule]) -> Tensor:
         accel = torch.zeros_like(ctx.state.pos)
-        for i, rule in enumerate(self.rules):
+        for i, rule in enumerate(rules):
             if rule.conservative:
                 ctx.rule_index = i
                 accel = accel + rule.acceleration(ctx)
         return accel
 
-    def _finish(self, state: ParticleState, ctx: StepContext, dt: float) -> ParticleState:
+    @staticmethod
+    def _finish(state: ParticleState, ctx: StepContext, dt: float) -> ParticleState:
         changes: dict[str, Any] = {"pos": ctx.pos, "vel": ctx.vel, "time": state.time + dt, "step": state.step + 1}
         chans = dict(state.channels)
         for name, value in ctx.edits.items():
@@ -339,57 +367,105 @@ class Simulation:
         changes["channels"] = chans
         return state.replace(**changes)
 
-    def _drift(self, state: ParticleState, ctx: StepContext, dt: float, skip_conservative: bool) -> ParticleState:
-        for i, rule in enumerate(self.rules):
+    def _drift(self, state: ParticleState, ctx: StepContext, dt: float, rules: Sequence[Rule],
+               skip_conservative: bool) -> ParticleState:
+        for i, rule in enumerate(rules):
             if not (skip_conservative and rule.conservative):
                 ctx.rule_index = i
                 rule.apply(ctx)
         moving = state.alive_mask()[..., None]
         ctx.vel = torch.where(moving, ctx.vel, state.vel)
         ctx.pos = torch.where(moving, state.pos + ctx.vel * dt, state.pos)
-        for i, rule in enumerate(self.rules):
+        for i, rule in enumerate(rules):
             ctx.rule_index = i
             rule.constrain(ctx)
         if self.check_finite and self.nan_policy == "quarantine":
-            self._quarantine(state, ctx)
-        if ctx.reports:
-            self._pending_reports.append(ctx.reports)
+            bad = ~(torch.isfinite(ctx.pos).all(-1) & torch.isfinite(ctx.vel).all(-1))
+            ctx.pos = torch.where(bad[..., None], state.pos, ctx.pos)
+            ctx.vel = torch.where(bad[..., None], state.vel, ctx.vel)
+            ctx.set("alive", ctx.alive() & ~bad)
+            ctx.reports["quarantined"] = bad.sum(1).to(self.scene.dtype)
         return self._finish(state, ctx, dt)
 
-    def _quarantine(self, state: ParticleState, ctx: StepContext) -> None:
-        bad = ~(torch.isfinite(ctx.pos).all(-1) & torch.isfinite(ctx.vel).all(-1))
-        ctx.pos = torch.where(bad[..., None], state.pos, ctx.pos)
-        ctx.vel = torch.where(bad[..., None], state.vel, ctx.vel)
-        ctx.set("alive", ctx.alive() & ~bad)
-        ctx.reports["quarantined"] = bad.sum(1).to(self.scene.dtype)
-
-    def _substep(self, state: ParticleState, dt: float) -> ParticleState:
-        if self.integrator == "euler" or not any(r.conservative for r in self.rules):
-            return self._drift(state, self._context(state, dt), dt, skip_conservative=False)
-        ctx = self._context(state, dt)
-        cached = self._accel_cache
-        accel = cached[1] if cached is not None and cached[0] is state.pos else self._conservative_acceleration(ctx)
+    def _substep(self, state: ParticleState, dt: float, rules: Sequence[Rule], neighbors: NeighborFn,
+                 accel: Tensor | None) -> tuple[ParticleState, dict[str, Tensor], Tensor | None]:
+        """One sub-step; ``accel`` is the conservative acceleration at ``state`` if known (Verlet)."""
+        ctx = self._context(state, dt, neighbors)
+        if self.integrator == "euler" or not any(r.conservative for r in rules):
+            return self._drift(state, ctx, dt, rules, skip_conservative=False), ctx.reports, None
+        if accel is None:
+            accel = self._conservative_acceleration(ctx, rules)
         ctx.vel = state.vel + accel * (dt / 2)
-        mid = self._drift(state, ctx, dt, skip_conservative=True)
-        accel = self._conservative_acceleration(self._context(mid, dt))
+        mid = self._drift(state, ctx, dt, rules, skip_conservative=True)
+        accel = self._conservative_acceleration(self._context(mid, dt, neighbors), rules)
         vel = torch.where(mid.alive_mask()[..., None], mid.vel + accel * (dt / 2), mid.vel)
-        new = mid.replace(vel=vel)
-        self._accel_cache = (new.pos, accel)
-        return new
+        return mid.replace(vel=vel), ctx.reports, accel
+
+    def _advance(self, state: ParticleState, rules: Sequence[Rule], neighbors: NeighborFn,
+                 accel: Tensor | None = None) -> tuple[ParticleState, dict[str, Tensor], Tensor | None]:
+        reports: dict[str, Tensor] = {}
+        for _ in range(self.substeps):
+            state, step_reports, accel = self._substep(state, self.dt / self.substeps, rules, neighbors, accel)
+            for name, value in step_reports.items():
+                reports[name] = reports[name] + value if name in reports else value
+        return state, reports, accel
 
     def advance(self, state: ParticleState, *, check: bool = True) -> ParticleState:
-        """The state one step (``substeps`` sub-steps) after ``state``; does not change ``self.state``.
+        """The state one step (``substeps`` sub-steps) after ``state``; changes nothing on ``self``
+        but the neighbor capacity.
 
         With ``check=False`` nothing synchronizes with the host: a neighbor-list overflow is only
         recorded (``self.search.pending_overflow``) and the result must then be redone.
         """
-        self._checked = check
-        try:
-            for _ in range(self.substeps):
-                state = self._substep(state, self.dt / self.substeps)
-        finally:
-            self._checked = True
-        return state
+        return self._advance(state, self.rules, self._default_neighbors(check))[0]
+
+    def _advance_cached(self, state: ParticleState, check: bool) -> tuple[ParticleState, dict[str, Tensor]]:
+        """Advance, reusing Verlet's last conservative acceleration when ``state`` is the last result."""
+        cached = self._accel_cache
+        accel = cached[1] if cached is not None and cached[0] is state.pos else None
+        new, reports, accel = self._advance(state, self.rules, self._default_neighbors(check), accel)
+        self._accel_cache = None if accel is None else (new.pos, accel)
+        return new, reports
+
+    def step_function(self, capacity: NeighborCapacity | None = None) -> Callable[[ParticleState], tuple[ParticleState, StepInfo]]:
+        """A pure, synchronization-free step ``state -> (new_state, info)`` for ``torch.compile``,
+        CUDA graphs or a training loop.
+
+        Neighbor lists use the padded method with a fixed ``capacity`` (default: the current one,
+        allocated from ``self.state`` if there is none). Nothing is checked inside: ``info``
+        carries ``overflow`` (a neighbor list or a cell did not fit: the result is incomplete
+        and must be redone with the larger ``needed`` capacity), ``nonfinite`` and the step's
+        ``reports``. The rules are those of the simulation when this is called.
+        """
+        rules = list(self.rules)
+        search = self.search
+        if search is not None:
+            if capacity is None:
+                if search.capacity is None:
+                    search(self.state.pos, self.state.alive)
+                capacity = search.capacity
+            search.hash.build(self.state.pos, self.state.alive)  # fills the hash's caches before tracing
+            hashing, radius = search.hash, search.radius
+            cap, strategy = search.max_neighbors, search.strategy
+
+        def step(state: ParticleState) -> tuple[ParticleState, StepInfo]:
+            found: list[Neighbors] = []
+
+            def neighbors(pos: Tensor, alive: Tensor | None) -> Neighbors:
+                table = hashing.build(pos, alive)
+                nbrs = find_neighbors(table, pos, radius, capacity, max_neighbors=cap, strategy=strategy, method="padded")
+                found.append(nbrs)
+                return nbrs
+
+            new, reports, _ = self._advance(state, rules, neighbors)
+            overflow = needed = None
+            for nbrs in found:
+                overflow = nbrs.overflow if overflow is None else overflow | nbrs.overflow
+                needed = nbrs.needed if needed is None else torch.maximum(needed, nbrs.needed)
+            nonfinite = ~(torch.isfinite(new.pos).all() & torch.isfinite(new.vel).all())
+            return new, StepInfo(reports, overflow, needed, nonfinite)
+
+        return step
 
     def step(self) -> ParticleState:
         """Advance every world by ``dt``; returns the new state (also ``self.state``).
@@ -397,19 +473,17 @@ class Simulation:
         Checked: neighbor lists are complete, and positions and velocities are finite (if
         ``check_finite``), at the cost of host synchronizations. :meth:`run` batches them.
         """
-        self._pending_reports = []
-        new = self.advance(self.state)
+        new, reports = self._advance_cached(self.state, check=True)
         if self.check_finite and self.nan_policy == "raise":
             ensure_finite(new, f"after step {int(self.state.step.max()) + 1}")
         self.state = new
-        self._commit_reports()
+        self._commit_reports([reports])
         return new
 
-    def _commit_reports(self) -> None:
-        for reports in self._pending_reports:
-            for name, value in reports.items():
+    def _commit_reports(self, reports: list[dict[str, Tensor]]) -> None:
+        for step_reports in reports:
+            for name, value in step_reports.items():
                 self.diagnostics[name] = self.diagnostics[name] + value if name in self.diagnostics else value
-        self._pending_reports = []
 
     def run(
         self,
@@ -464,9 +538,10 @@ class Simulation:
 
     def _run_block(self, block: int) -> None:
         start = state = self.state
-        self._pending_reports = []
+        reports = []
         for _ in range(block):
-            state = self.advance(state, check=False)
+            state, step_reports = self._advance_cached(state, check=False)
+            reports.append(step_reports)
         overflowed = self.search.resolve_pending() if self.search is not None else False
         finite = (not self.check_finite or self.nan_policy == "quarantine"
                   or bool(torch.isfinite(state.pos).all() & torch.isfinite(state.vel).all()))
@@ -477,7 +552,7 @@ class Simulation:
                 self.step()
         else:
             self.state = state
-            self._commit_reports()
+            self._commit_reports(reports)
 
     def trajectory(self, steps: int, every: int = 1, fields: Sequence[str] = ("pos",)) -> dict[str, Tensor]:
         """Run ``steps`` steps, recording ``fields`` every ``every`` steps (the start included): ``[T, B, N, ...]``."""
@@ -583,7 +658,7 @@ class Simulation:
         state = self.state if state is None else state
         alive = state.alive_mask()
         kinetic = 0.5 * torch.where(alive, (state.vel * state.vel).sum(-1), 0.0).sum(1)
-        ctx = self._context(state, self.dt)
+        ctx = self._context(state, self.dt, self._default_neighbors(check=True))
         potential = torch.zeros_like(kinetic)
         for i, rule in enumerate(self.rules):
             if rule.conservative:

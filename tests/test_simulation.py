@@ -120,7 +120,7 @@ def test_neighbor_search_runs_only_if_a_rule_reads_it(monkeypatch):
     sim = rt.Simulation(50, [R.Separate(radius=0.1), R.Drag()], dt=0.01)
     calls = []
     original = sim.geometry
-    monkeypatch.setattr(sim, "geometry", lambda state: calls.append(1) or original(state))
+    monkeypatch.setattr(sim, "geometry", lambda state, neighbors=None: calls.append(1) or original(state, neighbors))
     sim.step()
     assert len(calls) == 1  # one search per step, shared by every rule
 

@@ -27,6 +27,7 @@ from .interactions import (
     SurfaceTension,
     Viscosity,
 )
+from .learned import LearnedPairForce, pair_feature_size
 from .lifecycle import Age, Burst, Emitter, Lifetime
 from .neighbor_base import NeighborRule
 from .noise import Curl, PositionNoise, Turbulence, Wind
@@ -37,9 +38,9 @@ from .types import Chase, Convert, Evade, Typed
 __all__ = [
     "Acceleration", "Age", "Align", "Arrive", "AttractTo", "Avoid", "BounceWalls", "Buoyancy", "Burst",
     "Chase", "Cohere", "Collide", "Convert", "Curl", "Custom", "Drag", "Emitter", "Evade", "Falloff",
-    "Flee", "Flock", "Friction", "Gravity", "InteractionMatrix", "LennardJones", "Lifetime", "Magnetism",
+    "Flee", "Flock", "Friction", "Gravity", "InteractionMatrix", "LearnedPairForce", "LennardJones", "Lifetime", "Magnetism",
     "NBodyGravity", "NeighborCustom", "NeighborRule", "Orbit", "Oscillate", "PairContext", "PointGravity",
     "PositionNoise", "Pressure", "Pulse", "Radial", "RepelFrom", "RespawnBelow", "Rule", "Scene", "Seek",
     "Separate", "Shockwave", "SpeedLimit", "Spring", "StepContext", "SurfaceTension", "Turbulence",
-    "Typed", "Viscosity", "Vortex", "Wander", "Wind", "WrapWalls",
+    "Typed", "Viscosity", "Vortex", "Wander", "Wind", "WrapWalls", "pair_feature_size",
 ]

@@ -22,16 +22,38 @@ def separation(p: PairContext, radius) -> Tensor:
     return -p.sum(p.unit * w[..., None], where=p.dist > 1e-4)
 
 
-def cohesion(p: PairContext, min_norm: float) -> tuple[Tensor, Tensor]:
-    """(unit vector toward the neighbors' centroid, whether it exists)."""
+def smooth_window(p: PairContext) -> Tensor:
+    """``(1 - (d/R)^2)^2`` inside the radius: 1 at d = 0, 0 with zero slope at d = R."""
+    x2 = (p.dist2 / (p.radius * p.radius)).clamp(max=1.0)
+    return torch.where(p.mask, (1 - x2) ** 2, 0.0)
+
+
+def cohesion(p: PairContext, min_norm: float, smooth: bool = False) -> Tensor:
+    """Unit vector toward the neighbors' centroid (0 where there is none).
+
+    Smooth: the weighted centroid with :func:`smooth_window` weights ``w``, its direction
+    softened near zero and scaled by ``tanh(sum w)``, so the pull fades in and out continuously.
+    """
+    if smooth:
+        w = smooth_window(p)
+        total = w.sum(2)
+        centroid = p.sum(p.disp * w[..., None]) / torch.where(total > 0, total, 1.0)[..., None]
+        soft_radius = 0.01 * (p.radius.squeeze(-1) if isinstance(p.radius, Tensor) else p.radius)
+        soft = torch.sqrt((centroid * centroid).sum(-1) + soft_radius * soft_radius)
+        return centroid / soft[..., None] * torch.tanh(total)[..., None]
     count = p.count()
     centroid = p.sum(p.disp) / count.clamp(min=1)[..., None]
     unit, _, ok = safe_unit(centroid, min_norm)
-    return unit, ok & (count > 0)
+    return torch.where((ok & (count > 0))[..., None], unit, 0.0)
 
 
-def alignment(p: PairContext, own_vel: Tensor) -> Tensor:
-    """Mean neighbor velocity minus one's own (0 without neighbors)."""
+def alignment(p: PairContext, own_vel: Tensor, smooth: bool = False) -> Tensor:
+    """Mean neighbor velocity minus one's own (0 without neighbors); smooth: weighted, scaled by ``tanh(sum w)``."""
+    if smooth:
+        w = smooth_window(p)
+        total = w.sum(2)
+        mean = p.sum(p.vel * w[..., None]) / torch.where(total > 0, total, 1.0)[..., None]
+        return (mean - own_vel) * torch.tanh(total)[..., None]
     count = p.count()
     mean = p.sum(p.vel) / count.clamp(min=1)[..., None]
     return torch.where((count > 0)[..., None], mean - own_vel, 0.0)
@@ -63,29 +85,30 @@ class Cohere(NeighborRule):
 
     radius: float | Tensor = 0.15
     strength: float | Tensor = 1.0
+    smooth: bool = False
 
     def validate(self, scene: Scene) -> None:
         super().validate(scene)
         check_scalar(self, "strength", self.strength, scene)
 
     def apply(self, ctx: StepContext) -> None:
-        unit, ok = cohesion(ctx.pairs(self.radius), 1e-6)
-        ctx.accelerate(torch.where(ok[..., None], unit, 0.0) * ctx.scalar(self.strength))
+        ctx.accelerate(cohesion(ctx.pairs(self.radius), 1e-6, self.smooth) * ctx.scalar(self.strength))
 
 
 @dataclass(frozen=True, eq=False)
 class Align(NeighborRule):
-    """Match the neighbors' mean velocity: ``a = strength * (mean v_j - v_i)``."""
+    """Match the neighbors' mean velocity: ``a = strength * (mean v_j - v_i)`` (``smooth``: weighted)."""
 
     radius: float | Tensor = 0.1
     strength: float | Tensor = 1.0
+    smooth: bool = False
 
     def validate(self, scene: Scene) -> None:
         super().validate(scene)
         check_scalar(self, "strength", self.strength, scene)
 
     def apply(self, ctx: StepContext) -> None:
-        ctx.accelerate(alignment(ctx.pairs(self.radius), ctx.state.vel) * ctx.scalar(self.strength))
+        ctx.accelerate(alignment(ctx.pairs(self.radius), ctx.state.vel, self.smooth) * ctx.scalar(self.strength))
 
 
 @dataclass(frozen=True, eq=False)
@@ -96,6 +119,7 @@ class Flock(NeighborRule):
     separation: float | Tensor = 1.0
     cohesion: float | Tensor = 1.0
     alignment: float | Tensor = 1.0
+    smooth: bool = False
 
     def validate(self, scene: Scene) -> None:
         super().validate(scene)
@@ -104,10 +128,9 @@ class Flock(NeighborRule):
 
     def apply(self, ctx: StepContext) -> None:
         p = ctx.pairs(self.radius)
-        toward, ok = cohesion(p, 1e-3)
         accel = separation(p, ctx.scalar(self.radius)) * ctx.scalar(self.separation)
-        accel = accel + torch.where(ok[..., None], toward, 0.0) * ctx.scalar(self.cohesion)
-        accel = accel + alignment(p, ctx.state.vel) * ctx.scalar(self.alignment)
+        accel = accel + cohesion(p, 1e-3, self.smooth) * ctx.scalar(self.cohesion)
+        accel = accel + alignment(p, ctx.state.vel, self.smooth) * ctx.scalar(self.alignment)
         ctx.accelerate(accel)
 
 

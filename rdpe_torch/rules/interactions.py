@@ -54,11 +54,13 @@ class NBodyGravity(NeighborRule):
     """Softened gravity between particles within ``radius``: ``|a| = strength / (d^2 + softening^2)``.
 
     Conservative, with the pair potential ``(strength / eps) (atan(d / eps) - atan(R / eps))``.
+    ``smooth``: shifted force ``g(d) - g(R)`` (continuous at the radius), with its potential.
     """
 
     strength: float | Tensor = 0.001
     softening: float | Tensor = 0.01
     radius: float | Tensor = 0.2
+    smooth: bool = False
     conservative = True
 
     def validate(self, scene: Scene) -> None:
@@ -69,14 +71,21 @@ class NBodyGravity(NeighborRule):
     def acceleration(self, ctx: StepContext) -> Tensor:
         p = ctx.pairs(self.radius)
         eps = ctx.scalar(self.softening)
-        mag = ctx.scalar(self.strength) / (p.dist2 + eps * eps)
+        k = ctx.scalar(self.strength)
+        mag = k / (p.dist2 + eps * eps)
+        if self.smooth:
+            r = ctx.scalar(self.radius)
+            mag = mag - k / (r * r + eps * eps)
         return p.sum(p.unit * mag[..., None])
 
     def potential(self, ctx: StepContext) -> Tensor:
         p = ctx.pairs(self.radius)
         eps = ctx.param(self.softening)
         k = ctx.scalar(self.strength)
-        pair = (k / eps) * (torch.atan(p.dist / eps) - torch.atan(ctx.param(self.radius) / eps))
+        r = ctx.param(self.radius)
+        pair = (k / eps) * (torch.atan(p.dist / eps) - torch.atan(r / eps))
+        if self.smooth:
+            pair = pair - (p.dist - r) * k / (r * r + eps * eps)
         return 0.5 * p.sum(pair).sum(1)
 
     def apply(self, ctx: StepContext) -> None:
@@ -91,6 +100,8 @@ class LennardJones(NeighborRule):
     at ``max(d, min_distance * sigma)`` (default 0.5 sigma, where F is already ~1.6e5 eps/sigma),
     and ``max_force``, if given, caps ``|F|``. The potential ``4 eps ((s/d)^12 - (s/d)^6)`` is
     shifted to 0 at the cutoff (energy bookkeeping only; the force is not shifted).
+    ``smooth``: the shifted-force form ``F(d) - F(rc)``, continuous at the cutoff, with its
+    potential ``U(d) - U(rc) + (d - rc) F(rc)``.
     """
 
     epsilon: float | Tensor = 1.0
@@ -98,6 +109,7 @@ class LennardJones(NeighborRule):
     cutoff: float | Tensor = 0.1
     max_force: float | None = None
     min_distance: float = 0.5
+    smooth: bool = False
     conservative = True
 
     def neighbor_radius(self) -> float | Tensor:
@@ -119,9 +131,17 @@ class LennardJones(NeighborRule):
         s6 = (sigma / d) ** 6
         return p, d, s6
 
+    def _force_at_cutoff(self, ctx: StepContext):
+        rc = ctx.scalar(self.cutoff)
+        sc6 = (ctx.scalar(self.sigma) / rc) ** 6
+        eps = ctx.scalar(self.epsilon)
+        return 24 * eps / rc * (2 * sc6 * sc6 - sc6), 4 * eps * (sc6 * sc6 - sc6)
+
     def acceleration(self, ctx: StepContext) -> Tensor:
         p, d, s6 = self._lj(ctx)
         force = 24 * ctx.scalar(self.epsilon) / d * (2 * s6 * s6 - s6)
+        if self.smooth:
+            force = force - self._force_at_cutoff(ctx)[0]
         if self.max_force is not None:
             force = force.clamp(-self.max_force, self.max_force)
         return -p.sum(p.unit * force[..., None])
@@ -129,8 +149,10 @@ class LennardJones(NeighborRule):
     def potential(self, ctx: StepContext) -> Tensor:
         p, d, s6 = self._lj(ctx)
         eps = ctx.scalar(self.epsilon)
-        sc6 = (ctx.scalar(self.sigma) / ctx.scalar(self.cutoff)) ** 6
-        pair = 4 * eps * (s6 * s6 - s6) - 4 * eps * (sc6 * sc6 - sc6)
+        force_rc, energy_rc = self._force_at_cutoff(ctx)
+        pair = 4 * eps * (s6 * s6 - s6) - energy_rc
+        if self.smooth:
+            pair = pair + (d - ctx.scalar(self.cutoff)) * force_rc
         return 0.5 * p.sum(pair).sum(1)
 
     def apply(self, ctx: StepContext) -> None:

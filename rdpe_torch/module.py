@@ -1,0 +1,206 @@
+"""``SimModule``: a simulation as a differentiable ``torch.nn.Module`` for training loops.
+
+Chosen rule parameters become ``nn.Parameter``s (one value, or one per world); the models of
+:class:`~rdpe_torch.rules.LearnedPairForce` rules become submodules. ``forward(state, steps)``
+returns the state after ``steps`` steps, differentiable with respect to those parameters and
+to the initial state: neighbor indices from the spatial hash are constants of the graph, the
+gathers and reductions over them carry gradients. Long horizons: ``detach_every`` truncates
+backpropagation, ``checkpoint_every`` recomputes chunks of steps in the backward pass
+(``torch.utils.checkpoint``), so memory stays bounded.
+
+Each step uses :meth:`Simulation.step_function` (fixed neighbor capacity, no host
+synchronization inside, so it can be compiled with ``fullgraph=True``). After a forward pass
+the module checks the steps' overflow and finiteness flags once: an overflow grows the
+capacity and redoes the pass; a NaN or inf raises :class:`NonFiniteStateError`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any, Mapping, Sequence
+
+import torch
+import torch.utils._pytree as pytree
+from torch import Tensor, nn
+from torch.utils.checkpoint import checkpoint
+
+from .rules.base import Rule
+from .rules.learned import LearnedPairForce
+from .simulation import NonFiniteStateError, Simulation, StepInfo
+from .spatial import NeighborCapacity
+from .spatial.neighbors import round_capacity
+from .state import ParticleState
+
+
+def _parse(key: str, sim: Simulation) -> tuple[int, str]:
+    """``"Separate.strength"``, ``"2.strength"`` or ``"rules[2].strength"`` -> (rule index, field)."""
+    if "." not in key:
+        raise ValueError(f"learn: expected 'Rule.parameter' keys (e.g. 'Separate.strength'), got {key!r}")
+    rule, field = key.rsplit(".", 1)
+    if rule.startswith("rules[") and rule.endswith("]"):
+        rule = rule[6:-1]
+    index = sim.rule_index(int(rule) if rule.isdigit() else rule)
+    names = {f.name for f in dataclasses.fields(sim.rules[index])}
+    if field not in names:
+        raise ValueError(f"learn: {sim.rules[index].label} has no parameter {field!r} (it has {sorted(names - {'name'})})")
+    return index, field
+
+
+class SimModule(nn.Module):
+    """A :class:`Simulation` whose chosen parameters are learnable.
+
+    Args:
+        sim: the scene (its rules, spawn, dt and integrator are used; its state is the default
+            initial state).
+        learn: parameters to learn, ``"Rule.parameter"`` (rule by name, class name or index)
+            mapped to an initial value, or None to start from the rule's current value.
+        per_world: one value per world (``[B]``) instead of one shared scalar.
+        detach_every: truncate backpropagation every k steps (None: never).
+        checkpoint_every: recompute chunks of k steps in the backward pass (None: keep all).
+        compile: compile the step with ``torch.compile(fullgraph=True)``.
+    """
+
+    def __init__(
+        self,
+        sim: Simulation,
+        learn: Mapping[str, Any] | Sequence[str] = (),
+        *,
+        per_world: bool = False,
+        detach_every: int | None = None,
+        checkpoint_every: int | None = None,
+        compile: bool = False,
+    ) -> None:
+        super().__init__()
+        if not isinstance(sim, Simulation):
+            raise TypeError(f"sim: expected a Simulation, got {type(sim).__name__}")
+        for name, value in (("detach_every", detach_every), ("checkpoint_every", checkpoint_every)):
+            if value is not None and not (isinstance(value, int) and value >= 1):
+                raise ValueError(f"{name}: expected None or a positive int, got {value!r}")
+        self.sim = sim
+        self.detach_every = detach_every
+        self.checkpoint_every = checkpoint_every
+        self.compile = compile
+        learn = dict.fromkeys(learn) if not isinstance(learn, Mapping) else dict(learn)
+        self.targets: dict[str, tuple[int, str]] = {}
+        self.params = nn.ParameterDict()
+        shape = (sim.num_worlds,) if per_world else ()
+        for key, init in learn.items():
+            index, field = _parse(key, sim)
+            value = getattr(sim.rules[index], field) if init is None else init
+            value = torch.as_tensor(value, dtype=sim.scene.dtype, device=sim.device).detach().clone()
+            if value.numel() == 1:
+                value = value.reshape(()).expand(shape).clone()
+            elif per_world and (value.dim() == 0 or value.shape[0] != sim.num_worlds):
+                value = value.expand(sim.num_worlds, *value.shape).clone()
+            safe = key.replace(".", "__").replace("[", "_").replace("]", "_")
+            self.params[safe] = nn.Parameter(value)
+            self.targets[safe] = (index, field)
+        self.models = nn.ModuleList([r.model for r in sim.rules if isinstance(r, LearnedPairForce)])
+        self._step = None
+        self._step_key: tuple = ()
+        self._capacity: NeighborCapacity | None = None
+
+    # ------------------------------------------------------------------ binding
+    def bound_rules(self) -> list[Rule]:
+        """The simulation's rules with the learnable parameters put in."""
+        rules = list(self.sim.rules)
+        changed = set()
+        for safe, (index, field) in self.targets.items():
+            rules[index] = dataclasses.replace(rules[index], **{field: self.params[safe]})
+            changed.add(index)
+        for index in changed:
+            rules[index] = self.sim._bind(rules[index], f"rules[{index}]")
+        return rules
+
+    def _step_function(self):
+        sim = self.sim
+        saved = sim.rules
+        sim.rules = self.bound_rules()
+        try:
+            step = sim.step_function(self._capacity)
+        finally:
+            sim.rules = saved
+        if sim.search is not None and self._capacity is None:
+            self._capacity = sim.search.capacity
+        return torch.compile(step, fullgraph=True, dynamic=False) if self.compile else step
+
+    # ------------------------------------------------------------------ forward
+    def forward(self, state: ParticleState | None = None, steps: int = 1, *, trajectory: bool = False,
+                every: int = 1) -> ParticleState | tuple[ParticleState, dict[str, Tensor]]:
+        """The state after ``steps`` steps from ``state`` (default: the simulation's state).
+
+        With ``trajectory``, also ``{"pos": [T, B, N, D], "vel": ...}`` every ``every`` steps
+        (the start included).
+        """
+        if not (isinstance(steps, int) and steps >= 0):
+            raise ValueError(f"steps: expected a non-negative int, got {steps!r}")
+        state = self.sim.state if state is None else state
+        while True:
+            key = tuple(id(self.params[k]) for k in self.targets)  # changes under torch.func.functional_call
+            if self._step is None or self._step_key != key:
+                self._step, self._step_key = self._step_function(), key
+            final, frames, infos = self._roll(state, steps, trajectory, every)
+            overflow = [i.overflow for i in infos if i.overflow is not None]
+            if overflow and bool(torch.stack(overflow).any()):
+                needed = torch.stack([i.needed for i in infos if i.needed is not None]).amax(0).tolist()
+                self._capacity = NeighborCapacity(
+                    max(self._capacity.neighbors, round_capacity(needed[0])), max(self._capacity.cell, round_capacity(needed[1])))
+                self._step = None  # rebuild (and recompile) with the larger capacity, then redo the pass
+                continue
+            if infos and bool(torch.stack([i.nonfinite for i in infos]).any()):
+                raise NonFiniteStateError("non-finite positions or velocities during SimModule.forward")
+            break
+        if trajectory:
+            return final, {k: torch.stack(v) for k, v in frames.items()}
+        return final
+
+    def _roll(self, state: ParticleState, steps: int, trajectory: bool, every: int):
+        frames: dict[str, list[Tensor]] = {"pos": [state.pos], "vel": [state.vel]} if trajectory else {}
+        infos: list[StepInfo] = []
+        done = 0
+        chunk = self.checkpoint_every or steps or 1
+        while done < steps:
+            k = min(chunk, steps - done)
+            if self.detach_every:
+                k = min(k, self.detach_every - done % self.detach_every)
+            if self.checkpoint_every and torch.is_grad_enabled():
+                state, chunk_infos, chunk_frames = self._checkpointed(state, k, done, trajectory, every)
+            else:
+                state, chunk_infos, chunk_frames = self._chunk(state, k, done, trajectory, every)
+            infos += chunk_infos
+            for name, values in chunk_frames.items():
+                frames[name] += values
+            done += k
+            if self.detach_every and done % self.detach_every == 0:
+                state = state.detach()
+        return state, frames, infos
+
+    def _chunk(self, state: ParticleState, k: int, done: int, trajectory: bool, every: int):
+        infos, frames = [], {"pos": [], "vel": []} if trajectory else {}
+        for i in range(k):
+            state, info = self._step(state)
+            infos.append(info)
+            if trajectory and (done + i + 1) % every == 0:
+                frames["pos"].append(state.pos)
+                frames["vel"].append(state.vel)
+        return state, infos, frames
+
+    def _checkpointed(self, state: ParticleState, k: int, done: int, trajectory: bool, every: int):
+        leaves, spec = pytree.tree_flatten(state)
+        holder: dict[str, Any] = {}
+
+        def run(*flat: Tensor):
+            new, infos, frames = self._chunk(pytree.tree_unflatten(list(flat), spec), k, done, trajectory, every)
+            new_leaves, new_spec = pytree.tree_flatten(new)
+            holder.update(spec=new_spec, infos=infos, frame_counts={n: len(v) for n, v in frames.items()})
+            return (*new_leaves, *[t for v in frames.values() for t in v])
+
+        outputs = checkpoint(run, *leaves, use_reentrant=False)
+        spec_out = holder["spec"]
+        n_leaves = spec_out.num_leaves
+        new = pytree.tree_unflatten(list(outputs[:n_leaves]), spec_out)
+        frames, at = {}, n_leaves
+        for name, count in holder["frame_counts"].items():
+            frames[name] = list(outputs[at: at + count])
+            at += count
+        return new, holder["infos"], frames
