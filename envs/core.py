@@ -10,6 +10,7 @@ Nothing here imports gymnasium or torchrl.
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass, field
 from typing import Sequence
 
@@ -45,7 +46,12 @@ class Task:
     def build(self, num_worlds: int, device: torch.device, seed: int) -> Simulation:
         raise NotImplementedError
 
+    def bind(self, sim: Simulation, extra: dict[str, Tensor]) -> None:
+        """Once, after :meth:`build`: give the steered rule parameters tensors (in ``extra``)
+        that :meth:`apply_action` then updates in place, so a step rebuilds no rules."""
+
     def apply_action(self, sim: Simulation, action: Tensor, extra: dict[str, Tensor]) -> None:
+        """Write the action's rule parameters ``[B, A]`` into the bound tensors (in place)."""
         raise NotImplementedError
 
     def summary(self, sim: Simulation, extra: dict[str, Tensor]) -> Tensor:
@@ -97,19 +103,36 @@ class EnvCore:
         num_worlds: B.
         device: where the worlds live.
         seed: the base seed (world w's first episode derives from it).
+        sync_every: env steps between host synchronizations (default 1 on the CPU, 32 on
+            GPUs). In between, steps run with deferred checks: a neighbor-list overflow is
+            detected at the next synchronization, the capacity grows, and the overflow is
+            reported (a warning and ``overflowed_steps``) since the steps before cannot be
+            redone; a non-finite state raises :class:`rdpe_torch.NonFiniteStateError`. Neighbor
+            capacity gets 2x headroom in this mode so that overflows stay rare.
     """
 
-    def __init__(self, task: Task, num_worlds: int, device: torch.device | str = "cpu", seed: int = 0) -> None:
+    def __init__(self, task: Task, num_worlds: int, device: torch.device | str = "cpu", seed: int = 0,
+                 sync_every: int | None = None) -> None:
         if not (isinstance(num_worlds, int) and num_worlds >= 1):
             raise ValueError(f"num_envs: expected a positive int, got {num_worlds!r}")
         self.task = task
         self.device = torch.device(device)
         self.sim = task.build(num_worlds, self.device, seed)
         self.num_worlds = num_worlds
+        self.sync_every = sync_every or (1 if self.device.type == "cpu" else 32)
+        if not (isinstance(self.sync_every, int) and self.sync_every >= 1):
+            raise ValueError(f"sync_every: expected a positive int, got {sync_every!r}")
+        if self.sync_every > 1:
+            self.sim.deferred = True
+            if self.sim.search is not None:
+                self.sim.search.slack = 2.0
+        self.overflowed_steps = 0
+        self._unchecked = 0
         self.low = torch.tensor(task.action_low, dtype=torch.float32, device=self.device)
         self.high = torch.tensor(task.action_high, dtype=torch.float32, device=self.device)
         self.extra: dict[str, Tensor] = {}
         self.episode_step = torch.zeros(num_worlds, dtype=torch.int64, device=self.device)
+        task.bind(self.sim, self.extra)
         task.on_reset(self.sim, torch.ones(num_worlds, dtype=torch.bool, device=self.device), self.extra)
 
     @property
@@ -148,13 +171,32 @@ class EnvCore:
         """Act and advance; returns (obs, reward, terminated, truncated), each ``[B]`` or ``[B, O]``."""
         params = self.parameters_of(self.check_action(action))
         self.task.apply_action(self.sim, params.to(self.sim.scene.dtype), self.extra)
-        self.sim.run(self.task.sim_steps)
+        for _ in range(self.task.sim_steps):
+            self.sim.step()
+        self._unchecked += 1
+        if self.sim.deferred and self._unchecked >= self.sync_every:
+            self.synchronize()
         self.episode_step = self.episode_step + 1
         obs = self.observe()
         reward = self.task.reward(self.sim, params, self.extra).to(torch.float32)
         terminated = self.task.terminated(self.sim, self.extra)
         truncated = (self.episode_step >= self.task.max_episode_steps) & ~terminated
         return obs, reward, terminated, truncated
+
+    def synchronize(self) -> None:
+        """Resolve the deferred checks of the steps since the last synchronization."""
+        overflowed, nonfinite = self.sim.resolve_deferred()
+        steps, self._unchecked = self._unchecked, 0
+        if nonfinite:
+            from rdpe_torch import NonFiniteStateError  # noqa: PLC0415
+
+            raise NonFiniteStateError(f"non-finite positions or velocities in the last {steps} environment steps")
+        if overflowed:
+            self.overflowed_steps += steps
+            warnings.warn(
+                f"neighbor lists overflowed within the last {steps} environment steps (those steps saw incomplete "
+                f"neighbor lists); capacity grown to {self.sim.search.capacity}. Pass sync_every=1 to check every step.",
+                RuntimeWarning, stacklevel=3)
 
     def render(self, worlds: Sequence[int] | None = None, size: int = 256) -> Tensor:
         """``[B', H, W, 3]`` uint8 frames of the chosen worlds (all if None)."""

@@ -9,6 +9,7 @@ from torch import Tensor
 
 import rdpe_torch as rt
 from rdpe_torch import Simulation
+from rdpe_torch.constants import constant
 from rdpe_torch import rules as R
 
 from .core import Task
@@ -18,8 +19,8 @@ GRID = 4  # cells per axis of the coarse density grid in observations
 
 
 def _box(sim: Simulation) -> tuple[Tensor, Tensor]:
-    lo = torch.tensor(sim.scene.lower, dtype=sim.scene.dtype, device=sim.device)
-    hi = torch.tensor(sim.scene.upper, dtype=sim.scene.dtype, device=sim.device)
+    lo = constant(sim.scene.lower, sim.scene.dtype, sim.device)
+    hi = constant(sim.scene.upper, sim.scene.dtype, sim.device)
     return lo, hi
 
 
@@ -74,9 +75,13 @@ class FlockSteer(Task):
         return Simulation(self.num_particles, rules, num_worlds=num_worlds, dim=self.dim, bounds=self.bounds,
                           spawn=rt.Spawn(rt.Box(), speed=(0.2, 0.6)), dt=0.05, seed=seed, device=device)
 
-    def apply_action(self, sim: Simulation, action: Tensor, extra: dict) -> None:
+    def bind(self, sim: Simulation, extra: dict) -> None:
+        extra["strength"] = torch.ones(3, sim.num_worlds, dtype=sim.scene.dtype, device=sim.device)
         for k, rule in enumerate(("separate", "cohere", "align")):
-            sim.set_params(rule, strength=action[:, k])
+            sim.set_params(rule, strength=extra["strength"][k])
+
+    def apply_action(self, sim: Simulation, action: Tensor, extra: dict) -> None:
+        extra["strength"].copy_(action.T)
 
     def summary_bounds(self):
         b, d = self.bounds, self.dim
@@ -138,9 +143,8 @@ class Herding(Task):
         self.action_names = tuple(f"shepherd.velocity[{a}]" for a in range(self.dim))
 
     def build(self, num_worlds: int, device: torch.device, seed: int) -> Simulation:
-        zero = torch.zeros(num_worlds, self.dim, device=device)
         rules = [
-            R.RepelFrom(point=zero, strength=3.0, radius=0.4, name="shepherd"),
+            R.RepelFrom(point=(0.0,) * self.dim, strength=3.0, radius=0.4, name="shepherd"),
             R.Cohere(radius=0.3, strength=0.3),
             R.Separate(radius=0.05, strength=1.0),
             R.Wander(strength=0.3, frequency=1.0),
@@ -148,12 +152,16 @@ class Herding(Task):
             R.SpeedLimit(max=self.max_speed),
             R.BounceWalls(),
         ]
-        self._gen_seed = seed
         return Simulation(self.num_particles, rules, num_worlds=num_worlds, dim=self.dim, bounds=1.0,
                           spawn=rt.Spawn(rt.Sphere(radius=0.25)), dt=0.05, seed=seed, device=device)
 
+    def bind(self, sim: Simulation, extra: dict) -> None:
+        for key in ("goal", "shepherd"):
+            extra[key] = torch.zeros(sim.num_worlds, self.dim, dtype=sim.scene.dtype, device=sim.device)
+        sim.set_params("shepherd", point=extra["shepherd"])
+
     def on_reset(self, sim: Simulation, mask: Tensor, extra: dict) -> None:
-        b, d = sim.num_worlds, self.dim
+        d = self.dim
         # per-world placements from the world's own (new) seed, so resets are reproducible per world
         state = sim.state
         u = rt.random.uniform(state.seed, torch.full_like(state.seed, -1), rt.random.stream_id("herding"), (3, d))
@@ -165,14 +173,11 @@ class Herding(Task):
         pos = torch.where(mask[:, None, None], (state.pos + shift).clamp(-1, 1), state.pos)
         sim.set_state(state.replace(pos=pos))
         for key, value in (("goal", goal), ("shepherd", shepherd)):
-            old = extra.get(key, value)
-            extra[key] = torch.where(mask[:, None], value, old).to(sim.scene.dtype)
-        sim.set_params("shepherd", point=extra["shepherd"])
+            extra[key].copy_(torch.where(mask[:, None], value.to(sim.scene.dtype), extra[key]))
 
     def apply_action(self, sim: Simulation, action: Tensor, extra: dict) -> None:
         step = action * self.shepherd_speed * sim.dt * self.sim_steps
-        extra["shepherd"] = (extra["shepherd"] + step).clamp(-1, 1)
-        sim.set_params("shepherd", point=extra["shepherd"])
+        extra["shepherd"].copy_((extra["shepherd"] + step).clamp(-1, 1))
 
     max_speed: float = 0.8
 
@@ -253,9 +258,13 @@ class EpidemicContainment(Task):
         return Simulation(self.num_particles, rules, num_worlds=num_worlds, dim=self.dim, bounds=1.0,
                           spawn=spawn, dt=0.1, seed=seed, device=device)
 
+    def bind(self, sim: Simulation, extra: dict) -> None:
+        extra["control"] = torch.tensor([[0.0], [0.5]], dtype=sim.scene.dtype, device=sim.device).repeat(1, sim.num_worlds)
+        sim.set_params("distancing", strength=extra["control"][0])
+        sim.set_params("speed", max=extra["control"][1])
+
     def apply_action(self, sim: Simulation, action: Tensor, extra: dict) -> None:
-        sim.set_params("distancing", strength=action[:, 0])
-        sim.set_params("speed", max=action[:, 1])
+        extra["control"].copy_(action.T)
 
     max_speed: float = 0.5
 

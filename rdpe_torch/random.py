@@ -15,6 +15,8 @@ from __future__ import annotations
 import torch
 from torch import Tensor
 
+from .constants import constant
+
 MASK32 = 0xFFFFFFFF
 _GOLDEN = 0x9E3779B1 & 0x7FFFFFFF
 
@@ -121,8 +123,8 @@ def gradient_noise(q: Tensor, seed: Tensor, with_gradient: bool = False):
             angle = (h & 0xFFFF).to(q.dtype) * (2 * torch.pi / 65536)
             g = torch.stack([torch.cos(angle), torch.sin(angle)], -1)
         else:
-            g = _PERLIN_EDGES.to(device=q.device, dtype=q.dtype)[h % 12]
-        offset = frac - torch.tensor(bits, dtype=q.dtype, device=q.device)
+            g = constant(_PERLIN_EDGES, q.dtype, q.device)[h % 12]
+        offset = frac - constant(bits, q.dtype, q.device)
         dot = (g * offset).sum(-1)
         weight = torch.ones(lead, dtype=q.dtype, device=q.device)
         for a in range(dim):
@@ -142,9 +144,8 @@ def gradient_noise(q: Tensor, seed: Tensor, with_gradient: bool = False):
     return value
 
 
-_PERLIN_EDGES = torch.tensor(
-    [[1, 1, 0], [-1, 1, 0], [1, -1, 0], [-1, -1, 0],
-     [1, 0, 1], [-1, 0, 1], [1, 0, -1], [-1, 0, -1],
-     [0, 1, 1], [0, -1, 1], [0, 1, -1], [0, -1, -1]],
-    dtype=torch.float32,
+_PERLIN_EDGES = (
+    (1, 1, 0), (-1, 1, 0), (1, -1, 0), (-1, -1, 0),
+    (1, 0, 1), (-1, 0, 1), (1, 0, -1), (-1, 0, -1),
+    (0, 1, 1), (0, -1, 1), (0, 1, -1), (0, -1, -1),
 )

@@ -16,6 +16,8 @@ from typing import Literal, Sequence
 import torch
 from torch import Tensor
 
+from .constants import constant
+
 from .state import ParticleState
 
 # A qualitative palette for types (tab10) and control points of a perceptual colormap (viridis).
@@ -103,8 +105,8 @@ class Renderer:
         """Pixel coordinates ``(col, row)`` ``[..., 2]``, depth ``[...]`` (larger = nearer) and a
         per-point scale of the disc radius, for positions ``[..., D]``."""
         h, w = self.size
-        lo = torch.tensor(self.lower, dtype=torch.float64, device=pos.device)
-        hi = torch.tensor(self.upper, dtype=torch.float64, device=pos.device)
+        lo = constant(self.lower, torch.float64, pos.device)
+        hi = constant(self.upper, torch.float64, pos.device)
         p = (pos.to(torch.float64) - (lo + hi) / 2) / ((hi - lo).max() / 2)  # the box in [-1, 1]
         if self.dim == 2:
             extent = (hi - lo) / (hi - lo).max()
@@ -157,7 +159,7 @@ class Renderer:
         b, n = state.pos.shape[:2]
         device = state.device
         if self.color_by is None:
-            return torch.tensor(self.color, dtype=torch.uint8, device=device).expand(b, n, 3)
+            return constant(self.color, torch.uint8, device).expand(b, n, 3)
         if self.color_by == "type":
             if state.type is None:
                 return TYPE_PALETTE[0].to(device).expand(b, n, 3)
@@ -190,12 +192,12 @@ class Renderer:
         b, n = state.pos.shape[:2]
         h, w = self.size
         device = state.device
-        image = torch.tensor(self.background, dtype=torch.uint8, device=device).repeat(b, h * w, 1)
+        image = constant(self.background, torch.uint8, device).repeat(b, h * w, 1)
         if self.box_color is not None:
             pix, _, _ = self.project(self._box_points(device))
             col, row = pix[:, 0].round().long(), pix[:, 1].round().long()
             ok = (col >= 0) & (col < w) & (row >= 0) & (row < h)
-            image[:, (row * w + col)[ok]] = torch.tensor(self.box_color, dtype=torch.uint8, device=device)
+            image[:, (row * w + col)[ok]] = constant(self.box_color, torch.uint8, device)
         if n == 0:
             return image.reshape(b, h, w, 3)
         alive = state.alive_mask()

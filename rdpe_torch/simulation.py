@@ -148,6 +148,10 @@ class Simulation:
 
     Attributes:
         state: the current :class:`ParticleState`.
+        deferred: when True, :meth:`step` synchronizes with the host for nothing: neighbor
+            overflows and non-finite values are only recorded on the device until
+            :meth:`resolve_deferred` (used by the environments on GPUs; ``run`` batches checks
+            itself and redoes blocks, so it needs no such mode).
         diagnostics: per-world ``[B]`` running totals that rules and the step report instead of
             dropping anything silently (e.g. ``"rules[3].unmet_emissions"``, ``"quarantined"``).
     """
@@ -239,6 +243,8 @@ class Simulation:
         self.neighbor_method = neighbor_method
         self.search = self._make_search()
         self._accel_cache: tuple[Tensor, Tensor] | None = None
+        self.deferred = False
+        self._pending_nonfinite: Tensor | None = None
         self.state = self._spawn(rnd.derive_seeds(seed, num_worlds, self.scene.device))
         if check_finite:
             ensure_finite(self.state, "in the initial state")
@@ -327,6 +333,7 @@ class Simulation:
     # state and the step's reports, and changes nothing on ``self``. ``step``/``run`` (checked,
     # re-allocating) and ``step_function`` (fixed capacity, compilable) are built on it.
     def _default_neighbors(self, check: bool) -> NeighborFn:
+        check = check and not self.deferred
         return lambda pos, alive: self.search(pos, alive, check=check)
 
     def geometry(self, state: ParticleState, neighbors: NeighborFn | None = None) -> PairGeometry | None:
@@ -427,12 +434,13 @@ class Simulation:
         self._accel_cache = None if accel is None else (new.pos, accel)
         return new, reports
 
-    def step_function(self, capacity: NeighborCapacity | None = None) -> Callable[[ParticleState], tuple[ParticleState, StepInfo]]:
+    def step_function(self, capacity: NeighborCapacity | None = None, method: Literal["padded", "triton"] = "padded"
+                      ) -> Callable[[ParticleState], tuple[ParticleState, StepInfo]]:
         """A pure, synchronization-free step ``state -> (new_state, info)`` for ``torch.compile``,
         CUDA graphs or a training loop.
 
-        Neighbor lists use the padded method with a fixed ``capacity`` (default: the current one,
-        allocated from ``self.state`` if there is none). Nothing is checked inside: ``info``
+        Neighbor lists use the padded method (or the fused ``"triton"`` kernel on CUDA) with a
+        fixed ``capacity`` (default: the current one, allocated from ``self.state`` if there is none). Nothing is checked inside: ``info``
         carries ``overflow`` (a neighbor list or a cell did not fit: the result is incomplete
         and must be redone with the larger ``needed`` capacity), ``nonfinite`` and the step's
         ``reports``. The rules are those of the simulation when this is called.
@@ -453,7 +461,7 @@ class Simulation:
 
             def neighbors(pos: Tensor, alive: Tensor | None) -> Neighbors:
                 table = hashing.build(pos, alive)
-                nbrs = find_neighbors(table, pos, radius, capacity, max_neighbors=cap, strategy=strategy, method="padded")
+                nbrs = find_neighbors(table, pos, radius, capacity, max_neighbors=cap, strategy=strategy, method=method)
                 found.append(nbrs)
                 return nbrs
 
@@ -474,11 +482,25 @@ class Simulation:
         ``check_finite``), at the cost of host synchronizations. :meth:`run` batches them.
         """
         new, reports = self._advance_cached(self.state, check=True)
-        if self.check_finite and self.nan_policy == "raise":
+        if self.deferred:
+            if self.check_finite and self.nan_policy == "raise":
+                bad = ~(torch.isfinite(new.pos).all() & torch.isfinite(new.vel).all())
+                self._pending_nonfinite = bad if self._pending_nonfinite is None else self._pending_nonfinite | bad
+        elif self.check_finite and self.nan_policy == "raise":
             ensure_finite(new, f"after step {int(self.state.step.max()) + 1}")
         self.state = new
         self._commit_reports([reports])
         return new
+
+    def resolve_deferred(self) -> tuple[bool, bool]:
+        """With ``deferred`` checks: whether a neighbor list overflowed and whether a position or
+        velocity became non-finite since the last call (one host synchronization). On overflow
+        the capacity has been grown; the steps in between used incomplete lists, so callers that
+        cannot redo them must report it (the environments warn and flag it in ``info``)."""
+        overflowed = self.search.resolve_pending() if self.search is not None else False
+        nonfinite = self._pending_nonfinite is not None and bool(self._pending_nonfinite)
+        self._pending_nonfinite = None
+        return overflowed, nonfinite
 
     def _commit_reports(self, reports: list[dict[str, Tensor]]) -> None:
         for step_reports in reports:

@@ -182,3 +182,20 @@ def test_ppo_learns_to_beat_a_random_policy():
 
     learned, random = train(20, num_envs=16, horizon=100, seed=0)
     assert learned > random + 5.0, (learned, random)
+
+
+def test_deferred_checks_report_an_overflow_instead_of_hiding_it():
+    from rdpe_envs.core import EnvCore
+    from rdpe_torch.spatial import NeighborCapacity
+
+    core = EnvCore(rdpe_envs.FlockSteer(num_particles=64), 2, sync_every=4)
+    core.reset(seed=0)
+    core.sim.search.capacity = NeighborCapacity(1, 1)  # far too small: the next steps overflow
+    with pytest.warns(RuntimeWarning, match="neighbor lists overflowed within the last 4 environment steps"):
+        for _ in range(4):
+            core.step(torch.zeros(2, 3))
+    assert core.overflowed_steps == 4 and core.sim.search.capacity.neighbors > 1
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        for _ in range(4):
+            core.step(torch.zeros(2, 3))  # grown: no more overflow

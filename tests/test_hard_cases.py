@@ -127,17 +127,21 @@ def test_small_boids_and_lj_gas_stay_finite_for_thousands_of_steps():
 
 @pytest.mark.slow
 def test_long_runs_of_a_hundred_thousand_steps():
-    """10^5 steps each; bound: LJ per-particle energy drift below 1e-3 epsilon (velocity Verlet)."""
+    """10^5 steps each. Bound: with velocity Verlet and the shifted-force (smooth) Lennard-Jones,
+    the per-particle energy error stays below 5e-4 epsilon (measured: at most 2.3e-4, sampled
+    every 10^4 steps). With the plainly cut potential the force jumps at the cutoff and the
+    energy drifts (measured: 1.9e-3 per particle after 10^5 steps)."""
     sim = rt.make("boids", 64, seed=1)
     sim.run(100_000)
     assert torch.isfinite(sim.state.pos).all() and (sim.state.pos.abs() <= 0.8).all()
-    gas = rt.Simulation(64, [R.LennardJones(epsilon=1.0, sigma=1.0, cutoff=2.5), R.WrapWalls()], dim=3,
+    gas = rt.Simulation(64, [R.LennardJones(epsilon=1.0, sigma=1.0, cutoff=2.5, smooth=True), R.WrapWalls()], dim=3,
                         bounds=(0.0, 6.0), spawn=rt.Spawn(rt.Lattice(jitter=0.1), speed=(0.5, 1.0)), dt=0.004,
                         integrator="verlet", dtype=torch.float64, seed=1)
     e0 = float(gas.energy()["total"])
-    gas.run(100_000)
-    assert torch.isfinite(gas.state.pos).all()
-    assert abs(float(gas.energy()["total"]) - e0) / 64 < 1e-3
+    for _ in range(10):
+        gas.run(10_000)
+        assert torch.isfinite(gas.state.pos).all()
+        assert abs(float(gas.energy()["total"]) - e0) / 64 < 5e-4
 
 
 # ----------------------------------------------------------------------------- capacities

@@ -24,6 +24,7 @@ import torch
 from torch import Tensor
 
 from .. import random as rnd
+from ..constants import constant
 
 if TYPE_CHECKING:
     from ..spatial import Neighbors
@@ -291,12 +292,12 @@ class StepContext:
         """Like :meth:`scalar`, but always a tensor (0-dim for numbers)."""
         if isinstance(value, Tensor):
             return world_view(value, ndim)
-        return torch.tensor(value, dtype=self.dtype, device=self.device)
+        return constant(value, self.dtype, self.device)
 
     def vector(self, value: Any) -> Tensor:
         """A vector parameter as a ``[B or 1, 1, D]`` tensor."""
         if not isinstance(value, Tensor):
-            value = torch.tensor(value, dtype=self.dtype, device=self.device)
+            value = constant(value, self.dtype, self.device)
         if value.dim() == 1:
             return value.view(1, 1, -1)
         return value.view(value.shape[0], 1, -1)

@@ -10,6 +10,8 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor
 
+from ..constants import constant
+
 from .base import Rule, Scene, StepContext, check_scalar
 
 
@@ -23,9 +25,7 @@ def _axes(rule: Rule, axes: tuple[int, ...] | None, scene: Scene) -> tuple[int, 
 
 
 def _axis_mask(axes: tuple[int, ...], dim: int, device) -> Tensor:
-    mask = torch.zeros(dim, dtype=torch.bool, device=device)
-    mask[list(axes)] = True
-    return mask
+    return constant([a in axes for a in range(dim)], torch.bool, device)
 
 
 @dataclass(frozen=True, eq=False)
@@ -54,8 +54,8 @@ class BounceWalls(Rule):
     def constrain(self, ctx: StepContext) -> None:
         scene = ctx.scene
         axes = _axes(self, self.axes, scene)
-        lo = torch.tensor(scene.lower, dtype=ctx.dtype, device=ctx.device)
-        hi = torch.tensor(scene.upper, dtype=ctx.dtype, device=ctx.device)
+        lo = constant(scene.lower, ctx.dtype, ctx.device)
+        hi = constant(scene.upper, ctx.dtype, ctx.device)
         length = hi - lo
         u = ctx.pos - lo
         crossings = torch.floor(u / length)
@@ -90,8 +90,8 @@ class WrapWalls(Rule):
 
     def constrain(self, ctx: StepContext) -> None:
         scene = ctx.scene
-        lo = torch.tensor(scene.lower, dtype=ctx.dtype, device=ctx.device)
-        length = torch.tensor(scene.lengths, dtype=ctx.dtype, device=ctx.device)
+        lo = constant(scene.lower, ctx.dtype, ctx.device)
+        length = constant(scene.lengths, ctx.dtype, ctx.device)
         wrapped = lo + torch.remainder(ctx.pos - lo, length)
         wrapped = torch.where(wrapped >= lo + length, lo, wrapped)  # remainder may round up to length
         ctx.pos = torch.where(_axis_mask(_axes(self, self.axes, scene), scene.dim, ctx.device), wrapped, ctx.pos)
@@ -117,8 +117,8 @@ class RespawnBelow(Rule):
     def constrain(self, ctx: StepContext) -> None:
         scene = ctx.scene
         below = (ctx.pos[..., 1] < ctx.scalar(self.threshold_y, 2))[..., None]
-        lo = torch.tensor(scene.lower, dtype=ctx.dtype, device=ctx.device)
-        length = torch.tensor(scene.lengths, dtype=ctx.dtype, device=ctx.device)
+        lo = constant(scene.lower, ctx.dtype, ctx.device)
+        length = constant(scene.lengths, ctx.dtype, ctx.device)
         fresh = lo + ctx.uniform(scene.num_particles, scene.dim) * length
         spawn_y = ctx.scalar(self.spawn_y, 2)
         fresh = torch.cat([fresh[..., :1], (torch.zeros_like(fresh[..., 1]) + spawn_y)[..., None], fresh[..., 2:]], -1)
@@ -126,6 +126,5 @@ class RespawnBelow(Rule):
         if self.reset_velocity:
             ctx.vel = torch.where(below, 0.0, ctx.vel)
         else:
-            up = torch.zeros(scene.dim, dtype=torch.bool, device=ctx.device)
-            up[1] = True
+            up = constant([a == 1 for a in range(scene.dim)], torch.bool, ctx.device)
             ctx.vel = torch.where(below & up, 0.0, ctx.vel)

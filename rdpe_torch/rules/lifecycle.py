@@ -14,6 +14,8 @@ from typing import Literal, Sequence
 import torch
 from torch import Tensor
 
+from ..constants import constant
+
 from .base import Rule, Scene, StepContext, check_scalar, check_vector
 from .vector_math import safe_unit
 
@@ -72,8 +74,8 @@ def _cone_directions(ctx: StepContext, axis: Tensor, spread, stream: int) -> Ten
     cos_t = 1 - ctx.uniform(n, stream=stream) * (1 - cos_max)
     sin_t = torch.sqrt((1 - cos_t * cos_t).clamp(min=0))
     phi = 2 * math.pi * ctx.uniform(n, stream=stream + 1)
-    helper = torch.where(axis[..., :1].abs() < 0.9, torch.tensor([1.0, 0.0, 0.0], dtype=ctx.dtype, device=ctx.device),
-                         torch.tensor([0.0, 1.0, 0.0], dtype=ctx.dtype, device=ctx.device))
+    helper = torch.where(axis[..., :1].abs() < 0.9, constant([1.0, 0.0, 0.0], ctx.dtype, ctx.device),
+                         constant([0.0, 1.0, 0.0], ctx.dtype, ctx.device))
     u, _, _ = safe_unit(torch.cross(axis, helper, dim=-1))
     v = torch.cross(axis, u, dim=-1)
     return axis * cos_t[..., None] + (u * torch.cos(phi)[..., None] + v * torch.sin(phi)[..., None]) * sin_t[..., None]

@@ -12,6 +12,8 @@ from typing import Sequence
 import torch
 from torch import Tensor
 
+from ..constants import constant
+
 from .. import random as rnd
 from .base import Rule, Scene, StepContext, check_scalar, check_vector
 from .vector_math import safe_unit
@@ -25,10 +27,8 @@ def _noise_seed(ctx: StepContext, salt: int = 0) -> Tensor:
 
 def _offsets(dim: int, amount: float, ctx: StepContext) -> Tensor:
     """Offsets ``[D, D]`` that decorrelate the noise components: 0, amount*x, amount*y, ..."""
-    off = torch.zeros(dim, dim, dtype=ctx.dtype, device=ctx.device)
-    for k in range(1, dim):
-        off[k, k - 1] = amount
-    return off
+    rows = [[amount if (k > 0 and a == k - 1) else 0.0 for a in range(dim)] for k in range(dim)]
+    return constant(rows, ctx.dtype, ctx.device)
 
 
 def noise_vector(ctx: StepContext, q: Tensor, amount: float = 100.0) -> Tensor:

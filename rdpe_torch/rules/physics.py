@@ -11,6 +11,8 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor
 
+from ..constants import constant
+
 from .base import Rule, Scene, StepContext, check_scalar, check_vector
 from .vector_math import safe_unit
 
@@ -134,8 +136,7 @@ class Friction(Rule):
         thr = ctx.scalar(self.threshold, 2)
         rate = torch.where(h < thr, ctx.scalar(self.strength, 2) * (1 - h / thr).clamp(max=1.0), 0.0)
         keep = torch.exp(-rate * ctx.dt)[..., None]
-        horizontal = torch.ones(ctx.scene.dim, dtype=ctx.dtype, device=ctx.device)
-        horizontal[1] = 0.0
+        horizontal = constant([0.0 if a == 1 else 1.0 for a in range(ctx.scene.dim)], ctx.dtype, ctx.device)
         ctx.vel = ctx.vel * (keep * horizontal + (1 - horizontal))
 
     def constrain(self, ctx: StepContext) -> None:

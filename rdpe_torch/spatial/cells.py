@@ -24,6 +24,8 @@ from typing import Literal
 import torch
 from torch import Tensor
 
+from ..constants import constant
+
 from .grid import Grid
 from .morton import morton_encode
 
@@ -78,11 +80,11 @@ class CellTable:
             ``start, end``, each ``[Q, O]`` int64. Cells outside an open axis give empty runs.
         """
         grid = self.grid
-        shape = torch.tensor(grid.shape, dtype=torch.int64, device=cells.device)
+        shape = constant(grid.shape, torch.int64, cells.device)
         nb = cells[:, None, :] + offsets[None, :, :]
         inside = torch.ones(nb.shape[:2], dtype=torch.bool, device=cells.device)
         if any(grid.periodic):
-            nb = torch.where(torch.tensor(grid.periodic, device=cells.device), torch.remainder(nb, shape), nb)
+            nb = torch.where(constant(grid.periodic, torch.bool, cells.device), torch.remainder(nb, shape), nb)
         if not all(grid.periodic):
             inside = ((nb >= 0) & (nb < shape)).all(-1)
             nb = torch.minimum(nb.clamp(min=0), shape - 1)
@@ -90,7 +92,7 @@ class CellTable:
             stride = [1]
             for n in grid.shape[:-1]:
                 stride.append(stride[-1] * n)
-            lin = (nb * torch.tensor(stride, dtype=torch.int64, device=cells.device)).sum(-1)
+            lin = (nb * constant(stride, torch.int64, cells.device)).sum(-1)
             slot = world[:, None] * grid.num_cells + lin
             start = self.start[slot]
             end = self.end[slot]

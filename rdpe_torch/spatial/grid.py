@@ -17,6 +17,8 @@ from typing import Sequence
 import torch
 from torch import Tensor
 
+from ..constants import constant
+
 from .morton import MAX_BITS
 
 CELL_MARGIN = 1e-6
@@ -222,13 +224,13 @@ class Grid:
 
         Open axes clamp into ``[0, shape - 1]``; periodic axes wrap. Computed in float64.
         """
-        origin = torch.tensor(self.origin, dtype=torch.float64, device=pos.device)
-        cell = torch.tensor(self.cell_size, dtype=torch.float64, device=pos.device)
+        origin = constant(self.origin, torch.float64, pos.device)
+        cell = constant(self.cell_size, torch.float64, pos.device)
         u = torch.floor((pos.to(torch.float64) - origin) / cell)
-        shape = torch.tensor(self.shape, dtype=torch.float64, device=pos.device)
+        shape = constant(self.shape, torch.float64, pos.device)
         if any(self.periodic):
             wrapped = torch.remainder(u, shape)
-            periodic = torch.tensor(self.periodic, device=pos.device)
+            periodic = constant(self.periodic, torch.bool, pos.device)
             u = torch.where(periodic, wrapped, u)
         u = torch.minimum(torch.clamp(u, min=0.0), shape - 1)
         return u.to(torch.int64)
@@ -248,27 +250,24 @@ class Grid:
             else:
                 per_axis.append((-1, 0, 1))
         rows = [tuple(reversed(combo)) for combo in itertools.product(*reversed(per_axis))]
-        return torch.tensor(rows, dtype=torch.int64, device=device)
+        return constant(rows, torch.int64, device)
 
     def minimum_image(self, disp: Tensor) -> Tensor:
         """Displacements ``[..., D]`` mapped to their nearest periodic image (open axes unchanged)."""
         if not any(self.periodic):
             return disp
-        lengths = torch.tensor(
-            [length if wraps else 1.0 for length, wraps in zip(self.lengths, self.periodic)],
-            dtype=disp.dtype,
-            device=disp.device,
-        )
-        mask = torch.tensor(self.periodic, dtype=disp.dtype, device=disp.device)
+        lengths = constant([length if wraps else 1.0 for length, wraps in zip(self.lengths, self.periodic)],
+                           disp.dtype, disp.device)
+        mask = constant(self.periodic, disp.dtype, disp.device)
         return disp - mask * lengths * torch.round(disp / lengths)
 
     def wrap(self, pos: Tensor) -> Tensor:
         """Positions ``[..., D]`` with periodic axes mapped into ``[origin, origin + length)``."""
         if not any(self.periodic):
             return pos
-        origin = torch.tensor(self.origin, dtype=pos.dtype, device=pos.device)
-        lengths = torch.tensor(self.lengths, dtype=pos.dtype, device=pos.device)
+        origin = constant(self.origin, pos.dtype, pos.device)
+        lengths = constant(self.lengths, pos.dtype, pos.device)
         wrapped = origin + torch.remainder(pos - origin, lengths)
         # remainder can round up to exactly `lengths` for tiny negative inputs
         wrapped = torch.where(wrapped >= origin + lengths, origin, wrapped)
-        return torch.where(torch.tensor(self.periodic, device=pos.device), wrapped, pos)
+        return torch.where(constant(self.periodic, torch.bool, pos.device), wrapped, pos)

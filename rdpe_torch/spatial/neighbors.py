@@ -35,7 +35,7 @@ from .cells import SENTINEL_KEY, CellTable, SpatialHash, TableKind
 from .grid import Grid
 
 Strategy = Literal["first", "nearest"]
-Method = Literal["auto", "compact", "padded"]
+Method = Literal["auto", "compact", "padded", "triton"]
 
 DEFAULT_CHUNK = 1 << 18
 """Candidates per chunk of the compact method (keeps its temporaries in cache)."""
@@ -377,7 +377,9 @@ def find_neighbors(
         capacity: widths from :func:`estimate_capacity` (K is ignored when ``max_neighbors`` is set).
         max_neighbors: None for exact lists, or a cap applied with ``strategy``.
         strategy: ``"first"`` (rdpe's candidate order) or ``"nearest"``; see the module docstring.
-        method: ``"compact"``, ``"padded"`` or ``"auto"`` (compact on CPU, padded elsewhere).
+        method: ``"compact"``, ``"padded"``, ``"triton"`` (the fused CUDA kernel, same lists as
+            padded; dense tables, float32, no cap or ``"first"``), or ``"auto"``: compact on the
+            CPU, triton on CUDA where it applies, padded otherwise.
         chunk_size, padded_budget: memory bounds of the two methods (candidates per chunk).
     """
     _check_cap(max_neighbors, strategy)
@@ -386,12 +388,39 @@ def find_neighbors(
     if flat.shape[0] != table.num_particles:
         raise ValueError(f"pos: expected {table.num_particles} particles (the table's), got {flat.shape[0]}")
     if method == "auto":
-        method = "compact" if flat.device.type == "cpu" else "padded"
+        if flat.device.type == "cpu":
+            method = "compact"
+        else:
+            method = "triton" if _triton_applies(table, flat, max_neighbors, strategy) else "padded"
+    if method == "triton":
+        if not _triton_applies(table, flat, max_neighbors, strategy):
+            raise ValueError("method: 'triton' needs CUDA with Triton, a dense table, float32 positions and no cap or 'first'")
+        return _neighbors_triton(table, flat, radius, capacity, max_neighbors)
     if method == "compact":
         return _neighbors_compact(table, flat, radius, capacity.neighbors, max_neighbors, strategy, chunk_size)
     if method == "padded":
         return _neighbors_padded(table, flat, radius, capacity, max_neighbors, strategy, padded_budget)
-    raise ValueError(f"method: expected 'auto', 'compact' or 'padded', got {method!r}")
+    raise ValueError(f"method: expected 'auto', 'compact', 'padded' or 'triton', got {method!r}")
+
+
+def _triton_applies(table: CellTable, pos: Tensor, max_neighbors: int | None, strategy: str) -> bool:
+    from . import triton_neighbors  # noqa: PLC0415
+
+    return (triton_neighbors.available(pos.device) and table.start is not None and pos.dtype == torch.float32
+            and (max_neighbors is None or strategy == "first"))
+
+
+def _neighbors_triton(table: CellTable, pos: Tensor, radius: float, capacity: NeighborCapacity,
+                      max_neighbors: int | None) -> Neighbors:
+    from .triton_neighbors import neighbors_triton  # noqa: PLC0415
+
+    width = capacity.neighbors if max_neighbors is None else max_neighbors
+    index, mask, found = neighbors_triton(table, pos, radius, width, max_neighbors)
+    most = found.amax().to(torch.int64) if found.numel() else torch.zeros((), dtype=torch.int64, device=pos.device)
+    occupancy = (table.end - table.start).amax() if table.end.numel() else torch.zeros_like(most)
+    overflow = most > width if max_neighbors is None else torch.zeros((), dtype=torch.bool, device=pos.device)
+    count = mask.sum(1)
+    return Neighbors(index, mask, count, overflow, torch.stack([most, occupancy.to(torch.int64)]), radius, table.grid)
 
 
 def round_capacity(needed: int, slack: float = 1.25, multiple: int = 8) -> int:

@@ -1,0 +1,399 @@
+"""The whole GPU part of the benchmark suite in one run: checks, timings, a table, JSON.
+
+Run on a CUDA machine (the `device` tool): ``python benchmarks/gpu_suite.py --out $OUT``.
+Sections (each guarded, so one failure does not lose the rest):
+
+1. correctness: the fused Triton neighbor kernel against the torch padded method (identical
+   lists) on random, clustered and periodic scenes; fcc lattices (every atom must have exactly
+   42 neighbors); a deterministic-mode boids run repeated bitwise.
+2. neighbor query: uniform points at ~30 neighbors (10k, 100k, 1M), the fcc record workload
+   (a = 4.0, cutoff 5.0, periodic: 32,768 / 131,072 / 524,288 atoms, and 512 x 8,192), ours
+   (padded, triton) and torch brute force where it fits.
+3. full step: boids at rdpe's bench_neighbors density (50k, and 1M in a larger box),
+   particle_life and molecular_soup; eager, and the compiled fixed-capacity step.
+4. environment throughput: FlockSteer env-steps/s against worlds and particles per world,
+   with VMAS flocking on the same card at equal entity count (if vmas imports).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import statistics
+import sys
+import time
+import traceback
+
+import torch
+
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+
+import rdpe_torch as rt  # noqa: E402
+from rdpe_torch.spatial import Grid, NeighborCapacity, SpatialHash, estimate_capacity, find_neighbors  # noqa: E402
+
+RESULTS: dict = {"sections": {}}
+DEVICE = "cuda"
+FAST = "triton"  # the fused kernel; "padded" on a CPU dry run
+LINES: list[str] = []
+
+
+def sync() -> None:
+    if DEVICE != "cpu":
+        torch.cuda.synchronize()
+
+
+def log(line: str) -> None:
+    print(line, flush=True)
+    LINES.append(line)
+
+
+def cuda_time(fn, repeats: int = 10, warmup: int = 2) -> tuple[float, object]:
+    """Median milliseconds of ``fn()`` with CUDA events (wall clock on a CPU dry run), after warm-up."""
+    out = None
+    for _ in range(warmup):
+        out = fn()
+    if DEVICE == "cpu":
+        times = []
+        for _ in range(repeats):
+            t0 = time.perf_counter()
+            out = fn()
+            times.append((time.perf_counter() - t0) * 1e3)
+        return statistics.median(times), out
+    sync()
+    times = []
+    for _ in range(repeats):
+        start, end = torch.cuda.Event(enable_timing=True), torch.cuda.Event(enable_timing=True)
+        start.record()
+        out = fn()
+        end.record()
+        sync()
+        times.append(start.elapsed_time(end))
+    return statistics.median(times), out
+
+
+def section(name):
+    def wrap(fn):
+        def run(*args, **kwargs):
+            t0 = time.time()
+            log(f"\n## {name}")
+            try:
+                RESULTS["sections"][name] = fn(*args, **kwargs)
+            except Exception as err:  # keep going: the other sections still report
+                log(f"FAILED: {type(err).__name__}: {err}")
+                RESULTS["sections"][name] = {"error": traceback.format_exc()}
+            log(f"({time.time() - t0:.0f} s)")
+        return run
+    return wrap
+
+
+# ----------------------------------------------------------------------------- workloads
+def uniform(n: int, seed: int = 0) -> tuple[torch.Tensor, float]:
+    side = 10.0 * (n / 1e4) ** (1 / 3)
+    gen = torch.Generator(device=DEVICE).manual_seed(seed)
+    return torch.rand(n, 3, generator=gen, device=DEVICE) * side, side
+
+
+def fcc(cells: tuple[int, int, int], a: float = 4.0) -> tuple[torch.Tensor, tuple[float, float, float]]:
+    basis = torch.tensor([[0, 0, 0], [0.5, 0.5, 0], [0.5, 0, 0.5], [0, 0.5, 0.5]], device=DEVICE)
+    grid = torch.stack(torch.meshgrid(*[torch.arange(c, device=DEVICE) for c in cells], indexing="ij"), -1).reshape(-1, 1, 3)
+    pos = ((grid + basis) * a).reshape(-1, 3).float()
+    return pos, tuple(c * a for c in cells)
+
+
+def neighbor_setup(pos: torch.Tensor, radius: float, lower, upper, periodic: bool, worlds: int = 1):
+    dim = pos.shape[-1]
+    grid = Grid.covering(radius, lower, upper, periodic=periodic, dim=dim)
+    hashing = SpatialHash(grid, worlds, table="dense")
+    table = hashing.build(pos)
+    cap = estimate_capacity(table, pos.cpu() if False else pos, radius) if pos.numel() < 3e6 else None
+    return hashing, table, cap
+
+
+def pairs_of(nbrs) -> int:
+    return int(nbrs.count.sum())
+
+
+# ----------------------------------------------------------------------------- 1. correctness
+@section("correctness")
+def correctness():
+    out = {}
+    gen = torch.Generator(device=DEVICE).manual_seed(1)
+    mismatches = 0
+    cases = 0
+    for dim in (2, 3):
+        for periodic in (False, True):
+            for kind in ("uniform", "clustered"):
+                b, n = 3, 4000
+                if kind == "uniform":
+                    pos = torch.rand(b, n, dim, generator=gen, device=DEVICE) * 2.0
+                else:
+                    centers = torch.rand(b, 20, dim, generator=gen, device=DEVICE) * 2.0
+                    pick = torch.randint(0, 20, (b, n), generator=gen, device=DEVICE)
+                    pos = (torch.gather(centers, 1, pick[..., None].expand(-1, -1, dim))
+                           + 0.03 * torch.randn(b, n, dim, generator=gen, device=DEVICE)).clamp(0, 1.999)
+                alive = torch.rand(b, n, generator=gen, device=DEVICE) > 0.05
+                grid = Grid.covering(0.1, 0.0, 2.0, periodic=periodic, dim=dim)
+                table = SpatialHash(grid, b, table="dense").build(pos, alive)
+                cap = estimate_capacity(table, pos, 0.1)
+                ref = find_neighbors(table, pos, 0.1, cap, method="padded")
+                got = find_neighbors(table, pos, 0.1, cap, method=FAST)
+                same = torch.equal(ref.index, got.index) and torch.equal(ref.mask, got.mask)
+                cases += 1
+                mismatches += 0 if same else 1
+                log(f"triton vs padded {dim}D periodic={periodic} {kind}: identical={same} pairs={pairs_of(ref)}")
+                # and against brute force (sets), on one world
+                flat = pos[0]
+                d2 = ((flat[:, None] - flat[None]) if not periodic else grid.minimum_image(flat[None] - flat[:, None])).pow(2).sum(-1)
+                brute = (d2 < 0.01) & alive[0][None] & alive[0][:, None]
+                brute.fill_diagonal_(False)
+                rows = got.index.reshape(b, n, -1)[0] % n
+                mine = torch.zeros(n, n, dtype=torch.bool, device=DEVICE)
+                mine[torch.arange(n, device=DEVICE)[:, None].expand_as(rows)[got.mask.reshape(b, n, -1)[0]],
+                     rows[got.mask.reshape(b, n, -1)[0]]] = True
+                differ = int((mine ^ brute).sum())
+                log(f"  vs brute force: {differ} differing pairs")
+                mismatches += differ > 0
+    out["triton_vs_padded_cases"] = cases
+    out["mismatching_cases"] = mismatches
+    for cells in ((16, 16, 32), (32, 32, 32)):
+        pos, box = fcc(cells)
+        grid = Grid.covering(5.0, 0.0, box, periodic=True)
+        table = SpatialHash(grid, 1, table="dense").build(pos)
+        for method in ("padded", FAST):
+            nbrs = find_neighbors(table, pos, 5.0, NeighborCapacity(48, 64), method=method)
+            counts = nbrs.count
+            log(f"fcc {pos.shape[0]} atoms, {method}: neighbors per atom min {int(counts.min())} max {int(counts.max())} (want 42)")
+            out[f"fcc_{pos.shape[0]}_{method}_exact"] = bool((counts == 42).all())
+    torch.use_deterministic_algorithms(True)
+    try:
+        runs = []
+        for _ in range(2):
+            sim = rt.make("boids", 20000, device=DEVICE, seed=3)
+            sim.run(30)
+            runs.append(sim.state.pos.clone())
+        out["deterministic_bitwise"] = bool(torch.equal(runs[0], runs[1]))
+        log(f"boids 20k x 30 steps twice under torch.use_deterministic_algorithms(True): bitwise equal = {out['deterministic_bitwise']}")
+    finally:
+        torch.use_deterministic_algorithms(False)
+    a = rt.make("boids", 20000, device=DEVICE, seed=4, neighbor_method="padded")
+    b = rt.make("boids", 20000, device=DEVICE, seed=4, neighbor_method=FAST)
+    a.run(20)
+    b.run(20)
+    out["boids_triton_vs_padded_max_diff"] = float((a.state.pos - b.state.pos).abs().max())
+    cpu = rt.make("boids", 20000, seed=4)
+    cpu.run(20)
+    out["boids_cuda_vs_cpu_max_diff"] = float((a.state.pos.cpu() - cpu.state.pos).abs().max())
+    log(f"boids 20k x 20 steps: triton vs padded max |dx| {out['boids_triton_vs_padded_max_diff']:.2e}; CUDA vs CPU {out['boids_cuda_vs_cpu_max_diff']:.2e}")
+    return out
+
+
+# ----------------------------------------------------------------------------- 2. neighbor query
+@section("neighbor_query")
+def neighbor_query(quick: bool):
+    rows = []
+    workloads = []
+    for n in ([10_000, 100_000] if quick else [10_000, 100_000, 1_000_000]):
+        pos, side = uniform(n)
+        workloads.append((f"uniform {n:,}", pos, 0.9, 0.0, side, False, 1, None))
+    for cells in ([(16, 16, 32), (32, 32, 32)] if quick else [(16, 16, 32), (32, 32, 32), (32, 64, 64)]):
+        pos, box = fcc(cells)
+        workloads.append((f"fcc {pos.shape[0]:,}", pos, 5.0, 0.0, box, True, 1, 42))
+    if not quick:
+        one, box = fcc((8, 16, 16))
+        batched = one.repeat(512, 1)  # 512 systems x 8,192 atoms, world-major
+        workloads.append(("fcc 512 x 8,192", batched, 5.0, 0.0, box, True, 512, 42))
+    for name, pos, r, lo, hi, periodic, worlds, expect in workloads:
+        grid = Grid.covering(r, lo, hi, periodic=periodic, dim=3)
+        hashing = SpatialHash(grid, worlds, table="auto")
+        world = None if worlds == 1 else torch.arange(worlds, device=DEVICE).repeat_interleave(pos.shape[0] // worlds)
+        table = hashing.build(pos, world=world)
+        occupancy = int((table.end - table.start).max()) if table.start is not None else 64
+        k = 48 if expect else 64
+        cap = NeighborCapacity(k, max(occupancy, 1))
+        row = {"workload": name, "atoms": pos.shape[0]}
+        for method in ("padded", FAST) if FAST != "padded" else ("padded",):
+            if method == "triton" and table.start is None:
+                continue
+
+            def run():
+                t = hashing.build(pos, world=world)
+                return find_neighbors(t, pos, r, cap, method=method)
+
+            try:
+                ms, nbrs = cuda_time(run, repeats=10 if pos.shape[0] < 2e6 else 5)
+                ok = (not bool(nbrs.overflow)) and (expect is None or bool((nbrs.count == expect).all()))
+                row[method] = {"ms": ms, "pairs": pairs_of(nbrs), "exact": ok}
+                log(f"{name}: {method} {ms:.2f} ms, {pairs_of(nbrs):,} pairs, overflow={bool(nbrs.overflow)}, check={ok}")
+            except torch.cuda.OutOfMemoryError as err:
+                row[method] = {"error": f"out of memory: {err}"}
+                log(f"{name}: {method} out of memory")
+                torch.cuda.empty_cache()
+        if pos.shape[0] <= 131_072 and worlds == 1:
+            def brute():
+                total = 0
+                for a in range(0, pos.shape[0], 8192):
+                    d = pos[a:a + 8192, None] - pos[None]
+                    if periodic:
+                        d = grid.minimum_image(d)
+                    total += int(((d * d).sum(-1) < r * r).sum()) - min(8192, pos.shape[0] - a)
+                return total
+            ms, total = cuda_time(brute, repeats=3, warmup=1)
+            row["brute"] = {"ms": ms, "pairs": total}
+            log(f"{name}: brute force {ms:.2f} ms, {total:,} pairs (same count: {total == row.get('triton', row['padded'])['pairs']})")
+        rows.append(row)
+    return rows
+
+
+# ----------------------------------------------------------------------------- 3. full step
+@section("full_step")
+def full_step(quick: bool):
+    rows = []
+    cases = [("boids", 50_000, {}), ("particle_life", 100_000, {}), ("molecular_soup", 100_000, {})]
+    if not quick:
+        scale = 20 ** (1 / 3)  # 1M at the 50k density: a box 20x the volume
+        cases.insert(1, ("boids", 1_000_000, {"bounds": 0.8 * scale}))
+    for name, n, extra in cases:
+        for method in ("padded", FAST) if FAST != "padded" else ("padded",):
+            kw = {"device": DEVICE, "neighbor_method": method}
+            if name == "boids" and "bounds" in extra:
+                from rdpe_torch import rules as R  # noqa: PLC0415
+
+                sim = rt.Simulation(n, rt.make("boids", 10).rules, bounds=extra["bounds"],
+                                    spawn=rt.Spawn(rt.Box(), speed=(0.2, 0.6)), **kw)
+            else:
+                sim = rt.make(name, n, **kw)
+            try:
+                sim.run(20, check_every=20)  # warm-up, capacity allocated
+                steps = 20
+                sync()
+                t0 = time.perf_counter()
+                sim.run(steps, check_every=steps)
+                sync()
+                ms = (time.perf_counter() - t0) / steps * 1e3
+            except torch.cuda.OutOfMemoryError:
+                log(f"{name} {n:,} {method}: out of memory")
+                del sim
+                torch.cuda.empty_cache()
+                continue
+            k = sim.search.capacity.neighbors if sim.search is not None else 0
+            row = {"scene": name, "particles": n, "method": method, "ms_per_step": ms,
+                   "particle_steps_per_s": n / ms * 1e3, "K": k}
+            rows.append(row)
+            log(f"{name} {n:,} {method}: {ms:.2f} ms/step, {row['particle_steps_per_s']:.3e} particle-steps/s, K={k}")
+    # the compiled fixed-capacity step (boids 50k), with each neighbor method
+    for method in ("padded", FAST) if FAST != "padded" else ("padded",):
+      try:
+        sim = rt.make("boids", 50_000, device=DEVICE, neighbor_method=method)
+        sim.run(5)
+        step = torch.compile(sim.step_function(method=method), fullgraph=True, dynamic=False)
+        state = sim.state
+        t0 = time.time()
+        state, info = step(state)
+        sync()
+        compile_s = time.time() - t0
+
+        def many():
+            s = state
+            for _ in range(10):
+                s, _ = step(s)
+            return s
+
+        ms, _ = cuda_time(many, repeats=5)
+        rows.append({"scene": "boids", "particles": 50_000, "method": f"{method} + torch.compile", "ms_per_step": ms / 10,
+                     "compile_s": compile_s})
+        log(f"boids 50k compiled step ({method}): {ms / 10:.2f} ms/step (compile {compile_s:.0f} s)")
+      except Exception as err:
+        log(f"compiled step ({method}) failed: {type(err).__name__}: {str(err)[:300]}")
+    return rows
+
+
+# ----------------------------------------------------------------------------- 4. environments
+@section("env_throughput")
+def env_throughput(quick: bool):
+    import rdpe_envs  # noqa: PLC0415
+    from rdpe_envs.core import EnvCore  # noqa: PLC0415
+
+    rows = []
+    grid = [(1, 64), (64, 64), (1024, 64), (4096, 64), (16384, 64), (4096, 256), (1024, 1024)]
+    if quick:
+        grid = [(64, 64), (4096, 64)]
+    for worlds, particles in grid:
+        core = EnvCore(rdpe_envs.FlockSteer(num_particles=particles), worlds, device=DEVICE)
+        core.reset(seed=0)
+        action = torch.zeros(worlds, 3, device=DEVICE)
+        for _ in range(40):
+            core.step(action)
+        steps = 64
+        sync()
+        t0 = time.perf_counter()
+        for _ in range(steps):
+            core.step(action)
+        sync()
+        dt = time.perf_counter() - t0
+        rate = worlds * steps / dt
+        rows.append({"env": "rdpe FlockSteer", "num_envs": worlds, "particles": particles, "env_steps_per_s": rate,
+                     "ms_per_step": dt / steps * 1e3, "overflowed_steps": core.overflowed_steps})
+        log(f"FlockSteer {worlds} envs x {particles}: {rate:,.0f} env-steps/s ({dt / steps * 1e3:.2f} ms/step)")
+    try:
+        import vmas  # noqa: PLC0415
+
+        for worlds, particles in [(g, p) for g, p in grid if p <= 64]:
+            env = vmas.make_env("flocking", num_envs=worlds, device=DEVICE, continuous_actions=True, n_agents=particles, seed=0)
+            actions = [torch.zeros(worlds, 2, device=DEVICE)] * particles
+            for _ in range(3):
+                env.step(actions)
+            steps = 10 if particles > 64 or worlds > 4096 else 20
+            sync()
+            t0 = time.perf_counter()
+            for _ in range(steps):
+                env.step(actions)
+            sync()
+            dt = time.perf_counter() - t0
+            rate = worlds * steps / dt
+            rows.append({"env": "VMAS flocking", "num_envs": worlds, "particles": particles, "env_steps_per_s": rate,
+                         "ms_per_step": dt / steps * 1e3})
+            log(f"VMAS flocking {worlds} envs x {particles} agents: {rate:,.0f} env-steps/s")
+    except Exception as err:
+        log(f"VMAS: {type(err).__name__}: {err}")
+    return rows
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser()
+    parser.add_argument("--out", default=os.environ.get("OUT", "benchmarks/results"))
+    parser.add_argument("--quick", action="store_true")
+    parser.add_argument("--only", nargs="*", default=None)
+    parser.add_argument("--device", default="cuda", help="cpu: a dry run of the script on small sizes")
+    args = parser.parse_args()
+    global DEVICE, FAST
+    DEVICE = args.device
+    FAST = "triton" if DEVICE != "cpu" else "padded"
+    os.makedirs(args.out, exist_ok=True)
+    RESULTS["gpu"] = torch.cuda.get_device_name(0) if DEVICE != "cpu" else "cpu (dry run)"
+    RESULTS["torch"] = torch.__version__
+    try:
+        import triton  # noqa: PLC0415
+
+        RESULTS["triton"] = triton.__version__
+    except ImportError:
+        RESULTS["triton"] = None
+    log(f"# GPU suite on {RESULTS['gpu']}, torch {RESULTS['torch']}, triton {RESULTS['triton']}")
+    chosen = args.only or ["correctness", "neighbor_query", "full_step", "env_throughput"]
+    if "correctness" in chosen:
+        correctness()
+    if "neighbor_query" in chosen:
+        neighbor_query(args.quick)
+    if "full_step" in chosen:
+        full_step(args.quick)
+    if "env_throughput" in chosen:
+        env_throughput(args.quick)
+    with open(os.path.join(args.out, "gpu_suite.json"), "w") as f:
+        json.dump(RESULTS, f, indent=2, default=str)
+    with open(os.path.join(args.out, "gpu_suite.log"), "w") as f:
+        f.write("\n".join(LINES) + "\n")
+
+
+if __name__ == "__main__":
+    main()
