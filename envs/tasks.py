@@ -88,9 +88,7 @@ class FlockSteer(Task):
         return [(-b, b, d), (0.0, b, d), (0.0, 1.0, 2), (0.0, 1.0, GRID ** d)]
 
     def _contact_fraction(self, sim: Simulation) -> Tensor:
-        geometry = sim.geometry(sim.state)
-        close = geometry.valid & (geometry.dist2 < 0.02 ** 2)
-        return close.any(-1).to(sim.scene.dtype).mean(1)
+        return (sim.neighbor_count(sim.state, 0.02) > 0).to(sim.scene.dtype).mean(1)
 
     def summary(self, sim: Simulation, extra: dict) -> Tensor:
         state = sim.state

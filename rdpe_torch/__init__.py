@@ -4,7 +4,8 @@ Build a :class:`Simulation` from rules (:mod:`rdpe_torch.rules`), step it, read 
 :class:`ParticleState` back. The spatial hash and :func:`radius_graph` are usable on their own.
 """
 
-from . import rules
+from . import fields, rules
+from .fields import Field
 from .module import SimModule
 from .presets import PRESETS, make
 from .simulation import NonFiniteStateError, Simulation, StepInfo
@@ -27,6 +28,7 @@ __all__ = [
     "PRESETS",
     "Box",
     "Disk",
+    "Field",
     "Gaussian",
     "Grid",
     "Lattice",
@@ -44,6 +46,7 @@ __all__ = [
     "SpawnContext",
     "Sphere",
     "brute_force_pairs",
+    "fields",
     "find_neighbors",
     "make",
     "radius_graph",

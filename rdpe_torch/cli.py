@@ -15,7 +15,7 @@ import torch
 
 from .presets import PRESETS, make
 
-BENCH_SUITES = ("neighbors", "step")
+BENCH_SUITES = ("neighbors", "step", "speed_error", "envs")
 
 
 class _Parser(argparse.ArgumentParser):
@@ -43,7 +43,7 @@ def _parser() -> argparse.ArgumentParser:
     run.add_argument("--fps", type=int, default=30)
     run.add_argument("--no-progress", action="store_true", help="hide the progress bar")
     bench = sub.add_parser("bench", help="run benchmark suites (needs the bench extra)")
-    bench.add_argument("suites", nargs="*", default=list(BENCH_SUITES), help=f"any of {', '.join(BENCH_SUITES)}")
+    bench.add_argument("suites", nargs="*", default=["neighbors", "step"], help=f"any of {', '.join(BENCH_SUITES)}")
     bench.add_argument("--quick", action="store_true", help="small sizes, for a smoke run")
     bench.add_argument("--out", default="benchmarks/results", help="folder for the JSON and markdown results")
     return parser
@@ -114,6 +114,14 @@ def _bench(args) -> int:
             from .bench import step  # noqa: PLC0415
 
             step.main((["--quick"] if args.quick else []) + ["--out", args.out])
+        elif suite == "speed_error":
+            from .bench import speed_error  # noqa: PLC0415
+
+            speed_error.main((["--quick"] if args.quick else []) + ["--out", args.out])
+        elif suite == "envs":
+            from .bench import envs  # noqa: PLC0415
+
+            envs.main((["--quick"] if args.quick else []) + ["--out", args.out])
     return 0
 
 

@@ -7,7 +7,11 @@ from typing import Any, Callable
 
 import torch
 
+import math
+
+from . import fields as F
 from . import rules as R
+from .fields import Field
 from .simulation import Simulation
 from .spawn import Box, Disk, Lattice, Spawn, SpawnContext, Sphere
 
@@ -125,6 +129,72 @@ def bouncing(n: int = 500, dim: int = 3, **kw: Any) -> Simulation:
     return Simulation(n, rules, dim=dim, bounds=1.0, spawn=spawn, **kw)
 
 
+def slime_mold(n: int = 8000, dim: int = 2, **kw: Any) -> Simulation:
+    """Physarum (Jones 2010): agents sense a trail ahead, turn toward it and lay more of it;
+    one-cell steps, sensors 9 cells ahead at 22.5 degrees, the trail decaying at 6/s."""
+    if dim != 2:
+        raise ValueError("dim: slime_mold is a 2D scene")
+    cell = 2.0 / 128
+    steps_per_s = 60
+    trail = Field("trail", 128, diffusion=0.2 * cell * cell * steps_per_s, decay=6.0)
+    rules = [
+        R.Physarum(field="trail", speed=cell * steps_per_s, sensor_angle=math.pi / 8, sensor_distance=9 * cell,
+                   rotation_angle=math.pi / 4),
+        R.Deposit(field="trail", amount=5.0, kernel="nearest"),
+        R.WrapWalls(),
+    ]
+    return Simulation(n, rules, dim=2, bounds=1.0, fields=[trail], spawn=Spawn(Box(), speed=1.0), dt=1 / steps_per_s, **kw)
+
+
+def pheromone_trails(n: int = 2000, dim: int = 2, **kw: Any) -> Simulation:
+    """Ants that wander, lay pheromone and follow its gradient: trails form and persist."""
+    pheromone = Field("pheromone", 96, diffusion=2e-4, decay=0.3)
+    rules = [
+        R.Wander(strength=2.0, frequency=4.0),
+        R.Gradient(field="pheromone", strength=3.0),
+        R.Deposit(field="pheromone", amount=2.0),
+        R.Drag(k=1.0),
+        R.SpeedLimit(min=0.2, max=0.6),
+        R.WrapWalls(),
+    ]
+    return Simulation(n, rules, dim=dim, bounds=1.0, fields=[pheromone], spawn=Spawn(Box(), speed=(0.2, 0.4)), **kw)
+
+
+def _gray_scott_start(shape):
+    """u = 1, v = 0, with a square of v = 0.25 (u = 0.5) in the middle and a little seeded noise."""
+    gen = torch.Generator().manual_seed(0)
+    values = torch.zeros(shape, dtype=torch.float64)
+    values[0] = 1.0
+    middle = tuple(slice(n // 2 - n // 10, n // 2 + n // 10) for n in shape[1:])
+    values[(0, *middle)] = 0.5
+    values[(1, *middle)] = 0.25
+    return values + 0.01 * torch.rand(shape, generator=gen, dtype=torch.float64)
+
+
+def gray_scott(n: int = 0, dim: int = 2, feed: float = 0.035, kill: float = 0.065, **kw: Any) -> Simulation:
+    """A pure Gray-Scott reaction-diffusion field (Pearson's setup: 2.5 units, Du = 2e-5, Dv = 1e-5)."""
+    field = Field("gray_scott", 128, components=2, diffusion=(2e-5, 1e-5), reaction=F.gray_scott(feed, kill),
+                  initial=_gray_scott_start, boundary="periodic")
+    kw.setdefault("dt", 1.0)
+    return Simulation(n, [], dim=dim, bounds=(0.0, 2.5), fields=[field], **kw)
+
+
+def reaction_particles(n: int = 600, dim: int = 2, **kw: Any) -> Simulation:
+    """Particles coupled to a Gray-Scott field: they feed the activator v where they go and climb its gradient."""
+    field = Field("gray_scott", 96, components=2, diffusion=(2e-5, 1e-5), reaction=F.gray_scott(0.035, 0.065),
+                  initial=_gray_scott_start, boundary="periodic")
+    rules = [
+        R.Gradient(field="gray_scott", component=1, strength=0.02),
+        R.Deposit(field="gray_scott", component=1, amount=0.02),
+        R.Wander(strength=0.01, frequency=0.5),
+        R.Drag(k=0.2),
+        R.SpeedLimit(max=0.02),
+        R.WrapWalls(),
+    ]
+    kw.setdefault("dt", 1.0)
+    return Simulation(n, rules, dim=dim, bounds=(0.0, 2.5), fields=[field], spawn=Spawn(Box(), speed=0.005), **kw)
+
+
 PRESETS: dict[str, Preset] = {
     p.name: p
     for p in [
@@ -135,6 +205,10 @@ PRESETS: dict[str, Preset] = {
         Preset("galaxy", "stars orbiting a central mass with softened n-body gravity", 4000, 3, galaxy),
         Preset("predator_prey", "predators chase, flocking prey evade", 2000, 2, predator_prey),
         Preset("bouncing", "balls under gravity bouncing off the walls", 500, 3, bouncing),
+        Preset("slime_mold", "Physarum agents laying and following a trail field", 4000, 2, slime_mold),
+        Preset("pheromone_trails", "ants depositing and following pheromone", 2000, 2, pheromone_trails),
+        Preset("gray_scott", "Gray-Scott reaction-diffusion field (no particles)", 0, 2, gray_scott),
+        Preset("reaction_particles", "particles feeding and climbing a Gray-Scott field", 600, 2, reaction_particles),
     ]
 }
 

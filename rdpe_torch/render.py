@@ -65,6 +65,10 @@ class Renderer:
         background, box_color: RGB; ``box_color=None`` draws no outline.
         projection: 3D only, ``"orthographic"`` or ``"perspective"``.
         azimuth, elevation: 3D view angles in degrees.
+        field_grid: a :class:`~rdpe_torch.fields.FieldGrid` to draw under the particles (use
+            :meth:`for_scene` with ``field=name``). 2D: the field itself. 3D: its mean along z,
+            drawn as an x-y backdrop (meant for the front view, ``azimuth = elevation = 0``).
+        field_component, field_range: which component, and the colormap range (None: each frame's).
     """
 
     lower: Sequence[float]
@@ -79,6 +83,9 @@ class Renderer:
     projection: Literal["orthographic", "perspective"] = "perspective"
     azimuth: float = 30.0
     elevation: float = 20.0
+    field_grid: object = None
+    field_component: int = 0
+    field_range: tuple[float, float] | None = None
     _cache: dict = field(default_factory=dict, repr=False)
 
     def __post_init__(self) -> None:
@@ -193,6 +200,8 @@ class Renderer:
         h, w = self.size
         device = state.device
         image = constant(self.background, torch.uint8, device).repeat(b, h * w, 1)
+        if self.field_grid is not None:
+            self._draw_field(state, image)
         if self.box_color is not None:
             pix, _, _ = self.project(self._box_points(device))
             col, row = pix[:, 0].round().long(), pix[:, 1].round().long()
@@ -227,11 +236,53 @@ class Renderer:
         flat[hit] = colors[hit_world, winner]
         return flat.reshape(b, h, w, 3)
 
+    def _draw_field(self, state: ParticleState, image: Tensor) -> None:
+        """Paint the field (colormapped) on the pixels inside the box."""
+        from . import fields as F  # noqa: PLC0415
+
+        grid = self.field_grid
+        values = state.fields[grid.spec.name][:, self.field_component].to(torch.float32)
+        if grid.dim == 3:
+            values = values.mean(-1)  # project along z
+            grid = F.FieldGrid(grid.spec, grid.lower[:2], grid.upper[:2], grid.shape[:2], grid.periodic)
+        h, w = self.size
+        b = values.shape[0]
+        lo = torch.tensor(self.lower[:2], dtype=torch.float64)
+        hi = torch.tensor(self.upper[:2], dtype=torch.float64)
+        extent = (hi - lo) / (hi - lo).max()
+        side = min(h, w) / 2 * 0.95
+        cols = (torch.arange(w, dtype=torch.float64) + 0.5 - w / 2) / side
+        rows = (h / 2 - torch.arange(h, dtype=torch.float64) - 0.5) / side
+        v, u = torch.meshgrid(rows, cols, indexing="ij")
+        inside = (u.abs() <= extent[0]) & (v.abs() <= extent[1])
+        mid, half = (lo + hi) / 2, (hi - lo).max() / 2
+        x = mid[0] + u * half
+        y = mid[1] + v * half
+        pixels = torch.stack([x, y], -1).reshape(1, h * w, 2).expand(b, -1, -1).to(values.device, torch.float32)
+        sampled = F.sample(grid, values[:, None], pixels, "linear")[..., 0]
+        low, high = self.field_range if self.field_range is not None else (float(values.min()), float(values.max()))
+        colors = colormap((sampled - low) / max(high - low, 1e-12))
+        keep = inside.reshape(-1).to(values.device)
+        image[:, keep] = colors[:, keep]
+
     @classmethod
-    def for_scene(cls, sim, **kw) -> "Renderer":
-        """A renderer of a simulation's bounds (2D scenes get the orthographic view)."""
+    def for_scene(cls, sim, field: str | None = None, **kw) -> "Renderer":
+        """A renderer of a simulation's bounds; ``field`` names a field to draw (default: the
+        scene's only field, if it has exactly one)."""
         scene = sim.scene
         kw.setdefault("color_by", "type" if sim.state.type is not None else "speed")
+        if field is None and len(scene.fields) == 1:
+            field = next(iter(scene.fields))
+        if field is not None:
+            if field not in scene.fields:
+                raise ValueError(f"field: the scene has no field {field!r}")
+            kw["field_grid"] = scene.fields[field]
+            kw.setdefault("color", (255, 255, 255))
+            kw.setdefault("box_color", None)
+            if scene.fields[field].dim == 3:
+                kw.setdefault("azimuth", 0.0)
+                kw.setdefault("elevation", 0.0)
+                kw.setdefault("projection", "orthographic")
         return cls(scene.lower, scene.upper, **kw)
 
 

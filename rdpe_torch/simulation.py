@@ -29,6 +29,7 @@ from torch import Tensor
 from . import random as rnd
 from .rules.base import BUILTIN_CHANNELS, PairGeometry, Rule, Scene, StepContext
 from .spatial import Grid, NeighborCapacity, Neighbors, NeighborSearch, find_neighbors
+from .fields import Field, advance_field, field_grid, initial_values
 from .spawn import Spawn, SpawnContext, Spawner
 from .state import ParticleState
 
@@ -88,6 +89,8 @@ def _check_device(device: torch.device | str) -> torch.device:
         raise ValueError("device: CUDA was asked for, but this torch has no usable CUDA device")
     if device.type == "cuda" and device.index is not None and device.index >= torch.cuda.device_count():
         raise ValueError(f"device: {device} does not exist ({torch.cuda.device_count()} CUDA devices)")
+    if device.type == "cuda" and device.index is None:
+        device = torch.device("cuda", torch.cuda.current_device())  # tensors report an index: compare like with like
     return device
 
 
@@ -140,6 +143,7 @@ class Simulation:
             candidate order, ``"nearest"``); default exact.
         neighbor_method: ``"auto"``, ``"compact"`` or ``"padded"`` (see :func:`find_neighbors`).
         check_finite: check positions and velocities after every step (see ``nan_policy``).
+        fields: grid fields of the scene (:class:`rdpe_torch.fields.Field`); none by default.
         nan_policy: what a non-finite position or velocity does. ``"raise"``: the step raises
             :class:`NonFiniteStateError` naming the channel and the first bad particles, and the
             state before it is kept. ``"quarantine"``: the bad particles are killed (``alive``
@@ -179,6 +183,7 @@ class Simulation:
         neighbor_method: Literal["auto", "compact", "padded"] = "auto",
         check_finite: bool = True,
         nan_policy: Literal["raise", "quarantine"] = "raise",
+        fields: Sequence[Field] = (),
     ) -> None:
         if not (isinstance(num_particles, int) and num_particles >= 0):
             raise ValueError(f"num_particles: expected a non-negative int, got {num_particles!r}")
@@ -221,8 +226,15 @@ class Simulation:
                 for axis in rule.axes if rule.axes is not None else range(dim):
                     if 0 <= axis < dim:
                         periodic[axis] = True
+        grids = {}
+        for spec in fields:
+            grid = field_grid(spec, dim, lower, upper, periodic)
+            if spec.name in grids:
+                raise ValueError(f"fields: two fields are named {spec.name!r}")
+            grid.substeps(float(dt) / substeps)  # the stability check, at construction
+            grids[spec.name] = grid
         self.scene = Scene(dim, num_worlds, num_particles, lower, upper, tuple(periodic),
-                           torch.device(device), dtype, channels, num_types)
+                           torch.device(device), dtype, channels, num_types, grids)
         self.rules = [self._bind(rule, f"rules[{i}]") for i, rule in enumerate(rules)]
         self.needs = frozenset().union(*(r.requires() for r in self.rules)) if self.rules else frozenset()
         if nan_policy == "quarantine":
@@ -303,7 +315,8 @@ class Simulation:
             value = fields.get(name)
             shape = (b, n) if comps == 0 else (b, n, comps)
             chans[name] = torch.zeros(shape, dtype=scene.dtype, device=scene.device) if value is None else value.to(scene.device, scene.dtype)
-        state = ParticleState(pos, vel, channels=chans, seed=seeds.to(scene.device), **kw)
+        grids = {name: initial_values(grid, b, scene.dtype, scene.device) for name, grid in scene.fields.items()}
+        state = ParticleState(pos, vel, channels=chans, fields=grids, seed=seeds.to(scene.device), **kw)
         if state.type is not None and scene.num_types is not None and n and b:
             top = int(state.type.max())
             if int(state.type.min()) < 0 or top >= scene.num_types:
@@ -350,8 +363,56 @@ class Simulation:
         return PairGeometry(nbrs.index.reshape(b, n, k), nbrs.mask.reshape(b, n, k), disp, (disp * disp).sum(-1))
 
     def _context(self, state: ParticleState, dt: float, neighbors: NeighborFn) -> StepContext:
-        """A step context whose neighbor set is searched only if a rule asks for it."""
-        return StepContext(self.scene, state, dt, lambda: self.geometry(state, neighbors))
+        """A step context whose neighbor set is searched only if a rule asks for it (or, on CUDA
+        scenes whose neighbor rules all fuse, whose neighbor sums come from one fused kernel)."""
+        terms = self._fused_terms()
+        fused = (lambda: self._fused_sums(state, terms)) if terms else None
+        return StepContext(self.scene, state, dt, lambda: self.geometry(state, neighbors), fused)
+
+    def _fused_terms(self) -> dict[str, Any] | None:
+        """``{kind: radius}`` when the fused CUDA kernel can serve every neighbor rule, else None."""
+        if self.search is None or self.device.type != "cuda" or self.scene.dtype != torch.float32:
+            return None
+        if self.search.max_neighbors is not None or self.neighbor_method not in ("auto", "triton"):
+            return None
+        from .spatial import triton_neighbors  # noqa: PLC0415
+
+        if not triton_neighbors.available(self.device):
+            return None
+        terms: dict[str, Any] = {}
+        for rule in self.rules:
+            if rule.neighbor_radius() is None:
+                continue
+            fused = rule.fused_terms()
+            if not fused:
+                return None
+            for kind, radius in fused:
+                if kind in terms:
+                    return None
+                terms[kind] = radius
+        return terms
+
+    def _fused_sums(self, state: ParticleState, terms: dict[str, Any]) -> dict | None:
+        from .spatial.triton_sums import neighbor_sums  # noqa: PLC0415
+
+        table = self.search.hash.build(state.pos, state.alive)
+        if table.start is None:
+            return None  # sparse table: the rules fall back to neighbor lists
+        radii = {k: torch.as_tensor(r, dtype=torch.float32, device=self.device) for k, r in terms.items()}
+        return neighbor_sums(table, state.pos, state.vel, radii)
+
+    def neighbor_count(self, state: ParticleState, radius: float) -> Tensor:
+        """``[B, N]`` neighbors within ``radius`` (at most the search radius) of each particle."""
+        if self.search is None:
+            raise ValueError("neighbor_count: the scene has no neighbor rules (no search radius)")
+        if radius > self.search.radius:
+            raise ValueError(f"radius: {radius} exceeds the scene's search radius {self.search.radius}")
+        if self._fused_terms() is not None:
+            sums = self._fused_sums(state, {"count": radius})
+            if sums is not None:
+                return sums["count"]
+        geometry = self.geometry(state, self._default_neighbors(check=True))
+        return (geometry.valid & (geometry.dist2 < radius * radius)).sum(-1).to(self.scene.dtype)
 
     @staticmethod
     def _conservative_acceleration(ctx: StepContext, rules: Sequence[Rule]) -> Tensor:
@@ -362,9 +423,16 @@ class Simulation:
                 accel = accel + rule.acceleration(ctx)
         return accel
 
-    @staticmethod
-    def _finish(state: ParticleState, ctx: StepContext, dt: float) -> ParticleState:
+    def _finish(self, state: ParticleState, ctx: StepContext, dt: float) -> ParticleState:
         changes: dict[str, Any] = {"pos": ctx.pos, "vel": ctx.vel, "time": state.time + dt, "step": state.step + 1}
+        if self.scene.fields:
+            grids = {}
+            for name, grid in self.scene.fields.items():
+                value = state.fields[name]
+                if name in ctx.field_increments:
+                    value = value + ctx.field_increments[name]
+                grids[name] = advance_field(grid, value, dt)
+            changes["fields"] = grids
         chans = dict(state.channels)
         for name, value in ctx.edits.items():
             if name in BUILTIN_CHANNELS:

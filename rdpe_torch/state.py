@@ -38,6 +38,7 @@ class ParticleState:
         alive: optional ``[B, N]`` bool; dead particles are neither stepped nor anyone's neighbor.
         age: optional ``[B, N]`` float seconds since (re)birth.
         channels: user-named float channels, each ``[B, N]`` or ``[B, N, C]``.
+        fields: grid fields of the scene, each ``[B, C, *resolution]`` (see :mod:`rdpe_torch.fields`).
         time: ``[B]`` float64 simulated seconds per world (default zeros).
         step: ``[B]`` int64 steps taken per world (default zeros); drives the random streams.
         seed: ``[B]`` int64 per-world seeds (default ``0 .. B-1``).
@@ -49,6 +50,7 @@ class ParticleState:
     alive: Tensor | None = None
     age: Tensor | None = None
     channels: Mapping[str, Tensor] = field(default_factory=dict)
+    fields: Mapping[str, Tensor] = field(default_factory=dict)
     time: Tensor | None = None
     step: Tensor | None = None
     seed: Tensor | None = None
@@ -81,6 +83,12 @@ class ParticleState:
                     or not value.is_floating_point() or value.device != dev):
                 _fail(f"channels[{name!r}]", f"a float tensor [B, N] or [B, N, C] with B, N = {tuple(bn)} on {dev}", value)
         object.__setattr__(self, "channels", channels)
+        grids = dict(self.fields)
+        for name, value in grids.items():
+            if (not isinstance(value, Tensor) or value.dim() < 3 or value.shape[0] != bn[0]
+                    or not value.is_floating_point() or value.device != dev):
+                _fail(f"fields[{name!r}]", f"a float tensor [B, C, *resolution] with B = {bn[0]} on {dev}", value)
+        object.__setattr__(self, "fields", grids)
         b = bn[0]
         defaults = {
             "time": lambda: torch.zeros(b, dtype=torch.float64, device=dev),
@@ -136,6 +144,7 @@ class ParticleState:
         """Every present field and channel by name."""
         out = {name: getattr(self, name) for name in PARTICLE_FIELDS + WORLD_FIELDS if getattr(self, name) is not None}
         out.update({f"channels.{k}": v for k, v in self.channels.items()})
+        out.update({f"fields.{k}": v for k, v in self.fields.items()})
         return out
 
     def replace(self, **changes: Any) -> "ParticleState":
@@ -160,6 +169,7 @@ class ParticleState:
             else:
                 kw[name] = fn(value)
         kw["channels"] = {k: float_fn(v) for k, v in self.channels.items()}
+        kw["fields"] = {k: float_fn(v) for k, v in self.fields.items()}
         return ParticleState(**kw)
 
     # ------------------------------------------------------------------ conversions
@@ -201,9 +211,10 @@ class ParticleState:
 
         kw = {name: None for name in PARTICLE_FIELDS + WORLD_FIELDS}
         for key in mine:
-            if not key.startswith("channels."):
+            if "." not in key:
                 kw[key] = pick(mine[key], theirs[key])
         kw["channels"] = {k: pick(v, other.channels[k]) for k, v in self.channels.items()}
+        kw["fields"] = {k: pick(v, other.fields[k]) for k, v in self.fields.items()}
         return ParticleState(**kw)
 
     def __repr__(self) -> str:
@@ -215,20 +226,24 @@ class ParticleState:
 def _flatten(state: ParticleState):
     present = tuple(n for n in PARTICLE_FIELDS + WORLD_FIELDS if getattr(state, n) is not None)
     names = tuple(sorted(state.channels))
-    children = [getattr(state, n) for n in present] + [state.channels[n] for n in names]
-    return children, (present, names)
+    grids = tuple(sorted(state.fields))
+    children = ([getattr(state, n) for n in present] + [state.channels[n] for n in names]
+                + [state.fields[n] for n in grids])
+    return children, (present, names, grids)
 
 
 def _unflatten(children, context):
     # Rebuilt without validation: pytree utilities may map leaves to non-tensors (shapes, None).
-    present, names = context
+    present, names, grids = context
     children = list(children)
     state = object.__new__(ParticleState)
     for name in PARTICLE_FIELDS + WORLD_FIELDS:
         object.__setattr__(state, name, None)
     for name, value in zip(present, children):
         object.__setattr__(state, name, value)
-    object.__setattr__(state, "channels", dict(zip(names, children[len(present):])))
+    at = len(present)
+    object.__setattr__(state, "channels", dict(zip(names, children[at:at + len(names)])))
+    object.__setattr__(state, "fields", dict(zip(grids, children[at + len(names):])))
     return state
 
 

@@ -3,6 +3,7 @@
 from .base import PairContext, Rule, Scene, StepContext
 from .boundaries import BounceWalls, RespawnBelow, WrapWalls
 from .custom import Custom, NeighborCustom
+from .fields import Consume, Current, Deposit, Gradient, Physarum, Sense
 from .flocking import Align, Avoid, Cohere, Flock, Separate
 from .forces import (
     AttractTo,
@@ -37,10 +38,10 @@ from .types import Chase, Convert, Evade, Typed
 
 __all__ = [
     "Acceleration", "Age", "Align", "Arrive", "AttractTo", "Avoid", "BounceWalls", "Buoyancy", "Burst",
-    "Chase", "Cohere", "Collide", "Convert", "Curl", "Custom", "Drag", "Emitter", "Evade", "Falloff",
-    "Flee", "Flock", "Friction", "Gravity", "InteractionMatrix", "LearnedPairForce", "LennardJones", "Lifetime", "Magnetism",
-    "NBodyGravity", "NeighborCustom", "NeighborRule", "Orbit", "Oscillate", "PairContext", "PointGravity",
-    "PositionNoise", "Pressure", "Pulse", "Radial", "RepelFrom", "RespawnBelow", "Rule", "Scene", "Seek",
+    "Chase", "Cohere", "Collide", "Consume", "Convert", "Curl", "Current", "Custom", "Deposit", "Drag", "Emitter", "Evade", "Falloff",
+    "Flee", "Flock", "Friction", "Gradient", "Gravity", "InteractionMatrix", "LearnedPairForce", "LennardJones", "Lifetime", "Magnetism",
+    "NBodyGravity", "NeighborCustom", "NeighborRule", "Orbit", "Oscillate", "PairContext", "Physarum", "PointGravity",
+    "PositionNoise", "Pressure", "Pulse", "Radial", "RepelFrom", "RespawnBelow", "Rule", "Scene", "Seek", "Sense",
     "Separate", "Shockwave", "SpeedLimit", "Spring", "StepContext", "SurfaceTension", "Turbulence",
     "Typed", "Viscosity", "Vortex", "Wander", "Wind", "WrapWalls", "pair_feature_size",
 ]

@@ -49,6 +49,7 @@ class Scene:
     dtype: torch.dtype
     channels: dict[str, int]  # user channel -> components (0 for [B, N])
     num_types: int | None = None
+    fields: dict[str, Any] = field(default_factory=dict)  # name -> rdpe_torch.fields.FieldGrid
 
     @property
     def lengths(self) -> tuple[float, ...]:
@@ -132,6 +133,12 @@ class Rule:
     def neighbor_radius(self) -> float | Tensor | None:
         """The radius of the neighbors this rule reads, or None if it reads none."""
         return None
+
+    def fused_terms(self) -> list[tuple[str, Any]]:
+        """The neighbor sums this rule can be computed from (kinds of
+        :mod:`rdpe_torch.spatial.triton_sums`, each with its radius), or ``[]`` if it needs the
+        neighbor lists. When every neighbor rule of a CUDA scene has terms, no list is built."""
+        return []
 
     def requires(self) -> frozenset[str]:
         """Channels the rule reads or writes besides pos and vel (built-in or user-named)."""
@@ -253,6 +260,7 @@ class StepContext:
         state: "ParticleState",
         dt: float,
         geometry: PairGeometry | Callable[[], PairGeometry | None] | None,
+        fused: Callable[[], dict | None] | None = None,
     ) -> None:
         self.scene = scene
         self.state = state
@@ -260,8 +268,11 @@ class StepContext:
         self.vel = state.vel
         self.pos = state.pos
         self._geometry = [geometry]  # built on first use if a callable; the list is shared with children
+        self._fused = [fused]
         self.edits: dict[str, Tensor] = {}
         self.reports: dict[str, Tensor] = {}  # shared with children (Typed)
+        self.field_increments: dict[str, Tensor] = {}  # shared with children: grids cannot be masked afterwards
+        self.particle_mask: Tensor | None = None  # set by Typed: rules writing to fields honor it
         self.other_type: Any = None
         self.rule_index = 0
 
@@ -335,6 +346,34 @@ class StepContext:
         """``vel += acceleration * dt``."""
         self.vel = self.vel + acceleration * self.dt
 
+    # ------------------------------------------------------------------ fields
+    def field_grid(self, name: str):
+        """The :class:`~rdpe_torch.fields.FieldGrid` of the scene's field ``name``."""
+        grid = self.scene.fields.get(name)
+        if grid is None:
+            raise KeyError(f"the scene has no field {name!r} (fields: {sorted(self.scene.fields)})")
+        return grid
+
+    def field(self, name: str) -> Tensor:
+        """The field's values at the start of the step, ``[B, C, *resolution]``."""
+        self.field_grid(name)
+        return self.state.fields[name]
+
+    def field_now(self, name: str) -> Tensor:
+        """The field as changed so far in this step (start of step plus deposits and consumption)."""
+        value = self.field(name)
+        return value + self.field_increments[name] if name in self.field_increments else value
+
+    def add_to_field(self, name: str, increment: Tensor) -> None:
+        """Add ``increment [B, C, *resolution]`` to the field (applied at the end of the step)."""
+        self.field_grid(name)
+        self.field_increments[name] = self.field_increments[name] + increment if name in self.field_increments else increment
+
+    def acting(self) -> Tensor:
+        """``[B, N]`` particles a field-writing rule acts for: alive, and of the Typed type if any."""
+        alive = self.alive()
+        return alive if self.particle_mask is None else alive & self.particle_mask
+
     # ------------------------------------------------------------------ randomness
     def uniform(self, *shape: int, stream: int = 0) -> Tensor:
         """``[B, *shape]`` uniform numbers in [0, 1), reproducible per (world seed, step, rule, stream)."""
@@ -354,6 +393,16 @@ class StepContext:
         if callable(self._geometry[0]):
             self._geometry[0] = self._geometry[0]()
         return self._geometry[0]
+
+    def fused(self, kind: str):
+        """The fused neighbor sum ``kind`` of this step (see :meth:`Rule.fused_terms`), or None
+        when the step uses neighbor lists (CPU, or a scene whose rules cannot all be fused)."""
+        provider = self._fused[0]
+        if provider is None or self.other_type is not None:
+            return None
+        if callable(provider):
+            self._fused[0] = provider = provider() or {}
+        return provider.get(kind)
 
     def pairs(self, radius: float | Tensor) -> PairContext:
         """The neighbors within ``radius`` (masked from the step's one neighbor set)."""

@@ -47,6 +47,19 @@ def cohesion(p: PairContext, min_norm: float, smooth: bool = False) -> Tensor:
     return torch.where((ok & (count > 0))[..., None], unit, 0.0)
 
 
+def fused_cohesion(disp_sum: Tensor, count: Tensor, min_norm: float) -> Tensor:
+    """:func:`cohesion` (hard cutoff) from the fused sums: the same formula."""
+    centroid = disp_sum / count.clamp(min=1)[..., None]
+    unit, _, ok = safe_unit(centroid, min_norm)
+    return torch.where((ok & (count > 0))[..., None], unit, 0.0)
+
+
+def fused_alignment(vel_sum: Tensor, count: Tensor, own_vel: Tensor) -> Tensor:
+    """:func:`alignment` (hard cutoff) from the fused sums: the same formula."""
+    mean = vel_sum / count.clamp(min=1)[..., None]
+    return torch.where((count > 0)[..., None], mean - own_vel, 0.0)
+
+
 def alignment(p: PairContext, own_vel: Tensor, smooth: bool = False) -> Tensor:
     """Mean neighbor velocity minus one's own (0 without neighbors); smooth: weighted, scaled by ``tanh(sum w)``."""
     if smooth:
@@ -70,7 +83,14 @@ class Separate(NeighborRule):
         super().validate(scene)
         check_scalar(self, "strength", self.strength, scene)
 
+    def fused_terms(self):
+        return [("separation", self.radius)]
+
     def apply(self, ctx: StepContext) -> None:
+        summed = ctx.fused("separation")
+        if summed is not None:
+            ctx.accelerate(-summed * ctx.scalar(self.strength))
+            return
         p = ctx.pairs(self.radius)
         ctx.accelerate(separation(p, ctx.scalar(self.radius)) * ctx.scalar(self.strength))
 
@@ -91,7 +111,14 @@ class Cohere(NeighborRule):
         super().validate(scene)
         check_scalar(self, "strength", self.strength, scene)
 
+    def fused_terms(self):
+        return [] if self.smooth else [("cohesion", self.radius)]
+
     def apply(self, ctx: StepContext) -> None:
+        summed = ctx.fused("cohesion") if not self.smooth else None
+        if summed is not None:
+            ctx.accelerate(fused_cohesion(*summed, 1e-6) * ctx.scalar(self.strength))
+            return
         ctx.accelerate(cohesion(ctx.pairs(self.radius), 1e-6, self.smooth) * ctx.scalar(self.strength))
 
 
@@ -107,7 +134,14 @@ class Align(NeighborRule):
         super().validate(scene)
         check_scalar(self, "strength", self.strength, scene)
 
+    def fused_terms(self):
+        return [] if self.smooth else [("alignment", self.radius)]
+
     def apply(self, ctx: StepContext) -> None:
+        summed = ctx.fused("alignment") if not self.smooth else None
+        if summed is not None:
+            ctx.accelerate(fused_alignment(*summed, ctx.state.vel) * ctx.scalar(self.strength))
+            return
         ctx.accelerate(alignment(ctx.pairs(self.radius), ctx.state.vel, self.smooth) * ctx.scalar(self.strength))
 
 

@@ -38,7 +38,16 @@ class Collide(NeighborRule):
         check_scalar(self, "restitution", self.restitution, scene, nonnegative=True)
         check_scalar(self, "stiffness", self.stiffness, scene, nonnegative=True)
 
+    def fused_terms(self):
+        return [("collision", self.radius)]
+
     def apply(self, ctx: StepContext) -> None:
+        summed = ctx.fused("collision")
+        if summed is not None:
+            impulse, overlap = summed
+            ctx.vel = ctx.vel + impulse * ((1 + ctx.scalar(self.restitution)) * 0.5)
+            ctx.accelerate(overlap * ctx.scalar(self.stiffness))
+            return
         p = ctx.pairs(self.radius)
         contact = p.dist > 1e-4
         away = -p.unit

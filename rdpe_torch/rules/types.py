@@ -64,13 +64,18 @@ class Typed(Rule):
     def _mask(self, ctx: StepContext) -> Tensor:
         return ctx.state.type == self.self_type
 
-    def apply(self, ctx: StepContext) -> None:
+    def _child(self, ctx: StepContext) -> StepContext:
         child = ctx.restricted(self.other_type)
+        child.particle_mask = self._mask(ctx) if ctx.particle_mask is None else ctx.particle_mask & self._mask(ctx)
+        return child
+
+    def apply(self, ctx: StepContext) -> None:
+        child = self._child(ctx)
         self.rule.apply(child)
         ctx.merge(child, self._mask(ctx))
 
     def constrain(self, ctx: StepContext) -> None:
-        child = ctx.restricted(self.other_type)
+        child = self._child(ctx)
         self.rule.constrain(child)
         ctx.merge(child, self._mask(ctx))
 

@@ -1,0 +1,92 @@
+"""Environment throughput: env-steps/s of FlockSteer against worlds and particles per world, with
+VMAS's flocking scenario on the same device at equal entity count (zero actions for both).
+
+Run: ``python -m rdpe_torch.bench.envs [--device cpu|cuda] [--quick] [--out DIR]``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import torch
+
+from .timing import machine_description, markdown_table, write_report
+
+GRID = [(1, 64), (64, 64), (1024, 64), (4096, 64), (16384, 64), (256, 256), (64, 1024)]
+QUICK = [(1, 64), (64, 64), (256, 64)]
+
+
+def _rate(step, worlds: int, steps: int, device: str) -> tuple[float, float]:
+    sync = torch.cuda.synchronize if device.startswith("cuda") else (lambda: None)
+    sync()
+    t0 = time.perf_counter()
+    for _ in range(steps):
+        step()
+    sync()
+    dt = time.perf_counter() - t0
+    return worlds * steps / dt, dt / steps * 1e3
+
+
+def run(grid, device: str, steps: int):
+    from rdpe_envs import FlockSteer  # noqa: PLC0415  (the envs extra)
+    from rdpe_envs.core import EnvCore  # noqa: PLC0415
+
+    rows = []
+    for worlds, particles in grid:
+        core = EnvCore(FlockSteer(num_particles=particles), worlds, device=device)
+        core.reset(seed=0)
+        action = torch.zeros(worlds, 3, device=device)
+        for _ in range(5):
+            core.step(action)
+        rate, ms = _rate(lambda: core.step(action), worlds, steps, device)
+        rows.append({"env": "rdpe FlockSteer", "num_envs": worlds, "particles": particles, "env_steps_per_s": rate, "ms_per_step": ms})
+        print(f"rdpe FlockSteer {worlds} x {particles}: {rate:,.0f} env-steps/s ({ms:.1f} ms/step)", flush=True)
+        try:
+            import vmas  # noqa: PLC0415  (the bench extra)
+
+            env = vmas.make_env("flocking", num_envs=worlds, device=device, continuous_actions=True, n_agents=particles, seed=0)
+            actions = [torch.zeros(worlds, 2, device=device)] * particles
+            for _ in range(2):
+                env.step(actions)
+            rate, ms = _rate(lambda: env.step(actions), worlds, max(2, steps // 4), device)
+            rows.append({"env": "VMAS flocking", "num_envs": worlds, "particles": particles, "env_steps_per_s": rate, "ms_per_step": ms})
+            print(f"VMAS flocking {worlds} x {particles}: {rate:,.0f} env-steps/s ({ms:.1f} ms/step)", flush=True)
+        except ImportError:
+            print("VMAS: not installed (pip install vmas)", flush=True)
+    return rows
+
+
+def _markdown(machine, rows) -> str:
+    by_key = {}
+    for r in rows:
+        by_key.setdefault((r["num_envs"], r["particles"]), {})[r["env"]] = r["env_steps_per_s"]
+    header = ["num_envs", "particles / world", "rdpe env-steps/s", "VMAS env-steps/s", "ratio"]
+    table = []
+    for (worlds, particles), rates in by_key.items():
+        ours, theirs = rates.get("rdpe FlockSteer"), rates.get("VMAS flocking")
+        table.append([f"{worlds:,}", particles, f"{ours:,.0f}" if ours else "–", f"{theirs:,.0f}" if theirs else "–",
+                      f"{ours / theirs:.1f}×" if ours and theirs else "–"])
+    where = machine.get("gpu", machine["cpu"])
+    return (f"Environment steps per second, zero actions, {where}, torch {machine['torch']} "
+            f"(FlockSteer: boids with Separate/Cohere/Align steered per world; VMAS: its flocking scenario).\n\n"
+            + markdown_table(header, table))
+
+
+def main(argv=None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--device", default="cpu")
+    parser.add_argument("--quick", action="store_true")
+    parser.add_argument("--steps", type=int, default=20)
+    parser.add_argument("--out", default="benchmarks/results")
+    args = parser.parse_args(argv)
+    rows = run(QUICK if args.quick else GRID, args.device, 4 if args.quick else args.steps)
+    machine = machine_description(args.device)
+    md = _markdown(machine, rows)
+    path = write_report(args.out, f"envs_{args.device}", machine, rows, md)
+    print(md)
+    print(f"wrote {path}")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,209 @@
+"""Rules that couple particles to grid fields: Deposit, Sense, Consume, Gradient (chemotaxis),
+Current, and the Physarum (slime mold) agent.
+
+All rates are per second (rdpe deposits and consumes per frame). Reads use the start-of-step
+field; writes are applied at the end of the step, before the field's own dynamics.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Literal
+
+import torch
+from torch import Tensor
+
+from .. import fields as F
+from .base import Rule, Scene, StepContext, check_scalar
+from .vector_math import perpendicular_2d, safe_unit
+
+
+def _check_field(rule: Rule, scene: Scene, name: str, component: int | None) -> None:
+    where = type(rule).__name__
+    if name not in scene.fields:
+        raise ValueError(f"{where}.field: the scene has no field {name!r} (fields: {sorted(scene.fields)})")
+    c = scene.fields[name].spec.components
+    if component is not None and not (isinstance(component, int) and 0 <= component < c):
+        raise ValueError(f"{where}.component: expected an int in [0, {c}) for field {name!r}, got {component!r}")
+
+
+def _check_channel(rule: Rule, scene: Scene, channel: str | None) -> None:
+    if channel is not None and channel not in scene.channels:
+        raise ValueError(f"{type(rule).__name__}.channel: the scene has no channel {channel!r}; declare it in channels=")
+
+
+@dataclass(frozen=True, eq=False)
+class Deposit(Rule):
+    """Particles add ``amount`` per second to a field at their (new) positions, in the position stage.
+
+    Args:
+        field: the field's name. component: which component (None: every component).
+        amount: per particle per second (times ``channel``'s value if given).
+        kernel: ``"nearest"`` (all into the particle's cell) or ``"linear"`` (spread over the
+            2^D nearest cell centers). Both conserve the deposited mass exactly.
+    """
+
+    field: str = ""
+    amount: float | Tensor = 1.0
+    component: int | None = None
+    kernel: Literal["nearest", "linear"] = "linear"
+    channel: str | None = None
+
+    def requires(self) -> frozenset[str]:
+        return frozenset({self.channel}) if self.channel else frozenset()
+
+    def validate(self, scene: Scene) -> None:
+        _check_field(self, scene, self.field, self.component)
+        _check_channel(self, scene, self.channel)
+        check_scalar(self, "amount", self.amount, scene)
+        if self.kernel not in ("nearest", "linear"):
+            raise ValueError(f"Deposit.kernel: expected 'nearest' or 'linear', got {self.kernel!r}")
+
+    def constrain(self, ctx: StepContext) -> None:
+        grid = ctx.field_grid(self.field)
+        amount = torch.ones(ctx.pos.shape[:2], dtype=ctx.dtype, device=ctx.device) * (ctx.scalar(self.amount, 2) * ctx.dt)
+        if self.channel:
+            amount = amount * ctx.value(self.channel)
+        amount = torch.where(ctx.acting(), amount, 0.0)
+        if self.component is not None:
+            per = torch.zeros(*amount.shape, grid.spec.components, dtype=ctx.dtype, device=ctx.device)
+            per[..., self.component] = amount
+            amount = per
+        ctx.add_to_field(self.field, F.deposit(grid, ctx.pos, amount, self.kernel))
+
+
+@dataclass(frozen=True, eq=False)
+class Sense(Rule):
+    """Write the field's value at each particle (start of step) into a user channel."""
+
+    field: str = ""
+    channel: str = ""
+    component: int = 0
+    kernel: Literal["nearest", "linear"] = "linear"
+
+    def requires(self) -> frozenset[str]:
+        return frozenset({self.channel})
+
+    def validate(self, scene: Scene) -> None:
+        _check_field(self, scene, self.field, self.component)
+        _check_channel(self, scene, self.channel)
+
+    def apply(self, ctx: StepContext) -> None:
+        grid = ctx.field_grid(self.field)
+        value = F.sample(grid, ctx.field(self.field), ctx.state.pos, self.kernel)[..., self.component]
+        ctx.set(self.channel, torch.where(ctx.acting(), value, ctx.value(self.channel)))
+
+
+@dataclass(frozen=True, eq=False)
+class Consume(Rule):
+    """Particles take up to ``rate`` per second from their cell (component 0), never more than the
+    cell holds however many ask (each then gets the same fraction); the amount taken is added to
+    ``channel`` if given."""
+
+    field: str = ""
+    rate: float | Tensor = 1.0
+    channel: str | None = None
+
+    def requires(self) -> frozenset[str]:
+        return frozenset({self.channel}) if self.channel else frozenset()
+
+    def validate(self, scene: Scene) -> None:
+        _check_field(self, scene, self.field, 0)
+        _check_channel(self, scene, self.channel)
+        check_scalar(self, "rate", self.rate, scene, nonnegative=True)
+
+    def apply(self, ctx: StepContext) -> None:
+        grid = ctx.field_grid(self.field)
+        request = torch.ones(ctx.state.pos.shape[:2], dtype=ctx.dtype, device=ctx.device) * (ctx.scalar(self.rate, 2) * ctx.dt)
+        taken, removed = F.consume(grid, ctx.field_now(self.field), ctx.state.pos, request, ctx.acting())
+        ctx.add_to_field(self.field, -removed)
+        if self.channel:
+            ctx.set(self.channel, ctx.value(self.channel) + taken)
+
+
+@dataclass(frozen=True, eq=False)
+class Gradient(Rule):
+    """Chemotaxis: accelerate at ``strength`` along the field's gradient direction (descending if
+    not ``ascending``), where the gradient is larger than 1e-6."""
+
+    field: str = ""
+    strength: float | Tensor = 1.0
+    component: int = 0
+    ascending: bool = True
+
+    def validate(self, scene: Scene) -> None:
+        _check_field(self, scene, self.field, self.component)
+        check_scalar(self, "strength", self.strength, scene)
+
+    def apply(self, ctx: StepContext) -> None:
+        grid = ctx.field_grid(self.field)
+        g = F.gradient(grid, ctx.field(self.field), ctx.state.pos)[:, :, self.component]
+        unit, _, _ = safe_unit(g, 1e-6)
+        sign = 1.0 if self.ascending else -1.0
+        ctx.accelerate(unit * (sign * ctx.scalar(self.strength)))
+
+
+@dataclass(frozen=True, eq=False)
+class Current(Rule):
+    """Accelerate along the field's gradient itself (magnitude included): ``a = strength * grad f``."""
+
+    field: str = ""
+    strength: float | Tensor = 1.0
+    component: int = 0
+
+    def validate(self, scene: Scene) -> None:
+        _check_field(self, scene, self.field, self.component)
+        check_scalar(self, "strength", self.strength, scene)
+
+    def apply(self, ctx: StepContext) -> None:
+        grid = ctx.field_grid(self.field)
+        g = F.gradient(grid, ctx.field(self.field), ctx.state.pos)[:, :, self.component]
+        ctx.accelerate(g * ctx.scalar(self.strength))
+
+
+@dataclass(frozen=True, eq=False)
+class Physarum(Rule):
+    """The slime-mold agent (Jones 2010), 2D: three sensors at ``sensor_distance`` ahead, straight
+    and at +-``sensor_angle``, read the trail; the agent keeps its heading if the front reads
+    most, turns by ``rotation_angle`` toward the stronger side, or turns randomly (seeded) if both
+    sides beat the front; then it moves at ``speed``. Pair it with :class:`Deposit` on the same field.
+
+    Angles in radians, distances in scene units, speed in units/s.
+    """
+
+    field: str = ""
+    speed: float = 0.5
+    sensor_angle: float = math.pi / 4
+    sensor_distance: float = 0.05
+    rotation_angle: float = math.pi / 4
+    component: int = 0
+
+    def validate(self, scene: Scene) -> None:
+        if scene.dim != 2:
+            raise ValueError("Physarum: the agent is defined in 2D")
+        _check_field(self, scene, self.field, self.component)
+        for name in ("speed", "sensor_angle", "sensor_distance", "rotation_angle"):
+            value = getattr(self, name)
+            if not (isinstance(value, (int, float)) and math.isfinite(value) and value >= 0):
+                raise ValueError(f"Physarum.{name}: expected a non-negative number, got {value!r}")
+
+    def apply(self, ctx: StepContext) -> None:
+        grid = ctx.field_grid(self.field)
+        heading, _, moving = safe_unit(ctx.vel)
+        n = ctx.scene.num_particles
+        random_dir = torch.stack([torch.cos(a := 2 * math.pi * ctx.uniform(n, stream=1)), torch.sin(a)], -1)
+        heading = torch.where(moving[..., None], heading, random_dir)
+        side = perpendicular_2d(heading)  # +90 degrees: the left
+        c, s = math.cos(self.sensor_angle), math.sin(self.sensor_angle)
+        sensors = torch.stack([heading, heading * c + side * s, heading * c - side * s], 2)  # [B, N, 3, 2]
+        where = ctx.state.pos[:, :, None, :] + self.sensor_distance * sensors
+        reads = F.sample(grid, ctx.field(self.field), where.reshape(ctx.scene.num_worlds, -1, 2))
+        front, left, right = reads[..., self.component].reshape(ctx.scene.num_worlds, n, 3).unbind(-1)
+        coin = ctx.uniform(n, stream=2) < 0.5
+        turn_left = torch.where((left > front) & (right > front), coin, left > right) & ~((front >= left) & (front >= right))
+        turn_right = ~turn_left & ~((front >= left) & (front >= right))
+        angle = torch.where(turn_left, self.rotation_angle, torch.where(turn_right, -self.rotation_angle, 0.0)).to(ctx.dtype)
+        ca, sa = torch.cos(angle)[..., None], torch.sin(angle)[..., None]
+        new_heading = heading * ca + perpendicular_2d(heading) * sa
+        ctx.vel = torch.where(ctx.acting()[..., None], new_heading * self.speed, ctx.vel)
