@@ -36,7 +36,12 @@ from rdpe_torch.spatial import Grid, NeighborCapacity, SpatialHash, estimate_cap
 RESULTS: dict = {"sections": {}}
 DEVICE = "cuda"
 FAST = "triton"  # the fused kernel; "padded" on a CPU dry run
-LINES: list[str] = []
+SCALE = 1.0  # 0.05 on a CPU dry run
+
+
+def sized(n: int) -> int:
+    """A workload size, scaled down on a CPU dry run."""
+    return max(1, int(n * SCALE))
 
 
 def sync() -> None:
@@ -44,9 +49,15 @@ def sync() -> None:
         torch.cuda.synchronize()
 
 
+LOG_PATH: str | None = None
+
+
 def log(line: str) -> None:
+    """Print and append to the log file at once, so a run cut short keeps what it measured."""
     print(line, flush=True)
-    LINES.append(line)
+    if LOG_PATH:
+        with open(LOG_PATH, "a") as f:
+            f.write(line + "\n")
 
 
 def cuda_time(fn, repeats: int = 10, warmup: int = 2) -> tuple[float, object]:
@@ -84,6 +95,9 @@ def section(name):
                 log(f"FAILED: {type(err).__name__}: {err}")
                 RESULTS["sections"][name] = {"error": traceback.format_exc()}
             log(f"({time.time() - t0:.0f} s)")
+            if LOG_PATH:
+                with open(os.path.join(os.path.dirname(LOG_PATH), "gpu_suite.json"), "w") as f:
+                    json.dump(RESULTS, f, indent=2, default=str)
         return run
     return wrap
 
@@ -170,22 +184,60 @@ def correctness():
     try:
         runs = []
         for _ in range(2):
-            sim = rt.make("boids", 20000, device=DEVICE, seed=3)
+            sim = rt.make("boids", sized(20000), device=DEVICE, seed=3)
             sim.run(30)
             runs.append(sim.state.pos.clone())
         out["deterministic_bitwise"] = bool(torch.equal(runs[0], runs[1]))
         log(f"boids 20k x 30 steps twice under torch.use_deterministic_algorithms(True): bitwise equal = {out['deterministic_bitwise']}")
     finally:
         torch.use_deterministic_algorithms(False)
-    a = rt.make("boids", 20000, device=DEVICE, seed=4, neighbor_method="padded")
-    b = rt.make("boids", 20000, device=DEVICE, seed=4, neighbor_method=FAST)
+    a = rt.make("boids", sized(20000), device=DEVICE, seed=4, neighbor_method="padded")
+    b = rt.make("boids", sized(20000), device=DEVICE, seed=4, neighbor_method=FAST)
     a.run(20)
     b.run(20)
     out["boids_triton_vs_padded_max_diff"] = float((a.state.pos - b.state.pos).abs().max())
-    cpu = rt.make("boids", 20000, seed=4)
+    cpu = rt.make("boids", sized(20000), seed=4)
     cpu.run(20)
     out["boids_cuda_vs_cpu_max_diff"] = float((a.state.pos.cpu() - cpu.state.pos).abs().max())
     log(f"boids 20k x 20 steps: triton vs padded max |dx| {out['boids_triton_vs_padded_max_diff']:.2e}; CUDA vs CPU {out['boids_cuda_vs_cpu_max_diff']:.2e}")
+    # the fused rule sums against the torch neighbor-list path, one step from the same state
+    from rdpe_torch import rules as R  # noqa: PLC0415
+
+    def flock(dim, periodic, method):
+        walls = R.WrapWalls() if periodic else R.BounceWalls()
+        rules = [R.Separate(radius=0.05, strength=3.0), R.Cohere(radius=0.15, strength=1.0),
+                 R.Align(radius=0.1, strength=2.0), R.Collide(radius=0.02, restitution=0.8), walls]
+        return rt.Simulation(sized(20000), rules, dim=dim, bounds=0.8 if dim == 3 else 0.3, seed=6, device=DEVICE,
+                             spawn=rt.Spawn(rt.Box(), speed=(0.2, 0.6)), neighbor_method=method)
+
+    for name, n, dim in (("flock", sized(20000), 3), ("flock", sized(20000), 2)):
+        for periodic in (False, True):
+            ref = flock(dim, periodic, "padded")
+            fused = flock(dim, periodic, FAST)
+            fused.set_state(ref.state)
+            if FAST != "padded":
+                assert fused._fused_terms() is not None, "the fused path was not selected"
+            ref.step()
+            fused.step()
+            dv = (ref.state.vel - fused.state.vel).abs().max()
+            scale = ref.state.vel.abs().max()
+            key = f"fused_vs_torch_{name}_{dim}d_periodic{periodic}_max_dv"
+            out[key] = float(dv)
+            log(f"fused sums vs torch path, {name} {n} {dim}D periodic={periodic}: max |dv| {float(dv):.2e} (|v| max {float(scale):.2f})")
+    # field deposits: bitwise reproducible on the GPU (fixed-point sums), close to the CPU
+    runs = []
+    for _ in range(2):
+        sim = rt.make("slime_mold", sized(20000), device=DEVICE, seed=2)
+        sim.run(20)
+        runs.append(sim.state.fields["trail"].clone())
+    out["slime_mold_fields_bitwise"] = bool(torch.equal(runs[0], runs[1]))
+    cpu = rt.make("slime_mold", sized(20000), seed=2)
+    cpu.run(1)
+    gpu = rt.make("slime_mold", sized(20000), seed=2, device=DEVICE)
+    gpu.run(1)
+    out["slime_mold_one_step_cuda_vs_cpu_field_diff"] = float((gpu.state.fields["trail"].cpu() - cpu.state.fields["trail"]).abs().max())
+    log(f"slime_mold 20k x 20 steps twice: trail field bitwise equal = {out['slime_mold_fields_bitwise']}; "
+        f"one step CUDA vs CPU max |field diff| {out['slime_mold_one_step_cuda_vs_cpu_field_diff']:.2e}")
     return out
 
 
@@ -250,12 +302,15 @@ def neighbor_query(quick: bool):
 @section("full_step")
 def full_step(quick: bool):
     rows = []
-    cases = [("boids", 50_000, {}), ("particle_life", 100_000, {}), ("molecular_soup", 100_000, {})]
+    cases = [("boids", 50_000, {}), ("particle_life", 100_000, {}), ("molecular_soup", 100_000, {}),
+             ("slime_mold", 1_000_000, {}), ("gray_scott", 0, {})]
     if not quick:
         scale = 20 ** (1 / 3)  # 1M at the 50k density: a box 20x the volume
         cases.insert(1, ("boids", 1_000_000, {"bounds": 0.8 * scale}))
     for name, n, extra in cases:
         for method in ("padded", FAST) if FAST != "padded" else ("padded",):
+            if name in ("slime_mold", "gray_scott") and method != FAST:
+                continue  # no neighbor rules: one path
             kw = {"device": DEVICE, "neighbor_method": method}
             if name == "boids" and "bounds" in extra:
                 from rdpe_torch import rules as R  # noqa: PLC0415
@@ -263,10 +318,10 @@ def full_step(quick: bool):
                 sim = rt.Simulation(n, rt.make("boids", 10).rules, bounds=extra["bounds"],
                                     spawn=rt.Spawn(rt.Box(), speed=(0.2, 0.6)), **kw)
             else:
-                sim = rt.make(name, n, **kw)
+                sim = rt.make(name, n or None, **kw)
             try:
-                sim.run(20, check_every=20)  # warm-up, capacity allocated
-                steps = 20
+                steps = 3 if (method == "padded" and n >= 1_000_000) else 20
+                sim.run(steps, check_every=steps)  # warm-up, capacity allocated
                 sync()
                 t0 = time.perf_counter()
                 sim.run(steps, check_every=steps)
@@ -277,36 +332,110 @@ def full_step(quick: bool):
                 del sim
                 torch.cuda.empty_cache()
                 continue
-            k = sim.search.capacity.neighbors if sim.search is not None else 0
+            k = sim.search.capacity.neighbors if sim.search is not None and sim.search.capacity else 0
+            n = sim.num_particles
             row = {"scene": name, "particles": n, "method": method, "ms_per_step": ms,
-                   "particle_steps_per_s": n / ms * 1e3, "K": k}
+                   "particle_steps_per_s": n / ms * 1e3, "K": k, "fused_sums": sim._fused_terms() is not None}
             rows.append(row)
-            log(f"{name} {n:,} {method}: {ms:.2f} ms/step, {row['particle_steps_per_s']:.3e} particle-steps/s, K={k}")
+            log(f"{name} {n:,} {method}: {ms:.2f} ms/step, {row['particle_steps_per_s']:.3e} particle-steps/s, K={k}, "
+                f"fused sums={row['fused_sums']}")
     # the compiled fixed-capacity step (boids 50k), with each neighbor method
     for method in ("padded", FAST) if FAST != "padded" else ("padded",):
-      try:
-        sim = rt.make("boids", 50_000, device=DEVICE, neighbor_method=method)
-        sim.run(5)
-        step = torch.compile(sim.step_function(method=method), fullgraph=True, dynamic=False)
-        state = sim.state
-        t0 = time.time()
-        state, info = step(state)
-        sync()
-        compile_s = time.time() - t0
-
-        def many():
-            s = state
-            for _ in range(10):
-                s, _ = step(s)
-            return s
-
-        ms, _ = cuda_time(many, repeats=5)
-        rows.append({"scene": "boids", "particles": 50_000, "method": f"{method} + torch.compile", "ms_per_step": ms / 10,
-                     "compile_s": compile_s})
-        log(f"boids 50k compiled step ({method}): {ms / 10:.2f} ms/step (compile {compile_s:.0f} s)")
-      except Exception as err:
-        log(f"compiled step ({method}) failed: {type(err).__name__}: {str(err)[:300]}")
+        try:
+            rows.append(compiled_step(method))
+        except Exception as err:
+            log(f"compiled step ({method}) failed: {type(err).__name__}: {str(err)[:300]}")
     return rows
+
+
+def compiled_step(method: str) -> dict:
+    """The fixed-capacity boids 50k step under ``torch.compile(fullgraph=True)``."""
+    sim = rt.make("boids", 50_000, device=DEVICE, neighbor_method=method)
+    sim.run(5)
+    step = torch.compile(sim.step_function(method=method), fullgraph=True, dynamic=False)
+    state = sim.state
+    t0 = time.time()
+    state, _ = step(state)
+    sync()
+    compile_s = time.time() - t0
+
+    def many():
+        s = state
+        for _ in range(10):
+            s, _ = step(s)
+        return s
+
+    ms, _ = cuda_time(many, repeats=5)
+    log(f"boids 50k compiled step ({method}): {ms / 10:.2f} ms/step (compile {compile_s:.0f} s)")
+    return {"scene": "boids", "particles": 50_000, "method": f"{method} + torch.compile", "ms_per_step": ms / 10,
+            "compile_s": compile_s}
+
+
+# ----------------------------------------------------------------------------- profile
+@section("profile")
+def profile():
+    """Where the time of a boids 50k step and of a FlockSteer 4096 x 64 env step goes."""
+    import rdpe_envs  # noqa: PLC0415
+    from rdpe_envs.core import EnvCore  # noqa: PLC0415
+    from torch.profiler import ProfilerActivity  # noqa: PLC0415
+    from torch.profiler import profile as torch_profile  # noqa: PLC0415
+
+    out = {}
+    sim = rt.make("boids", sized(50_000), device=DEVICE)
+    sim.run(10, check_every=10)
+    table = sim.search.hash.build(sim.state.pos, sim.state.alive)
+    out["boids_hash_build_ms"], _ = cuda_time(lambda: sim.search.hash.build(sim.state.pos, sim.state.alive))
+    terms = sim._fused_terms()
+    if terms:
+        out["boids_fused_sums_ms"], _ = cuda_time(lambda: sim._fused_sums(sim.state, terms))
+    out["boids_step_ms"], _ = cuda_time(lambda: sim.run(10, check_every=10), repeats=5)
+    out["boids_step_ms"] /= 10
+    log(f"boids 50k: hash build {out['boids_hash_build_ms']:.3f} ms, fused sums {out.get('boids_fused_sums_ms', float('nan')):.3f} ms, "
+        f"whole step {out['boids_step_ms']:.3f} ms (table {'dense' if table.start is not None else 'sparse'})")
+    activities = [ProfilerActivity.CPU] + ([ProfilerActivity.CUDA] if DEVICE != "cpu" else [])
+    with torch_profile(activities=activities) as prof:
+        sim.run(10, check_every=10)
+        sync()
+    key = "cuda_time_total" if DEVICE != "cpu" else "cpu_time_total"
+    text = prof.key_averages().table(sort_by=key, row_limit=25)
+    log("boids 50k, 10 steps, top ops:\n" + text)
+    core = EnvCore(rdpe_envs.FlockSteer(num_particles=64), sized(4096), device=DEVICE)
+    core.reset(seed=0)
+    action = torch.zeros(sized(4096), 3, device=DEVICE)
+    for _ in range(40):
+        core.step(action)
+    sync()
+    with torch_profile(activities=activities) as prof:
+        for _ in range(10):
+            core.step(action)
+        sync()
+    text = prof.key_averages().table(sort_by=key, row_limit=30)
+    log("FlockSteer 4096 x 64, 10 env steps, top ops:\n" + text)
+    kernels = sum(1 for e in prof.events() if e.device_type == torch.autograd.DeviceType.CUDA) if DEVICE != "cpu" else 0
+    out["env_kernels_per_step"] = kernels / 10
+    log(f"FlockSteer: {kernels / 10:.0f} device kernels per env step")
+    # can the env step be captured in a CUDA graph (no host syncs inside)?
+    if DEVICE != "cpu":
+        try:
+            core = EnvCore(rdpe_envs.FlockSteer(num_particles=64), sized(4096), device=DEVICE, sync_every=10**9)
+            core.reset(seed=0)
+            for _ in range(5):
+                core.step(action)
+            stream = torch.cuda.Stream()
+            stream.wait_stream(torch.cuda.current_stream())
+            with torch.cuda.stream(stream):
+                for _ in range(3):
+                    core.step(action)
+            torch.cuda.current_stream().wait_stream(stream)
+            graph = torch.cuda.CUDAGraph()
+            with torch.cuda.graph(graph):
+                core.step(action)
+            ms, _ = cuda_time(lambda: graph.replay(), repeats=20)
+            out["env_graph_ms"] = ms
+            log(f"FlockSteer 4096 x 64 in a CUDA graph: {ms:.3f} ms per env step = {4096 / ms * 1e3:,.0f} env-steps/s")
+        except Exception as err:
+            log(f"CUDA graph capture of the env step failed: {type(err).__name__}: {str(err)[:400]}")
+    return out
 
 
 # ----------------------------------------------------------------------------- 4. environments
@@ -370,7 +499,12 @@ def main() -> None:
     global DEVICE, FAST
     DEVICE = args.device
     FAST = "triton" if DEVICE != "cpu" else "padded"
+    global SCALE
+    SCALE = 1.0 if DEVICE != "cpu" else 0.05
     os.makedirs(args.out, exist_ok=True)
+    global LOG_PATH
+    LOG_PATH = os.path.join(args.out, "gpu_suite.log")
+    open(LOG_PATH, "w").close()
     RESULTS["gpu"] = torch.cuda.get_device_name(0) if DEVICE != "cpu" else "cpu (dry run)"
     RESULTS["torch"] = torch.__version__
     try:
@@ -380,19 +514,19 @@ def main() -> None:
     except ImportError:
         RESULTS["triton"] = None
     log(f"# GPU suite on {RESULTS['gpu']}, torch {RESULTS['torch']}, triton {RESULTS['triton']}")
-    chosen = args.only or ["correctness", "neighbor_query", "full_step", "env_throughput"]
+    chosen = args.only or ["correctness", "neighbor_query", "full_step", "profile", "env_throughput"]
     if "correctness" in chosen:
         correctness()
     if "neighbor_query" in chosen:
         neighbor_query(args.quick)
     if "full_step" in chosen:
         full_step(args.quick)
+    if "profile" in chosen:
+        profile()
     if "env_throughput" in chosen:
         env_throughput(args.quick)
     with open(os.path.join(args.out, "gpu_suite.json"), "w") as f:
         json.dump(RESULTS, f, indent=2, default=str)
-    with open(os.path.join(args.out, "gpu_suite.log"), "w") as f:
-        f.write("\n".join(LINES) + "\n")
 
 
 if __name__ == "__main__":

@@ -199,6 +199,29 @@ def _flat(idx: Tensor, shape: tuple[int, ...]) -> Tensor:
     return flat
 
 
+def segment_sums(index: Tensor, values: Tensor, size: int, fixed_point: bool) -> Tensor:
+    """``out[b, j] = sum of values[b, i] where index[b, i] == j``, ``[B, size]``, order-independent.
+
+    ``fixed_point=False`` sums in floating point with ``scatter_add`` (deterministic on the CPU
+    only); ``fixed_point=True`` accumulates ``round(value * 2**32)`` in int64, whose sums do not
+    depend on the order of addition on any device (amounts resolve to ``2**-32``). A world whose
+    absolute amounts sum to ``2**31`` or more could overflow int64; it gets the float sum instead
+    (correct, not bitwise reproducible), chosen on the device without a host sync. Gradients are
+    those of the float sum in both modes.
+    """
+    zeros = torch.zeros(values.shape[0], size, dtype=values.dtype, device=values.device)
+    floating = zeros.scatter_add(1, index, values)
+    if not fixed_point:
+        return floating
+    exact = values.detach().to(torch.float64)
+    fits = exact.abs().sum(1, keepdim=True) < 2.0**31
+    fixed = torch.round(torch.where(fits, exact, 0.0) * FIXED_POINT).to(torch.int64)
+    acc = torch.zeros(values.shape[0], size, dtype=torch.int64, device=values.device)
+    acc.scatter_add_(1, index, fixed)
+    out = torch.where(fits, (acc.to(torch.float64) / FIXED_POINT).to(values.dtype), floating.detach())
+    return floating + (out - floating).detach() if values.requires_grad else out
+
+
 def deposit(grid: FieldGrid, pos: Tensor, amount: Tensor, kernel: Kernel = "linear",
             alive: Tensor | None = None) -> Tensor:
     """The field increment ``[B, C, *shape]`` of particles at ``pos [B, N, D]`` depositing
@@ -212,16 +235,8 @@ def deposit(grid: FieldGrid, pos: Tensor, amount: Tensor, kernel: Kernel = "line
     values = weights[..., None, :] * amount[..., :, None]  # [B, N, C, S]
     index = cells[:, :, None, :].expand_as(values)
     index = index + (torch.arange(c, device=pos.device) * grid.num_cells)[None, None, :, None]
-    flat_index = index.reshape(b, -1)
-    flat_values = values.reshape(b, -1)
-    if pos.device.type == "cpu":
-        out = torch.zeros(b, c * grid.num_cells, dtype=pos.dtype, device=pos.device)
-        out.scatter_add_(1, flat_index, flat_values)
-    else:
-        fixed = torch.round(flat_values.to(torch.float64) * FIXED_POINT).to(torch.int64)
-        acc = torch.zeros(b, c * grid.num_cells, dtype=torch.int64, device=pos.device)
-        acc.scatter_add_(1, flat_index, fixed)
-        out = (acc.to(torch.float64) / FIXED_POINT).to(pos.dtype)
+    out = segment_sums(index.reshape(b, -1), values.reshape(b, -1), c * grid.num_cells,
+                       fixed_point=pos.device.type != "cpu")
     return out.reshape(b, c, *grid.shape)
 
 

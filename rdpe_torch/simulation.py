@@ -141,7 +141,10 @@ class Simulation:
         cell_size: the spatial hash's cell (default: the largest neighbor radius; smaller is an error).
         max_neighbors, neighbor_strategy: an optional neighbor cap (``"first"`` = rdpe's
             candidate order, ``"nearest"``); default exact.
-        neighbor_method: ``"auto"``, ``"compact"`` or ``"padded"`` (see :func:`find_neighbors`).
+        neighbor_method: ``"auto"``, ``"compact"``, ``"padded"`` or ``"triton"`` (see
+            :func:`find_neighbors`). On CUDA, ``"auto"`` and ``"triton"`` also let scenes whose
+            neighbor rules all have fused forms (Separate, Cohere, Align, Collide) take their
+            sums from one fused kernel without neighbor lists; ``"padded"`` keeps the torch path.
         check_finite: check positions and velocities after every step (see ``nan_policy``).
         fields: grid fields of the scene (:class:`rdpe_torch.fields.Field`); none by default.
         nan_policy: what a non-finite position or velocity does. ``"raise"``: the step raises
@@ -180,7 +183,7 @@ class Simulation:
         cell_size: float | None = None,
         max_neighbors: int | None = None,
         neighbor_strategy: Literal["first", "nearest"] = "nearest",
-        neighbor_method: Literal["auto", "compact", "padded"] = "auto",
+        neighbor_method: Literal["auto", "compact", "padded", "triton"] = "auto",
         check_finite: bool = True,
         nan_policy: Literal["raise", "quarantine"] = "raise",
         fields: Sequence[Field] = (),

@@ -240,3 +240,21 @@ def test_field_presets_run(name):
     sim.run(5)
     for value in sim.state.fields.values():
         assert torch.isfinite(value).all()
+
+
+def test_fixed_point_segment_sums_are_order_independent_exact_and_differentiable():
+    gen = torch.Generator().manual_seed(5)
+    index = torch.randint(0, 7, (2, 500), generator=gen)
+    values = torch.rand(2, 500, generator=gen, dtype=torch.float64, requires_grad=True)
+    reference = torch.zeros(2, 7, dtype=torch.float64).index_put_((torch.arange(2)[:, None].expand(2, 500), index),
+                                                                 values.detach(), accumulate=True)
+    fixed = F.segment_sums(index, values, 7, fixed_point=True)
+    assert torch.allclose(fixed, reference, atol=500 * 2.0**-32, rtol=0)
+    order = torch.randperm(500, generator=gen)
+    shuffled = F.segment_sums(index[:, order], values[:, order], 7, fixed_point=True)
+    assert torch.equal(fixed, shuffled)  # bitwise, whatever the order of addition
+    (fixed * torch.arange(7.0, dtype=torch.float64)).sum().backward()
+    assert torch.equal(values.grad, index.to(torch.float64))  # d out[j] / d value = 1 at its cell
+    # a world whose amounts could overflow the int64 accumulator falls back to the float sum
+    huge = torch.full((1, 4), 2.0**30, dtype=torch.float64)
+    assert float(F.segment_sums(torch.zeros(1, 4, dtype=torch.long), huge, 1, fixed_point=True)) == 2.0**32
