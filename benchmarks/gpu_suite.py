@@ -348,6 +348,69 @@ def full_step(quick: bool):
     return rows
 
 
+@section("graphs")
+def graphs():
+    """The boids step at 50k and 1M captured in CUDA graphs (GPU only)."""
+    rows = []
+    if DEVICE == "cpu":
+        log("CUDA graphs: GPU only")
+        return rows
+    for n in (sized(50_000), sized(1_000_000)):
+        try:
+            rows.append(graphed_step(n))
+        except Exception as err:
+            log(f"CUDA graph of the boids {n:,} step failed: {type(err).__name__}: {str(err)[:400]}")
+    return rows
+
+
+def boids_scene(n: int, **kw) -> "rt.Simulation":
+    """The boids preset at rdpe's bench density (50k in [-0.8, 0.8]^3), in a larger box for more."""
+    if n <= 50_000:
+        return rt.make("boids", n, **kw)
+    bounds = 0.8 * (n / 50_000) ** (1 / 3)
+    return rt.Simulation(n, rt.make("boids", 10).rules, bounds=bounds, spawn=rt.Spawn(rt.Box(), speed=(0.2, 0.6)), **kw)
+
+
+def graphed_step(n: int, steps: int = 10) -> dict:
+    """The boids step (fused path) captured once in a CUDA graph: one launch per step instead of
+    a few hundred, the step's result copied back into the captured input inside the graph.
+    Checked against the same number of eager steps of ``step_function``."""
+    sim = boids_scene(n, device=DEVICE)
+    sim.run(5)
+    step = sim.step_function(method=FAST)
+    start = sim.state.tensors()
+    static = sim.state.clone()  # the graph's own input tensors
+    static_t = static.tensors()
+    for k, v in start.items():
+        static_t[k].copy_(v)
+    side = torch.cuda.Stream()
+    side.wait_stream(torch.cuda.current_stream())
+    with torch.cuda.stream(side):
+        for _ in range(2):
+            step(static)
+    torch.cuda.current_stream().wait_stream(side)
+    for k, v in start.items():
+        static_t[k].copy_(v)
+    graph = torch.cuda.CUDAGraph()
+    with torch.cuda.graph(graph):
+        new, info = step(static)
+        for k, v in new.tensors().items():
+            static_t[k].copy_(v)
+    for k, v in start.items():  # capture ran nothing; start both from the same state
+        static_t[k].copy_(v)
+    eager = sim.state
+    for _ in range(steps):
+        graph.replay()
+        eager, _ = step(eager)
+    sync()
+    diff = float((static.pos - eager.pos).abs().max())
+    ms, _ = cuda_time(lambda: [graph.replay() for _ in range(steps)], repeats=5)
+    log(f"boids {n:,} fused step in a CUDA graph: {ms / steps:.3f} ms/step; {steps} steps vs eager max |dx| {diff:.2e}; "
+        f"overflow flag {bool(info.overflow) if info.overflow is not None else None}")
+    return {"scene": "boids", "particles": n, "method": "triton + CUDA graph", "ms_per_step": ms / steps,
+            "particle_steps_per_s": n / (ms / steps) * 1e3, "max_dx_vs_eager": diff}
+
+
 def compiled_step(method: str) -> dict:
     """The fixed-capacity boids 50k step under ``torch.compile(fullgraph=True)``."""
     sim = rt.make("boids", 50_000, device=DEVICE, neighbor_method=method)
@@ -514,13 +577,15 @@ def main() -> None:
     except ImportError:
         RESULTS["triton"] = None
     log(f"# GPU suite on {RESULTS['gpu']}, torch {RESULTS['torch']}, triton {RESULTS['triton']}")
-    chosen = args.only or ["correctness", "neighbor_query", "full_step", "profile", "env_throughput"]
+    chosen = args.only or ["correctness", "neighbor_query", "full_step", "graphs", "profile", "env_throughput"]
     if "correctness" in chosen:
         correctness()
     if "neighbor_query" in chosen:
         neighbor_query(args.quick)
     if "full_step" in chosen:
         full_step(args.quick)
+    if "graphs" in chosen:
+        graphs()
     if "profile" in chosen:
         profile()
     if "env_throughput" in chosen:

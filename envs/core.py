@@ -43,7 +43,9 @@ class Task:
     action_high: tuple[float, ...] = field(default=(), init=False)
     action_names: tuple[str, ...] = field(default=(), init=False)
 
-    def build(self, num_worlds: int, device: torch.device, seed: int) -> Simulation:
+    def build(self, num_worlds: int, device: torch.device, seed: int, world_offset: int = 0) -> Simulation:
+        """The batched scene of ``num_worlds`` worlds; pass ``seed`` and ``world_offset`` on to
+        :class:`Simulation` so that a shard of worlds reproduces the same worlds of one batch."""
         raise NotImplementedError
 
     def bind(self, sim: Simulation, extra: dict[str, Tensor]) -> None:
@@ -103,6 +105,8 @@ class EnvCore:
         num_worlds: B.
         device: where the worlds live.
         seed: the base seed (world w's first episode derives from it).
+        world_offset: the global index of the first world, when these worlds are one shard of
+            a larger batch (:mod:`rdpe_envs.sharded`).
         sync_every: env steps between host synchronizations (default 1 on the CPU, 32 on
             GPUs). In between, steps run with deferred checks: a neighbor-list overflow is
             detected at the next synchronization, the capacity grows, and the overflow is
@@ -112,12 +116,12 @@ class EnvCore:
     """
 
     def __init__(self, task: Task, num_worlds: int, device: torch.device | str = "cpu", seed: int = 0,
-                 sync_every: int | None = None) -> None:
+                 sync_every: int | None = None, world_offset: int = 0) -> None:
         if not (isinstance(num_worlds, int) and num_worlds >= 1):
             raise ValueError(f"num_envs: expected a positive int, got {num_worlds!r}")
         self.task = task
-        self.device = torch.device(device)
-        self.sim = task.build(num_worlds, self.device, seed)
+        self.sim = task.build(num_worlds, torch.device(device), seed, world_offset)
+        self.device = self.sim.device  # normalized ("cuda" -> "cuda:0"), as tensors report it
         self.num_worlds = num_worlds
         self.sync_every = sync_every or (1 if self.device.type == "cpu" else 32)
         if not (isinstance(self.sync_every, int) and self.sync_every >= 1):

@@ -50,6 +50,8 @@ class ParticleVectorEnv(VectorEnv):
         array_backend: ``"numpy"`` (default) or ``"torch"`` (tensors on ``device``).
         render_mode: None or ``"rgb_array"`` (``render()`` returns a tuple of frames, one per world).
         max_episode_steps: overrides the task's truncation horizon.
+        world_offset: the global index of the first world when this env is one shard of a
+            larger batch (one process per GPU; see :mod:`rdpe_envs.sharded`).
         **task_kwargs: the task's arguments (see its docstring).
     """
 
@@ -66,12 +68,13 @@ class ParticleVectorEnv(VectorEnv):
         array_backend: Literal["numpy", "torch"] = "numpy",
         render_mode: str | None = None,
         max_episode_steps: int | None = None,
+        world_offset: int = 0,
         **task_kwargs: Any,
     ) -> None:
         if max_episode_steps is not None:
             task_kwargs["max_episode_steps"] = max_episode_steps
         self.task = _make_task(task, task_kwargs)
-        self.core = EnvCore(self.task, num_envs, device, seed)
+        self.core = EnvCore(self.task, num_envs, device, seed, world_offset=world_offset)
         self.num_envs = num_envs
         self.device = self.core.device
         if array_backend not in ("numpy", "torch"):

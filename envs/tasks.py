@@ -62,7 +62,7 @@ class FlockSteer(Task):
         self.action_low, self.action_high = (0.0, 0.0, 0.0), (3.0, 3.0, 3.0)
         self.action_names = ("Separate.strength", "Cohere.strength", "Align.strength")
 
-    def build(self, num_worlds: int, device: torch.device, seed: int) -> Simulation:
+    def build(self, num_worlds: int, device: torch.device, seed: int, world_offset: int = 0) -> Simulation:
         rules = [
             R.Separate(radius=0.05, strength=1.0, name="separate"),
             R.Cohere(radius=0.15, strength=1.0, name="cohere"),
@@ -73,7 +73,7 @@ class FlockSteer(Task):
             R.BounceWalls(),
         ]
         return Simulation(self.num_particles, rules, num_worlds=num_worlds, dim=self.dim, bounds=self.bounds,
-                          spawn=rt.Spawn(rt.Box(), speed=(0.2, 0.6)), dt=0.05, seed=seed, device=device)
+                          spawn=rt.Spawn(rt.Box(), speed=(0.2, 0.6)), dt=0.05, seed=seed, world_offset=world_offset, device=device)
 
     def bind(self, sim: Simulation, extra: dict) -> None:
         extra["strength"] = torch.ones(3, sim.num_worlds, dtype=sim.scene.dtype, device=sim.device)
@@ -140,7 +140,7 @@ class Herding(Task):
         self.action_low, self.action_high = (-1.0,) * self.dim, (1.0,) * self.dim
         self.action_names = tuple(f"shepherd.velocity[{a}]" for a in range(self.dim))
 
-    def build(self, num_worlds: int, device: torch.device, seed: int) -> Simulation:
+    def build(self, num_worlds: int, device: torch.device, seed: int, world_offset: int = 0) -> Simulation:
         rules = [
             R.RepelFrom(point=(0.0,) * self.dim, strength=3.0, radius=0.4, name="shepherd"),
             R.Cohere(radius=0.3, strength=0.3),
@@ -151,7 +151,7 @@ class Herding(Task):
             R.BounceWalls(),
         ]
         return Simulation(self.num_particles, rules, num_worlds=num_worlds, dim=self.dim, bounds=1.0,
-                          spawn=rt.Spawn(rt.Sphere(radius=0.25)), dt=0.05, seed=seed, device=device)
+                          spawn=rt.Spawn(rt.Sphere(radius=0.25)), dt=0.05, seed=seed, world_offset=world_offset, device=device)
 
     def bind(self, sim: Simulation, extra: dict) -> None:
         for key in ("goal", "shepherd"):
@@ -241,7 +241,7 @@ class EpidemicContainment(Task):
         self.action_low, self.action_high = (0.0, 0.05), (3.0, 0.5)
         self.action_names = ("Separate.strength", "SpeedLimit.max")
 
-    def build(self, num_worlds: int, device: torch.device, seed: int) -> Simulation:
+    def build(self, num_worlds: int, device: torch.device, seed: int, world_offset: int = 0) -> Simulation:
         infected = max(1, self.num_particles // 20)
         rules = [
             R.Convert(from_type=0, to_type=1, trigger_type=1, radius=0.05, rate=3.0),
@@ -254,7 +254,7 @@ class EpidemicContainment(Task):
         ]
         spawn = rt.Spawn(rt.Box(), speed=(0.05, 0.2), types=[self.num_particles - infected, infected, 0])
         return Simulation(self.num_particles, rules, num_worlds=num_worlds, dim=self.dim, bounds=1.0,
-                          spawn=spawn, dt=0.1, seed=seed, device=device)
+                          spawn=spawn, dt=0.1, seed=seed, world_offset=world_offset, device=device)
 
     def bind(self, sim: Simulation, extra: dict) -> None:
         extra["control"] = torch.tensor([[0.0], [0.5]], dtype=sim.scene.dtype, device=sim.device).repeat(1, sim.num_worlds)

@@ -24,17 +24,19 @@ class ParticleTorchRLEnv(EnvBase):
     Args:
         task: a task name or a :class:`Task`.
         num_envs: B. device: where the worlds and tensors live. seed: the base seed.
+        world_offset: the global index of the first world when this env is one shard of a larger
+            batch (e.g. one env per device in a multi-process collector).
         **task_kwargs: the task's arguments.
     """
 
     def __init__(self, task: str | Task = "FlockSteer", num_envs: int = 1, *, device: str | torch.device = "cpu",
-                 seed: int = 0, **task_kwargs: Any) -> None:
+                 seed: int = 0, world_offset: int = 0, **task_kwargs: Any) -> None:
         task = _make_task(task, task_kwargs)
         device = torch.device(device)
         super().__init__(device=device, batch_size=torch.Size([num_envs]))
         self.task = task
         self._seed = seed
-        self.core = EnvCore(task, num_envs, device, seed)
+        self.core = EnvCore(task, num_envs, device, seed, world_offset=world_offset)
         b = num_envs
         self.observation_spec = Composite(
             observation=Unbounded(shape=(b, task.observation_size), dtype=torch.float32, device=device),

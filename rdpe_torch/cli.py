@@ -15,7 +15,7 @@ import torch
 
 from .presets import PRESETS, make
 
-BENCH_SUITES = ("neighbors", "step", "speed_error", "envs")
+BENCH_SUITES = ("neighbors", "step", "speed_error", "envs", "scaling")
 
 
 class _Parser(argparse.ArgumentParser):
@@ -122,6 +122,10 @@ def _bench(args) -> int:
             from .bench import envs  # noqa: PLC0415
 
             envs.main((["--quick"] if args.quick else []) + ["--out", args.out])
+        elif suite == "scaling":
+            from .bench import scaling  # noqa: PLC0415
+
+            scaling.main((["--quick"] if args.quick else []) + ["--out", args.out])
     return 0
 
 

@@ -40,9 +40,13 @@ def stream_id(name: str) -> int:
     return h
 
 
-def derive_seeds(seed: int, num_worlds: int, device=None) -> Tensor:
-    """``[B]`` int64 per-world seeds from one integer seed."""
-    worlds = torch.arange(num_worlds, dtype=torch.int64, device=device)
+def derive_seeds(seed: int, num_worlds: int, device=None, world_offset: int = 0) -> Tensor:
+    """``[B]`` int64 seeds of worlds ``world_offset .. world_offset + B - 1`` from one integer seed.
+
+    World w's seed depends on ``seed`` and w only, so a shard of worlds (``world_offset`` > 0)
+    gets the seeds the same worlds have in one big batch.
+    """
+    worlds = torch.arange(world_offset, world_offset + num_worlds, dtype=torch.int64, device=device)
     return mix32(mix32(torch.full_like(worlds, seed & MASK32)) + worlds * _GOLDEN)
 
 

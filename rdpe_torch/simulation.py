@@ -135,6 +135,9 @@ class Simulation:
         integrator: ``"euler"`` (semi-implicit, rdpe's) or ``"verlet"`` (velocity Verlet for the
             conservative rules, the others applied in the first half kick).
         seed: the base seed; world w's seed derives from it.
+        world_offset: the global index of this batch's first world, for a shard of a larger
+            batch (see :mod:`rdpe_torch.distributed`): world i here is world
+            ``world_offset + i`` there, with the same seed and hence the same trajectory.
         device, dtype: where and in what precision the state lives.
         channels: user float channels, name -> components (0 for ``[B, N]``, C for ``[B, N, C]``).
         num_types: the number of particle types, if not implied by ``spawn.types``.
@@ -176,6 +179,7 @@ class Simulation:
         substeps: int = 1,
         integrator: Integrator = "euler",
         seed: int = 0,
+        world_offset: int = 0,
         device: torch.device | str = "cpu",
         dtype: torch.dtype = torch.float32,
         channels: Mapping[str, int] | None = None,
@@ -192,6 +196,8 @@ class Simulation:
             raise ValueError(f"num_particles: expected a non-negative int, got {num_particles!r}")
         if not (isinstance(num_worlds, int) and num_worlds >= 1):
             raise ValueError(f"num_worlds: expected a positive int, got {num_worlds!r}")
+        if not (isinstance(world_offset, int) and world_offset >= 0):
+            raise ValueError(f"world_offset: expected a non-negative int, got {world_offset!r}")
         if dim not in (2, 3):
             raise ValueError(f"dim: expected 2 or 3, got {dim!r}")
         if not (isinstance(dt, (int, float)) and math.isfinite(dt) and dt > 0):
@@ -260,7 +266,8 @@ class Simulation:
         self._accel_cache: tuple[Tensor, Tensor] | None = None
         self.deferred = False
         self._pending_nonfinite: Tensor | None = None
-        self.state = self._spawn(rnd.derive_seeds(seed, num_worlds, self.scene.device))
+        self.world_offset = world_offset
+        self.state = self._spawn(rnd.derive_seeds(seed, num_worlds, self.scene.device, world_offset))
         if check_finite:
             ensure_finite(self.state, "in the initial state")
 
@@ -678,7 +685,7 @@ class Simulation:
         """
         mask = self._world_mask(mask)
         old = self.state.seed
-        fresh = rnd.next_seeds(old) if seed is None else rnd.derive_seeds(seed, self.num_worlds, self.device)
+        fresh = rnd.next_seeds(old) if seed is None else rnd.derive_seeds(seed, self.num_worlds, self.device, self.world_offset)
         seeds = torch.where(mask, fresh, old)
         self.state = self.state.where(mask, self._spawn(seeds))
         self._accel_cache = None

@@ -420,3 +420,25 @@ def test_parameter_gradients_flow():
     new = sim.advance(sim.state)
     new.pos.sum().backward()
     assert strength.grad is not None and torch.isfinite(strength.grad) and strength.grad != 0
+
+
+@pytest.mark.parametrize("sparse", [True, False], ids=["edge-lists", "dense"])
+def test_small_radius_rules_edge_lists_match_the_dense_form(sparse, monkeypatch):
+    """Collide and Separate use edge lists on the CPU and the dense masked form elsewhere: both
+    forms against the dense float64 reference."""
+    import rdpe_torch.rules.base as base
+
+    monkeypatch.setattr(base, "SPARSE_PAIRS_ON_CPU", sparse)
+    pos, vel = cloud(70, 3, side=0.3)
+    r = 0.06
+    ref = Dense(pos, vel, r)
+    away = -ref.unit
+    approach = ((ref.v[None, :, :] - ref.v[:, None, :]) * away).sum(-1)
+    contact = ref.d > 1e-4
+    impulse = ref.sum(away * (approach.clamp(min=0) * (1 + 0.5) * 0.5)[..., None], contact)
+    overlap = ref.sum(away * (r - ref.d)[..., None], contact)
+    _, sim = delta_v([R.Collide(radius=r, restitution=0.5, stiffness=80.0)], pos, vel, dt=0.01)
+    close(sim.state.vel[0], vel + impulse + 80.0 * overlap * 0.01)
+    sep = -ref.sum(ref.unit * ((r - ref.d) / r)[..., None], ref.d > 1e-4)
+    dv, _ = delta_v([R.Separate(radius=r, strength=2.0)], pos, vel)
+    close(dv[0], 2.0 * sep)

@@ -24,15 +24,27 @@ QUICK = [("boids", 5_000, "5k in [-0.8, 0.8]^3"), ("particle_life", 3_000, "2D")
 
 
 def breakdown(sim, repeats: int = 3) -> dict[str, float]:
-    """Seconds per step spent in the neighbor search and in the rest (rules and integration)."""
-    sync = (lambda: torch.cuda.synchronize()) if sim.device.type == "cuda" else (lambda: None)
-    search = 0.0
-    if sim.search is not None:
-        t, _ = time_call(lambda: sim.geometry(sim.state), repeats=repeats, device=sim.device)
-        search = t.median
-    sync()
-    total, _ = time_call(sim.step, repeats=repeats, device=sim.device)
-    return {"step": total.median, "search": search, "rules_and_integration": max(total.median - search, 0.0)}
+    """Seconds per step and where they go: ``hash`` (Morton codes, sort, cell table), ``lists``
+    (the neighbor lists from the table), ``gather`` (neighbor positions and displacements) and
+    ``rules_and_integration`` (the rest of the step). Parts are timed separately (each median
+    of ``repeats``) and differenced, so they add up to the step only approximately. A CUDA scene
+    on the fused path builds no lists: only ``hash`` and ``step`` are reported for it."""
+    state = sim.state
+    step, _ = time_call(sim.step, repeats=repeats, device=sim.device)
+    sim.set_state(state)
+    parts = {"step": step.median}
+    if sim.search is None:
+        return parts
+    hashed, _ = time_call(lambda: sim.search.hash.build(state.pos, state.alive), repeats=repeats, device=sim.device)
+    parts["hash"] = hashed.median
+    if sim._fused_terms() is not None:
+        return parts
+    searched, _ = time_call(lambda: sim.search(state.pos, state.alive), repeats=repeats, device=sim.device)
+    geometry, _ = time_call(lambda: sim.geometry(state), repeats=repeats, device=sim.device)
+    parts["lists"] = max(searched.median - hashed.median, 0.0)
+    parts["gather"] = max(geometry.median - searched.median, 0.0)
+    parts["rules_and_integration"] = max(step.median - geometry.median, 0.0)
+    return parts
 
 
 def run(workloads, device: str = "cpu", repeats: int = 3):
@@ -45,12 +57,14 @@ def run(workloads, device: str = "cpu", repeats: int = 3):
         row = {"preset": name, "n": n, "note": note, **parts, "neighbor_width": k,
                "particle_steps_per_s": n / parts["step"]}
         rows.append(row)
-        print(f"{name} n={n}: {parts['step'] * 1e3:.1f} ms/step (search {parts['search'] * 1e3:.1f} ms), "
-              f"{row['particle_steps_per_s']:,.0f} particle-steps/s", flush=True)
+        print(f"{name} n={n}: " + ", ".join(f"{k} {v * 1e3:.1f} ms" for k, v in parts.items())
+              + f", {row['particle_steps_per_s']:,.0f} particle-steps/s", flush=True)
     machine = machine_description(device)
-    header = ["scene", "particles", "ms/step", "search ms", "rules + integration ms", "K", "particle-steps/s"]
-    table = [[r["preset"], f"{r['n']:,}", f"{r['step'] * 1e3:.1f}", f"{r['search'] * 1e3:.1f}",
-              f"{r['rules_and_integration'] * 1e3:.1f}", r["neighbor_width"], f"{r['particle_steps_per_s']:,.0f}"]
+    ms = lambda r, key: f"{r[key] * 1e3:.1f}" if key in r else "–"  # noqa: E731
+    header = ["scene", "particles", "ms/step", "hash ms", "lists ms", "gather ms", "rules + integration ms", "K",
+              "particle-steps/s"]
+    table = [[r["preset"], f"{r['n']:,}", ms(r, "step"), ms(r, "hash"), ms(r, "lists"), ms(r, "gather"),
+              ms(r, "rules_and_integration"), r["neighbor_width"], f"{r['particle_steps_per_s']:,.0f}"]
              for r in rows]
     where = machine.get("gpu", machine["cpu"])
     md = f"Full step, exact neighbors, float32, {where}, torch {machine['torch']}. Median of {repeats} after warm-up.\n\n"

@@ -32,6 +32,7 @@ if TYPE_CHECKING:
 
 BUILTIN_CHANNELS = ("type", "alive", "age")
 EPS_DIST2 = 1e-24
+SPARSE_PAIRS_ON_CPU = True  # small-radius rules work on edge lists on the CPU (False: the dense form everywhere)
 """Squared distances at or below this count as coincident (direction undefined, taken as 0)."""
 
 
@@ -237,10 +238,91 @@ class PairContext:
         keep = keep.reshape(*keep.shape, *([1] * (values.dim() - keep.dim())))
         return torch.where(keep, values, 0.0).sum(2)
 
+    def weighted_sum(self, values: Tensor, weight: Tensor | None = None, where: Tensor | None = None) -> Tensor:
+        """``sum_k weight_k * values_k`` over neighbors where ``mask`` (and ``where``) hold:
+        ``[B, N, K, D]`` -> ``[B, N, D]``, one contraction (no masked copy of ``values``).
+
+        ``values`` must be finite everywhere (masked-out entries are multiplied by 0, not
+        replaced); ``disp`` and ``vel`` are. ``weight`` (``[B, N, K]``, default 1) may be anything
+        where masked out.
+        """
+        keep = self.mask if where is None else self.mask & where
+        w = keep.to(values.dtype) if weight is None else torch.where(keep, weight, 0.0).to(values.dtype)
+        return torch.einsum("bnk,bnkd->bnd", w, values)
+
+    def radial_sum(self, magnitude: Tensor, where: Tensor | None = None) -> Tensor:
+        """``sum_k magnitude_k * unit_k`` over neighbors where ``mask`` (and ``where``) hold,
+        ``unit`` pointing from the particle to the neighbor (coincident pairs contribute 0):
+        ``[B, N, K]`` -> ``[B, N, D]``, without forming the ``[B, N, K, D]`` unit vectors."""
+        apart = self.dist2 > EPS_DIST2
+        keep = self.mask & apart if where is None else self.mask & apart & where
+        w = torch.where(keep, magnitude / torch.where(apart, self.dist, 1.0), 0.0)
+        return torch.einsum("bnk,bnkd->bnd", w.to(self.disp.dtype), self.disp)
+
+    @property
+    def prefers_sparse(self) -> bool:
+        """Whether small-radius rules should use :meth:`sparse` here: on the CPU, where listing
+        the edges costs one cheap host sync (on GPUs, the dense or fused forms avoid the sync)."""
+        return SPARSE_PAIRS_ON_CPU and self.ctx.device.type == "cpu"
+
+    def sparse(self, where: Tensor | None = None) -> "SparsePairs":
+        """The pairs where ``mask`` (and ``where``) hold as a flat edge list (one host sync)."""
+        return SparsePairs(self, where)
+
     def count(self, where: Tensor | None = None) -> Tensor:
         """``[B, N]`` number of neighbors (within the radius, and ``where``), in the scene dtype."""
         keep = self.mask if where is None else self.mask & where
         return keep.sum(2).to(self.ctx.dtype)
+
+
+class SparsePairs:
+    """The pairs of a :class:`PairContext` where its mask (and ``where``) hold, as E flat edges.
+
+    For rules whose radius is much smaller than the step's search radius (contacts,
+    separation): they touch a few percent of the ``[B, N, K]`` slots, so listing the edges once
+    and working on ``[E]`` tensors beats masked ``[B, N, K, D]`` arithmetic. Sums scatter with
+    ``index_add`` in edge order (deterministic on the CPU, where rules use this form).
+
+    Attributes:
+        row, col: ``[E]`` flat particle indices (into B * N) of each edge's particle and neighbor.
+        world: ``[E]`` the world of each edge.
+        disp: ``[E, D]`` ``x_col - x_row`` (minimum image). dist2: ``[E]``.
+    """
+
+    def __init__(self, pairs: PairContext, where: Tensor | None = None) -> None:
+        keep = pairs.mask if where is None else pairs.mask & where
+        b, n, k = keep.shape
+        rows, slots = keep.reshape(b * n, k).nonzero(as_tuple=True)
+        g = pairs.geometry
+        self.shape = (b, n)
+        self.row = rows
+        self.col = g.index.reshape(b * n, k)[rows, slots]
+        self.world = torch.div(rows, n, rounding_mode="floor")
+        self.disp = g.disp.reshape(b * n, k, g.disp.shape[-1])[rows, slots]
+        self.dist2 = g.dist2.reshape(b * n, k)[rows, slots]
+        apart = self.dist2 > EPS_DIST2
+        self.dist = torch.where(apart, torch.sqrt(torch.where(apart, self.dist2, 1.0)), 0.0)
+        self.unit = torch.where(apart[:, None], self.disp / torch.where(apart, self.dist, 1.0)[:, None], 0.0)
+
+    def per_edge(self, value: Any) -> Any:
+        """A number, or a per-world parameter (``[B]`` or world-shaped) as ``[E]``."""
+        if not isinstance(value, Tensor) or value.numel() == 1:
+            return value
+        return value.reshape(value.shape[0], -1)[:, 0].index_select(0, self.world)
+
+    def own(self, values: Tensor) -> Tensor:
+        """The particle's values ``[E, ...]`` of a per-particle tensor ``[B, N, ...]``."""
+        return values.reshape(-1, *values.shape[2:]).index_select(0, self.row)
+
+    def neighbor(self, values: Tensor) -> Tensor:
+        """The neighbor's values ``[E, ...]`` of a per-particle tensor ``[B, N, ...]``."""
+        return values.reshape(-1, *values.shape[2:]).index_select(0, self.col)
+
+    def sum(self, values: Tensor) -> Tensor:
+        """Per-particle sums ``[B, N, ...]`` of per-edge values ``[E, ...]``."""
+        b, n = self.shape
+        out = values.new_zeros((b * n, *values.shape[1:]))
+        return out.index_add(0, self.row, values).reshape(b, n, *values.shape[1:])
 
 
 class StepContext:

@@ -19,7 +19,7 @@ from .vector_math import safe_unit
 def separation(p: PairContext, radius) -> Tensor:
     """``-sum(unit * (R - d) / R)`` over neighbors with ``1e-4 < d``: away from crowding."""
     w = (radius - p.dist) / radius
-    return -p.sum(p.unit * w[..., None], where=p.dist > 1e-4)
+    return -p.radial_sum(w, where=p.dist > 1e-4)
 
 
 def smooth_window(p: PairContext) -> Tensor:
@@ -37,12 +37,12 @@ def cohesion(p: PairContext, min_norm: float, smooth: bool = False) -> Tensor:
     if smooth:
         w = smooth_window(p)
         total = w.sum(2)
-        centroid = p.sum(p.disp * w[..., None]) / torch.where(total > 0, total, 1.0)[..., None]
+        centroid = p.weighted_sum(p.disp, w) / torch.where(total > 0, total, 1.0)[..., None]
         soft_radius = 0.01 * (p.radius.squeeze(-1) if isinstance(p.radius, Tensor) else p.radius)
         soft = torch.sqrt((centroid * centroid).sum(-1) + soft_radius * soft_radius)
         return centroid / soft[..., None] * torch.tanh(total)[..., None]
     count = p.count()
-    centroid = p.sum(p.disp) / count.clamp(min=1)[..., None]
+    centroid = p.weighted_sum(p.disp) / count.clamp(min=1)[..., None]
     unit, _, ok = safe_unit(centroid, min_norm)
     return torch.where((ok & (count > 0))[..., None], unit, 0.0)
 
@@ -65,10 +65,10 @@ def alignment(p: PairContext, own_vel: Tensor, smooth: bool = False) -> Tensor:
     if smooth:
         w = smooth_window(p)
         total = w.sum(2)
-        mean = p.sum(p.vel * w[..., None]) / torch.where(total > 0, total, 1.0)[..., None]
+        mean = p.weighted_sum(p.vel, w) / torch.where(total > 0, total, 1.0)[..., None]
         return (mean - own_vel) * torch.tanh(total)[..., None]
     count = p.count()
-    mean = p.sum(p.vel) / count.clamp(min=1)[..., None]
+    mean = p.weighted_sum(p.vel) / count.clamp(min=1)[..., None]
     return torch.where((count > 0)[..., None], mean - own_vel, 0.0)
 
 
@@ -92,6 +92,12 @@ class Separate(NeighborRule):
             ctx.accelerate(-summed * ctx.scalar(self.strength))
             return
         p = ctx.pairs(self.radius)
+        if p.prefers_sparse:  # a small radius: work on the edges within it
+            e = p.sparse(where=p.dist > 1e-4)
+            r = e.per_edge(self.radius)
+            away = e.sum(e.unit * ((r - e.dist) / r)[:, None])
+            ctx.accelerate(-away * ctx.scalar(self.strength))
+            return
         ctx.accelerate(separation(p, ctx.scalar(self.radius)) * ctx.scalar(self.strength))
 
 
@@ -182,7 +188,7 @@ class Avoid(NeighborRule):
     def apply(self, ctx: StepContext) -> None:
         p = ctx.pairs(self.radius)
         near = p.dist > 1e-3
-        away = -p.sum(p.unit * (1 - p.dist / ctx.scalar(self.radius))[..., None], where=near)
+        away = -p.radial_sum(1 - p.dist / ctx.scalar(self.radius), where=near)
         count = p.count(near)
         unit, _, ok = safe_unit(away / count.clamp(min=1)[..., None], 1e-3)
         ctx.accelerate(torch.where((ok & (count > 0))[..., None], unit, 0.0) * ctx.scalar(self.strength))

@@ -50,6 +50,15 @@ class Collide(NeighborRule):
             return
         p = ctx.pairs(self.radius)
         contact = p.dist > 1e-4
+        if p.prefers_sparse:  # contacts are a few percent of the slots: work on the edges
+            e = p.sparse(where=contact)
+            away = -e.unit
+            approach = ((e.neighbor(ctx.state.vel) - e.own(ctx.state.vel)) * away).sum(-1)
+            impulse = away * (torch.clamp(approach, min=0.0) * (1 + e.per_edge(self.restitution)) * 0.5)[:, None]
+            overlap = away * (e.per_edge(self.radius) - e.dist)[:, None]
+            ctx.vel = ctx.vel + e.sum(impulse)
+            ctx.accelerate(e.sum(overlap) * ctx.scalar(self.stiffness))
+            return
         away = -p.unit
         approach = ((p.vel - ctx.state.vel[:, :, None, :]) * away).sum(-1)
         impulse = away * (torch.clamp(approach, min=0.0) * (1 + ctx.scalar(self.restitution)) * 0.5)[..., None]
@@ -85,7 +94,7 @@ class NBodyGravity(NeighborRule):
         if self.smooth:
             r = ctx.scalar(self.radius)
             mag = mag - k / (r * r + eps * eps)
-        return p.sum(p.unit * mag[..., None])
+        return p.radial_sum(mag)
 
     def potential(self, ctx: StepContext) -> Tensor:
         p = ctx.pairs(self.radius)
@@ -153,7 +162,7 @@ class LennardJones(NeighborRule):
             force = force - self._force_at_cutoff(ctx)[0]
         if self.max_force is not None:
             force = force.clamp(-self.max_force, self.max_force)
-        return -p.sum(p.unit * force[..., None])
+        return -p.radial_sum(force)
 
     def potential(self, ctx: StepContext) -> Tensor:
         p, d, s6 = self._lj(ctx)
@@ -183,7 +192,7 @@ class Viscosity(NeighborRule):
         p = ctx.pairs(self.radius)
         w = 1 - p.dist / ctx.scalar(self.radius)
         total = p.sum(w)
-        mean = p.sum(p.vel * w[..., None]) / torch.where(total > 0, total, 1.0)[..., None]
+        mean = p.weighted_sum(p.vel, w) / torch.where(total > 0, total, 1.0)[..., None]
         blend = (ctx.param(self.strength) * ctx.dt).clamp(0, 1)
         ctx.vel = ctx.vel + torch.where((total > 0)[..., None], (mean - ctx.state.vel) * blend, 0.0)
 
@@ -207,7 +216,7 @@ class Pressure(NeighborRule):
         near = p.dist > 1e-3
         w = 1 - p.dist / ctx.scalar(self.radius)
         density = p.sum(w, where=near)
-        push = -p.sum(p.unit * w[..., None], where=near) * ctx.scalar(self.strength)
+        push = -p.radial_sum(w, where=near) * ctx.scalar(self.strength)
         excess = (density - ctx.scalar(self.target_density, 2)).clamp(min=0)
         ctx.accelerate(push * excess[..., None])
 
@@ -230,7 +239,7 @@ class SurfaceTension(NeighborRule):
         p = ctx.pairs(self.radius)
         count = p.count()
         thr = ctx.scalar(self.threshold, 2)
-        centroid = p.sum(p.disp) / count.clamp(min=1)[..., None]
+        centroid = p.weighted_sum(p.disp) / count.clamp(min=1)[..., None]
         norm = torch.sqrt((centroid * centroid).sum(-1))
         surface = (count > 0) & (count < thr) & (norm > 1e-3)
         unit = centroid / torch.where(surface, norm, 1.0)[..., None]
@@ -260,7 +269,7 @@ class Magnetism(NeighborRule):
         same = p.gather(types) == types[..., None]
         sign = (2.0 * same.to(ctx.dtype) - 1.0) * (1.0 if self.same_repel else -1.0)
         w = sign * (1 - p.dist / ctx.scalar(self.radius))
-        ctx.accelerate(-p.sum(p.unit * w[..., None], where=p.dist > 1e-3) * ctx.scalar(self.strength))
+        ctx.accelerate(-p.radial_sum(w, where=p.dist > 1e-3) * ctx.scalar(self.strength))
 
 
 @dataclass(frozen=True, eq=False)
@@ -353,4 +362,4 @@ class InteractionMatrix(NeighborRule):
             beta = self.core
             repel = ctx.scalar(self.core_strength) * (x / beta - 1)
             mag = torch.where(x < beta, repel, s * (1 - (2 * x - 1 - beta).abs() / (1 - beta)))
-        ctx.accelerate(p.sum(p.unit * mag[..., None], where=within))
+        ctx.accelerate(p.radial_sum(mag, where=within))

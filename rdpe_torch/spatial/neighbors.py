@@ -250,7 +250,9 @@ def _neighbors_compact(
     pairs = _compact_pairs(table, pos, radius, with_rank=max_neighbors is not None and strategy == "first",
                            chunk_size=chunk_size)
     center, other, dist2 = pairs.center, pairs.other, pairs.dist2
-    _, true_count = _rank_in_group(center, pairs.num_alive)
+    rank, true_count = _rank_in_group(center, pairs.num_alive)
+    most = int(true_count.max()) if true_count.numel() else 0
+    row_count = true_count
     if max_neighbors is not None:
         width = max_neighbors
         if strategy == "first":
@@ -262,17 +264,18 @@ def _neighbors_compact(
             by_center = torch.sort(center[by_dist], stable=True).indices
             perm = by_dist[by_center]
             center, other, dist2 = center[perm], other[perm], dist2[perm]
-    rank, row_count = _rank_in_group(center, pairs.num_alive)
-    fits = rank < width
+        rank, row_count = _rank_in_group(center, pairs.num_alive)
+    if most > width:  # only the pairs that fit (a cap, or an overflow reported below)
+        fits = rank < width
+        center, other, rank = center[fits], other[fits], rank[fits]
     order = table.order
-    rows = order[center[fits]]
+    slot = order.index_select(0, center) * width + rank
     index = torch.arange(num, device=device)[:, None].repeat(1, width)
     mask = torch.zeros(num, width, dtype=torch.bool, device=device)
-    index[rows, rank[fits]] = order[other[fits]]
-    mask[rows, rank[fits]] = True
+    index.view(-1).index_copy_(0, slot, order.index_select(0, other))
+    mask.view(-1).index_fill_(0, slot, True)
     count = torch.zeros(num, dtype=torch.int64, device=device)
     count[order[: pairs.num_alive]] = row_count.clamp(max=width)
-    most = int(true_count.max()) if true_count.numel() else 0
     overflow = max_neighbors is None and most > width
     return Neighbors(
         index,
