@@ -578,18 +578,11 @@ def main() -> None:
         RESULTS["triton"] = None
     log(f"# GPU suite on {RESULTS['gpu']}, torch {RESULTS['torch']}, triton {RESULTS['triton']}")
     chosen = args.only or ["correctness", "neighbor_query", "full_step", "graphs", "profile", "env_throughput"]
-    if "correctness" in chosen:
-        correctness()
-    if "neighbor_query" in chosen:
-        neighbor_query(args.quick)
-    if "full_step" in chosen:
-        full_step(args.quick)
-    if "graphs" in chosen:
-        graphs()
-    if "profile" in chosen:
-        profile()
-    if "env_throughput" in chosen:
-        env_throughput(args.quick)
+    sections = {"correctness": correctness, "neighbor_query": lambda: neighbor_query(args.quick),
+                "full_step": lambda: full_step(args.quick), "graphs": graphs, "profile": profile,
+                "env_throughput": lambda: env_throughput(args.quick)}
+    for name in chosen:  # in the order asked for
+        sections[name]()
     with open(os.path.join(args.out, "gpu_suite.json"), "w") as f:
         json.dump(RESULTS, f, indent=2, default=str)
 

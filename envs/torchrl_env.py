@@ -33,6 +33,8 @@ class ParticleTorchRLEnv(EnvBase):
                  seed: int = 0, world_offset: int = 0, **task_kwargs: Any) -> None:
         task = _make_task(task, task_kwargs)
         device = torch.device(device)
+        if device.type == "cuda" and device.index is None:  # as tensors report it: "cuda:0"
+            device = torch.device("cuda", torch.cuda.current_device())
         super().__init__(device=device, batch_size=torch.Size([num_envs]))
         self.task = task
         self._seed = seed

@@ -472,8 +472,8 @@ class StepContext:
     @property
     def geometry(self) -> PairGeometry | None:
         """The step's one neighbor set (searched on first use, shared by every rule)."""
-        if callable(self._geometry[0]):
-            self._geometry[0] = self._geometry[0]()
+        if self._geometry[0] is not None and not isinstance(self._geometry[0], PairGeometry):
+            self._geometry[0] = self._geometry[0]()  # built on first use
         return self._geometry[0]
 
     def fused(self, kind: str):
@@ -482,7 +482,7 @@ class StepContext:
         provider = self._fused[0]
         if provider is None or self.other_type is not None:
             return None
-        if callable(provider):
+        if not isinstance(provider, dict):  # computed on first use (isinstance: traceable by dynamo)
             self._fused[0] = provider = provider() or {}
         return provider.get(kind)
 
