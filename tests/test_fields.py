@@ -211,6 +211,46 @@ def test_physarum_turns_toward_the_trail():
     assert heading[1] > 0 and torch.allclose(heading.norm(), torch.tensor(1.0, dtype=torch.float64))
 
 
+def _fireflies(n: int, coupling: float, phases: torch.Tensor, threshold: float = 0.0):
+    light = rt.Field("light", 8, decay=0.0)
+    rules = [R.Sync(field="light", frequency=1.0, emit_amount=0.5, coupling=coupling,
+                    detection_threshold=threshold, fired="fired")]
+    return rt.Simulation(n, rules, dim=2, fields=[light], channels={"phase": 0, "fired": 0}, dtype=torch.float64,
+                         dt=0.01, spawn=lambda ctx: {"pos": torch.zeros(1, n, 2, dtype=torch.float64),
+                                                     "vel": torch.zeros(1, n, 2, dtype=torch.float64),
+                                                     "phase": phases[None].to(torch.float64)})
+
+
+def test_sync_oscillators_fire_at_their_frequency_and_emit_into_the_field():
+    phases = torch.tensor([0.1, 1.0, 3.0, 6.0])  # none a multiple of one step from firing
+    sim = _fireflies(4, coupling=0.0, phases=phases)
+    fires = torch.zeros(4, dtype=torch.float64)
+    for _ in range(300):  # 3 s at 1 Hz
+        sim.step()
+        fires += sim.state.channels["fired"][0]
+    assert torch.equal(fires, torch.full((4,), 3.0, dtype=torch.float64))
+    expected = torch.remainder(phases.double() + 2 * math.pi * 3.0, 2 * math.pi)
+    assert torch.allclose(sim.state.channels["phase"][0], expected, atol=1e-9)
+    assert torch.allclose(sim.state.fields["light"].sum(), torch.tensor(0.5 * 12, dtype=torch.float64))
+
+
+def test_sync_coupling_advances_phases_only_above_the_threshold():
+    phases = torch.tensor([1.0, 2.0])
+    free = _fireflies(2, coupling=0.0, phases=phases)
+    coupled = _fireflies(2, coupling=2.0, phases=phases)
+    blind = _fireflies(2, coupling=2.0, phases=phases, threshold=100.0)
+    for sim in (free, coupled, blind):
+        sim.set_state(sim.state.replace(fields={"light": torch.full_like(sim.state.fields["light"], 0.3)}))
+        sim.step()
+    dtheta_free = free.state.channels["phase"][0] - phases
+    dtheta = coupled.state.channels["phase"][0] - phases
+    extra = 2 * math.pi * 0.01 * 2.0 * torch.sin(phases.double() / 2) * 0.3
+    assert torch.allclose(dtheta - dtheta_free, extra, atol=1e-12)
+    assert torch.equal(blind.state.channels["phase"], free.state.channels["phase"])
+    with pytest.raises(ValueError, match="channel 'phase'"):
+        rt.Simulation(2, [R.Sync(field="light")], dim=2, fields=[rt.Field("light", 8)])
+
+
 def test_deposits_are_bitwise_deterministic_and_fields_reset_by_world():
     def run():
         sim = rt.make("pheromone_trails", 300, num_worlds=2, seed=9)

@@ -3,7 +3,7 @@
 from .base import PairContext, Rule, Scene, StepContext
 from .boundaries import BounceWalls, RespawnBelow, WrapWalls
 from .custom import Custom, NeighborCustom
-from .fields import Consume, Current, Deposit, Gradient, Physarum, Sense
+from .fields import Consume, Current, Deposit, Gradient, Physarum, Sense, Sync
 from .flocking import Align, Avoid, Cohere, Flock, Separate
 from .forces import (
     AttractTo,
@@ -42,6 +42,6 @@ __all__ = [
     "Flee", "Flock", "Friction", "Gradient", "Gravity", "InteractionMatrix", "LearnedPairForce", "LennardJones", "Lifetime", "Magnetism",
     "NBodyGravity", "NeighborCustom", "NeighborRule", "Orbit", "Oscillate", "PairContext", "Physarum", "PointGravity",
     "PositionNoise", "Pressure", "Pulse", "Radial", "RepelFrom", "RespawnBelow", "Rule", "Scene", "Seek", "Sense",
-    "Separate", "Shockwave", "SpeedLimit", "Spring", "StepContext", "SurfaceTension", "Turbulence",
+    "Separate", "Shockwave", "SpeedLimit", "Spring", "StepContext", "SurfaceTension", "Sync", "Turbulence",
     "Typed", "Viscosity", "Vortex", "Wander", "Wind", "WrapWalls", "pair_feature_size",
 ]

@@ -32,8 +32,9 @@ if TYPE_CHECKING:
 
 BUILTIN_CHANNELS = ("type", "alive", "age")
 EPS_DIST2 = 1e-24
-SPARSE_PAIRS_ON_CPU = True  # small-radius rules work on edge lists on the CPU (False: the dense form everywhere)
 """Squared distances at or below this count as coincident (direction undefined, taken as 0)."""
+SPARSE_PAIRS_ON_CPU = True
+"""Small-radius rules work on edge lists on the CPU (False: the dense masked form everywhere)."""
 
 
 @dataclass(frozen=True)
@@ -262,8 +263,9 @@ class PairContext:
     @property
     def prefers_sparse(self) -> bool:
         """Whether small-radius rules should use :meth:`sparse` here: on the CPU, where listing
-        the edges costs one cheap host sync (on GPUs, the dense or fused forms avoid the sync)."""
-        return SPARSE_PAIRS_ON_CPU and self.ctx.device.type == "cpu"
+        the edges costs one cheap host sync, and not while ``torch.compile`` traces (edge lists
+        have data-dependent sizes; on GPUs the dense or fused forms avoid the sync)."""
+        return SPARSE_PAIRS_ON_CPU and self.ctx.device.type == "cpu" and not torch.compiler.is_compiling()
 
     def sparse(self, where: Tensor | None = None) -> "SparsePairs":
         """The pairs where ``mask`` (and ``where``) hold as a flat edge list (one host sync)."""

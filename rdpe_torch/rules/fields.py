@@ -1,5 +1,5 @@
 """Rules that couple particles to grid fields: Deposit, Sense, Consume, Gradient (chemotaxis),
-Current, and the Physarum (slime mold) agent.
+Current, Sync (field-coupled oscillators) and the Physarum (slime mold) agent.
 
 All rates are per second (rdpe deposits and consumes per frame). Reads use the start-of-step
 field; writes are applied at the end of the step, before the field's own dynamics.
@@ -160,6 +160,65 @@ class Current(Rule):
         grid = ctx.field_grid(self.field)
         g = F.gradient(grid, ctx.field(self.field), ctx.state.pos)[:, :, self.component]
         ctx.accelerate(g * ctx.scalar(self.strength))
+
+
+@dataclass(frozen=True, eq=False)
+class Sync(Rule):
+    """Field-coupled oscillators (fireflies, firing neurons), rdpe's ``Sync``.
+
+    Each particle's phase ``theta`` (channel ``phase``, radians in ``[0, 2 pi)``) advances by
+    ``2 pi frequency dt``; where the field it senses (start of step) exceeds
+    ``detection_threshold``, it advances further by ``2 pi coupling sin(theta / 2) s dt``
+    (``s`` the sensed value), which pulls phases toward firing together. When ``theta``
+    reaches ``2 pi`` the particle fires: ``theta -= 2 pi`` and it adds ``emit_amount`` (once,
+    not per second) to the field at its position, which its neighbors then sense. ``fired``
+    (optional channel) is set to 1 in the steps where a particle fires, else 0.
+
+    Args:
+        field, component: the field sensed and written.
+        phase: the phase channel (declare it: ``channels={"phase": 0}``).
+        frequency: natural frequency in Hz. coupling: dimensionless gain per unit of field.
+    """
+
+    field: str = ""
+    phase: str = "phase"
+    frequency: float | Tensor = 1.0
+    emit_amount: float | Tensor = 1.0
+    coupling: float | Tensor = 0.5
+    detection_threshold: float | Tensor = 0.0
+    component: int = 0
+    fired: str | None = None
+
+    def requires(self) -> frozenset[str]:
+        return frozenset({self.phase} | ({self.fired} if self.fired else set()))
+
+    def validate(self, scene: Scene) -> None:
+        _check_field(self, scene, self.field, self.component)
+        _check_channel(self, scene, self.phase)
+        _check_channel(self, scene, self.fired)
+        check_scalar(self, "frequency", self.frequency, scene, nonnegative=True)
+        check_scalar(self, "emit_amount", self.emit_amount, scene, nonnegative=True)
+        check_scalar(self, "coupling", self.coupling, scene)
+        check_scalar(self, "detection_threshold", self.detection_threshold, scene)
+
+    def apply(self, ctx: StepContext) -> None:
+        grid = ctx.field_grid(self.field)
+        sensed = F.sample(grid, ctx.field(self.field), ctx.state.pos)[..., self.component]
+        theta = ctx.value(self.phase)
+        step = 2 * math.pi * ctx.dt
+        advance = step * ctx.scalar(self.frequency, 2) + torch.where(
+            sensed > ctx.scalar(self.detection_threshold, 2),
+            step * ctx.scalar(self.coupling, 2) * torch.sin(theta / 2) * sensed, 0.0)
+        acting = ctx.acting()
+        theta = torch.where(acting, theta + advance, theta)
+        fire = acting & (theta >= 2 * math.pi)
+        ctx.set(self.phase, torch.where(fire, torch.remainder(theta, 2 * math.pi), theta))
+        if self.fired:
+            ctx.set(self.fired, fire.to(ctx.dtype))
+        amount = torch.where(fire, torch.ones_like(theta) * ctx.scalar(self.emit_amount, 2), 0.0)
+        per = torch.zeros(*amount.shape, grid.spec.components, dtype=ctx.dtype, device=ctx.device)
+        per[..., self.component] = amount
+        ctx.add_to_field(self.field, F.deposit(grid, ctx.state.pos, per, "linear"))
 
 
 @dataclass(frozen=True, eq=False)
