@@ -508,7 +508,7 @@ def env_throughput(quick: bool):
     from rdpe_envs.core import EnvCore  # noqa: PLC0415
 
     rows = []
-    grid = [(1, 64), (64, 64), (1024, 64), (4096, 64), (16384, 64), (4096, 256), (1024, 1024)]
+    grid = [(1, 64), (64, 64), (1024, 64), (4096, 64), (16384, 64), (4096, 256), (256, 1024)]
     if quick:
         grid = [(64, 64), (4096, 64)]
     for worlds, particles in grid:
@@ -531,7 +531,7 @@ def env_throughput(quick: bool):
     try:
         import vmas  # noqa: PLC0415
 
-        for worlds, particles in [(g, p) for g, p in grid if p <= 64]:
+        for worlds, particles in [(g, p) for g, p in grid if p <= 64 and 64 <= g <= 4096]:
             env = vmas.make_env("flocking", num_envs=worlds, device=DEVICE, continuous_actions=True, n_agents=particles, seed=0)
             actions = [torch.zeros(worlds, 2, device=DEVICE)] * particles
             for _ in range(3):

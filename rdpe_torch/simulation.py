@@ -27,6 +27,7 @@ import torch
 from torch import Tensor
 
 from . import random as rnd
+from .constants import constant
 from .rules.base import BUILTIN_CHANNELS, PairGeometry, Rule, Scene, StepContext
 from .spatial import Grid, NeighborCapacity, Neighbors, NeighborSearch, find_neighbors
 from .fields import Field, advance_field, field_grid, initial_values
@@ -408,7 +409,9 @@ class Simulation:
         table = self.search.hash.build(state.pos, state.alive)
         if table.start is None:
             return None  # sparse table: the rules fall back to neighbor lists
-        radii = {k: torch.as_tensor(r, dtype=torch.float32, device=self.device) for k, r in terms.items()}
+        # cached constants: no host-to-device copy per step (and none inside a CUDA-graph capture)
+        radii = {k: r.to(torch.float32) if isinstance(r, Tensor) else constant(float(r), torch.float32, self.device)
+                 for k, r in terms.items()}
         return neighbor_sums(table, state.pos, state.vel, radii)
 
     def neighbor_count(self, state: ParticleState, radius: float) -> Tensor:

@@ -14,6 +14,7 @@ from typing import Literal
 import torch
 from torch import Tensor
 
+from ..constants import constant
 from .base import Scene, StepContext, _check_tensor, check_scalar
 from .neighbor_base import NeighborRule
 
@@ -145,7 +146,8 @@ class LennardJones(NeighborRule):
     def _lj(self, ctx: StepContext):
         p = ctx.pairs(self.cutoff)
         sigma = ctx.scalar(self.sigma)
-        d = torch.maximum(p.dist, torch.as_tensor(self.min_distance * sigma, dtype=ctx.dtype, device=ctx.device))
+        floor = self.min_distance * sigma
+        d = torch.maximum(p.dist, floor if isinstance(floor, Tensor) else constant(float(floor), ctx.dtype, ctx.device))
         s6 = (sigma / d) ** 6
         return p, d, s6
 
