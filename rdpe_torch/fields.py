@@ -338,7 +338,7 @@ def _spectral_decay(grid: FieldGrid, dt: float, dtype, device) -> Tensor:
         shape[axis] = m
         eig = eig.reshape(shape)
         factors = eig if factors is None else factors + eig
-    d = torch.tensor(grid.spec.diffusivities(), dtype=torch.float64, device=device).reshape(-1, *([1] * grid.dim))
+    d = constant(list(grid.spec.diffusivities()), torch.float64, device).reshape(-1, *([1] * grid.dim))
     return torch.exp(-d * factors * dt)
 
 

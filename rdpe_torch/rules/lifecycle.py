@@ -70,7 +70,7 @@ def _cone_directions(ctx: StepContext, axis: Tensor, spread, stream: int) -> Ten
         base = torch.atan2(axis[..., 1], axis[..., 0])
         angle = base + (2 * ctx.uniform(n, stream=stream) - 1) * spread
         return torch.stack([torch.cos(angle), torch.sin(angle)], -1)
-    cos_max = torch.cos(torch.as_tensor(spread, dtype=ctx.dtype, device=ctx.device))
+    cos_max = torch.cos(spread) if isinstance(spread, Tensor) else math.cos(spread)
     cos_t = 1 - ctx.uniform(n, stream=stream) * (1 - cos_max)
     sin_t = torch.sqrt((1 - cos_t * cos_t).clamp(min=0))
     phi = 2 * math.pi * ctx.uniform(n, stream=stream + 1)
