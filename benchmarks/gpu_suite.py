@@ -224,6 +224,17 @@ def correctness():
             key = f"fused_vs_torch_{name}_{dim}d_periodic{periodic}_max_dv"
             out[key] = float(dv)
             log(f"fused sums vs torch path, {name} {n} {dim}D periodic={periodic}: max |dv| {float(dv):.2e} (|v| max {float(scale):.2f})")
+            # the kernel's raw sums against their torch twin (the one the CPU tests run)
+            if FAST != "padded":
+                from rdpe_torch.spatial.sums_reference import neighbor_sums_reference  # noqa: PLC0415
+
+                terms = fused._fused_terms()
+                kernel = fused._fused_sums(ref.state, terms)
+                twin = neighbor_sums_reference(ref.geometry(ref.state), ref.state.vel, terms)
+                worst = max(float((x - y).abs().max()) for kind in terms
+                            for x, y in zip(*[v if isinstance(v, tuple) else (v,) for v in (kernel[kind], twin[kind])]))
+                out[f"kernel_vs_twin_{dim}d_periodic{periodic}_max_diff"] = worst
+                log(f"  Triton sums vs their torch twin: max |diff| {worst:.2e} over {sorted(terms)}")
     # field deposits: bitwise reproducible on the GPU (fixed-point sums), close to the CPU
     runs = []
     for _ in range(2):

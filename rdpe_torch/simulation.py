@@ -163,6 +163,9 @@ class Simulation:
             overflows and non-finite values are only recorded on the device until
             :meth:`resolve_deferred` (used by the environments on GPUs; ``run`` batches checks
             itself and redoes blocks, so it needs no such mode).
+        fused_reference: when True, the step takes the fused path (rules read per-particle sums
+            instead of neighbor lists) on any device, with the sums from the torch twin of the
+            CUDA kernel; for tests and checks, not for speed.
         diagnostics: per-world ``[B]`` running totals that rules and the step report instead of
             dropping anything silently (e.g. ``"rules[3].unmet_emissions"``, ``"quarantined"``).
     """
@@ -266,6 +269,7 @@ class Simulation:
         self.search = self._make_search()
         self._accel_cache: tuple[Tensor, Tensor] | None = None
         self.deferred = False
+        self.fused_reference = False
         self._pending_nonfinite: Tensor | None = None
         self.world_offset = world_offset
         self.state = self._spawn(rnd.derive_seeds(seed, num_worlds, self.scene.device, world_offset))
@@ -381,15 +385,23 @@ class Simulation:
         return StepContext(self.scene, state, dt, lambda: self.geometry(state, neighbors), fused)
 
     def _fused_terms(self) -> dict[str, Any] | None:
-        """``{kind: radius}`` when the fused CUDA kernel can serve every neighbor rule, else None."""
-        if self.search is None or self.device.type != "cuda" or self.scene.dtype != torch.float32:
-            return None
-        if self.search.max_neighbors is not None or self.neighbor_method not in ("auto", "triton"):
-            return None
-        from .spatial import triton_neighbors  # noqa: PLC0415
+        """``{kind: radius}`` when the fused CUDA kernel can serve every neighbor rule, else None.
 
-        if not triton_neighbors.available(self.device):
+        With ``fused_reference`` set, the fused path runs anywhere, its sums computed by the
+        torch twin of the kernel (:mod:`rdpe_torch.spatial.sums_reference`): how the tests on
+        the CPU check the rules' fused formulas.
+        """
+        if self.search is None or self.search.max_neighbors is not None:
             return None
+        if not self.fused_reference:
+            if self.device.type != "cuda" or self.scene.dtype != torch.float32:
+                return None
+            if self.neighbor_method not in ("auto", "triton"):
+                return None
+            from .spatial import triton_neighbors  # noqa: PLC0415
+
+            if not triton_neighbors.available(self.device):
+                return None
         terms: dict[str, Any] = {}
         for rule in self.rules:
             if rule.neighbor_radius() is None:
@@ -404,6 +416,10 @@ class Simulation:
         return terms
 
     def _fused_sums(self, state: ParticleState, terms: dict[str, Any]) -> dict | None:
+        if self.fused_reference:
+            from .spatial.sums_reference import neighbor_sums_reference  # noqa: PLC0415
+
+            return neighbor_sums_reference(self.geometry(state, self._default_neighbors(check=True)), state.vel, terms)
         from .spatial.triton_sums import neighbor_sums  # noqa: PLC0415
 
         table = self.search.hash.build(state.pos, state.alive)
