@@ -1,5 +1,6 @@
 """Environment throughput: env-steps/s of FlockSteer against worlds and particles per world, with
-VMAS's flocking scenario on the same device at equal entity count (zero actions for both).
+VMAS's flocking scenario on the same device at equal entity count (zero actions for both; above 64
+agents VMAS's spawn spacing is scaled so that they fit its arena).
 
 Run: ``python -m rdpe_torch.bench.envs [--device cpu|cuda] [--quick] [--out DIR]``.
 """
@@ -45,7 +46,11 @@ def run(grid, device: str, steps: int):
         try:
             import vmas  # noqa: PLC0415  (the bench extra)
 
-            env = vmas.make_env("flocking", num_envs=worlds, device=device, continuous_actions=True, n_agents=particles, seed=0)
+            # VMAS spawns agents at least min_dist_between_entities (0.15) apart in a fixed arena: scale it
+            # down so that more than 64 agents fit at the 64-agent packing density (else its spawner loops)
+            spacing = 0.15 * min(1.0, (64 / particles) ** 0.5)
+            env = vmas.make_env("flocking", num_envs=worlds, device=device, continuous_actions=True, n_agents=particles,
+                                seed=0, min_dist_between_entities=spacing)
             actions = [torch.zeros(worlds, 2, device=device)] * particles
             for _ in range(2):
                 env.step(actions)
