@@ -67,8 +67,9 @@ class WorldShard:
 
     @property
     def distributed(self) -> bool:
-        """Whether collectives go through a process group (also for a one-rank group)."""
-        return dist.is_available() and dist.is_initialized()
+        """Whether collectives go through the process group (also a one-rank group); a shard built
+        by hand for another world size (e.g. a one-process reference inside a job) never talks."""
+        return dist.is_available() and dist.is_initialized() and dist.get_world_size() == self.world_size
 
     def local(self, values: Tensor) -> Tensor:
         """This rank's rows ``[num_local, ...]`` of a global per-world tensor ``[B, ...]``."""

@@ -142,3 +142,17 @@ def test_single_process_shard_and_bad_input():
         shard.gather(torch.zeros(2))
     with pytest.raises(TypeError, match="values"):
         shard.sum([1.0, 2.0])
+
+
+def test_distributed_rollout_example_under_torchrun():
+    """The example as users start it: torchrun with 2 gloo ranks, checked against one process on rank 0."""
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    example = Path(__file__).resolve().parent.parent / "examples" / "distributed_rollout.py"
+    cmd = [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node=2", str(example),
+           "--worlds", "6", "--steps", "12", "--check"]
+    out = subprocess.run(cmd, capture_output=True, text=True, timeout=300, env={**os.environ, "OMP_NUM_THREADS": "1"})
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert "equals the sharded one world by world: True" in out.stdout
