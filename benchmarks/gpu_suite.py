@@ -515,49 +515,21 @@ def profile():
 # ----------------------------------------------------------------------------- 4. environments
 @section("env_throughput")
 def env_throughput(quick: bool):
-    import rdpe_envs  # noqa: PLC0415
-    from rdpe_envs.core import EnvCore  # noqa: PLC0415
+    from rdpe_torch.bench.envs import time_flocksteer, time_vmas  # noqa: PLC0415
 
     rows = []
     grid = [(1, 64), (64, 64), (1024, 64), (4096, 64), (16384, 64), (4096, 256), (256, 1024)]
     if quick:
         grid = [(64, 64), (4096, 64)]
     for worlds, particles in grid:
-        core = EnvCore(rdpe_envs.FlockSteer(num_particles=particles), worlds, device=DEVICE)
-        core.reset(seed=0)
-        action = torch.zeros(worlds, 3, device=DEVICE)
-        for _ in range(40):
-            core.step(action)
-        steps = 64
-        sync()
-        t0 = time.perf_counter()
-        for _ in range(steps):
-            core.step(action)
-        sync()
-        dt = time.perf_counter() - t0
-        rate = worlds * steps / dt
-        rows.append({"env": "rdpe FlockSteer", "num_envs": worlds, "particles": particles, "env_steps_per_s": rate,
-                     "ms_per_step": dt / steps * 1e3, "overflowed_steps": core.overflowed_steps})
-        log(f"FlockSteer {worlds} envs x {particles}: {rate:,.0f} env-steps/s ({dt / steps * 1e3:.2f} ms/step)")
+        row = time_flocksteer(worlds, particles, DEVICE, steps=64, warmup=40)
+        rows.append(row)
+        log(f"FlockSteer {worlds} envs x {particles}: {row['env_steps_per_s']:,.0f} env-steps/s ({row['ms_per_step']:.2f} ms/step)")
     try:
-        import vmas  # noqa: PLC0415
-
         for worlds, particles in [(g, p) for g, p in grid if p <= 64 and 64 <= g <= 4096]:
-            env = vmas.make_env("flocking", num_envs=worlds, device=DEVICE, continuous_actions=True, n_agents=particles, seed=0)
-            actions = [torch.zeros(worlds, 2, device=DEVICE)] * particles
-            for _ in range(3):
-                env.step(actions)
-            steps = 10 if particles > 64 or worlds > 4096 else 20
-            sync()
-            t0 = time.perf_counter()
-            for _ in range(steps):
-                env.step(actions)
-            sync()
-            dt = time.perf_counter() - t0
-            rate = worlds * steps / dt
-            rows.append({"env": "VMAS flocking", "num_envs": worlds, "particles": particles, "env_steps_per_s": rate,
-                         "ms_per_step": dt / steps * 1e3})
-            log(f"VMAS flocking {worlds} envs x {particles} agents: {rate:,.0f} env-steps/s")
+            row = time_vmas(worlds, particles, DEVICE, steps=20, warmup=3)
+            rows.append(row)
+            log(f"VMAS flocking {worlds} envs x {particles} agents: {row['env_steps_per_s']:,.0f} env-steps/s")
     except Exception as err:
         log(f"VMAS: {type(err).__name__}: {err}")
     return rows

@@ -29,36 +29,55 @@ def _rate(step, worlds: int, steps: int, device: str) -> tuple[float, float]:
     return worlds * steps / dt, dt / steps * 1e3
 
 
-def run(grid, device: str, steps: int):
+def time_flocksteer(worlds: int, particles: int, device: str, steps: int, warmup: int = 5) -> dict:
+    """One row: env-steps/s of FlockSteer (``EnvCore``, zero actions) after ``warmup`` steps."""
     from rdpe_envs import FlockSteer  # noqa: PLC0415  (the envs extra)
     from rdpe_envs.core import EnvCore  # noqa: PLC0415
 
+    core = EnvCore(FlockSteer(num_particles=particles), worlds, device=device)
+    core.reset(seed=0)
+    action = torch.zeros(worlds, 3, device=device)
+    for _ in range(warmup):
+        core.step(action)
+    rate, ms = _rate(lambda: core.step(action), worlds, steps, device)
+    return {"env": "rdpe FlockSteer", "num_envs": worlds, "particles": particles, "env_steps_per_s": rate,
+            "ms_per_step": ms, "overflowed_steps": core.overflowed_steps}
+
+
+def time_vmas(worlds: int, particles: int, device: str, steps: int, warmup: int = 2) -> dict:
+    """One row: env-steps/s of VMAS's flocking scenario with ``particles`` agents (zero actions).
+
+    Raises ImportError without vmas (the bench extra).
+    """
+    import vmas  # noqa: PLC0415
+
+    # VMAS spawns agents at least min_dist_between_entities (0.15) apart in a fixed arena: scale it
+    # down so that more than 64 agents fit at the 64-agent packing density (else its spawner loops)
+    spacing = 0.15 * min(1.0, (64 / particles) ** 0.5)
+    env = vmas.make_env("flocking", num_envs=worlds, device=device, continuous_actions=True, n_agents=particles,
+                        seed=0, min_dist_between_entities=spacing)
+    actions = [torch.zeros(worlds, 2, device=device)] * particles
+    for _ in range(warmup):
+        env.step(actions)
+    rate, ms = _rate(lambda: env.step(actions), worlds, steps, device)
+    return {"env": "VMAS flocking", "num_envs": worlds, "particles": particles, "env_steps_per_s": rate, "ms_per_step": ms}
+
+
+def run(grid, device: str, steps: int):
     rows = []
     for worlds, particles in grid:
-        core = EnvCore(FlockSteer(num_particles=particles), worlds, device=device)
-        core.reset(seed=0)
-        action = torch.zeros(worlds, 3, device=device)
-        for _ in range(5):
-            core.step(action)
-        rate, ms = _rate(lambda: core.step(action), worlds, steps, device)
-        rows.append({"env": "rdpe FlockSteer", "num_envs": worlds, "particles": particles, "env_steps_per_s": rate, "ms_per_step": ms})
-        print(f"rdpe FlockSteer {worlds} x {particles}: {rate:,.0f} env-steps/s ({ms:.1f} ms/step)", flush=True)
+        row = time_flocksteer(worlds, particles, device, steps)
+        rows.append(row)
+        print(f"rdpe FlockSteer {worlds} x {particles}: {row['env_steps_per_s']:,.0f} env-steps/s "
+              f"({row['ms_per_step']:.1f} ms/step)", flush=True)
         try:
-            import vmas  # noqa: PLC0415  (the bench extra)
-
-            # VMAS spawns agents at least min_dist_between_entities (0.15) apart in a fixed arena: scale it
-            # down so that more than 64 agents fit at the 64-agent packing density (else its spawner loops)
-            spacing = 0.15 * min(1.0, (64 / particles) ** 0.5)
-            env = vmas.make_env("flocking", num_envs=worlds, device=device, continuous_actions=True, n_agents=particles,
-                                seed=0, min_dist_between_entities=spacing)
-            actions = [torch.zeros(worlds, 2, device=device)] * particles
-            for _ in range(2):
-                env.step(actions)
-            rate, ms = _rate(lambda: env.step(actions), worlds, max(2, steps // 4), device)
-            rows.append({"env": "VMAS flocking", "num_envs": worlds, "particles": particles, "env_steps_per_s": rate, "ms_per_step": ms})
-            print(f"VMAS flocking {worlds} x {particles}: {rate:,.0f} env-steps/s ({ms:.1f} ms/step)", flush=True)
+            row = time_vmas(worlds, particles, device, max(2, steps // 4))
         except ImportError:
             print("VMAS: not installed (pip install vmas)", flush=True)
+            continue
+        rows.append(row)
+        print(f"VMAS flocking {worlds} x {particles}: {row['env_steps_per_s']:,.0f} env-steps/s "
+              f"({row['ms_per_step']:.1f} ms/step)", flush=True)
     return rows
 
 
