@@ -172,6 +172,19 @@ class Rule:
         return self.name or type(self).__name__
 
 
+def pair_distance(dist2: Tensor) -> Tensor:
+    """Distances from squared distances, 0 for coincident pairs, with finite gradients everywhere
+    (the double ``where``: the square root never sees a zero)."""
+    apart = dist2 > EPS_DIST2
+    return torch.where(apart, torch.sqrt(torch.where(apart, dist2, 1.0)), 0.0)
+
+
+def pair_unit(disp: Tensor, dist2: Tensor, dist: Tensor) -> Tensor:
+    """Unit vectors ``disp / dist`` (``[..., D]``), 0 for coincident pairs."""
+    apart = dist2 > EPS_DIST2
+    return torch.where(apart[..., None], disp / torch.where(apart, dist, 1.0)[..., None], 0.0)
+
+
 @dataclass(frozen=True)
 class PairGeometry:
     """The step's one neighbor set, as ``[B, N, K]`` views of the snapshot."""
@@ -208,17 +221,14 @@ class PairContext:
     def dist(self) -> Tensor:
         """``[B, N, K]`` distances, 0 for coincident pairs, with finite gradients everywhere."""
         if self._dist is None:
-            apart = self.dist2 > EPS_DIST2
-            self._dist = torch.where(apart, torch.sqrt(torch.where(apart, self.dist2, 1.0)), 0.0)
+            self._dist = pair_distance(self.dist2)
         return self._dist
 
     @property
     def unit(self) -> Tensor:
         """``[B, N, K, D]`` unit vectors from the particle to each neighbor (0 if coincident)."""
         if self._unit is None:
-            apart = self.dist2 > EPS_DIST2
-            safe = torch.where(apart, self.dist, 1.0)
-            self._unit = torch.where(apart[..., None], self.disp / safe[..., None], 0.0)
+            self._unit = pair_unit(self.disp, self.dist2, self.dist)
         return self._unit
 
     def gather(self, values: Tensor) -> Tensor:
@@ -302,9 +312,8 @@ class SparsePairs:
         self.world = torch.div(rows, n, rounding_mode="floor")
         self.disp = g.disp.reshape(b * n, k, g.disp.shape[-1])[rows, slots]
         self.dist2 = g.dist2.reshape(b * n, k)[rows, slots]
-        apart = self.dist2 > EPS_DIST2
-        self.dist = torch.where(apart, torch.sqrt(torch.where(apart, self.dist2, 1.0)), 0.0)
-        self.unit = torch.where(apart[:, None], self.disp / torch.where(apart, self.dist, 1.0)[:, None], 0.0)
+        self.dist = pair_distance(self.dist2)
+        self.unit = pair_unit(self.disp, self.dist2, self.dist)
 
     def per_edge(self, value: Any) -> Any:
         """A number, or a per-world parameter (``[B]`` or world-shaped) as ``[E]``."""

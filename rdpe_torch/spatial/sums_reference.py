@@ -11,7 +11,7 @@ from __future__ import annotations
 import torch
 from torch import Tensor
 
-from ..rules.base import EPS_DIST2, PairGeometry, world_view
+from ..rules.base import PairGeometry, pair_distance, pair_unit, world_view
 
 
 def neighbor_sums_reference(geometry: PairGeometry, vel: Tensor, radii: dict[str, Tensor | float]) -> dict[str, Tensor]:
@@ -26,9 +26,8 @@ def neighbor_sums_reference(geometry: PairGeometry, vel: Tensor, radii: dict[str
     b, n, k = geometry.valid.shape
     d2, disp, valid = geometry.dist2, geometry.disp, geometry.valid
     dim = disp.shape[-1]
-    apart = d2 > EPS_DIST2
-    dist = torch.where(apart, torch.sqrt(torch.where(apart, d2, 1.0)), 0.0)
-    unit = torch.where(apart[..., None], disp / torch.where(apart, dist, 1.0)[..., None], 0.0)
+    dist = pair_distance(d2)
+    unit = pair_unit(disp, d2, dist)
 
     def within(kind: str) -> tuple[Tensor, Tensor | float]:
         r = world_view(radii[kind], 3)
