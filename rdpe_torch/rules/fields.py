@@ -28,6 +28,21 @@ def _check_field(rule: Rule, scene: Scene, name: str, component: int | None) -> 
         raise ValueError(f"{where}.component: expected an int in [0, {c}) for field {name!r}, got {component!r}")
 
 
+def _in_component(amount: Tensor, components: int, component: int | None) -> Tensor:
+    """Per-particle amounts ``[B, N]`` as ``[B, N, C]`` deposits into ``component`` (all if None)."""
+    if component is None:
+        return amount
+    per = amount.new_zeros(*amount.shape, components)
+    per[..., component] = amount
+    return per
+
+
+def _field_gradient(ctx: StepContext, field: str, component: int) -> Tensor:
+    """``[B, N, D]`` gradient of one component of a field at the start-of-step positions."""
+    grid = ctx.field_grid(field)
+    return F.gradient(grid, ctx.field(field), ctx.state.pos)[:, :, component]
+
+
 def _check_channel(rule: Rule, scene: Scene, channel: str | None) -> None:
     if channel is not None and channel not in scene.channels:
         raise ValueError(f"{type(rule).__name__}.channel: the scene has no channel {channel!r}; declare it in channels=")
@@ -66,11 +81,8 @@ class Deposit(Rule):
         if self.channel:
             amount = amount * ctx.value(self.channel)
         amount = torch.where(ctx.acting(), amount, 0.0)
-        if self.component is not None:
-            per = torch.zeros(*amount.shape, grid.spec.components, dtype=ctx.dtype, device=ctx.device)
-            per[..., self.component] = amount
-            amount = per
-        ctx.add_to_field(self.field, F.deposit(grid, ctx.pos, amount, self.kernel))
+        ctx.add_to_field(self.field, F.deposit(grid, ctx.pos, _in_component(amount, grid.spec.components, self.component),
+                                               self.kernel))
 
 
 @dataclass(frozen=True, eq=False)
@@ -137,9 +149,7 @@ class Gradient(Rule):
         check_scalar(self, "strength", self.strength, scene)
 
     def apply(self, ctx: StepContext) -> None:
-        grid = ctx.field_grid(self.field)
-        g = F.gradient(grid, ctx.field(self.field), ctx.state.pos)[:, :, self.component]
-        unit, _, _ = safe_unit(g, 1e-6)
+        unit, _, _ = safe_unit(_field_gradient(ctx, self.field, self.component), 1e-6)
         sign = 1.0 if self.ascending else -1.0
         ctx.accelerate(unit * (sign * ctx.scalar(self.strength)))
 
@@ -157,9 +167,7 @@ class Current(Rule):
         check_scalar(self, "strength", self.strength, scene)
 
     def apply(self, ctx: StepContext) -> None:
-        grid = ctx.field_grid(self.field)
-        g = F.gradient(grid, ctx.field(self.field), ctx.state.pos)[:, :, self.component]
-        ctx.accelerate(g * ctx.scalar(self.strength))
+        ctx.accelerate(_field_gradient(ctx, self.field, self.component) * ctx.scalar(self.strength))
 
 
 @dataclass(frozen=True, eq=False)
@@ -216,9 +224,8 @@ class Sync(Rule):
         if self.fired:
             ctx.set(self.fired, fire.to(ctx.dtype))
         amount = torch.where(fire, torch.ones_like(theta) * ctx.scalar(self.emit_amount, 2), 0.0)
-        per = torch.zeros(*amount.shape, grid.spec.components, dtype=ctx.dtype, device=ctx.device)
-        per[..., self.component] = amount
-        ctx.add_to_field(self.field, F.deposit(grid, ctx.state.pos, per, "linear"))
+        ctx.add_to_field(self.field, F.deposit(grid, ctx.state.pos, _in_component(amount, grid.spec.components, self.component),
+                                               "linear"))
 
 
 @dataclass(frozen=True, eq=False)
