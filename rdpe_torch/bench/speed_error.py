@@ -51,6 +51,16 @@ def polarization(sim: Simulation) -> float:
     return float((v / v.norm(dim=-1, keepdim=True).clamp(min=1e-12)).mean(1).norm(dim=-1).mean())
 
 
+def late_polarization(sim: Simulation, steps: int) -> float:
+    """Mean polarization over the ``steps // 4`` steps that follow ``steps`` steps."""
+    sim.run(steps)
+    values = []
+    for _ in range(max(steps // 4, 1)):
+        sim.step()
+        values.append(polarization(sim))
+    return sum(values) / len(values)
+
+
 def time_step(sim: Simulation, repeats: int) -> float:
     sim.step()
     times = []
@@ -104,13 +114,7 @@ def run(quick: bool = False):
 
     # --- boids: caps x strategies, float32 vs float64, compiled
     ref_make = lambda: boids(n_boids, torch.float64)  # noqa: E731
-    ref = ref_make()
-    ref.run(long_run)
-    pol_ref = []
-    for _ in range(max(long_run // 4, 1)):
-        ref.step()
-        pol_ref.append(polarization(ref))
-    pol_ref = sum(pol_ref) / len(pol_ref)
+    pol_ref = late_polarization(ref_make(), long_run)
     configs = [("float64", None, "nearest", torch.float64), ("float32", None, "nearest", torch.float32)]
     configs += [(f"cap {k} {s}", k, s, torch.float32) for k in CAPS if k for s in ("first", "nearest")]
     base = ref_make()
@@ -121,13 +125,7 @@ def run(quick: bool = False):
         rec = recall(make(), base, 0.15)
         acc = acceleration_error(make, ref_make)
         traj = trajectory_error(make, ref_make, horizon, 1.6)
-        longsim = make()
-        longsim.run(long_run)
-        pol = []
-        for _ in range(max(long_run // 4, 1)):
-            longsim.step()
-            pol.append(polarization(longsim))
-        pol_err = abs(sum(pol) / len(pol) - pol_ref)
+        pol_err = abs(late_polarization(make(), long_run) - pol_ref)
         rows.append({"scene": "boids", "config": label, "ms_per_step": ms, "recall": rec, "accel_error": acc,
                      "trajectory_error": traj, "polarization_error": pol_err})
         print(f"boids {label}: {ms:.1f} ms, recall {rec:.3f}, accel {acc:.2e}, traj {traj:.2e}, pol {pol_err:.3f}", flush=True)
