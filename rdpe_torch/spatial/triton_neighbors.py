@@ -13,6 +13,8 @@ Supported: dense cell tables, float32/float64, open and periodic axes, no cap or
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import torch
 from torch import Tensor
 
@@ -30,6 +32,42 @@ def available(device: torch.device) -> bool:
 
 
 if triton is not None:
+
+    @triton.jit
+    def cell_run(o, off_ptr, cxq, cyq, czq, wq, live, start_ptr, end_ptr, nx, ny, nz, num_cells,
+                 PX: tl.constexpr, PY: tl.constexpr, PZ: tl.constexpr, DIM: tl.constexpr):
+        """``(start, length)`` of the sorted run of the cell at offset ``o`` from each query's cell
+        (length 0 for dead queries and for cells beyond an open wall)."""
+        cxn = cxq + tl.load(off_ptr + o * 3)
+        cyn = cyq + tl.load(off_ptr + o * 3 + 1)
+        inside = live
+        if PX:
+            cxn = (cxn + nx) % nx
+        else:
+            inside = inside & (cxn >= 0) & (cxn < nx)
+        if PY:
+            cyn = (cyn + ny) % ny
+        else:
+            inside = inside & (cyn >= 0) & (cyn < ny)
+        lin = cxn + nx * cyn
+        if DIM == 3:
+            czn = czq + tl.load(off_ptr + o * 3 + 2)
+            if PZ:
+                czn = (czn + nz) % nz
+            else:
+                inside = inside & (czn >= 0) & (czn < nz)
+            lin = lin + nx * ny * czn
+        slot = wq * num_cells + lin
+        s = tl.load(start_ptr + slot, mask=inside, other=0)
+        e = tl.load(end_ptr + slot, mask=inside, other=0)
+        return s, tl.where(inside, e - s, 0)
+
+    @triton.jit
+    def min_image(d, length, PERIODIC: tl.constexpr):
+        """A coordinate difference mapped to its nearest periodic image (unchanged on open axes)."""
+        if PERIODIC:
+            d = d - length * tl.floor(d / length + 0.5)
+        return d
 
     @triton.jit
     def _neighbor_kernel(
@@ -52,59 +90,29 @@ if triton is not None:
         yq = tl.load(y_ptr + q, mask=valid, other=0.0)
         cxq = tl.load(cx_ptr + q, mask=valid, other=0)
         cyq = tl.load(cy_ptr + q, mask=valid, other=0)
+        czq = tl.load(cz_ptr + q, mask=valid, other=0)  # zeros in 2D
         if DIM == 3:
             zq = tl.load(z_ptr + q, mask=valid, other=0.0)
-            czq = tl.load(cz_ptr + q, mask=valid, other=0)
         wq = tl.load(world_ptr + q, mask=valid, other=0)
         live = (tl.load(active_ptr + q, mask=valid, other=0) != 0) & valid
         row = tl.load(order_ptr + q, mask=valid, other=0)
         count = tl.zeros([BLOCK], dtype=tl.int32)
         candidates = tl.zeros([BLOCK], dtype=tl.int32)
         for o in range(NUM_OFFSETS):
-            ox = tl.load(off_ptr + o * 3)
-            oy = tl.load(off_ptr + o * 3 + 1)
-            cxn = cxq + ox
-            cyn = cyq + oy
-            inside = live
-            if PX:
-                cxn = (cxn + nx) % nx
-            else:
-                inside = inside & (cxn >= 0) & (cxn < nx)
-            if PY:
-                cyn = (cyn + ny) % ny
-            else:
-                inside = inside & (cyn >= 0) & (cyn < ny)
-            lin = cxn + nx * cyn
-            if DIM == 3:
-                oz = tl.load(off_ptr + o * 3 + 2)
-                czn = czq + oz
-                if PZ:
-                    czn = (czn + nz) % nz
-                else:
-                    inside = inside & (czn >= 0) & (czn < nz)
-                lin = lin + nx * ny * czn
-            slot = wq * num_cells + lin
-            s = tl.load(start_ptr + slot, mask=inside, other=0)
-            e = tl.load(end_ptr + slot, mask=inside, other=0)
-            length = tl.where(inside, e - s, 0)
+            s, length = cell_run(o, off_ptr, cxq, cyq, czq, wq, live, start_ptr, end_ptr, nx, ny, nz, num_cells,
+                                 PX, PY, PZ, DIM)
             longest = tl.max(length)
             for t in range(0, longest):
                 ok = t < length
                 j = s + t
                 xj = tl.load(x_ptr + j, mask=ok, other=0.0)
                 yj = tl.load(y_ptr + j, mask=ok, other=0.0)
-                dx = xj - xq
-                dy = yj - yq
-                if PX:
-                    dx = dx - lx * tl.floor(dx / lx + 0.5)
-                if PY:
-                    dy = dy - ly * tl.floor(dy / ly + 0.5)
+                dx = min_image(xj - xq, lx, PX)
+                dy = min_image(yj - yq, ly, PY)
                 d2 = dx * dx + dy * dy
                 if DIM == 3:
                     zj = tl.load(z_ptr + j, mask=ok, other=0.0)
-                    dz = zj - zq
-                    if PZ:
-                        dz = dz - lz * tl.floor(dz / lz + 0.5)
+                    dz = min_image(zj - zq, lz, PZ)
                     d2 = d2 + dz * dz
                 candidate = ok & (j != q)
                 candidates += candidate.to(tl.int32)
@@ -120,45 +128,77 @@ if triton is not None:
         tl.store(out_count_ptr + row, count, mask=valid)
 
 
+@dataclass(frozen=True)
+class KernelInputs:
+    """What both fused kernels read of a dense cell table, as 3-D columns (zeros for z in 2D).
+
+    Attributes:
+        cols: sorted positions per axis. cells: sorted int32 cell coordinates per axis.
+        active: int8 alive flags in sorted order. offsets: ``[O, 3]`` int32 cell offsets.
+        shape: cells per axis. lengths: periodic box lengths (0 on open axes). periodic: per axis.
+    """
+
+    cols: list[Tensor]
+    cells: list[Tensor]
+    active: Tensor
+    offsets: Tensor
+    shape: list[int]
+    lengths: list[float]
+    periodic: list[bool]
+
+
+def sorted_columns(values: Tensor, order: Tensor, dim: int) -> list[Tensor]:
+    """Per-axis contiguous columns of ``values [.., D]`` in sorted order, padded to 3 with zeros."""
+    rows = values.reshape(-1, dim).index_select(0, order)
+    cols = [rows[:, a].contiguous() for a in range(dim)]
+    return cols + [torch.zeros_like(cols[0]) for _ in range(3 - dim)]
+
+
+def kernel_inputs(table, pos: Tensor) -> KernelInputs:
+    """The kernels' view of ``table`` and the positions it was built from."""
+    from .cells import SENTINEL_KEY  # noqa: PLC0415
+
+    grid = table.grid
+    dim = grid.dim
+    device = pos.device
+    cells = table.cells.to(torch.int32)
+    ccols = [cells[:, a].contiguous() for a in range(dim)]
+    ccols += [torch.zeros_like(ccols[0]) for _ in range(3 - dim)]
+    offsets = grid.offsets(device)
+    if dim == 2:
+        offsets = torch.cat([offsets, torch.zeros(offsets.shape[0], 1, dtype=offsets.dtype, device=device)], 1)
+    return KernelInputs(
+        cols=sorted_columns(pos, table.order, dim),
+        cells=ccols,
+        active=(table.keys != SENTINEL_KEY).to(torch.int8),
+        offsets=offsets.to(torch.int32).contiguous(),
+        shape=list(grid.shape) + [1] * (3 - dim),
+        lengths=[length if wraps else 0.0 for length, wraps in zip(grid.lengths, grid.periodic)] + [0.0] * (3 - dim),
+        periodic=list(grid.periodic) + [False] * (3 - dim),
+    )
+
+
 def neighbors_triton(table, pos: Tensor, radius: float, width: int, max_first: int | None, block: int = 64):
     """``(index [M, K], mask [M, K], found [M])`` from the fused kernel; ``found`` counts every
     neighbor within the radius (it exceeds K where a list overflowed)."""
     grid = table.grid
     num = table.num_particles
     device = pos.device
-    dim = grid.dim
-    order = table.order
-    flat = pos.reshape(-1, dim)
-    sorted_pos = flat.index_select(0, order)
-    cols = [sorted_pos[:, a].contiguous() for a in range(dim)]
-    cells = table.cells.to(torch.int32)
-    ccols = [cells[:, a].contiguous() for a in range(dim)]
-    if dim == 2:
-        cols.append(cols[0])
-        ccols.append(ccols[0])
-    from .cells import SENTINEL_KEY  # noqa: PLC0415
-
-    active = (table.keys != SENTINEL_KEY).to(torch.int8)
-    offsets = grid.offsets(device)
-    if dim == 2:
-        offsets = torch.cat([offsets, torch.zeros(offsets.shape[0], 1, dtype=offsets.dtype, device=device)], 1)
-    offsets = offsets.to(torch.int32).contiguous()
+    k = kernel_inputs(table, pos)
     index = torch.arange(num, device=device)[:, None].repeat(1, width)
     mask = torch.zeros(num, width, dtype=torch.bool, device=device)
     found = torch.zeros(num, dtype=torch.int32, device=device)
-    shape = list(grid.shape) + [1] * (3 - dim)
-    lengths = [length if wraps else 0.0 for length, wraps in zip(grid.lengths, grid.periodic)] + [0.0] * (3 - dim)
-    periodic = list(grid.periodic) + [False] * (3 - dim)
     if num:
         _neighbor_kernel[(triton.cdiv(num, block),)](
-            cols[0], cols[1], cols[2], ccols[0], ccols[1], ccols[2],
-            table.world.to(torch.int32), active, order,
+            *k.cols, *k.cells,
+            table.world.to(torch.int32), k.active, table.order,
             table.start.to(torch.int32), table.end.to(torch.int32),
-            offsets,
+            k.offsets,
             index, mask, found,
             num, width, max_first or 0, float(radius * radius),
-            shape[0], shape[1], shape[2], grid.num_cells,
-            float(lengths[0]), float(lengths[1]), float(lengths[2]),
-            PX=periodic[0], PY=periodic[1], PZ=periodic[2], DIM=dim, BLOCK=block, NUM_OFFSETS=offsets.shape[0],
+            *k.shape, grid.num_cells,
+            *(float(v) for v in k.lengths),
+            PX=k.periodic[0], PY=k.periodic[1], PZ=k.periodic[2], DIM=grid.dim, BLOCK=block,
+            NUM_OFFSETS=k.offsets.shape[0],
         )
     return index, mask, found

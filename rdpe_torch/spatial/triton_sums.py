@@ -20,12 +20,13 @@ from __future__ import annotations
 import torch
 from torch import Tensor
 
-from .triton_neighbors import triton, tl
+from .triton_neighbors import kernel_inputs, sorted_columns, tl, triton
 
 KINDS = ("separation", "cohesion", "alignment", "collision", "count")
 
 
 if triton is not None:
+    from .triton_neighbors import cell_run, min_image
 
     @triton.jit
     def _sums_kernel(
@@ -68,45 +69,18 @@ if triton is not None:
         ix, iy, iz, ox, oy, oz = zero, zero, zero, zero, zero, zero
         nn = zero
         for o in range(NUM_OFFSETS):
-            cxn = cxq + tl.load(off_ptr + o * 3)
-            cyn = cyq + tl.load(off_ptr + o * 3 + 1)
-            inside = live
-            if PX:
-                cxn = (cxn + nx) % nx
-            else:
-                inside = inside & (cxn >= 0) & (cxn < nx)
-            if PY:
-                cyn = (cyn + ny) % ny
-            else:
-                inside = inside & (cyn >= 0) & (cyn < ny)
-            lin = cxn + nx * cyn
-            if DIM == 3:
-                czn = czq + tl.load(off_ptr + o * 3 + 2)
-                if PZ:
-                    czn = (czn + nz) % nz
-                else:
-                    inside = inside & (czn >= 0) & (czn < nz)
-                lin = lin + nx * ny * czn
-            slot = wq * num_cells + lin
-            s = tl.load(start_ptr + slot, mask=inside, other=0)
-            e = tl.load(end_ptr + slot, mask=inside, other=0)
-            length = tl.where(inside, e - s, 0)
+            s, length = cell_run(o, off_ptr, cxq, cyq, czq, wq, live, start_ptr, end_ptr, nx, ny, nz, num_cells,
+                                 PX, PY, PZ, DIM)
             longest = tl.max(length)
             for t in range(0, longest):
                 ok = (t < length)
                 j = s + t
                 ok = ok & (j != q)
-                dx = tl.load(x_ptr + j, mask=ok, other=0.0) - xq
-                dy = tl.load(y_ptr + j, mask=ok, other=0.0) - yq
-                if PX:
-                    dx = dx - lx * tl.floor(dx / lx + 0.5)
-                if PY:
-                    dy = dy - ly * tl.floor(dy / ly + 0.5)
+                dx = min_image(tl.load(x_ptr + j, mask=ok, other=0.0) - xq, lx, PX)
+                dy = min_image(tl.load(y_ptr + j, mask=ok, other=0.0) - yq, ly, PY)
                 d2 = dx * dx + dy * dy
                 if DIM == 3:
-                    dz = tl.load(z_ptr + j, mask=ok, other=0.0) - zq
-                    if PZ:
-                        dz = dz - lz * tl.floor(dz / lz + 0.5)
+                    dz = min_image(tl.load(z_ptr + j, mask=ok, other=0.0) - zq, lz, PZ)
                     d2 = d2 + dz * dz
                 else:
                     dz = zero
@@ -177,44 +151,26 @@ def neighbor_sums(table, pos: Tensor, vel: Tensor, radii: dict[str, Tensor], blo
     Vector sums are ``[B, N, D]``, counts ``[B, N]``; ``"collision"`` gives
     ``(impulse_direction_sum, overlap_sum)``.
     """
-    from .cells import SENTINEL_KEY  # noqa: PLC0415
-
     grid = table.grid
     b, n, dim = pos.shape
     num = b * n
     device = pos.device
-    order = table.order
-    sorted_pos = pos.reshape(-1, dim).index_select(0, order)
-    sorted_vel = vel.reshape(-1, dim).index_select(0, order)
-    cols = [sorted_pos[:, a].contiguous() for a in range(dim)]
-    vcols = [sorted_vel[:, a].contiguous() for a in range(dim)]
-    cells = table.cells.to(torch.int32)
-    ccols = [cells[:, a].contiguous() for a in range(dim)]
-    if dim == 2:
-        cols.append(torch.zeros_like(cols[0]))
-        vcols.append(torch.zeros_like(vcols[0]))
-        ccols.append(torch.zeros_like(ccols[0]))
+    k = kernel_inputs(table, pos)
+    vcols = sorted_columns(vel, table.order, dim)
     r2 = torch.zeros(len(KINDS), b, dtype=torch.float32, device=device)
-    for k, kind in enumerate(KINDS):
+    for i, kind in enumerate(KINDS):
         if kind in radii:
-            r2[k] = (radii[kind].to(torch.float32) ** 2).expand(b)
-    offsets = grid.offsets(device)
-    if dim == 2:
-        offsets = torch.cat([offsets, torch.zeros(offsets.shape[0], 1, dtype=offsets.dtype, device=device)], 1)
-    offsets = offsets.to(torch.int32).contiguous()
+            r2[i] = (radii[kind].to(torch.float32) ** 2).expand(b)
     out = torch.zeros(num, 18, dtype=torch.float32, device=device)
-    shape = list(grid.shape) + [1] * (3 - dim)
-    lengths = [length if wraps else 0.0 for length, wraps in zip(grid.lengths, grid.periodic)] + [0.0] * (3 - dim)
-    periodic = list(grid.periodic) + [False] * (3 - dim)
     if num:
         _sums_kernel[(triton.cdiv(num, block),)](
-            cols[0], cols[1], cols[2], vcols[0], vcols[1], vcols[2],
-            ccols[0], ccols[1], ccols[2], table.world.to(torch.int32), (table.keys != SENTINEL_KEY).to(torch.int8),
-            order, table.start.to(torch.int32), table.end.to(torch.int32), offsets,
+            *k.cols, *vcols,
+            *k.cells, table.world.to(torch.int32), k.active,
+            table.order, table.start.to(torch.int32), table.end.to(torch.int32), k.offsets,
             r2, out, num, b,
-            shape[0], shape[1], shape[2], grid.num_cells,
-            float(lengths[0]), float(lengths[1]), float(lengths[2]),
-            PX=periodic[0], PY=periodic[1], PZ=periodic[2], DIM=dim, BLOCK=block, NUM_OFFSETS=offsets.shape[0],
+            *k.shape, grid.num_cells,
+            *(float(v) for v in k.lengths),
+            PX=k.periodic[0], PY=k.periodic[1], PZ=k.periodic[2], DIM=dim, BLOCK=block, NUM_OFFSETS=k.offsets.shape[0],
             SEP="separation" in radii, COH="cohesion" in radii, ALI="alignment" in radii,
             COL="collision" in radii, CNT="count" in radii,
         )
