@@ -10,6 +10,8 @@ from tensordict import TensorDict
 from torchrl.data import Bounded, Categorical, Composite, Unbounded
 from torchrl.envs import EnvBase
 
+from rdpe_torch.simulation import resolve_device
+
 from .core import EnvCore, Task
 from .gym_env import _make_task
 
@@ -32,9 +34,7 @@ class ParticleTorchRLEnv(EnvBase):
     def __init__(self, task: str | Task = "FlockSteer", num_envs: int = 1, *, device: str | torch.device = "cpu",
                  seed: int = 0, world_offset: int = 0, **task_kwargs: Any) -> None:
         task = _make_task(task, task_kwargs)
-        device = torch.device(device)
-        if device.type == "cuda" and device.index is None:  # as tensors report it: "cuda:0"
-            device = torch.device("cuda", torch.cuda.current_device())
+        device = resolve_device(device)
         super().__init__(device=device, batch_size=torch.Size([num_envs]))
         self.task = task
         self._seed = seed

@@ -81,7 +81,8 @@ def _bounds(bounds: Any, dim: int) -> tuple[tuple[float, ...], tuple[float, ...]
     return lo, hi
 
 
-def _check_device(device: torch.device | str) -> torch.device:
+def resolve_device(device: torch.device | str) -> torch.device:
+    """``device`` as a checked ``torch.device``; a bare ``"cuda"`` becomes ``cuda:<current>``, as tensors report it."""
     try:
         device = torch.device(device)
     except (RuntimeError, TypeError):
@@ -214,7 +215,7 @@ class Simulation:
             raise ValueError(f"nan_policy: expected 'raise' or 'quarantine', got {nan_policy!r}")
         if not isinstance(dtype, torch.dtype) or not dtype.is_floating_point:
             raise ValueError(f"dtype: expected a floating-point torch dtype, got {dtype}")
-        device = _check_device(device)
+        device = resolve_device(device)
         rules = list(rules)
         for i, rule in enumerate(rules):
             if not isinstance(rule, Rule):
@@ -759,7 +760,7 @@ class Simulation:
 
     def to(self, device: torch.device | str) -> "Simulation":
         """Move the state, the rules' tensors and the neighbor search to ``device`` (in place)."""
-        device = _check_device(device)
+        device = resolve_device(device)
         self.scene = dataclasses.replace(self.scene, device=device)
         self.rules = [_move_rule(r, device) for r in self.rules]
         self.state = self.state.to(device)
