@@ -39,6 +39,7 @@ class Task:
     max_episode_steps: int = 200
     sim_steps: int = 1
     observe_positions: bool = False
+    neighbor_method: str = "auto"
     action_low: tuple[float, ...] = field(default=(), init=False)
     action_high: tuple[float, ...] = field(default=(), init=False)
     action_names: tuple[str, ...] = field(default=(), init=False)
@@ -126,10 +127,9 @@ class EnvCore:
         self.sync_every = sync_every or (1 if self.device.type == "cpu" else 32)
         if not (isinstance(self.sync_every, int) and self.sync_every >= 1):
             raise ValueError(f"sync_every: expected a positive int, got {sync_every!r}")
-        if self.sync_every > 1:
-            self.sim.deferred = True
-            if self.sim.search is not None:
-                self.sim.search.slack = 2.0
+        self.deferred = self.sync_every > 1
+        if self.deferred and self.sim.search is not None:
+            self.sim.search.slack = 2.0
         self.overflowed_steps = 0
         self._unchecked = 0
         self.low = torch.tensor(task.action_low, dtype=torch.float32, device=self.device)
@@ -176,9 +176,9 @@ class EnvCore:
         params = self.parameters_of(self.check_action(action))
         self.task.apply_action(self.sim, params.to(self.sim.scene.dtype), self.extra)
         for _ in range(self.task.sim_steps):
-            self.sim.step()
+            self.sim.step(check=not self.deferred)
         self._unchecked += 1
-        if self.sim.deferred and self._unchecked >= self.sync_every:
+        if self.deferred and self._unchecked >= self.sync_every:
             self.synchronize()
         self.episode_step = self.episode_step + 1
         obs = self.observe()

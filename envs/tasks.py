@@ -73,7 +73,8 @@ class FlockSteer(Task):
             R.BounceWalls(),
         ]
         return Simulation(self.num_particles, rules, num_worlds=num_worlds, dim=self.dim, bounds=self.bounds,
-                          spawn=rt.Spawn(rt.Box(), speed=(0.2, 0.6)), dt=0.05, seed=seed, world_offset=world_offset, device=device)
+                          spawn=rt.Spawn(rt.Box(), speed=(0.2, 0.6)), dt=0.05, seed=seed, world_offset=world_offset, device=device,
+                          neighbor_method=self.neighbor_method)
 
     def bind(self, sim: Simulation, extra: dict) -> None:
         extra["strength"] = torch.ones(3, sim.num_worlds, dtype=sim.scene.dtype, device=sim.device)
@@ -151,7 +152,8 @@ class Herding(Task):
             R.BounceWalls(),
         ]
         return Simulation(self.num_particles, rules, num_worlds=num_worlds, dim=self.dim, bounds=1.0,
-                          spawn=rt.Spawn(rt.Sphere(radius=0.25)), dt=0.05, seed=seed, world_offset=world_offset, device=device)
+                          spawn=rt.Spawn(rt.Sphere(radius=0.25)), dt=0.05, seed=seed, world_offset=world_offset, device=device,
+                          neighbor_method=self.neighbor_method)
 
     def bind(self, sim: Simulation, extra: dict) -> None:
         for key in ("goal", "shepherd"):
@@ -254,7 +256,8 @@ class EpidemicContainment(Task):
         ]
         spawn = rt.Spawn(rt.Box(), speed=(0.05, 0.2), types=[self.num_particles - infected, infected, 0])
         return Simulation(self.num_particles, rules, num_worlds=num_worlds, dim=self.dim, bounds=1.0,
-                          spawn=spawn, dt=0.1, seed=seed, world_offset=world_offset, device=device)
+                          spawn=spawn, dt=0.1, seed=seed, world_offset=world_offset, device=device,
+                          neighbor_method=self.neighbor_method)
 
     def bind(self, sim: Simulation, extra: dict) -> None:
         extra["control"] = torch.tensor([[0.0], [0.5]], dtype=sim.scene.dtype, device=sim.device).repeat(1, sim.num_worlds)

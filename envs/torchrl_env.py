@@ -10,7 +10,7 @@ from tensordict import TensorDict
 from torchrl.data import Bounded, Categorical, Composite, Unbounded
 from torchrl.envs import EnvBase
 
-from rdpe_torch.simulation import resolve_device
+from rdpe_torch.scene import resolve_device
 
 from .core import EnvCore, Task
 from .gym_env import _make_task

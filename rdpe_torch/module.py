@@ -28,7 +28,6 @@ from .rules.base import Rule
 from .rules.learned import LearnedPairForce
 from .simulation import NonFiniteStateError, Simulation, StepInfo
 from .spatial import NeighborCapacity
-from .spatial.neighbors import round_capacity
 from .state import ParticleState
 
 
@@ -99,10 +98,11 @@ class SimModule(nn.Module):
         self._step = None
         self._step_key: tuple = ()
         self._capacity: NeighborCapacity | None = None
+        self.search_radius: float | None = None
 
     # ------------------------------------------------------------------ binding
     def bound_rules(self) -> list[Rule]:
-        """The simulation's rules with the learnable parameters put in."""
+        """The simulation's rules with the learnable parameters put in (validated like ``set_params``)."""
         rules = list(self.sim.rules)
         changed = set()
         for safe, (index, field) in self.targets.items():
@@ -113,16 +113,27 @@ class SimModule(nn.Module):
         return rules
 
     def _step_function(self):
+        """A synchronization-free step of the bound rules: the program is built from them, so
+        every backend (the fused kernel included) sees the learned parameters."""
         sim = self.sim
-        saved = sim.rules
-        sim.rules = self.bound_rules()
-        try:
-            step = sim.step_function(self._capacity)
-        finally:
-            sim.rules = saved
-        if sim.search is not None and self._capacity is None:
-            self._capacity = sim.search.capacity
+        rules = self.bound_rules()
+        sim.cover(rules)  # the search follows learned (or grown) radii
+        program = sim.build_program(rules, capacity=self._capacity, sync_free=True)
+        if program.neighbors is not None:
+            self._capacity = program.neighbors.capacity
+        self.search_radius = None if program.neighbors is None else program.neighbors.radius
+
+        def step(state: ParticleState) -> tuple[ParticleState, StepInfo]:
+            return program(state, sim.inputs)
+
         return torch.compile(step, fullgraph=True, dynamic=False) if self.compile else step
+
+    def _radius_grew(self) -> bool:
+        """Whether a learned radius now exceeds the search the step was built with (one host sync)."""
+        if self.search_radius is None:
+            return False
+        radius = Simulation.radius_of(self.bound_rules())
+        return radius is not None and radius > self.search_radius
 
     # ------------------------------------------------------------------ forward
     def forward(self, state: ParticleState | None = None, steps: int = 1, *, trajectory: bool = False,
@@ -137,14 +148,17 @@ class SimModule(nn.Module):
         state = self.sim.state if state is None else state
         while True:
             key = tuple(id(self.params[k]) for k in self.targets)  # changes under torch.func.functional_call
-            if self._step is None or self._step_key != key:
+            if self._step is None or self._step_key != key or self._radius_grew():
                 self._step, self._step_key = self._step_function(), key
             final, frames, infos = self._roll(state, steps, trajectory, every)
+            radii = [i.radius for i in infos if i.radius is not None]
+            if radii and self.search_radius is not None and float(torch.stack(radii).amax()) > self.search_radius:
+                self._step = None  # a radius outgrew the search: rebuild it around the new radius, redo the pass
+                continue
             overflow = [i.overflow for i in infos if i.overflow is not None]
             if overflow and bool(torch.stack(overflow).any()):
-                needed = torch.stack([i.needed for i in infos if i.needed is not None]).amax(0).tolist()
-                self._capacity = NeighborCapacity(
-                    max(self._capacity.neighbors, round_capacity(needed[0])), max(self._capacity.cell, round_capacity(needed[1])))
+                needed = torch.stack([i.needed for i in infos if i.needed is not None]).amax(0)
+                self._capacity = self._capacity.grown(needed)
                 self._step = None  # rebuild (and recompile) with the larger capacity, then redo the pass
                 continue
             if infos and bool(torch.stack([i.nonfinite for i in infos]).any()):

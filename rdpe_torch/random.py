@@ -40,14 +40,34 @@ def stream_id(name: str) -> int:
     return h
 
 
+def check_seed(seed: object, name: str = "seed") -> None:
+    """Raise a clear error unless ``seed`` is a non-negative int."""
+    if isinstance(seed, bool) or not isinstance(seed, int):
+        raise TypeError(f"{name}: expected a non-negative int, got {type(seed).__name__} {seed!r}")
+    if seed < 0:
+        raise ValueError(f"{name}: expected a non-negative int, got {seed}")
+
+
+def fold_seed(seed: int) -> int:
+    """A 32-bit key from every bit of ``seed``: the low 32 bits as they are, each higher 32-bit
+    word mixed in, so ``2**32`` and ``0`` differ while seeds below ``2**32`` keep their streams."""
+    key = seed & MASK32
+    high = seed >> 32
+    while high:
+        key = mix32_int(key ^ mix32_int((high & MASK32) + 0x2545F491))
+        high >>= 32
+    return key
+
+
 def derive_seeds(seed: int, num_worlds: int, device=None, world_offset: int = 0) -> Tensor:
     """``[B]`` int64 seeds of worlds ``world_offset .. world_offset + B - 1`` from one integer seed.
 
-    World w's seed depends on ``seed`` and w only, so a shard of worlds (``world_offset`` > 0)
-    gets the seeds the same worlds have in one big batch.
+    World w's seed depends on ``seed`` (every bit of it) and w only, so a shard of worlds
+    (``world_offset`` > 0) gets the seeds the same worlds have in one big batch.
     """
+    check_seed(seed)
     worlds = torch.arange(world_offset, world_offset + num_worlds, dtype=torch.int64, device=device)
-    return mix32(mix32(torch.full_like(worlds, seed & MASK32)) + worlds * _GOLDEN)
+    return mix32(mix32(torch.full_like(worlds, fold_seed(seed))) + worlds * _GOLDEN)
 
 
 def next_seeds(seed: Tensor) -> Tensor:

@@ -18,6 +18,7 @@ from torch import Tensor
 
 from .constants import constant
 
+from .progress import progress_bar
 from .state import ParticleState
 
 # A qualitative palette for types (tab10) and control points of a perceptual colormap (viridis).
@@ -318,21 +319,12 @@ def record(sim, path: str, steps: int, *, every: int = 1, world: int = 0, fps: i
     renderer = renderer or Renderer.for_scene(sim)
     _writer_modules()  # fail before simulating if the extra is missing
     frames = [renderer(sim.state, [world])[0].cpu()]
-    bar = None
-    if progress:
-        try:
-            from tqdm.auto import tqdm  # noqa: PLC0415
-
-            bar = tqdm(total=steps, unit="step")
-        except ImportError:
-            pass
+    bar = progress_bar(steps, progress)
     for i in range(steps):
         sim.step()
         if (i + 1) % every == 0:
             frames.append(renderer(sim.state, [world])[0].cpu())
-        if bar is not None:
-            bar.update(1)
-    if bar is not None:
-        bar.close()
+        bar.update(1)
+    bar.close()
     write_video(path, frames, fps)
     return len(frames)

@@ -1,16 +1,13 @@
-"""``Simulation``: a scene of rules stepped over B worlds at once.
+"""``Simulation``: the runner of a scene stepped over B worlds at once.
 
-One step (see :mod:`rdpe_torch.rules.base` for the two stages):
-
-1. if any rule reads neighbors: one exact neighbor search at the largest radius of all rules
-   (the spatial hash re-allocates its capacity if a list would overflow, never truncating);
-2. the velocity stage, rules in the given order, reading the start-of-step snapshot;
-3. ``x += v dt`` for alive particles (semi-implicit Euler), or velocity Verlet's
-   kick-drift-kick for the conservative rules;
-4. the position stage (boundaries, emitters), rules in the given order;
-5. a check that positions and velocities are finite (on by default): a failure raises
-   :class:`NonFiniteStateError` naming the channel and the first offending particles, and the
-   state before the step is kept.
+A simulation owns the state, the neighbor capacity and the diagnostics, and steps the scene
+with a :class:`~rdpe_torch.program.StepProgram`, the pure step built from its rules. The runner
+checks what the program reports: a neighbor list or cell over capacity, or a radius beyond the
+search, re-allocates and redoes the step (never truncating); a non-finite position or velocity
+raises :class:`NonFiniteStateError` naming the channel and the first offending particles, and
+the state before the step is kept. :meth:`run` batches these checks (one host synchronization
+per block of steps on GPUs) and redoes a block step by step when one fails, so its result is the
+same as checking every step.
 
 A scene allocates only what its rules need: no spatial hash without neighbor rules, no
 ``type``/``alive``/``age`` channel that no rule or spawn asks for.
@@ -27,73 +24,39 @@ import torch
 from torch import Tensor
 
 from . import random as rnd
-from .constants import constant
-from .rules.base import BUILTIN_CHANNELS, PairGeometry, Rule, Scene, StepContext
-from .spatial import Grid, NeighborCapacity, Neighbors, NeighborSearch, find_neighbors
-from .fields import Field, advance_field, field_grid, initial_values
+from .fields import Field, field_grid, initial_values
+from .pairwise.backends import DenseBackend, FusedBackend, choose_backend
+from .pairwise.terms import radius_bound
+from .params import Input
+from .program import BUILTIN_CHANNELS, StepInfo, StepProgram, nonfinite
+from .progress import progress_bar
+from .rules.base import Rule
+from .rules.context import PairGeometry
+from .scene import Scene, parse_bounds, parse_periodic, resolve_device
+from .spatial import Grid, NeighborCapacity, NeighborSearch, estimate_capacity
 from .spawn import Spawn, SpawnContext, Spawner
 from .state import ParticleState
 
 Integrator = Literal["euler", "verlet"]
 
-
-NeighborFn = Callable[[Tensor, "Tensor | None"], Neighbors]
-
-
-@dataclasses.dataclass(frozen=True)
-class StepInfo:
-    """What a :meth:`Simulation.step_function` step reports instead of checking.
-
-    Attributes:
-        reports: per-world ``[B]`` amounts the rules reported (see ``Simulation.diagnostics``).
-        overflow: ``[]`` bool, a neighbor list or cell exceeded the capacity (None without
-            neighbor rules); the step must then be redone with ``needed``.
-        needed: ``[2]`` int64 capacity that would have fit (neighbors, cell).
-        nonfinite: ``[]`` bool, some position or velocity is NaN or inf.
-    """
-
-    reports: dict
-    overflow: "Tensor | None"
-    needed: "Tensor | None"
-    nonfinite: Tensor
+__all__ = ["NonFiniteStateError", "Simulation", "StepInfo", "ensure_finite", "resolve_device"]
 
 
 class NonFiniteStateError(FloatingPointError):
     """A step (or a given state) produced NaN or inf positions or velocities."""
 
 
-def _bounds(bounds: Any, dim: int) -> tuple[tuple[float, ...], tuple[float, ...]]:
-    """``bounds`` as (lower, upper) per axis: a half-size B (-> [-B, B]), a pair of numbers, or a pair of sequences."""
-    if isinstance(bounds, (int, float)):
-        if not (math.isfinite(bounds) and bounds > 0):
-            raise ValueError(f"bounds: expected a positive half-size, got {bounds}")
-        return (-float(bounds),) * dim, (float(bounds),) * dim
-    try:
-        lo, hi = bounds
-    except (TypeError, ValueError):
-        raise ValueError(f"bounds: expected a half-size or (lower, upper), got {bounds!r}") from None
-    lo = (float(lo),) * dim if isinstance(lo, (int, float)) else tuple(float(v) for v in lo)
-    hi = (float(hi),) * dim if isinstance(hi, (int, float)) else tuple(float(v) for v in hi)
-    if len(lo) != dim or len(hi) != dim:
-        raise ValueError(f"bounds: expected {dim} values per corner, got {len(lo)} and {len(hi)}")
-    if not all(math.isfinite(a) and math.isfinite(b) and b > a for a, b in zip(lo, hi)):
-        raise ValueError(f"bounds: expected finite lower < upper on every axis, got {lo} and {hi}")
-    return lo, hi
-
-
-def resolve_device(device: torch.device | str) -> torch.device:
-    """``device`` as a checked ``torch.device``; a bare ``"cuda"`` becomes ``cuda:<current>``, as tensors report it."""
-    try:
-        device = torch.device(device)
-    except (RuntimeError, TypeError):
-        raise ValueError(f"device: not a torch device: {device!r}") from None
-    if device.type == "cuda" and not torch.cuda.is_available():
-        raise ValueError("device: CUDA was asked for, but this torch has no usable CUDA device")
-    if device.type == "cuda" and device.index is not None and device.index >= torch.cuda.device_count():
-        raise ValueError(f"device: {device} does not exist ({torch.cuda.device_count()} CUDA devices)")
-    if device.type == "cuda" and device.index is None:
-        device = torch.device("cuda", torch.cuda.current_device())  # tensors report an index: compare like with like
-    return device
+def ensure_finite(state: ParticleState, when: str) -> None:
+    """Raise :class:`NonFiniteStateError` naming each bad channel and its first (world, particle) pairs."""
+    if not bool(nonfinite(state)):
+        return
+    found = []
+    for name in ("vel", "pos"):
+        bad = ~torch.isfinite(getattr(state, name)).all(-1)
+        if bool(bad.any()):
+            listed = ", ".join(f"(world {w}, particle {n})" for w, n in bad.nonzero()[:5].tolist())
+            found.append(f"{name} at {listed}")
+    raise NonFiniteStateError(f"non-finite values {when}: {'; '.join(found)}; the state before it is kept")
 
 
 def _move_rule(rule: Rule, device: torch.device) -> Rule:
@@ -107,18 +70,38 @@ def _move_rule(rule: Rule, device: torch.device) -> Rule:
     return dataclasses.replace(rule, **changes) if changes else rule
 
 
-def ensure_finite(state: ParticleState, when: str) -> None:
-    """Raise :class:`NonFiniteStateError` naming each bad channel and its first (world, particle) pairs."""
-    bad_any = ~(torch.isfinite(state.pos).all() & torch.isfinite(state.vel).all())
-    if not bool(bad_any):
-        return
+def _inputs_of(rule: Rule) -> list[Input]:
     found = []
-    for name in ("vel", "pos"):
-        bad = ~torch.isfinite(getattr(state, name)).all(-1)
-        if bool(bad.any()):
-            listed = ", ".join(f"(world {w}, particle {n})" for w, n in bad.nonzero()[:5].tolist())
-            found.append(f"{name} at {listed}")
-    raise NonFiniteStateError(f"non-finite values {when}: {'; '.join(found)}; the state before it is kept")
+    for f in dataclasses.fields(rule):
+        value = getattr(rule, f.name)
+        if isinstance(value, Input):
+            found.append(value)
+        elif isinstance(value, Rule):
+            found += _inputs_of(value)
+    return found
+
+
+def _check_arguments(num_particles, num_worlds, world_offset, dim, dt, substeps, integrator, nan_policy, dtype,
+                     seed) -> None:
+    def count(name, value, low):
+        if not (isinstance(value, int) and not isinstance(value, bool) and value >= low):
+            raise ValueError(f"{name}: expected an int >= {low}, got {value!r}")
+
+    count("num_particles", num_particles, 0)
+    count("num_worlds", num_worlds, 1)
+    count("world_offset", world_offset, 0)
+    count("substeps", substeps, 1)
+    if dim not in (2, 3):
+        raise ValueError(f"dim: expected 2 or 3, got {dim!r}")
+    if not (isinstance(dt, (int, float)) and not isinstance(dt, bool) and math.isfinite(dt) and dt > 0):
+        raise ValueError(f"dt: expected a positive number of seconds, got {dt!r}")
+    if integrator not in ("euler", "verlet"):
+        raise ValueError(f"integrator: expected 'euler' or 'verlet', got {integrator!r}")
+    if nan_policy not in ("raise", "quarantine"):
+        raise ValueError(f"nan_policy: expected 'raise' or 'quarantine', got {nan_policy!r}")
+    if not isinstance(dtype, torch.dtype) or not dtype.is_floating_point:
+        raise ValueError(f"dtype: expected a floating-point torch dtype, got {dtype}")
+    rnd.check_seed(seed)
 
 
 class Simulation:
@@ -126,17 +109,19 @@ class Simulation:
 
     Args:
         num_particles: N, particles per world (a fixed pool; dead slots stay allocated).
-        rules: the rules, applied in this order (see the module docstring for the two stages).
+        rules: the rules, applied in this order (see :mod:`rdpe_torch.program` for the stages).
         num_worlds: B, worlds stepped together.
         dim: 2 or 3.
         bounds: the box: a half-size ``b`` (``[-b, b]`` on every axis, rdpe's ``with_bounds``),
-            ``(lower, upper)`` numbers, or per-axis sequences. Walls and spawns use it; a
-            :class:`WrapWalls` rule makes its axes periodic.
+            ``(lower, upper)`` numbers, or per-axis sequences. Walls and spawns use it.
+        periodic: which axes wrap: None (the axes the rules declare: a :class:`WrapWalls`
+            rule wraps its axes), a bool for all axes, or one bool per axis.
         spawn: a :class:`Spawn` or a callable ``SpawnContext -> {"pos": ..., "vel": ..., ...}``.
         dt: seconds per step. substeps: sub-steps per step (each ``dt / substeps``).
         integrator: ``"euler"`` (semi-implicit, rdpe's) or ``"verlet"`` (velocity Verlet for the
-            conservative rules, the others applied in the first half kick).
-        seed: the base seed; world w's seed derives from it.
+            conservative rules, the others applied in the first half kick; velocity bounds such
+            as SpeedLimit act again after the final kick).
+        seed: the base seed, a non-negative int (every bit counts); world w's seed derives from it.
         world_offset: the global index of this batch's first world, for a shard of a larger
             batch (see :mod:`rdpe_torch.distributed`): world i here is world
             ``world_offset + i`` there, with the same seed and hence the same trajectory.
@@ -146,10 +131,11 @@ class Simulation:
         cell_size: the spatial hash's cell (default: the largest neighbor radius; smaller is an error).
         max_neighbors, neighbor_strategy: an optional neighbor cap (``"first"`` = rdpe's
             candidate order, ``"nearest"``); default exact.
-        neighbor_method: ``"auto"``, ``"compact"``, ``"padded"`` or ``"triton"`` (see
-            :func:`find_neighbors`). On CUDA, ``"auto"`` and ``"triton"`` also let scenes whose
-            neighbor rules all have fused forms (Separate, Cohere, Align, Collide) take their
-            sums from one fused kernel without neighbor lists; ``"padded"`` keeps the torch path.
+        neighbor_method: how pair terms are evaluated (one backend, chosen here; see
+            ``Simulation.backend``): ``"auto"`` (exact edge lists on the CPU, the fused kernel
+            on CUDA with Triton, padded lists elsewhere), ``"compact"`` (edge lists),
+            ``"padded"`` (padded lists, no host synchronization), ``"triton"``/``"fused"``
+            (the fused kernel).
         check_finite: check positions and velocities after every step (see ``nan_policy``).
         fields: grid fields of the scene (:class:`rdpe_torch.fields.Field`); none by default.
         nan_policy: what a non-finite position or velocity does. ``"raise"``: the step raises
@@ -160,13 +146,9 @@ class Simulation:
 
     Attributes:
         state: the current :class:`ParticleState`.
-        deferred: when True, :meth:`step` synchronizes with the host for nothing: neighbor
-            overflows and non-finite values are only recorded on the device until
-            :meth:`resolve_deferred` (used by the environments on GPUs; ``run`` batches checks
-            itself and redoes blocks, so it needs no such mode).
-        fused_reference: when True, the step takes the fused path (rules read per-particle sums
-            instead of neighbor lists) on any device, with the sums from the torch twin of the
-            CUDA kernel; for tests and checks, not for speed.
+        inputs: the current value ``[B]`` of each :class:`~rdpe_torch.params.Input` of the rules.
+        backend: the pair backend (``backend.name``, ``backend.reason``).
+        search: the neighbor search (grid, radius, capacity, re-allocations), None without neighbor rules.
         diagnostics: per-world ``[B]`` running totals that rules and the step report instead of
             dropping anything silently (e.g. ``"rules[3].unmet_emissions"``, ``"quarantined"``).
     """
@@ -179,6 +161,7 @@ class Simulation:
         num_worlds: int = 1,
         dim: int = 3,
         bounds: Any = 1.0,
+        periodic: bool | Sequence[bool] | None = None,
         spawn: Spawner = Spawn(),
         dt: float = 1.0 / 60.0,
         substeps: int = 1,
@@ -192,63 +175,27 @@ class Simulation:
         cell_size: float | None = None,
         max_neighbors: int | None = None,
         neighbor_strategy: Literal["first", "nearest"] = "nearest",
-        neighbor_method: Literal["auto", "compact", "padded", "triton"] = "auto",
+        neighbor_method: str = "auto",
         check_finite: bool = True,
         nan_policy: Literal["raise", "quarantine"] = "raise",
         fields: Sequence[Field] = (),
     ) -> None:
-        if not (isinstance(num_particles, int) and num_particles >= 0):
-            raise ValueError(f"num_particles: expected a non-negative int, got {num_particles!r}")
-        if not (isinstance(num_worlds, int) and num_worlds >= 1):
-            raise ValueError(f"num_worlds: expected a positive int, got {num_worlds!r}")
-        if not (isinstance(world_offset, int) and world_offset >= 0):
-            raise ValueError(f"world_offset: expected a non-negative int, got {world_offset!r}")
-        if dim not in (2, 3):
-            raise ValueError(f"dim: expected 2 or 3, got {dim!r}")
-        if not (isinstance(dt, (int, float)) and math.isfinite(dt) and dt > 0):
-            raise ValueError(f"dt: expected a positive number of seconds, got {dt!r}")
-        if not (isinstance(substeps, int) and substeps >= 1):
-            raise ValueError(f"substeps: expected a positive int, got {substeps!r}")
-        if integrator not in ("euler", "verlet"):
-            raise ValueError(f"integrator: expected 'euler' or 'verlet', got {integrator!r}")
-        if nan_policy not in ("raise", "quarantine"):
-            raise ValueError(f"nan_policy: expected 'raise' or 'quarantine', got {nan_policy!r}")
-        if not isinstance(dtype, torch.dtype) or not dtype.is_floating_point:
-            raise ValueError(f"dtype: expected a floating-point torch dtype, got {dtype}")
+        _check_arguments(num_particles, num_worlds, world_offset, dim, dt, substeps, integrator, nan_policy, dtype, seed)
         device = resolve_device(device)
         rules = list(rules)
         for i, rule in enumerate(rules):
             if not isinstance(rule, Rule):
                 raise TypeError(f"rules[{i}]: expected a Rule, got {type(rule).__name__}")
-        if isinstance(spawn, Spawn):
-            spawn.check(num_particles)
-            if num_types is None:
-                num_types = spawn.num_types
-        elif not callable(spawn):
-            raise TypeError(f"spawn: expected a Spawn or a callable, got {type(spawn).__name__}")
+        num_types = self._check_spawn(spawn, num_particles, num_types)
         channels = dict(channels or {})
         for name, comps in channels.items():
             if name in BUILTIN_CHANNELS or not isinstance(comps, int) or comps < 0:
                 raise ValueError(f"channels[{name!r}]: expected a new name and a component count >= 0")
-
-        lower, upper = _bounds(bounds, dim)
-        periodic = [False] * dim
-        from .rules.boundaries import WrapWalls  # noqa: PLC0415 (rules import the scene type)
-
-        for rule in rules:
-            if isinstance(rule, WrapWalls):
-                for axis in rule.axes if rule.axes is not None else range(dim):
-                    if 0 <= axis < dim:
-                        periodic[axis] = True
-        grids = {}
-        for spec in fields:
-            grid = field_grid(spec, dim, lower, upper, periodic)
-            if spec.name in grids:
-                raise ValueError(f"fields: two fields are named {spec.name!r}")
-            grid.substeps(float(dt) / substeps)  # the stability check, at construction
-            grids[spec.name] = grid
-        self.scene = Scene(dim, num_worlds, num_particles, lower, upper, tuple(periodic),
-                           torch.device(device), dtype, channels, num_types, grids)
+        lower, upper = parse_bounds(bounds, dim)
+        declared = {a for rule in rules for a in rule.periodic_axes(dim)}
+        wraps = parse_periodic(periodic, dim, declared)
+        grids = self._field_grids(fields, dim, lower, upper, wraps, float(dt) / substeps)
+        self.scene = Scene(dim, num_worlds, num_particles, lower, upper, wraps, device, dtype, channels, num_types, grids)
         self.rules = [self._bind(rule, f"rules[{i}]") for i, rule in enumerate(rules)]
         self.needs = frozenset().union(*(r.requires() for r in self.rules)) if self.rules else frozenset()
         if nan_policy == "quarantine":
@@ -257,27 +204,48 @@ class Simulation:
             if name not in channels:
                 raise ValueError(f"channels: a rule needs the channel {name!r}; declare it, e.g. channels={{{name!r}: 0}}")
         self.spawn = spawn
-        self.dt = float(dt)
-        self.substeps = substeps
-        self.integrator = integrator
-        self.check_finite = check_finite
-        self.nan_policy = nan_policy
+        self.dt, self.substeps, self.integrator = float(dt), substeps, integrator
+        self.check_finite, self.nan_policy = check_finite, nan_policy
         self.diagnostics: dict[str, Tensor] = {}
-        self.cell_size = cell_size
-        self.max_neighbors = max_neighbors
-        self.neighbor_strategy = neighbor_strategy
+        self.cell_size, self.max_neighbors, self.neighbor_strategy = cell_size, max_neighbors, neighbor_strategy
         self.neighbor_method = neighbor_method
+        self.inputs: dict[str, Tensor] = {}
+        for rule in self.rules:
+            for slot in _inputs_of(rule):
+                self.inputs.setdefault(slot.name, torch.full((num_worlds,), float(slot.default), dtype=dtype, device=device))
         self.search = self._make_search()
-        self._accel_cache: tuple[Tensor, Tensor] | None = None
-        self.deferred = False
-        self.fused_reference = False
-        self._pending_nonfinite: Tensor | None = None
+        dense = self.search is None or self.search.hash.uses_dense(num_worlds * num_particles)
+        self.backend, self._list_method = choose_backend(neighbor_method, device, dtype, dim, dense, max_neighbors is not None)
+        self._program: StepProgram | None = None
+        self._program_key: tuple = ()
+        self._carry: tuple[ParticleState, Tensor] | None = None
+        self._pending: list[StepInfo] = []
         self.world_offset = world_offset
-        self.state = self._spawn(rnd.derive_seeds(seed, num_worlds, self.scene.device, world_offset))
+        self.state = self._spawn(rnd.derive_seeds(seed, num_worlds, device, world_offset))
         if check_finite:
             ensure_finite(self.state, "in the initial state")
 
     # ------------------------------------------------------------------ setup
+    @staticmethod
+    def _check_spawn(spawn: Any, num_particles: int, num_types: int | None) -> int | None:
+        if isinstance(spawn, Spawn):
+            spawn.check(num_particles)
+            return spawn.num_types if num_types is None else num_types
+        if not callable(spawn):
+            raise TypeError(f"spawn: expected a Spawn or a callable, got {type(spawn).__name__}")
+        return num_types
+
+    @staticmethod
+    def _field_grids(fields: Sequence[Field], dim: int, lower, upper, periodic, dt: float) -> dict:
+        grids = {}
+        for spec in fields:
+            grid = field_grid(spec, dim, lower, upper, periodic)
+            if spec.name in grids:
+                raise ValueError(f"fields: two fields are named {spec.name!r}")
+            grid.substeps(dt)  # the stability check, at construction
+            grids[spec.name] = grid
+        return grids
+
     def _bind(self, rule: Rule, where: str) -> Rule:
         rule = rule.prepare(self.scene)
         try:
@@ -286,27 +254,44 @@ class Simulation:
             raise type(err)(f"{where} ({rule.label}): {err}") from None
         return rule
 
+    @staticmethod
+    def radius_of(rules: Sequence[Rule]) -> float | None:
+        """The largest neighbor radius of ``rules`` (None if none reads neighbors; syncs for tensors)."""
+        radii = [radius_bound(t.radius) for r in rules for t in r.pair_terms()]
+        radii += [radius_bound(r.neighbor_radius()) for r in rules if r.neighbor_radius() is not None]
+        return max(radii) if radii else None
+
     @property
     def search_radius(self) -> float | None:
         """The largest neighbor radius of all rules (None if no rule reads neighbors)."""
-        radii = [r.neighbor_radius() for r in self.rules]
-        radii = [float(r.max()) if isinstance(r, Tensor) else float(r) for r in radii if r is not None]
-        return max(radii) if radii else None
+        return self.radius_of(self.rules)
 
-    def _make_search(self) -> NeighborSearch | None:
-        radius = self.search_radius
+    def _make_search(self, radius: float | None = None) -> NeighborSearch | None:
+        radius = self.search_radius if radius is None else radius
         if radius is None:
             return None
         scene = self.scene
         grid = Grid.covering(radius, scene.lower, scene.upper, periodic=scene.periodic, cell_size=self.cell_size)
-        return NeighborSearch(grid, radius, scene.num_worlds, max_neighbors=self.max_neighbors,
-                              strategy=self.neighbor_strategy, method=self.neighbor_method)
+        old = getattr(self, "search", None)
+        search = NeighborSearch(grid, radius, scene.num_worlds, max_neighbors=self.max_neighbors,
+                                strategy=self.neighbor_strategy)
+        if old is not None:
+            search.slack, search.reallocations = old.slack, old.reallocations
+            search.capacity = old.capacity if old.radius == radius else None
+        return search
+
+    def cover(self, rules: Sequence[Rule] | None = None) -> None:
+        """Make the search radius cover every radius of ``rules`` (default: the simulation's),
+        however they were set (tensors grown in place, learned radii); one host sync."""
+        radius = self.radius_of(self.rules if rules is None else rules)
+        if radius is not None and (self.search is None or radius > self.search.radius):
+            self.search = self._make_search(radius)
 
     def _spawn(self, seeds: Tensor) -> ParticleState:
         scene = self.scene
         b, n, d = scene.num_worlds, scene.num_particles, scene.dim
         fields = dict(self.spawn(SpawnContext(scene, seeds)))
-        unknown = set(fields) - {"pos", "vel", "type", "alive", "age"} - set(scene.channels)
+        unknown = set(fields) - set(BUILTIN_CHANNELS) - {"pos", "vel"} - set(scene.channels)
         if unknown:
             raise ValueError(f"spawn: returned unknown fields {sorted(unknown)}")
         pos = fields.get("pos")
@@ -315,17 +300,14 @@ class Simulation:
         pos = pos.to(device=scene.device, dtype=scene.dtype)
         vel = fields.get("vel")
         vel = torch.zeros_like(pos) if vel is None else vel.to(device=scene.device, dtype=scene.dtype)
-        needs = self.needs | {k for k in ("type", "alive", "age") if k in fields}
+        needs = self.needs | {k for k in BUILTIN_CHANNELS if k in fields}
+        defaults = {"type": (torch.int64, 0), "alive": (torch.bool, True), "age": (scene.dtype, 0)}
         kw: dict[str, Any] = {}
-        if "type" in needs:
-            t = fields.get("type")
-            kw["type"] = torch.zeros(b, n, dtype=torch.int64, device=scene.device) if t is None else t.to(scene.device, torch.int64)
-        if "alive" in needs:
-            a = fields.get("alive")
-            kw["alive"] = torch.ones(b, n, dtype=torch.bool, device=scene.device) if a is None else a.to(scene.device, torch.bool)
-        if "age" in needs:
-            a = fields.get("age")
-            kw["age"] = torch.zeros(b, n, dtype=scene.dtype, device=scene.device) if a is None else a.to(scene.device, scene.dtype)
+        for name in BUILTIN_CHANNELS:
+            if name in needs:
+                dtype, fill = defaults[name]
+                value = fields.get(name)
+                kw[name] = torch.full((b, n), fill, dtype=dtype, device=scene.device) if value is None else value.to(scene.device, dtype)
         chans = {}
         for name, comps in scene.channels.items():
             value = fields.get(name)
@@ -334,9 +316,9 @@ class Simulation:
         grids = {name: initial_values(grid, b, scene.dtype, scene.device) for name, grid in scene.fields.items()}
         state = ParticleState(pos, vel, channels=chans, fields=grids, seed=seeds.to(scene.device), **kw)
         if state.type is not None and scene.num_types is not None and n and b:
-            top = int(state.type.max())
-            if int(state.type.min()) < 0 or top >= scene.num_types:
-                raise ValueError(f"spawn: type ids must lie in [0, {scene.num_types}), got up to {top}")
+            low, top = int(state.type.min()), int(state.type.max())
+            if low < 0 or top >= scene.num_types:
+                raise ValueError(f"spawn: type ids must lie in [0, {scene.num_types}), got {low} to {top}")
         return state
 
     # ------------------------------------------------------------------ properties
@@ -357,262 +339,131 @@ class Simulation:
         """``[B]`` simulated seconds per world."""
         return self.state.time
 
-    # ------------------------------------------------------------------ the step
-    # The stepping core is pure: it takes the rules and a neighbor function, returns the new
-    # state and the step's reports, and changes nothing on ``self``. ``step``/``run`` (checked,
-    # re-allocating) and ``step_function`` (fixed capacity, compilable) are built on it.
-    def _default_neighbors(self, check: bool) -> NeighborFn:
-        check = check and not self.deferred
-        return lambda pos, alive: self.search(pos, alive, check=check)
+    # ------------------------------------------------------------------ programs
+    def build_program(self, rules: Sequence[Rule] | None = None, *, capacity: NeighborCapacity | None = None,
+                      sync_free: bool = False, method: str | None = None) -> StepProgram:
+        """A :class:`StepProgram` of ``rules`` (default: the simulation's) with the current search.
 
-    def geometry(self, state: ParticleState, neighbors: NeighborFn | None = None) -> PairGeometry | None:
-        """The step's neighbor set as ``[B, N, K]`` views (None for scenes without neighbor rules)."""
-        if self.search is None:
-            return None
-        neighbors = neighbors or self._default_neighbors(check=True)
-        b, n, d = state.pos.shape
-        nbrs = neighbors(state.pos, state.alive)
-        flat = state.pos.reshape(b * n, d)
-        k = nbrs.width
-        neighbor_pos = flat.index_select(0, nbrs.index.reshape(-1)).reshape(b * n, k, d)
-        disp = self.search.grid.minimum_image(neighbor_pos - flat[:, None, :]).reshape(b, n, k, d)
-        return PairGeometry(nbrs.index.reshape(b, n, k), nbrs.mask.reshape(b, n, k), disp, (disp * disp).sum(-1))
-
-    def _context(self, state: ParticleState, dt: float, neighbors: NeighborFn) -> StepContext:
-        """A step context whose neighbor set is searched only if a rule asks for it (or, on CUDA
-        scenes whose neighbor rules all fuse, whose neighbor sums come from one fused kernel)."""
-        terms = self._fused_terms()
-        fused = (lambda: self._fused_sums(state, terms)) if terms else None
-        return StepContext(self.scene, state, dt, lambda: self.geometry(state, neighbors), fused)
-
-    def _fused_terms(self) -> dict[str, Any] | None:
-        """``{kind: radius}`` when the fused CUDA kernel can serve every neighbor rule, else None.
-
-        With ``fused_reference`` set, the fused path runs anywhere, its sums computed by the
-        torch twin of the kernel (:mod:`rdpe_torch.spatial.sums_reference`): how the tests on
-        the CPU check the rules' fused formulas.
+        ``sync_free``: a backend that never synchronizes with the host (padded lists, or the fused
+        kernel), for ``torch.compile``, CUDA graphs and training loops. ``capacity`` fixes the list
+        widths (default: the current ones, allocated from the current state if there are none).
         """
-        if self.search is None or self.search.max_neighbors is not None:
-            return None
-        if not self.fused_reference:
-            if self.device.type != "cuda" or self.scene.dtype != torch.float32:
-                return None
-            if self.neighbor_method not in ("auto", "triton"):
-                return None
-            from .spatial import triton_neighbors  # noqa: PLC0415
+        rules = self.rules if rules is None else list(rules)
+        backend, list_method = self.backend, self._list_method
+        if sync_free and backend.syncs:
+            backend, list_method = DenseBackend(), "padded"
+        if method is not None:
+            list_method = method
+        search = self.search
+        plan = None if search is None else search.plan(list_method)
+        if plan is not None and capacity is not None:
+            plan = dataclasses.replace(plan, capacity=capacity)
+        program = StepProgram(self.scene, rules, dt=self.dt, substeps=self.substeps, integrator=self.integrator,
+                              backend=backend, neighbors=plan, hashing=None if search is None else search.hash,
+                              nan_policy=self._checks())
+        if plan is not None and plan.capacity is None and self._needs_lists(program):
+            table = search.hash.build(self.state.pos, self.state.alive)
+            program.neighbors = dataclasses.replace(plan, capacity=search.allocate(table, self.state.pos))
+        return program
 
-            if not triton_neighbors.available(self.device):
-                return None
-        terms: dict[str, Any] = {}
-        for rule in self.rules:
-            if rule.neighbor_radius() is None:
-                continue
-            fused = rule.fused_terms()
-            if not fused:
-                return None
-            for kind, radius in fused:
-                if kind in terms:
-                    return None
-                terms[kind] = radius
-        return terms
-
-    def _fused_sums(self, state: ParticleState, terms: dict[str, Any]) -> dict | None:
-        if self.fused_reference:
-            from .spatial.sums_reference import neighbor_sums_reference  # noqa: PLC0415
-
-            return neighbor_sums_reference(self.geometry(state, self._default_neighbors(check=True)), state.vel, terms)
-        from .spatial.triton_sums import neighbor_sums  # noqa: PLC0415
-
-        table = self.search.hash.build(state.pos, state.alive)
-        if table.start is None:
-            return None  # sparse table: the rules fall back to neighbor lists
-        # cached constants: no host-to-device copy per step (and none inside a CUDA-graph capture)
-        radii = {k: r.to(torch.float32) if isinstance(r, Tensor) else constant(float(r), torch.float32, self.device)
-                 for k, r in terms.items()}
-        return neighbor_sums(table, state.pos, state.vel, radii)
-
-    def neighbor_count(self, state: ParticleState, radius: float) -> Tensor:
-        """``[B, N]`` neighbors within ``radius`` (at most the search radius) of each particle."""
-        if self.search is None:
-            raise ValueError("neighbor_count: the scene has no neighbor rules (no search radius)")
-        if radius > self.search.radius:
-            raise ValueError(f"radius: {radius} exceeds the scene's search radius {self.search.radius}")
-        if self._fused_terms() is not None:
-            sums = self._fused_sums(state, {"count": radius})
-            if sums is not None:
-                return sums["count"]
-        geometry = self.geometry(state, self._default_neighbors(check=True))
-        return (geometry.valid & (geometry.dist2 < radius * radius)).sum(-1).to(self.scene.dtype)
+    def _checks(self) -> str | None:
+        return self.nan_policy if self.check_finite else None
 
     @staticmethod
-    def _conservative_acceleration(ctx: StepContext, rules: Sequence[Rule]) -> Tensor:
-        accel = torch.zeros_like(ctx.state.pos)
-        for i, rule in enumerate(rules):
-            if rule.conservative:
-                ctx.rule_index = i
-                accel = accel + rule.acceleration(ctx)
-        return accel
+    def _needs_lists(program: StepProgram) -> bool:
+        backend = program.backend
+        if program.reads_lists or isinstance(backend, DenseBackend):
+            return True
+        if isinstance(backend, FusedBackend):
+            return bool(backend.split(program.terms)[1]) or bool(backend.split(program.conservative_terms)[1])
+        return False
 
-    def _finish(self, state: ParticleState, ctx: StepContext, dt: float) -> ParticleState:
-        changes: dict[str, Any] = {"pos": ctx.pos, "vel": ctx.vel, "time": state.time + dt, "step": state.step + 1}
-        if self.scene.fields:
-            grids = {}
-            for name, grid in self.scene.fields.items():
-                value = state.fields[name]
-                if name in ctx.field_increments:
-                    value = value + ctx.field_increments[name]
-                grids[name] = advance_field(grid, value, dt)
-            changes["fields"] = grids
-        chans = dict(state.channels)
-        for name, value in ctx.edits.items():
-            if name in BUILTIN_CHANNELS:
-                changes[name] = value
-            else:
-                chans[name] = value
-        changes["channels"] = chans
-        return state.replace(**changes)
+    @property
+    def program(self) -> StepProgram:
+        """The current step program (rebuilt when the rules, the search or the capacity change)."""
+        key = (tuple(id(r) for r in self.rules), self.search.plan(self._list_method) if self.search else None)
+        if self._program is None or key != self._program_key:
+            self._program = self.build_program()
+            key = (tuple(id(r) for r in self.rules), self.search.plan(self._list_method) if self.search else None)
+            self._program_key = key
+        return self._program
 
-    def _drift(self, state: ParticleState, ctx: StepContext, dt: float, rules: Sequence[Rule],
-               skip_conservative: bool) -> ParticleState:
-        for i, rule in enumerate(rules):
-            if not (skip_conservative and rule.conservative):
-                ctx.rule_index = i
-                rule.apply(ctx)
-        moving = state.alive_mask()[..., None]
-        ctx.vel = torch.where(moving, ctx.vel, state.vel)
-        ctx.pos = torch.where(moving, state.pos + ctx.vel * dt, state.pos)
-        for i, rule in enumerate(rules):
-            ctx.rule_index = i
-            rule.constrain(ctx)
-        if self.check_finite and self.nan_policy == "quarantine":
-            bad = ~(torch.isfinite(ctx.pos).all(-1) & torch.isfinite(ctx.vel).all(-1))
-            ctx.pos = torch.where(bad[..., None], state.pos, ctx.pos)
-            ctx.vel = torch.where(bad[..., None], state.vel, ctx.vel)
-            ctx.set("alive", ctx.alive() & ~bad)
-            ctx.reports["quarantined"] = bad.sum(1).to(self.scene.dtype)
-        return self._finish(state, ctx, dt)
+    # ------------------------------------------------------------------ stepping
+    def _accel_for(self, state: ParticleState) -> Tensor | None:
+        carry = self._carry
+        return carry[1] if carry is not None and carry[0] is state else None
 
-    def _substep(self, state: ParticleState, dt: float, rules: Sequence[Rule], neighbors: NeighborFn,
-                 accel: Tensor | None) -> tuple[ParticleState, dict[str, Tensor], Tensor | None]:
-        """One sub-step; ``accel`` is the conservative acceleration at ``state`` if known (Verlet)."""
-        ctx = self._context(state, dt, neighbors)
-        if self.integrator == "euler" or not any(r.conservative for r in rules):
-            return self._drift(state, ctx, dt, rules, skip_conservative=False), ctx.reports, None
-        if accel is None:
-            accel = self._conservative_acceleration(ctx, rules)
-        ctx.vel = state.vel + accel * (dt / 2)
-        mid = self._drift(state, ctx, dt, rules, skip_conservative=True)
-        accel = self._conservative_acceleration(self._context(mid, dt, neighbors), rules)
-        vel = torch.where(mid.alive_mask()[..., None], mid.vel + accel * (dt / 2), mid.vel)
-        return mid.replace(vel=vel), ctx.reports, accel
+    def _attempt(self, state: ParticleState) -> tuple[ParticleState, StepInfo]:
+        """One step from ``state`` with the current program (unchecked)."""
+        new, info = self.program(state, self.inputs, self._accel_for(state))
+        return new, info
 
-    def _advance(self, state: ParticleState, rules: Sequence[Rule], neighbors: NeighborFn,
-                 accel: Tensor | None = None) -> tuple[ParticleState, dict[str, Tensor], Tensor | None]:
-        reports: dict[str, Tensor] = {}
-        for _ in range(self.substeps):
-            state, step_reports, accel = self._substep(state, self.dt / self.substeps, rules, neighbors, accel)
-            for name, value in step_reports.items():
-                reports[name] = reports[name] + value if name in reports else value
-        return state, reports, accel
+    def _problem(self, info: StepInfo) -> str | None:
+        """What a step's report asks the runner to redo (one host sync), after fixing it."""
+        if info.radius is not None and self.search is not None and float(info.radius) > self.search.radius:
+            self.cover()
+            return "radius"
+        if info.overflow is not None and bool(info.overflow):
+            # a padded search that overflowed a cell saw only part of the candidates: its
+            # ``needed`` is a lower bound, so the exact count of the current state is taken too
+            table = self.search.hash.build(self.state.pos, self.state.alive)
+            exact = estimate_capacity(table, self.state.pos, self.search.radius, slack=1.0)
+            seen = info.needed.tolist()
+            self.search.grow((max(seen[0], exact.neighbors), max(seen[1], exact.cell)))
+            return "capacity"
+        return None
 
     def advance(self, state: ParticleState, *, check: bool = True) -> ParticleState:
-        """The state one step (``substeps`` sub-steps) after ``state``; changes nothing on ``self``
-        but the neighbor capacity.
+        """The state one step (``substeps`` sub-steps) after ``state``; changes nothing on
+        ``self`` but the neighbor capacity. With ``check=False`` nothing is verified."""
+        while True:
+            new, info = self.program(state, self.inputs)
+            if not check or self._problem(info) is None:
+                return new
 
-        With ``check=False`` nothing synchronizes with the host: a neighbor-list overflow is only
-        recorded (``self.search.pending_overflow``) and the result must then be redone.
-        """
-        return self._advance(state, self.rules, self._default_neighbors(check))[0]
-
-    def _advance_cached(self, state: ParticleState, check: bool) -> tuple[ParticleState, dict[str, Tensor]]:
-        """Advance, reusing Verlet's last conservative acceleration when ``state`` is the last result."""
-        cached = self._accel_cache
-        accel = cached[1] if cached is not None and cached[0] is state.pos else None
-        new, reports, accel = self._advance(state, self.rules, self._default_neighbors(check), accel)
-        self._accel_cache = None if accel is None else (new.pos, accel)
-        return new, reports
-
-    def step_function(self, capacity: NeighborCapacity | None = None, method: Literal["padded", "triton"] = "padded"
-                      ) -> Callable[[ParticleState], tuple[ParticleState, StepInfo]]:
-        """A pure, synchronization-free step ``state -> (new_state, info)`` for ``torch.compile``,
-        CUDA graphs or a training loop.
-
-        Neighbor lists use the padded method (or the fused ``"triton"`` kernel on CUDA) with a
-        fixed ``capacity`` (default: the current one, allocated from ``self.state`` if there is none). Nothing is checked inside: ``info``
-        carries ``overflow`` (a neighbor list or a cell did not fit: the result is incomplete
-        and must be redone with the larger ``needed`` capacity), ``nonfinite`` and the step's
-        ``reports``. The rules are those of the simulation when this is called.
-        """
-        rules = list(self.rules)
-        search = self.search
-        if search is not None:
-            if capacity is None:
-                if search.capacity is None:
-                    search(self.state.pos, self.state.alive)
-                capacity = search.capacity
-            search.hash.build(self.state.pos, self.state.alive)  # fills the hash's caches before tracing
-            hashing, radius = search.hash, search.radius
-            cap, strategy = search.max_neighbors, search.strategy
-
-        def step(state: ParticleState) -> tuple[ParticleState, StepInfo]:
-            found: list[Neighbors] = []
-
-            def neighbors(pos: Tensor, alive: Tensor | None) -> Neighbors:
-                table = hashing.build(pos, alive)
-                nbrs = find_neighbors(table, pos, radius, capacity, max_neighbors=cap, strategy=strategy, method=method)
-                found.append(nbrs)
-                return nbrs
-
-            new, reports, _ = self._advance(state, rules, neighbors)
-            overflow = needed = None
-            for nbrs in found:
-                overflow = nbrs.overflow if overflow is None else overflow | nbrs.overflow
-                needed = nbrs.needed if needed is None else torch.maximum(needed, nbrs.needed)
-            nonfinite = ~(torch.isfinite(new.pos).all() & torch.isfinite(new.vel).all())
-            return new, StepInfo(reports, overflow, needed, nonfinite)
-
-        return step
-
-    def step(self) -> ParticleState:
+    def step(self, *, check: bool = True) -> ParticleState:
         """Advance every world by ``dt``; returns the new state (also ``self.state``).
 
-        Checked: neighbor lists are complete, and positions and velocities are finite (if
-        ``check_finite``), at the cost of host synchronizations. :meth:`run` batches them.
+        Checked (default): neighbor lists are complete and positions and velocities finite (if
+        ``check_finite``), at the cost of host synchronizations; :meth:`run` batches them. With
+        ``check=False`` nothing synchronizes: the step's flags are kept until
+        :meth:`resolve_deferred` (what the environments do on GPUs).
         """
-        new, reports = self._advance_cached(self.state, check=True)
-        if self.deferred:
-            if self.check_finite and self.nan_policy == "raise":
-                bad = ~(torch.isfinite(new.pos).all() & torch.isfinite(new.vel).all())
-                self._pending_nonfinite = bad if self._pending_nonfinite is None else self._pending_nonfinite | bad
-        elif self.check_finite and self.nan_policy == "raise":
+        while True:
+            new, info = self._attempt(self.state)
+            if not check:
+                self._pending.append(info)
+                break
+            if self._problem(info) is None:
+                break
+        if check and self.check_finite and self.nan_policy == "raise":
             ensure_finite(new, f"after step {int(self.state.step.max()) + 1}")
-        self.state = new
-        self._commit_reports([reports])
+        self._commit(new, info)
         return new
 
+    def _commit(self, new: ParticleState, info: StepInfo) -> None:
+        self.state = new
+        self._carry = (new, info.accel) if info.accel is not None else None
+        for name, value in info.reports.items():
+            self.diagnostics[name] = self.diagnostics[name] + value if name in self.diagnostics else value
+
     def resolve_deferred(self) -> tuple[bool, bool]:
-        """With ``deferred`` checks: whether a neighbor list overflowed and whether a position or
-        velocity became non-finite since the last call (one host synchronization). On overflow
-        the capacity has been grown; the steps in between used incomplete lists, so callers that
-        cannot redo them must report it (the environments warn and flag it in ``info``)."""
-        overflowed = self.search.resolve_pending() if self.search is not None else False
-        nonfinite = self._pending_nonfinite is not None and bool(self._pending_nonfinite)
-        self._pending_nonfinite = None
-        return overflowed, nonfinite
+        """With unchecked steps: whether a neighbor list overflowed (or a radius outgrew the
+        search) and whether a position or velocity became non-finite since the last call (one
+        host synchronization). On overflow the capacity has been grown; the steps in between
+        used incomplete lists, so callers that cannot redo them must report it."""
+        infos, self._pending = self._pending, []
+        overflowed = False
+        for info in infos:
+            overflowed = (self._problem(info) is not None) or overflowed
+        bad = bool(torch.stack([i.nonfinite for i in infos]).any()) if infos and self._raises() else False
+        return overflowed, bad
 
-    def _commit_reports(self, reports: list[dict[str, Tensor]]) -> None:
-        for step_reports in reports:
-            for name, value in step_reports.items():
-                self.diagnostics[name] = self.diagnostics[name] + value if name in self.diagnostics else value
+    def _raises(self) -> bool:
+        return self.check_finite and self.nan_policy == "raise"
 
-    def run(
-        self,
-        steps: int,
-        *,
-        progress: bool = False,
-        callback: Callable[[int, ParticleState], None] | None = None,
-        check_every: int | None = None,
-    ) -> ParticleState:
+    def run(self, steps: int, *, progress: bool = False, callback: Callable[[int, ParticleState], None] | None = None,
+            check_every: int | None = None) -> ParticleState:
         """Take ``steps`` steps; returns the final state.
 
         Args:
@@ -624,7 +475,7 @@ class Simulation:
                 step by step with checks (deterministic, so the result is the same as checking
                 every step).
         """
-        if not (isinstance(steps, int) and steps >= 0):
+        if not (isinstance(steps, int) and not isinstance(steps, bool) and steps >= 0):
             raise ValueError(f"steps: expected a non-negative int, got {steps!r}")
         if check_every is None:
             check_every = 1 if self.device.type == "cpu" else 16
@@ -632,52 +483,54 @@ class Simulation:
             check_every = 1
         if not (isinstance(check_every, int) and check_every >= 1):
             raise ValueError(f"check_every: expected a positive int, got {check_every!r}")
-        bar = None
-        if progress:
-            try:
-                from tqdm.auto import tqdm  # noqa: PLC0415 (optional: the viz extra)
-
-                bar = tqdm(total=steps, unit="step")
-            except ImportError:
-                pass
+        bar = progress_bar(steps, progress)
         done = 0
-        while done < steps:
-            block = min(check_every, steps - done)
-            if block == 1:
-                self.step()
-                if callback is not None:
-                    callback(done, self.state)
-            else:
-                self._run_block(block)
-            done += block
-            if bar is not None:
+        try:
+            while done < steps:
+                block = min(check_every, steps - done)
+                if block == 1:
+                    self.step()
+                    if callback is not None:
+                        callback(done, self.state)
+                else:
+                    self._run_block(block)
+                done += block
                 bar.update(block)
-        if bar is not None:
+        finally:
             bar.close()
         return self.state
 
     def _run_block(self, block: int) -> None:
-        start = state = self.state
-        reports = []
+        start, carry = self.state, self._carry
+        state, infos = start, []
         for _ in range(block):
-            state, step_reports = self._advance_cached(state, check=False)
-            reports.append(step_reports)
-        overflowed = self.search.resolve_pending() if self.search is not None else False
-        finite = (not self.check_finite or self.nan_policy == "quarantine"
-                  or bool(torch.isfinite(state.pos).all() & torch.isfinite(state.vel).all()))
-        if overflowed or not finite:
-            self.state = start
-            self._accel_cache = None
+            new, info = self._attempt(state)
+            self._carry = (new, info.accel) if info.accel is not None else None
+            state = new
+            infos.append(info)
+        flags = [i.overflow for i in infos if i.overflow is not None]
+        flags += [i.nonfinite for i in infos] if self._raises() else []
+        radii = [i.radius for i in infos if i.radius is not None]
+        failed = bool(torch.stack(flags).any()) if flags else False
+        if radii and self.search is not None:
+            failed = failed or float(torch.stack(radii).amax()) > self.search.radius
+        if failed:
+            self.state, self._carry = start, carry
             for _ in range(block):
                 self.step()
-        else:
-            self.state = state
-            self._commit_reports(reports)
+            return
+        self.state = state
+        for info in infos:
+            for name, value in info.reports.items():
+                self.diagnostics[name] = self.diagnostics[name] + value if name in self.diagnostics else value
 
     def trajectory(self, steps: int, every: int = 1, fields: Sequence[str] = ("pos",)) -> dict[str, Tensor]:
         """Run ``steps`` steps, recording ``fields`` every ``every`` steps (the start included): ``[T, B, N, ...]``."""
         if not (isinstance(every, int) and every >= 1):
             raise ValueError(f"every: expected a positive int, got {every!r}")
+        for name in fields:
+            if self.state.get(name) is None:
+                raise ValueError(f"fields: the state has no field {name!r} (it has {sorted(self.state.tensors())})")
         frames = {name: [self.state.get(name)] for name in fields}
         for i in range(steps):
             self.step()
@@ -685,6 +538,26 @@ class Simulation:
                 for name in fields:
                     frames[name].append(self.state.get(name))
         return {name: torch.stack(values) for name, values in frames.items()}
+
+    def step_function(self, capacity: NeighborCapacity | None = None, method: Literal["padded", "triton"] = "padded"
+                      ) -> Callable[[ParticleState], tuple[ParticleState, StepInfo]]:
+        """A pure, synchronization-free step ``state -> (new_state, info)`` for ``torch.compile``,
+        CUDA graphs or a training loop.
+
+        Pair terms use the fused kernel (CUDA) or padded lists (elsewhere, built with ``method``)
+        with a fixed ``capacity`` (default: the current one, allocated from ``self.state`` if
+        there is none). Nothing is checked inside: ``info`` carries ``overflow`` (a list or a
+        cell did not fit: redo with the larger ``needed``), ``radius``, ``nonfinite`` and the
+        step's ``reports``. The rules are those of the simulation when this is called.
+        """
+        program = self.build_program(capacity=capacity, sync_free=True, method=method)
+        inputs = self.inputs
+
+        def step(state: ParticleState) -> tuple[ParticleState, StepInfo]:
+            return program(state, inputs)
+
+        step.program = program  # type: ignore[attr-defined]
+        return step
 
     # ------------------------------------------------------------------ control
     def _world_mask(self, mask: Any) -> Tensor:
@@ -705,10 +578,11 @@ class Simulation:
         """
         mask = self._world_mask(mask)
         old = self.state.seed
+        if seed is not None:
+            rnd.check_seed(seed)
         fresh = rnd.next_seeds(old) if seed is None else rnd.derive_seeds(seed, self.num_worlds, self.device, self.world_offset)
         seeds = torch.where(mask, fresh, old)
         self.state = self.state.where(mask, self._spawn(seeds))
-        self._accel_cache = None
         return self.state
 
     def set_state(self, state: ParticleState) -> None:
@@ -723,11 +597,10 @@ class Simulation:
         if self.check_finite:
             ensure_finite(state, "in the given state")
         self.state = state
-        self._accel_cache = None
 
     def rule_index(self, rule: int | str | Rule) -> int:
         """The position of a rule given by index, name (or class name if unique), or object."""
-        if isinstance(rule, int):
+        if isinstance(rule, int) and not isinstance(rule, bool):
             if not 0 <= rule < len(self.rules):
                 raise IndexError(f"rule: index {rule} out of range for {len(self.rules)} rules")
             return rule
@@ -743,29 +616,51 @@ class Simulation:
         return hits[0]
 
     def set_params(self, rule: int | str | Rule, **params: Any) -> Rule:
-        """Change parameters of one rule (numbers or ``[B]`` tensors for per-world values)."""
+        """Change parameters of one rule (numbers or ``[B]`` tensors for per-world values; checked
+        like at construction). A larger radius grows the neighbor search."""
         i = self.rule_index(rule)
         old = self.rules[i]
         try:
             new = dataclasses.replace(old, **params)
         except TypeError as err:
             raise TypeError(f"set_params: {old.label} has no such parameter ({err})") from None
-        new = self._bind(new, f"rules[{i}]")
-        self.rules[i] = new
-        radius = self.search_radius
-        if radius is not None and (self.search is None or radius > self.search.radius):
-            self.search = self._make_search()
-        self._accel_cache = None
-        return new
+        for slot in _inputs_of(new):
+            if slot.name not in self.inputs:
+                raise ValueError(f"set_params: {slot!r} is a new input; inputs are fixed at construction")
+        self.rules[i] = self._bind(new, f"rules[{i}]")
+        self.cover()
+        return self.rules[i]
+
+    def set_inputs(self, **values: Any) -> None:
+        """Set the current value of inputs by name: a number or a ``[B]`` tensor (checked: shape,
+        device, finite). The next steps read them (no rule is rebuilt)."""
+        b = self.num_worlds
+        for name, value in values.items():
+            if name not in self.inputs:
+                raise KeyError(f"set_inputs: no input named {name!r} (inputs: {sorted(self.inputs)})")
+            if isinstance(value, (int, float)) and not isinstance(value, bool):
+                if not math.isfinite(value):
+                    raise ValueError(f"set_inputs: {name} = {value} is not finite")
+                value = torch.full((b,), float(value), dtype=self.scene.dtype, device=self.device)
+            elif not isinstance(value, Tensor) or value.shape != (b,):
+                raise ValueError(f"set_inputs: {name} expected a number or a tensor of shape ({b},), got "
+                                 f"{tuple(value.shape) if isinstance(value, Tensor) else type(value).__name__}")
+            elif value.device != self.device:
+                raise ValueError(f"set_inputs: {name} is on {value.device}, the simulation on {self.device}")
+            self.inputs[name] = value.to(self.scene.dtype)
 
     def to(self, device: torch.device | str) -> "Simulation":
-        """Move the state, the rules' tensors and the neighbor search to ``device`` (in place)."""
+        """Move the state, the rules' tensors, the inputs and the neighbor search to ``device`` (in place)."""
         device = resolve_device(device)
         self.scene = dataclasses.replace(self.scene, device=device)
         self.rules = [_move_rule(r, device) for r in self.rules]
+        self.inputs = {k: v.to(device) for k, v in self.inputs.items()}
         self.state = self.state.to(device)
+        dense = self.search is None or self.search.hash.uses_dense(self.num_worlds * self.num_particles)
+        self.backend, self._list_method = choose_backend(self.neighbor_method, device, self.scene.dtype, self.scene.dim,
+                                                         dense, self.max_neighbors is not None)
         self.search = self._make_search()
-        self._accel_cache = None
+        self._program = None
         return self
 
     # ------------------------------------------------------------------ read-back
@@ -775,18 +670,31 @@ class Simulation:
 
     def energy(self, state: ParticleState | None = None) -> dict[str, Tensor]:
         """Kinetic, potential (of the conservative rules) and total energy per world ``[B]`` (unit masses)."""
+        return self.program.energy(self.state if state is None else state, self.inputs)
+
+    def neighbor_count(self, state: ParticleState, radius: float) -> Tensor:
+        """``[B, N]`` neighbors within ``radius`` (at most the search radius) of each particle."""
+        if self.search is None:
+            raise ValueError("neighbor_count: the scene has no neighbor rules (no search radius)")
+        if radius > self.search.radius:
+            raise ValueError(f"radius: {radius} exceeds the scene's search radius {self.search.radius}")
+        return self.program.count_neighbors(state, radius)
+
+    def geometry(self, state: ParticleState | None = None) -> PairGeometry | None:
+        """The step's neighbor lists as ``[B, N, K]`` views (None for scenes without neighbor rules)."""
+        if self.search is None:
+            return None
         state = self.state if state is None else state
-        alive = state.alive_mask()
-        kinetic = 0.5 * torch.where(alive, (state.vel * state.vel).sum(-1), 0.0).sum(1)
-        ctx = self._context(state, self.dt, self._default_neighbors(check=True))
-        potential = torch.zeros_like(kinetic)
-        for i, rule in enumerate(self.rules):
-            if rule.conservative:
-                ctx.rule_index = i
-                potential = potential + rule.potential(ctx)
-        return {"kinetic": kinetic, "potential": potential, "total": kinetic + potential}
+        table = self.search.hash.build(state.pos, state.alive)
+        self.search.allocate(table, state.pos)
+        while True:
+            found: list = []
+            geometry = self.build_program().geometry(table, state, found)
+            if not bool(found[0][0]):
+                return geometry
+            self.search.grow(found[0][1])
 
     def __repr__(self) -> str:
         rules = ", ".join(r.label for r in self.rules)
         return (f"Simulation(B={self.num_worlds}, N={self.num_particles}, D={self.scene.dim}, dt={self.dt}, "
-                f"{self.integrator}, {self.device}, rules=[{rules}])")
+                f"{self.integrator}, {self.device}, backend={self.backend.name}, rules=[{rules}])")

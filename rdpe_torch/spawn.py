@@ -15,7 +15,7 @@ import torch
 from torch import Tensor
 
 from . import random as rnd
-from .rules.base import Scene
+from .scene import Scene
 
 
 @dataclass(frozen=True)

@@ -188,7 +188,7 @@ def test_deferred_checks_report_an_overflow_instead_of_hiding_it():
     from rdpe_envs.core import EnvCore
     from rdpe_torch.spatial import NeighborCapacity
 
-    core = EnvCore(rdpe_envs.FlockSteer(num_particles=64), 2, sync_every=4)
+    core = EnvCore(rdpe_envs.FlockSteer(num_particles=64, neighbor_method="padded"), 2, sync_every=4)
     core.reset(seed=0)
     core.sim.search.capacity = NeighborCapacity(1, 1)  # far too small: the next steps overflow
     with pytest.warns(RuntimeWarning, match="neighbor lists overflowed within the last 4 environment steps"):

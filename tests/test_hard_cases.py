@@ -157,11 +157,11 @@ def test_emitter_shortfall_is_reported_not_dropped():
 
 
 def test_neighbor_capacity_overflow_reallocates_in_a_simulation():
-    sim = rt.make("boids", 400, seed=2)
+    sim = rt.make("boids", 400, seed=2, neighbor_method="padded")
     from rdpe_torch.spatial import NeighborCapacity
 
     sim.search.capacity = NeighborCapacity(2, 2)
-    exact = rt.make("boids", 400, seed=2)
+    exact = rt.make("boids", 400, seed=2, neighbor_method="padded")
     sim.run(3)
     exact.run(3)
     assert sim.search.reallocations >= 1 and torch.equal(sim.state.pos, exact.state.pos)

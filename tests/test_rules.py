@@ -422,13 +422,10 @@ def test_parameter_gradients_flow():
     assert strength.grad is not None and torch.isfinite(strength.grad) and strength.grad != 0
 
 
-@pytest.mark.parametrize("sparse", [True, False], ids=["edge-lists", "dense"])
-def test_small_radius_rules_edge_lists_match_the_dense_form(sparse, monkeypatch):
-    """Collide and Separate use edge lists on the CPU and the dense masked form elsewhere: both
-    forms against the dense float64 reference."""
-    import rdpe_torch.rules.base as base
-
-    monkeypatch.setattr(base, "SPARSE_PAIRS_ON_CPU", sparse)
+@pytest.mark.parametrize("method", ["compact", "padded"], ids=["edge-lists", "dense"])
+def test_small_radius_rules_edge_lists_match_the_dense_form(method):
+    """Collide and Separate on the torch backend's edge lists (the CPU's) and its padded lists
+    (sync-free, GPUs and compiled steps): both forms against the dense float64 reference."""
     pos, vel = cloud(70, 3, side=0.3)
     r = 0.06
     ref = Dense(pos, vel, r)
@@ -437,8 +434,9 @@ def test_small_radius_rules_edge_lists_match_the_dense_form(sparse, monkeypatch)
     contact = ref.d > 1e-4
     impulse = ref.sum(away * (approach.clamp(min=0) * (1 + 0.5) * 0.5)[..., None], contact)
     overlap = ref.sum(away * (r - ref.d)[..., None], contact)
-    _, sim = delta_v([R.Collide(radius=r, restitution=0.5, stiffness=80.0)], pos, vel, dt=0.01)
+    _, sim = delta_v([R.Collide(radius=r, restitution=0.5, stiffness=80.0)], pos, vel, dt=0.01, neighbor_method=method)
+    assert sim.backend.name == {"compact": "torch-edges", "padded": "torch-dense"}[method]
     close(sim.state.vel[0], vel + impulse + 80.0 * overlap * 0.01)
     sep = -ref.sum(ref.unit * ((r - ref.d) / r)[..., None], ref.d > 1e-4)
-    dv, _ = delta_v([R.Separate(radius=r, strength=2.0)], pos, vel)
+    dv, _ = delta_v([R.Separate(radius=r, strength=2.0)], pos, vel, neighbor_method=method)
     close(dv[0], 2.0 * sep)

@@ -117,12 +117,15 @@ def test_scene_allocates_only_what_it_needs():
 
 
 def test_neighbor_search_runs_only_if_a_rule_reads_it(monkeypatch):
-    sim = rt.Simulation(50, [R.Separate(radius=0.1), R.Drag()], dt=0.01)
+    sim = rt.Simulation(50, [R.Separate(radius=0.1), R.Cohere(radius=0.15), R.Drag()], dt=0.01)
     calls = []
-    original = sim.geometry
-    monkeypatch.setattr(sim, "geometry", lambda state, neighbors=None: calls.append(1) or original(state, neighbors))
+    original = sim.search.hash.build
+    monkeypatch.setattr(sim.search.hash, "build", lambda *a, **k: calls.append(1) or original(*a, **k))
     sim.step()
     assert len(calls) == 1  # one search per step, shared by every rule
+    plain = rt.Simulation(50, [R.Gravity(), R.Drag()], dt=0.01)
+    assert plain.search is None and plain.program.hashing is None  # no rule reads neighbors: no hash at all
+    plain.step()
 
 
 def test_set_params_per_world_changes_behaviour():
@@ -189,9 +192,9 @@ def test_substeps_match_smaller_dt():
 
 
 def test_blocked_run_equals_checked_steps_even_through_overflow():
-    a = rt.make("boids", 300, seed=4)
-    b = rt.make("boids", 300, seed=4)
-    # a starts with capacity for almost nothing: the first block must overflow and be redone
+    a = rt.make("boids", 300, seed=4, neighbor_method="padded")
+    b = rt.make("boids", 300, seed=4, neighbor_method="padded")
+    # b starts with capacity for almost nothing: the first block must overflow and be redone
     from rdpe_torch.spatial import NeighborCapacity
 
     b.search.capacity = NeighborCapacity(1, 1)

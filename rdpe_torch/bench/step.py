@@ -24,26 +24,25 @@ QUICK = [("boids", 5_000, "5k in [-0.8, 0.8]^3"), ("particle_life", 3_000, "2D")
 
 
 def breakdown(sim, repeats: int = 3) -> dict[str, float]:
-    """Seconds per step and where they go: ``hash`` (Morton codes, sort, cell table), ``lists``
-    (the neighbor lists from the table), ``gather`` (neighbor positions and displacements) and
-    ``rules_and_integration`` (the rest of the step). Parts are timed separately (each median
-    of ``repeats``) and differenced, so they add up to the step only approximately. A CUDA scene
-    on the fused path builds no lists: only ``hash`` and ``step`` are reported for it."""
+    """Seconds per step and where they go: ``hash`` (Morton codes, sort, cell table), ``pairs``
+    (every pair term of the scene through the simulation's backend: lists and sums, or the
+    fused kernel) and ``rules_and_integration`` (the rest of the step). Parts are timed
+    separately (each median of ``repeats``) and differenced, so they add up to the step only
+    approximately."""
     state = sim.state
     step, _ = time_call(sim.step, repeats=repeats, device=sim.device)
     sim.set_state(state)
     parts = {"step": step.median}
-    if sim.search is None:
+    program = sim.program
+    if program.hashing is None:
         return parts
-    hashed, _ = time_call(lambda: sim.search.hash.build(state.pos, state.alive), repeats=repeats, device=sim.device)
+    hashed, _ = time_call(lambda: program.hashing.build(state.pos, state.alive), repeats=repeats, device=sim.device)
+    table = program.hashing.build(state.pos, state.alive)
+    pairs, _ = time_call(lambda: sim.backend.evaluate(program.terms, table, state, sim.inputs, program.neighbors),
+                         repeats=repeats, device=sim.device)
     parts["hash"] = hashed.median
-    if sim._fused_terms() is not None:
-        return parts
-    searched, _ = time_call(lambda: sim.search(state.pos, state.alive), repeats=repeats, device=sim.device)
-    geometry, _ = time_call(lambda: sim.geometry(state), repeats=repeats, device=sim.device)
-    parts["lists"] = max(searched.median - hashed.median, 0.0)
-    parts["gather"] = max(geometry.median - searched.median, 0.0)
-    parts["rules_and_integration"] = max(step.median - geometry.median, 0.0)
+    parts["pairs"] = pairs.median
+    parts["rules_and_integration"] = max(step.median - hashed.median - pairs.median, 0.0)
     return parts
 
 
@@ -53,18 +52,17 @@ def run(workloads, device: str = "cpu", repeats: int = 3):
         sim = make(name, n, device=device)
         sim.run(2)  # warm-up: allocation of the neighbor capacity
         parts = breakdown(sim, repeats)
-        k = sim.search.capacity.neighbors if sim.search is not None and sim.search.capacity else 0
-        row = {"preset": name, "n": n, "note": note, **parts, "neighbor_width": k,
+        row = {"preset": name, "n": n, "note": note, **parts, "backend": sim.backend.name,
                "particle_steps_per_s": n / parts["step"]}
         rows.append(row)
         print(f"{name} n={n}: " + ", ".join(f"{k} {v * 1e3:.1f} ms" for k, v in parts.items())
               + f", {row['particle_steps_per_s']:,.0f} particle-steps/s", flush=True)
     machine = machine_description(device)
     ms = lambda r, key: f"{r[key] * 1e3:.1f}" if key in r else "–"  # noqa: E731
-    header = ["scene", "particles", "ms/step", "hash ms", "lists ms", "gather ms", "rules + integration ms", "K",
+    header = ["scene", "particles", "backend", "ms/step", "hash ms", "pair terms ms", "rules + integration ms",
               "particle-steps/s"]
-    table = [[r["preset"], f"{r['n']:,}", ms(r, "step"), ms(r, "hash"), ms(r, "lists"), ms(r, "gather"),
-              ms(r, "rules_and_integration"), r["neighbor_width"], f"{r['particle_steps_per_s']:,.0f}"]
+    table = [[r["preset"], f"{r['n']:,}", r["backend"], ms(r, "step"), ms(r, "hash"), ms(r, "pairs"),
+              ms(r, "rules_and_integration"), f"{r['particle_steps_per_s']:,.0f}"]
              for r in rows]
     where = machine.get("gpu", machine["cpu"])
     md = f"Full step, exact neighbors, float32, {where}, torch {machine['torch']}. Median of {repeats} after warm-up.\n\n"

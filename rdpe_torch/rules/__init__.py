@@ -1,6 +1,11 @@
 """rdpe's rule library on tensors. See ``docs/rules.md`` for the math and every divergence from rdpe."""
 
-from .base import PairContext, Rule, Scene, StepContext
+from ..pairwise.terms import PairTerm, Table
+from ..params import Input
+from ..scene import Scene
+from .base import NeighborRule, Rule
+from .checks import scalar, vector
+from .context import PairContext, StepChanges, StepContext
 from .boundaries import BounceWalls, RespawnBelow, WrapWalls
 from .custom import Custom, NeighborCustom
 from .fields import Consume, Current, Deposit, Gradient, Physarum, Sense, Sync
@@ -30,7 +35,6 @@ from .interactions import (
 )
 from .learned import LearnedPairForce, pair_feature_size
 from .lifecycle import Age, Burst, Emitter, Lifetime
-from .neighbor_base import NeighborRule
 from .noise import Curl, PositionNoise, Turbulence, Wind
 from .physics import Acceleration, Buoyancy, Drag, Friction, Gravity, SpeedLimit
 from .steering import Arrive, Flee, Seek, Wander
@@ -39,9 +43,10 @@ from .types import Chase, Convert, Evade, Typed
 __all__ = [
     "Acceleration", "Age", "Align", "Arrive", "AttractTo", "Avoid", "BounceWalls", "Buoyancy", "Burst",
     "Chase", "Cohere", "Collide", "Consume", "Convert", "Curl", "Current", "Custom", "Deposit", "Drag", "Emitter", "Evade", "Falloff",
-    "Flee", "Flock", "Friction", "Gradient", "Gravity", "InteractionMatrix", "LearnedPairForce", "LennardJones", "Lifetime", "Magnetism",
-    "NBodyGravity", "NeighborCustom", "NeighborRule", "Orbit", "Oscillate", "PairContext", "Physarum", "PointGravity",
+    "Flee", "Flock", "Friction", "Gradient", "Gravity", "Input", "InteractionMatrix", "LearnedPairForce", "LennardJones", "Lifetime", "Magnetism",
+    "NBodyGravity", "NeighborCustom", "NeighborRule", "Orbit", "Oscillate", "PairContext", "PairTerm", "Physarum", "PointGravity",
     "PositionNoise", "Pressure", "Pulse", "Radial", "RepelFrom", "RespawnBelow", "Rule", "Scene", "Seek", "Sense",
-    "Separate", "Shockwave", "SpeedLimit", "Spring", "StepContext", "SurfaceTension", "Sync", "Turbulence",
-    "Typed", "Viscosity", "Vortex", "Wander", "Wind", "WrapWalls", "pair_feature_size",
+    "Separate", "Shockwave", "SpeedLimit", "Spring", "StepChanges", "StepContext", "SurfaceTension", "Sync", "Table",
+    "Turbulence",
+    "Typed", "Viscosity", "Vortex", "Wander", "Wind", "WrapWalls", "pair_feature_size", "scalar", "vector",
 ]

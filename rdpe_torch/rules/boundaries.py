@@ -12,7 +12,10 @@ from torch import Tensor
 
 from ..constants import constant
 
-from .base import Rule, Scene, StepContext, check_scalar
+from ..scene import Scene
+from .base import Rule
+from .checks import scalar
+from .context import StepContext
 
 
 def _axes(rule: Rule, axes: tuple[int, ...] | None, scene: Scene) -> tuple[int, ...]:
@@ -42,11 +45,11 @@ class BounceWalls(Rule):
         axes: the axes that have walls (default all).
     """
 
-    restitution: float | Tensor = 1.0
+    restitution: float | Tensor = scalar(1.0, "nonnegative")
     axes: tuple[int, ...] | None = None
 
     def validate(self, scene: Scene) -> None:
-        check_scalar(self, "restitution", self.restitution, scene, nonnegative=True)
+        super().validate(scene)
         if isinstance(self.restitution, (int, float)) and self.restitution > 1:
             raise ValueError(f"BounceWalls.restitution: expected at most 1, got {self.restitution}")
         _axes(self, self.axes, scene)
@@ -83,7 +86,11 @@ class WrapWalls(Rule):
 
     axes: tuple[int, ...] | None = None
 
+    def periodic_axes(self, dim: int) -> tuple[int, ...]:
+        return tuple(a for a in (self.axes if self.axes is not None else range(dim)) if isinstance(a, int) and 0 <= a < dim)
+
     def validate(self, scene: Scene) -> None:
+        super().validate(scene)
         axes = _axes(self, self.axes, scene)
         if not all(scene.periodic[a] for a in axes):
             raise ValueError("WrapWalls: the scene must be periodic on the wrapped axes (Simulation sets this)")
@@ -106,13 +113,9 @@ class RespawnBelow(Rule):
         threshold_y, spawn_y: heights. reset_velocity: zero the whole velocity (else only v_y).
     """
 
-    threshold_y: float | Tensor = -1.0
-    spawn_y: float | Tensor = 1.0
+    threshold_y: float | Tensor = scalar(-1.0)
+    spawn_y: float | Tensor = scalar(1.0)
     reset_velocity: bool = True
-
-    def validate(self, scene: Scene) -> None:
-        check_scalar(self, "threshold_y", self.threshold_y, scene)
-        check_scalar(self, "spawn_y", self.spawn_y, scene)
 
     def constrain(self, ctx: StepContext) -> None:
         scene = ctx.scene

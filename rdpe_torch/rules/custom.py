@@ -7,7 +7,9 @@ from typing import Callable, Literal
 
 from torch import Tensor
 
-from .base import PairContext, Rule, Scene, StepContext, check_scalar
+from .base import Rule
+from .checks import scalar
+from .context import PairContext, StepContext
 
 
 @dataclass(frozen=True, eq=False)
@@ -65,7 +67,7 @@ class NeighborCustom(Rule):
     """
 
     fn: Callable[[PairContext], Tensor] = None  # type: ignore[assignment]
-    radius: float | Tensor = 0.1
+    radius: float | Tensor = scalar(0.1, "positive")
     channels: tuple[str, ...] = field(default_factory=tuple)
 
     def __post_init__(self) -> None:
@@ -77,9 +79,6 @@ class NeighborCustom(Rule):
 
     def requires(self) -> frozenset[str]:
         return frozenset(self.channels)
-
-    def validate(self, scene: Scene) -> None:
-        check_scalar(self, "radius", self.radius, scene, positive=True)
 
     def apply(self, ctx: StepContext) -> None:
         p = ctx.pairs(self.radius)

@@ -15,7 +15,10 @@ import torch
 from torch import Tensor
 
 from .. import fields as F
-from .base import Rule, Scene, StepContext, check_scalar
+from ..scene import Scene
+from .base import Rule
+from .checks import scalar
+from .context import StepContext
 from .vector_math import perpendicular_2d, safe_unit
 
 
@@ -60,7 +63,7 @@ class Deposit(Rule):
     """
 
     field: str = ""
-    amount: float | Tensor = 1.0
+    amount: float | Tensor = scalar(1.0)
     component: int | None = None
     kernel: Literal["nearest", "linear"] = "linear"
     channel: str | None = None
@@ -69,9 +72,9 @@ class Deposit(Rule):
         return frozenset({self.channel}) if self.channel else frozenset()
 
     def validate(self, scene: Scene) -> None:
+        super().validate(scene)
         _check_field(self, scene, self.field, self.component)
         _check_channel(self, scene, self.channel)
-        check_scalar(self, "amount", self.amount, scene)
         if self.kernel not in ("nearest", "linear"):
             raise ValueError(f"Deposit.kernel: expected 'nearest' or 'linear', got {self.kernel!r}")
 
@@ -98,6 +101,7 @@ class Sense(Rule):
         return frozenset({self.channel})
 
     def validate(self, scene: Scene) -> None:
+        super().validate(scene)
         _check_field(self, scene, self.field, self.component)
         _check_channel(self, scene, self.channel)
 
@@ -114,16 +118,16 @@ class Consume(Rule):
     ``channel`` if given."""
 
     field: str = ""
-    rate: float | Tensor = 1.0
+    rate: float | Tensor = scalar(1.0, "nonnegative")
     channel: str | None = None
 
     def requires(self) -> frozenset[str]:
         return frozenset({self.channel}) if self.channel else frozenset()
 
     def validate(self, scene: Scene) -> None:
+        super().validate(scene)
         _check_field(self, scene, self.field, 0)
         _check_channel(self, scene, self.channel)
-        check_scalar(self, "rate", self.rate, scene, nonnegative=True)
 
     def apply(self, ctx: StepContext) -> None:
         grid = ctx.field_grid(self.field)
@@ -140,13 +144,13 @@ class Gradient(Rule):
     not ``ascending``), where the gradient is larger than 1e-6."""
 
     field: str = ""
-    strength: float | Tensor = 1.0
+    strength: float | Tensor = scalar(1.0)
     component: int = 0
     ascending: bool = True
 
     def validate(self, scene: Scene) -> None:
+        super().validate(scene)
         _check_field(self, scene, self.field, self.component)
-        check_scalar(self, "strength", self.strength, scene)
 
     def apply(self, ctx: StepContext) -> None:
         unit, _, _ = safe_unit(_field_gradient(ctx, self.field, self.component), 1e-6)
@@ -159,12 +163,12 @@ class Current(Rule):
     """Accelerate along the field's gradient itself (magnitude included): ``a = strength * grad f``."""
 
     field: str = ""
-    strength: float | Tensor = 1.0
+    strength: float | Tensor = scalar(1.0)
     component: int = 0
 
     def validate(self, scene: Scene) -> None:
+        super().validate(scene)
         _check_field(self, scene, self.field, self.component)
-        check_scalar(self, "strength", self.strength, scene)
 
     def apply(self, ctx: StepContext) -> None:
         ctx.accelerate(_field_gradient(ctx, self.field, self.component) * ctx.scalar(self.strength))
@@ -190,10 +194,10 @@ class Sync(Rule):
 
     field: str = ""
     phase: str = "phase"
-    frequency: float | Tensor = 1.0
-    emit_amount: float | Tensor = 1.0
-    coupling: float | Tensor = 0.5
-    detection_threshold: float | Tensor = 0.0
+    frequency: float | Tensor = scalar(1.0, "nonnegative")
+    emit_amount: float | Tensor = scalar(1.0, "nonnegative")
+    coupling: float | Tensor = scalar(0.5)
+    detection_threshold: float | Tensor = scalar(0.0)
     component: int = 0
     fired: str | None = None
 
@@ -201,13 +205,10 @@ class Sync(Rule):
         return frozenset({self.phase} | ({self.fired} if self.fired else set()))
 
     def validate(self, scene: Scene) -> None:
+        super().validate(scene)
         _check_field(self, scene, self.field, self.component)
         _check_channel(self, scene, self.phase)
         _check_channel(self, scene, self.fired)
-        check_scalar(self, "frequency", self.frequency, scene, nonnegative=True)
-        check_scalar(self, "emit_amount", self.emit_amount, scene, nonnegative=True)
-        check_scalar(self, "coupling", self.coupling, scene)
-        check_scalar(self, "detection_threshold", self.detection_threshold, scene)
 
     def apply(self, ctx: StepContext) -> None:
         grid = ctx.field_grid(self.field)
@@ -246,6 +247,7 @@ class Physarum(Rule):
     component: int = 0
 
     def validate(self, scene: Scene) -> None:
+        super().validate(scene)
         if scene.dim != 2:
             raise ValueError("Physarum: the agent is defined in 2D")
         _check_field(self, scene, self.field, self.component)

@@ -15,7 +15,10 @@ from typing import Sequence
 import torch
 from torch import Tensor
 
-from .base import Rule, Scene, StepContext, check_scalar, check_vector
+from ..scene import Scene
+from .base import Rule
+from .checks import scalar, vector
+from .context import StepContext
 from .vector_math import perpendicular_2d, safe_norm, safe_unit
 
 Vector = Sequence[float] | Tensor
@@ -25,12 +28,8 @@ Vector = Sequence[float] | Tensor
 class AttractTo(Rule):
     """Constant-magnitude pull toward ``point``: ``v += dir(P - x) * strength * dt`` (beyond 1e-3)."""
 
-    point: Vector
-    strength: float | Tensor = 1.0
-
-    def validate(self, scene: Scene) -> None:
-        check_vector(self, "point", self.point, scene)
-        check_scalar(self, "strength", self.strength, scene)
+    point: Vector = vector()
+    strength: float | Tensor = scalar(1.0)
 
     def apply(self, ctx: StepContext) -> None:
         unit, _, _ = safe_unit(ctx.vector(self.point) - ctx.state.pos, 1e-3)
@@ -41,14 +40,9 @@ class AttractTo(Rule):
 class RepelFrom(Rule):
     """Push away from ``point`` within ``radius``, fading linearly: ``strength * (R - d) / R``."""
 
-    point: Vector
-    strength: float | Tensor = 1.0
-    radius: float | Tensor = 0.5
-
-    def validate(self, scene: Scene) -> None:
-        check_vector(self, "point", self.point, scene)
-        check_scalar(self, "strength", self.strength, scene)
-        check_scalar(self, "radius", self.radius, scene, positive=True)
+    point: Vector = vector()
+    strength: float | Tensor = scalar(1.0)
+    radius: float | Tensor = scalar(0.5, "positive")
 
     def apply(self, ctx: StepContext) -> None:
         unit, d, ok = safe_unit(ctx.state.pos - ctx.vector(self.point), 1e-3)
@@ -64,15 +58,10 @@ class PointGravity(Rule):
     Conservative: potential ``-strength / s`` per unit mass.
     """
 
-    point: Vector
-    strength: float | Tensor = 1.0
-    softening: float | Tensor = 0.05
+    point: Vector = vector()
+    strength: float | Tensor = scalar(1.0)
+    softening: float | Tensor = scalar(0.05, "positive")
     conservative = True
-
-    def validate(self, scene: Scene) -> None:
-        check_vector(self, "point", self.point, scene)
-        check_scalar(self, "strength", self.strength, scene)
-        check_scalar(self, "softening", self.softening, scene, positive=True)
 
     def _s(self, ctx: StepContext) -> tuple[Tensor, Tensor]:
         delta = ctx.vector(self.point) - ctx.state.pos
@@ -99,14 +88,9 @@ class Spring(Rule):
     is applied in the velocity stage in any case.
     """
 
-    anchor: Vector
-    stiffness: float | Tensor = 1.0
-    damping: float | Tensor = 0.0
-
-    def validate(self, scene: Scene) -> None:
-        check_vector(self, "anchor", self.anchor, scene)
-        check_scalar(self, "stiffness", self.stiffness, scene)
-        check_scalar(self, "damping", self.damping, scene, nonnegative=True)
+    anchor: Vector = vector()
+    stiffness: float | Tensor = scalar(1.0)
+    damping: float | Tensor = scalar(0.0, "nonnegative")
 
     @property
     def conservative(self) -> bool:  # type: ignore[override]
@@ -154,15 +138,13 @@ class Radial(Rule):
     smooth falloffs need a positive radius (rdpe yields NaN there).
     """
 
-    point: Vector
-    strength: float | Tensor = 1.0
-    radius: float | Tensor = 0.0
+    point: Vector = vector()
+    strength: float | Tensor = scalar(1.0)
+    radius: float | Tensor = scalar(0.0, "nonnegative")
     falloff: Falloff | str = Falloff.CONSTANT
 
     def validate(self, scene: Scene) -> None:
-        check_vector(self, "point", self.point, scene)
-        check_scalar(self, "strength", self.strength, scene)
-        check_scalar(self, "radius", self.radius, scene, nonnegative=True)
+        super().validate(scene)
         try:
             falloff = Falloff(self.falloff)
         except ValueError:
@@ -195,17 +177,15 @@ class Vortex(Rule):
     2D: counter-clockwise in the plane (``axis`` must be None).
     """
 
-    center: Vector
-    strength: float | Tensor = 1.0
-    axis: Vector | None = None
+    center: Vector = vector()
+    strength: float | Tensor = scalar(1.0)
+    axis: Vector | None = vector(None, optional=True)
 
     def validate(self, scene: Scene) -> None:
-        check_vector(self, "center", self.center, scene)
-        check_scalar(self, "strength", self.strength, scene)
+        super().validate(scene)
         if self.axis is not None:
             if scene.dim == 2:
                 raise ValueError("Vortex.axis: a 2D vortex turns in the plane; leave axis as None")
-            check_vector(self, "axis", self.axis, scene)
 
     def apply(self, ctx: StepContext) -> None:
         rel = ctx.state.pos - ctx.vector(self.center)
@@ -224,12 +204,8 @@ class Orbit(Rule):
     """rdpe's orbit: a pull toward ``center`` plus a nudge of the tangential speed toward
     ``sqrt(strength * d)``. The tangent lies in the xz plane in 3D (rdpe), in the plane in 2D."""
 
-    center: Vector
-    strength: float | Tensor = 1.0
-
-    def validate(self, scene: Scene) -> None:
-        check_vector(self, "center", self.center, scene)
-        check_scalar(self, "strength", self.strength, scene, nonnegative=True)
+    center: Vector = vector()
+    strength: float | Tensor = scalar(1.0, "nonnegative")
 
     def apply(self, ctx: StepContext) -> None:
         delta = ctx.vector(self.center) - ctx.state.pos
@@ -253,18 +229,11 @@ class Shockwave(Rule):
     """An expanding ring from ``origin`` at ``speed``, ``width`` thick, pushing outward with
     ``strength * (1 - |d - rho| / width)``; ``rho = speed * t`` (``t mod repeat`` if repeat > 0)."""
 
-    origin: Vector
-    speed: float | Tensor = 1.0
-    width: float | Tensor = 0.1
-    strength: float | Tensor = 1.0
-    repeat: float | Tensor = 0.0
-
-    def validate(self, scene: Scene) -> None:
-        check_vector(self, "origin", self.origin, scene)
-        check_scalar(self, "speed", self.speed, scene, nonnegative=True)
-        check_scalar(self, "width", self.width, scene, positive=True)
-        check_scalar(self, "strength", self.strength, scene)
-        check_scalar(self, "repeat", self.repeat, scene, nonnegative=True)
+    origin: Vector = vector()
+    speed: float | Tensor = scalar(1.0, "nonnegative")
+    width: float | Tensor = scalar(0.1, "positive")
+    strength: float | Tensor = scalar(1.0)
+    repeat: float | Tensor = scalar(0.0, "nonnegative")
 
     def apply(self, ctx: StepContext) -> None:
         unit, d, ok = safe_unit(ctx.state.pos - ctx.vector(self.origin), 1e-3)
@@ -281,16 +250,10 @@ class Shockwave(Rule):
 class Pulse(Rule):
     """Radial push that breathes: ``strength * sin(2 pi f t)`` outward within ``radius`` (0: everywhere)."""
 
-    point: Vector
-    strength: float | Tensor = 1.0
-    frequency: float | Tensor = 1.0
-    radius: float | Tensor = 0.0
-
-    def validate(self, scene: Scene) -> None:
-        check_vector(self, "point", self.point, scene)
-        check_scalar(self, "strength", self.strength, scene)
-        check_scalar(self, "frequency", self.frequency, scene)
-        check_scalar(self, "radius", self.radius, scene, nonnegative=True)
+    point: Vector = vector()
+    strength: float | Tensor = scalar(1.0)
+    frequency: float | Tensor = scalar(1.0)
+    radius: float | Tensor = scalar(0.0, "nonnegative")
 
     def apply(self, ctx: StepContext) -> None:
         unit, d, ok = safe_unit(ctx.state.pos - ctx.vector(self.point), 1e-3)
@@ -306,16 +269,10 @@ class Oscillate(Rule):
     """Oscillation along ``axis``: ``a = axis * amplitude * sin(2 pi f t - rho * spatial_scale)``,
     rho the distance from the axis line through the origin (a travelling wave when spatial_scale > 0)."""
 
-    axis: Vector
-    amplitude: float | Tensor = 1.0
-    frequency: float | Tensor = 1.0
-    spatial_scale: float | Tensor = 0.0
-
-    def validate(self, scene: Scene) -> None:
-        check_vector(self, "axis", self.axis, scene)
-        check_scalar(self, "amplitude", self.amplitude, scene)
-        check_scalar(self, "frequency", self.frequency, scene)
-        check_scalar(self, "spatial_scale", self.spatial_scale, scene, nonnegative=True)
+    axis: Vector = vector()
+    amplitude: float | Tensor = scalar(1.0)
+    frequency: float | Tensor = scalar(1.0)
+    spatial_scale: float | Tensor = scalar(0.0, "nonnegative")
 
     def apply(self, ctx: StepContext) -> None:
         axis = _axis(ctx, self.axis)

@@ -14,9 +14,25 @@ from typing import Literal
 import torch
 from torch import Tensor
 
-from ..constants import constant
-from .base import Scene, StepContext, _check_tensor, check_scalar
-from .neighbor_base import NeighborRule
+from ..expr.ops import absolute, as_float, atan, clamp, dot, maximum, where
+from ..pairwise.terms import PairTerm, Table
+from .base import NeighborRule
+from .checks import check_scalar, check_tensor, scalar
+from .context import StepContext
+from .flocking import beyond_contact, beyond_touch, fading_crowding, offset
+
+
+# ----------------------------------------------------------------------------- Collide
+def contact_impulse(p):
+    """``-unit * max(0, (v_j - v_i) . -unit)``: the approaching part of the relative velocity."""
+    away = -p.unit
+    approach = dot(p.vel_j - p.vel_i, away)
+    return away * maximum(approach, 0.0)
+
+
+def contact_overlap(p):
+    """``-unit * (R - d)``: how far the pair overlaps, pointing away from the neighbor."""
+    return -p.unit * (p.radius - p.dist)
 
 
 @dataclass(frozen=True, eq=False)
@@ -30,42 +46,40 @@ class Collide(NeighborRule):
     its overlap push is a per-frame velocity kick; ``stiffness = 120`` matches it at 60 FPS).
     """
 
-    radius: float | Tensor = 0.02
-    restitution: float | Tensor = 0.8
-    stiffness: float | Tensor = 120.0
+    radius: float | Tensor = scalar(0.02, "positive")
+    restitution: float | Tensor = scalar(0.8, "nonnegative")
+    stiffness: float | Tensor = scalar(120.0, "nonnegative")
 
-    def validate(self, scene: Scene) -> None:
-        super().validate(scene)
-        check_scalar(self, "restitution", self.restitution, scene, nonnegative=True)
-        check_scalar(self, "stiffness", self.stiffness, scene, nonnegative=True)
-
-    def fused_terms(self):
-        return [("collision", self.radius)]
+    def pair_terms(self) -> tuple[PairTerm, ...]:
+        return (PairTerm("impulse", contact_impulse, self.radius, where=beyond_contact),
+                PairTerm("overlap", contact_overlap, self.radius, where=beyond_contact))
 
     def apply(self, ctx: StepContext) -> None:
-        summed = ctx.fused("collision")
-        if summed is not None:
-            impulse, overlap = summed
-            ctx.vel = ctx.vel + impulse * ((1 + ctx.scalar(self.restitution)) * 0.5)
-            ctx.accelerate(overlap * ctx.scalar(self.stiffness))
-            return
-        p = ctx.pairs(self.radius)
-        contact = p.dist > 1e-4
-        if p.prefers_sparse:  # contacts are a few percent of the slots: work on the edges
-            e = p.sparse(where=contact)
-            away = -e.unit
-            approach = ((e.neighbor(ctx.state.vel) - e.own(ctx.state.vel)) * away).sum(-1)
-            impulse = away * (torch.clamp(approach, min=0.0) * (1 + e.per_edge(self.restitution)) * 0.5)[:, None]
-            overlap = away * (e.per_edge(self.radius) - e.dist)[:, None]
-            ctx.vel = ctx.vel + e.sum(impulse)
-            ctx.accelerate(e.sum(overlap) * ctx.scalar(self.stiffness))
-            return
-        away = -p.unit
-        approach = ((p.vel - ctx.state.vel[:, :, None, :]) * away).sum(-1)
-        impulse = away * (torch.clamp(approach, min=0.0) * (1 + ctx.scalar(self.restitution)) * 0.5)[..., None]
-        overlap = away * (ctx.scalar(self.radius) - p.dist)[..., None]
-        ctx.vel = ctx.vel + p.sum(impulse, where=contact)
-        ctx.accelerate(p.sum(overlap, where=contact) * ctx.scalar(self.stiffness))
+        sums = ctx.sums()
+        ctx.vel = ctx.vel + sums["impulse"] * ((1 + ctx.scalar(self.restitution)) * 0.5)
+        ctx.accelerate(sums["overlap"] * ctx.scalar(self.stiffness))
+
+
+# ----------------------------------------------------------------------------- NBodyGravity
+def gravity_pull(p, strength, softening):
+    """``unit * k / (d^2 + eps^2)``, toward the neighbor."""
+    return p.unit * (strength / (p.dist2 + softening * softening))
+
+
+def gravity_pull_shifted(p, strength, softening):
+    """:func:`gravity_pull` minus its value at the radius (continuous there)."""
+    return p.unit * (strength / (p.dist2 + softening * softening)
+                     - strength / (p.radius * p.radius + softening * softening))
+
+
+def gravity_energy(p, strength, softening):
+    """``(k / eps) (atan(d / eps) - atan(R / eps))``: the potential of :func:`gravity_pull`, 0 at R."""
+    return (strength / softening) * (atan(p.dist / softening) - atan(p.radius / softening))
+
+
+def gravity_energy_shifted(p, strength, softening):
+    return gravity_energy(p, strength, softening) - (p.dist - p.radius) * strength / (
+        p.radius * p.radius + softening * softening)
 
 
 @dataclass(frozen=True, eq=False)
@@ -76,39 +90,66 @@ class NBodyGravity(NeighborRule):
     ``smooth``: shifted force ``g(d) - g(R)`` (continuous at the radius), with its potential.
     """
 
-    strength: float | Tensor = 0.001
-    softening: float | Tensor = 0.01
-    radius: float | Tensor = 0.2
+    strength: float | Tensor = scalar(0.001)
+    softening: float | Tensor = scalar(0.01, "positive")
+    radius: float | Tensor = scalar(0.2, "positive")
     smooth: bool = False
     conservative = True
 
-    def validate(self, scene: Scene) -> None:
-        super().validate(scene)
-        check_scalar(self, "strength", self.strength, scene)
-        check_scalar(self, "softening", self.softening, scene, positive=True)
+    def _params(self) -> dict:
+        return {"strength": self.strength, "softening": self.softening}
+
+    def pair_terms(self) -> tuple[PairTerm, ...]:
+        return (PairTerm("pull", gravity_pull_shifted if self.smooth else gravity_pull, self.radius, self._params()),)
+
+    def potential_terms(self) -> tuple[PairTerm, ...]:
+        return (PairTerm("energy", gravity_energy_shifted if self.smooth else gravity_energy, self.radius, self._params()),)
 
     def acceleration(self, ctx: StepContext) -> Tensor:
-        p = ctx.pairs(self.radius)
-        eps = ctx.scalar(self.softening)
-        k = ctx.scalar(self.strength)
-        mag = k / (p.dist2 + eps * eps)
-        if self.smooth:
-            r = ctx.scalar(self.radius)
-            mag = mag - k / (r * r + eps * eps)
-        return p.radial_sum(mag)
+        return ctx.sums()["pull"]
 
     def potential(self, ctx: StepContext) -> Tensor:
-        p = ctx.pairs(self.radius)
-        eps = ctx.param(self.softening)
-        k = ctx.scalar(self.strength)
-        r = ctx.param(self.radius)
-        pair = (k / eps) * (torch.atan(p.dist / eps) - torch.atan(r / eps))
-        if self.smooth:
-            pair = pair - (p.dist - r) * k / (r * r + eps * eps)
-        return 0.5 * p.sum(pair).sum(1)
+        return 0.5 * ctx.sums()["energy"].sum(1)
 
     def apply(self, ctx: StepContext) -> None:
         ctx.accelerate(self.acceleration(ctx))
+
+
+# ----------------------------------------------------------------------------- Lennard-Jones
+def _lj_at(p, epsilon, sigma, floor):
+    """``(d, (s/d)^6)`` with the distance floored at ``floor``."""
+    d = maximum(p.dist, floor)
+    ratio = sigma / d
+    return d, ratio ** 6
+
+
+def _lj_cutoff(p, epsilon, sigma):
+    """``(F(rc), U(rc))`` at the cutoff ``rc`` (the term's radius)."""
+    rc = p.radius
+    sc6 = (sigma / rc) ** 6
+    return 24 * epsilon / rc * (2 * sc6 * sc6 - sc6), 4 * epsilon * (sc6 * sc6 - sc6)
+
+
+def lj_push(p, epsilon, sigma, floor, max_force, smooth):
+    """``unit * F(d)`` with ``F = 24 eps / d (2 (s/d)^12 - (s/d)^6)`` (positive repels, so the
+    rule negates it); shifted by ``F(rc)`` when ``smooth``, capped at ``max_force`` if given."""
+    d, s6 = _lj_at(p, epsilon, sigma, floor)
+    force = 24 * epsilon / d * (2 * s6 * s6 - s6)
+    if smooth:
+        force = force - _lj_cutoff(p, epsilon, sigma)[0]
+    if max_force is not None:
+        force = clamp(force, -max_force, max_force)
+    return p.unit * force
+
+
+def lj_energy(p, epsilon, sigma, floor, max_force, smooth):
+    """``4 eps ((s/d)^12 - (s/d)^6) - U(rc)`` (``+ (d - rc) F(rc)`` when ``smooth``)."""
+    d, s6 = _lj_at(p, epsilon, sigma, floor)
+    force_rc, energy_rc = _lj_cutoff(p, epsilon, sigma)
+    pair = 4 * epsilon * (s6 * s6 - s6) - energy_rc
+    if smooth:
+        pair = pair + (d - p.radius) * force_rc
+    return pair
 
 
 @dataclass(frozen=True, eq=False)
@@ -123,78 +164,69 @@ class LennardJones(NeighborRule):
     potential ``U(d) - U(rc) + (d - rc) F(rc)``.
     """
 
-    epsilon: float | Tensor = 1.0
-    sigma: float | Tensor = 0.04
-    cutoff: float | Tensor = 0.1
+    epsilon: float | Tensor = scalar(1.0, "nonnegative")
+    sigma: float | Tensor = scalar(0.04, "positive")
+    cutoff: float | Tensor = scalar(0.1, "positive")
     max_force: float | None = None
     min_distance: float = 0.5
     smooth: bool = False
     conservative = True
 
-    def neighbor_radius(self) -> float | Tensor:
-        return self.cutoff
-
-    def validate(self, scene: Scene) -> None:
-        check_scalar(self, "cutoff", self.cutoff, scene, positive=True)
-        check_scalar(self, "epsilon", self.epsilon, scene, nonnegative=True)
-        check_scalar(self, "sigma", self.sigma, scene, positive=True)
+    def validate(self, scene) -> None:
+        super().validate(scene)
         if self.max_force is not None and not (isinstance(self.max_force, (int, float)) and self.max_force > 0):
             raise ValueError(f"LennardJones.max_force: expected None or a positive number, got {self.max_force!r}")
         if not (isinstance(self.min_distance, (int, float)) and 0 < self.min_distance < 1):
             raise ValueError(f"LennardJones.min_distance: expected a fraction of sigma in (0, 1), got {self.min_distance!r}")
 
-    def _lj(self, ctx: StepContext):
-        p = ctx.pairs(self.cutoff)
-        sigma = ctx.scalar(self.sigma)
-        floor = self.min_distance * sigma
-        d = torch.maximum(p.dist, floor if isinstance(floor, Tensor) else constant(float(floor), ctx.dtype, ctx.device))
-        s6 = (sigma / d) ** 6
-        return p, d, s6
+    def neighbor_radius(self) -> None:
+        return None
 
-    def _force_at_cutoff(self, ctx: StepContext):
-        rc = ctx.scalar(self.cutoff)
-        sc6 = (ctx.scalar(self.sigma) / rc) ** 6
-        eps = ctx.scalar(self.epsilon)
-        return 24 * eps / rc * (2 * sc6 * sc6 - sc6), 4 * eps * (sc6 * sc6 - sc6)
+    def _params(self) -> dict:
+        floor = self.sigma * self.min_distance
+        return {"epsilon": self.epsilon, "sigma": self.sigma, "floor": floor, "max_force": self.max_force,
+                "smooth": self.smooth}
+
+    def pair_terms(self) -> tuple[PairTerm, ...]:
+        return (PairTerm("push", lj_push, self.cutoff, self._params()),)
+
+    def potential_terms(self) -> tuple[PairTerm, ...]:
+        return (PairTerm("energy", lj_energy, self.cutoff, self._params()),)
 
     def acceleration(self, ctx: StepContext) -> Tensor:
-        p, d, s6 = self._lj(ctx)
-        force = 24 * ctx.scalar(self.epsilon) / d * (2 * s6 * s6 - s6)
-        if self.smooth:
-            force = force - self._force_at_cutoff(ctx)[0]
-        if self.max_force is not None:
-            force = force.clamp(-self.max_force, self.max_force)
-        return -p.radial_sum(force)
+        return -ctx.sums()["push"]
 
     def potential(self, ctx: StepContext) -> Tensor:
-        p, d, s6 = self._lj(ctx)
-        eps = ctx.scalar(self.epsilon)
-        force_rc, energy_rc = self._force_at_cutoff(ctx)
-        pair = 4 * eps * (s6 * s6 - s6) - energy_rc
-        if self.smooth:
-            pair = pair + (d - ctx.scalar(self.cutoff)) * force_rc
-        return 0.5 * p.sum(pair).sum(1)
+        return 0.5 * ctx.sums()["energy"].sum(1)
 
     def apply(self, ctx: StepContext) -> None:
         ctx.accelerate(self.acceleration(ctx))
+
+
+# ----------------------------------------------------------------------------- fluids
+def fading(p):
+    """``1 - d/R``: SPH-like weight, 1 at contact, 0 at the radius."""
+    return 1 - p.dist / p.radius
+
+
+def fading_velocity(p):
+    return p.vel_j * (1 - p.dist / p.radius)
 
 
 @dataclass(frozen=True, eq=False)
 class Viscosity(NeighborRule):
     """Relax toward the neighbors' weighted mean velocity (weights ``1 - d/R``) at rate ``strength``."""
 
-    radius: float | Tensor = 0.1
-    strength: float | Tensor = 1.0
+    radius: float | Tensor = scalar(0.1, "positive")
+    strength: float | Tensor = scalar(1.0, "nonnegative")
 
-    def validate(self, scene: Scene) -> None:
-        super().validate(scene)
-        check_scalar(self, "strength", self.strength, scene, nonnegative=True)
+    def pair_terms(self) -> tuple[PairTerm, ...]:
+        return PairTerm("weight", fading, self.radius), PairTerm("velocity", fading_velocity, self.radius)
 
     def apply(self, ctx: StepContext) -> None:
-        p = ctx.pairs(self.radius)
-        w = 1 - p.dist / ctx.scalar(self.radius)
-        total = p.sum(w)
-        mean = p.weighted_sum(p.vel, w) / torch.where(total > 0, total, 1.0)[..., None]
+        sums = ctx.sums()
+        total = sums["weight"]
+        mean = sums["velocity"] / torch.where(total > 0, total, 1.0)[..., None]
         blend = (ctx.param(self.strength) * ctx.dt).clamp(0, 1)
         ctx.vel = ctx.vel + torch.where((total > 0)[..., None], (mean - ctx.state.vel) * blend, 0.0)
 
@@ -202,24 +234,21 @@ class Viscosity(NeighborRule):
 @dataclass(frozen=True, eq=False)
 class Pressure(NeighborRule):
     """SPH-like pressure (rdpe's law): density ``rho = sum(1 - d/R)``; above ``target_density``
-    the particle is pushed along ``strength * sum(dir_away * (1 - d/R))`` scaled by ``rho - rho0``."""
+    the particle is pushed along ``strength * sum(dir_away * (1 - d/R))`` scaled by ``rho - rho0``
+    (neighbors beyond 1e-3)."""
 
-    radius: float | Tensor = 0.1
-    strength: float | Tensor = 1.0
-    target_density: float | Tensor = 1.0
+    radius: float | Tensor = scalar(0.1, "positive")
+    strength: float | Tensor = scalar(1.0)
+    target_density: float | Tensor = scalar(1.0, "nonnegative")
 
-    def validate(self, scene: Scene) -> None:
-        super().validate(scene)
-        check_scalar(self, "strength", self.strength, scene)
-        check_scalar(self, "target_density", self.target_density, scene, nonnegative=True)
+    def pair_terms(self) -> tuple[PairTerm, ...]:
+        return (PairTerm("density", fading, self.radius, where=beyond_touch),
+                PairTerm("toward", fading_crowding, self.radius, where=beyond_touch))
 
     def apply(self, ctx: StepContext) -> None:
-        p = ctx.pairs(self.radius)
-        near = p.dist > 1e-3
-        w = 1 - p.dist / ctx.scalar(self.radius)
-        density = p.sum(w, where=near)
-        push = -p.radial_sum(w, where=near) * ctx.scalar(self.strength)
-        excess = (density - ctx.scalar(self.target_density, 2)).clamp(min=0)
+        sums = ctx.sums()
+        push = -sums["toward"] * ctx.scalar(self.strength)
+        excess = (sums["density"] - ctx.scalar(self.target_density, 2)).clamp(min=0)
         ctx.accelerate(push * excess[..., None])
 
 
@@ -228,20 +257,18 @@ class SurfaceTension(NeighborRule):
     """Particles with fewer than ``threshold`` neighbors (a surface) are pulled toward their
     neighbors' centroid with ``strength * (threshold - count) / threshold``."""
 
-    radius: float | Tensor = 0.1
-    strength: float | Tensor = 1.0
-    threshold: float | Tensor = 10.0
+    radius: float | Tensor = scalar(0.1, "positive")
+    strength: float | Tensor = scalar(1.0)
+    threshold: float | Tensor = scalar(10.0, "positive")
 
-    def validate(self, scene: Scene) -> None:
-        super().validate(scene)
-        check_scalar(self, "strength", self.strength, scene)
-        check_scalar(self, "threshold", self.threshold, scene, positive=True)
+    def pair_terms(self) -> tuple[PairTerm, ...]:
+        return PairTerm("offset", offset, self.radius), PairTerm("count", 1.0, self.radius)
 
     def apply(self, ctx: StepContext) -> None:
-        p = ctx.pairs(self.radius)
-        count = p.count()
+        sums = ctx.sums()
+        count = sums["count"]
         thr = ctx.scalar(self.threshold, 2)
-        centroid = p.weighted_sum(p.disp) / count.clamp(min=1)[..., None]
+        centroid = sums["offset"] / count.clamp(min=1)[..., None]
         norm = torch.sqrt((centroid * centroid).sum(-1))
         surface = (count > 0) & (count < thr) & (norm > 1e-3)
         unit = centroid / torch.where(surface, norm, 1.0)[..., None]
@@ -249,29 +276,45 @@ class SurfaceTension(NeighborRule):
         ctx.accelerate(unit * gain[..., None])
 
 
+# ----------------------------------------------------------------------------- types
+def magnetic_push(p, like_sign):
+    """``unit * s (1 - d/R)``, ``s = like_sign`` for like types and ``-like_sign`` for unlike."""
+    same = as_float(p.type_i == p.type_j)
+    return p.unit * ((2 * same - 1) * like_sign * (1 - p.dist / p.radius))
+
+
 @dataclass(frozen=True, eq=False)
 class Magnetism(NeighborRule):
     """Type-signed push within ``radius``: like types repel and unlike attract when ``same_repel``
     (the reverse otherwise), with ``strength * (1 - d/R)``."""
 
-    radius: float | Tensor = 0.1
-    strength: float | Tensor = 1.0
+    radius: float | Tensor = scalar(0.1, "positive")
+    strength: float | Tensor = scalar(1.0)
     same_repel: bool = True
 
     def requires(self) -> frozenset[str]:
         return frozenset({"type"})
 
-    def validate(self, scene: Scene) -> None:
-        super().validate(scene)
-        check_scalar(self, "strength", self.strength, scene)
+    def pair_terms(self) -> tuple[PairTerm, ...]:
+        sign = 1.0 if self.same_repel else -1.0
+        return (PairTerm("push", magnetic_push, self.radius, {"like_sign": sign}, where=beyond_touch),)
 
     def apply(self, ctx: StepContext) -> None:
-        p = ctx.pairs(self.radius)
-        types = ctx.state.type
-        same = p.gather(types) == types[..., None]
-        sign = (2.0 * same.to(ctx.dtype) - 1.0) * (1.0 if self.same_repel else -1.0)
-        w = sign * (1 - p.dist / ctx.scalar(self.radius))
-        ctx.accelerate(-p.radial_sum(w, where=p.dist > 1e-3) * ctx.scalar(self.strength))
+        ctx.accelerate(-ctx.sums()["push"] * ctx.scalar(self.strength))
+
+
+def rdpe_matrix_force(p, strength, core, core_strength):
+    """``unit * s_ij (1 - d/r_ij)^2``."""
+    return p.unit * (strength[p.type_i, p.type_j] * (1 - p.dist / p.radius) ** 2)
+
+
+def particle_life_force(p, strength, core, core_strength):
+    """With ``x = d / r_ij``: ``core_strength (x / core - 1)`` inside the core, else
+    ``s_ij (1 - |2x - 1 - core| / (1 - core))``, along ``unit``."""
+    x = p.dist / p.radius
+    repel = core_strength * (x / core - 1)
+    attract = strength[p.type_i, p.type_j] * (1 - absolute(2 * x - 1 - core) / (1 - core))
+    return p.unit * where(x < core, repel, attract)
 
 
 @dataclass(frozen=True, eq=False)
@@ -293,7 +336,7 @@ class InteractionMatrix(NeighborRule):
     radius: float | Tensor = 0.1
     kernel: Literal["rdpe", "particle_life"] = "rdpe"
     core: float = 0.3
-    core_strength: float | Tensor = 1.0
+    core_strength: float | Tensor = scalar(1.0)
 
     def __post_init__(self) -> None:
         if self.strength is None:
@@ -308,7 +351,7 @@ class InteractionMatrix(NeighborRule):
             converted.append("radius")
         object.__setattr__(self, "_converted", tuple(converted))
 
-    def prepare(self, scene: Scene) -> "InteractionMatrix":
+    def prepare(self, scene) -> "InteractionMatrix":
         changes = {name: getattr(self, name).to(device=scene.device, dtype=scene.dtype) for name in self._converted}
         return dataclasses.replace(self, **changes) if changes else self
 
@@ -316,22 +359,29 @@ class InteractionMatrix(NeighborRule):
     def num_types(self) -> int:
         return self.strength.shape[-1]
 
+    @property
+    def matrix_radius(self) -> bool:
+        return isinstance(self.radius, Tensor) and self.radius.dim() == 2
+
     def requires(self) -> frozenset[str]:
         return frozenset({"type"})
 
-    def neighbor_radius(self) -> float | Tensor:
-        return self.radius if not isinstance(self.radius, Tensor) or self.radius.dim() < 2 else self.radius.max()
+    def neighbor_radius(self) -> None:
+        return None
 
-    def validate(self, scene: Scene) -> None:
+    def validate(self, scene) -> None:
+        super().validate(scene)
         s = self.strength
         t = s.shape[-1]
         if s.dim() not in (2, 3) or s.shape[-2] != t or (s.dim() == 3 and s.shape[0] != scene.num_worlds):
             raise ValueError(f"InteractionMatrix.strength: expected [T, T] or [B, T, T], got {tuple(s.shape)}")
-        _check_tensor("InteractionMatrix.strength", s, scene)
-        if isinstance(self.radius, Tensor) and self.radius.dim() == 2:
+        check_tensor("InteractionMatrix.strength", s, scene)
+        if self.matrix_radius:
             if self.radius.shape != (t, t):
                 raise ValueError(f"InteractionMatrix.radius: expected a number or [T, T] = ({t}, {t}), got {tuple(self.radius.shape)}")
-            _check_tensor("InteractionMatrix.radius", self.radius, scene)
+            check_tensor("InteractionMatrix.radius", self.radius, scene)
+            if not bool((self.radius > 0).all()):
+                raise ValueError("InteractionMatrix.radius: expected positive radii")
         else:
             check_scalar(self, "radius", self.radius, scene, positive=True)
         if self.kernel not in ("rdpe", "particle_life"):
@@ -341,27 +391,11 @@ class InteractionMatrix(NeighborRule):
         if scene.num_types is not None and scene.num_types > t:
             raise ValueError(f"InteractionMatrix.strength: {t} types, but the scene has type ids up to {scene.num_types - 1}")
 
+    def pair_terms(self) -> tuple[PairTerm, ...]:
+        radius = Table(self.radius) if self.matrix_radius else self.radius
+        force = rdpe_matrix_force if self.kernel == "rdpe" else particle_life_force
+        params = {"strength": Table(self.strength), "core": self.core, "core_strength": self.core_strength}
+        return (PairTerm("force", force, radius, params, where=beyond_touch),)
+
     def apply(self, ctx: StepContext) -> None:
-        p = ctx.pairs(self.neighbor_radius())
-        types = ctx.state.type
-        t = self.num_types
-        pair_type = types[..., None] * t + p.gather(types)  # [B, N, K]
-        strength = self.strength
-        if strength.dim() == 3:
-            flat = strength.reshape(strength.shape[0], 1, t * t).expand(-1, types.shape[1], -1)
-            s = torch.gather(flat, 2, pair_type)
-        else:
-            s = strength.reshape(-1).index_select(0, pair_type.reshape(-1)).reshape(pair_type.shape)
-        if isinstance(self.radius, Tensor) and self.radius.dim() == 2:
-            r = self.radius.reshape(-1).index_select(0, pair_type.reshape(-1)).reshape(pair_type.shape)
-        else:
-            r = ctx.scalar(self.radius)
-        x = p.dist / r
-        within = (x < 1) & (p.dist > 1e-3)
-        if self.kernel == "rdpe":
-            mag = s * (1 - x) ** 2
-        else:
-            beta = self.core
-            repel = ctx.scalar(self.core_strength) * (x / beta - 1)
-            mag = torch.where(x < beta, repel, s * (1 - (2 * x - 1 - beta).abs() / (1 - beta)))
-        ctx.accelerate(p.radial_sum(mag, where=within))
+        ctx.accelerate(ctx.sums()["force"])

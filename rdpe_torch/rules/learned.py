@@ -8,9 +8,10 @@ from typing import Literal
 import torch
 from torch import Tensor, nn
 
-from .base import Scene, StepContext
+from .base import NeighborRule
+from .checks import scalar
+from .context import StepContext
 from .flocking import smooth_window
-from .neighbor_base import NeighborRule
 
 
 def pair_feature_size(dim: int, num_types: int | None = None, inputs: str = "all") -> int:
@@ -39,7 +40,7 @@ class LearnedPairForce(NeighborRule):
     """
 
     model: nn.Module = None  # type: ignore[assignment]
-    radius: float | Tensor = 0.1
+    radius: float | Tensor = scalar(0.1, "positive")
     num_types: int | None = None
     output: Literal["radial", "vector"] = "radial"
     smooth: bool = True
@@ -56,7 +57,7 @@ class LearnedPairForce(NeighborRule):
     def requires(self) -> frozenset[str]:
         return frozenset({"type"}) if self.num_types else frozenset()
 
-    def validate(self, scene: Scene) -> None:
+    def validate(self, scene) -> None:
         super().validate(scene)
         for name, param in self.model.named_parameters():
             if param.device != scene.device:

@@ -16,7 +16,10 @@ from torch import Tensor
 
 from ..constants import constant
 
-from .base import Rule, Scene, StepContext, check_scalar, check_vector
+from ..scene import Scene
+from .base import Rule
+from .checks import check_vector, scalar, vector
+from .context import StepContext
 from .vector_math import safe_unit
 
 Vector = Sequence[float] | Tensor
@@ -38,13 +41,10 @@ class Age(Rule):
 class Lifetime(Rule):
     """Particles older than ``seconds`` die (needs an Age rule to advance their age)."""
 
-    seconds: float | Tensor = 1.0
+    seconds: float | Tensor = scalar(1.0, "positive")
 
     def requires(self) -> frozenset[str]:
         return frozenset({"age", "alive"})
-
-    def validate(self, scene: Scene) -> None:
-        check_scalar(self, "seconds", self.seconds, scene, positive=True)
 
     def apply(self, ctx: StepContext) -> None:
         ctx.set("alive", ctx.alive() & ~(ctx.value("age") > ctx.scalar(self.seconds, 2)))
@@ -98,37 +98,30 @@ class Emitter(Rule):
     """
 
     shape: Literal["point", "sphere", "box", "cone"] = "point"
-    rate: float | Tensor = 100.0
+    rate: float | Tensor = scalar(100.0, "nonnegative")
     position: Vector | None = None
-    radius: float | Tensor = 0.1
-    speed: float | Tensor = 1.0
+    radius: float | Tensor = scalar(0.1, "positive")
+    speed: float | Tensor = scalar(1.0, "nonnegative")
     direction: Vector | None = None
-    spread: float | Tensor = 0.3
+    spread: float | Tensor = scalar(0.3, "nonnegative")
     lower: Vector | None = None
     upper: Vector | None = None
-    velocity: Vector | None = None
+    velocity: Vector | None = vector(None, optional=True)
     emit_type: int = 0
 
     def requires(self) -> frozenset[str]:
         return frozenset({"alive"})
 
     def validate(self, scene: Scene) -> None:
+        super().validate(scene)
         if self.shape not in ("point", "sphere", "box", "cone"):
             raise ValueError(f"Emitter.shape: expected 'point', 'sphere', 'box' or 'cone', got {self.shape!r}")
-        check_scalar(self, "rate", self.rate, scene, nonnegative=True)
-        check_scalar(self, "speed", self.speed, scene, nonnegative=True)
         needed = {"point": ("position",), "sphere": ("position",), "cone": ("position", "direction"),
                   "box": ("lower", "upper")}[self.shape]
         for name in needed:
             if getattr(self, name) is None:
                 raise ValueError(f"Emitter.{name}: required for shape {self.shape!r}")
             check_vector(self, name, getattr(self, name), scene)
-        if self.shape == "box" and self.velocity is not None:
-            check_vector(self, "velocity", self.velocity, scene)
-        if self.shape == "sphere":
-            check_scalar(self, "radius", self.radius, scene, positive=True)
-        if self.shape == "cone":
-            check_scalar(self, "spread", self.spread, scene, nonnegative=True)
 
     def emission(self, ctx: StepContext) -> tuple[Tensor, Tensor]:
         """Fresh positions and velocities ``[B, N, D]`` for every slot (only revived ones are used)."""

@@ -15,14 +15,17 @@ from torch import Tensor
 from ..constants import constant
 
 from .. import random as rnd
-from .base import Rule, Scene, StepContext, check_scalar, check_vector
+from ..scene import Scene
+from .base import Rule
+from .checks import scalar, vector
+from .context import StepContext
 from .vector_math import safe_unit
 
 Vector = Sequence[float] | Tensor
 
 
 def _noise_seed(ctx: StepContext, salt: int = 0) -> Tensor:
-    return rnd.mix32(ctx.state.seed ^ ctx._stream(salt))
+    return rnd.mix32(ctx.state.seed ^ ctx.stream(salt))
 
 
 def _offsets(dim: int, amount: float, ctx: StepContext) -> Tensor:
@@ -42,12 +45,8 @@ def noise_vector(ctx: StepContext, q: Tensor, amount: float = 100.0) -> Tensor:
 class Turbulence(Rule):
     """A smooth random force field, drifting in time: ``a = strength * noise(x * scale + 0.5 t)``."""
 
-    scale: float | Tensor = 1.0
-    strength: float | Tensor = 1.0
-
-    def validate(self, scene: Scene) -> None:
-        check_scalar(self, "scale", self.scale, scene, positive=True)
-        check_scalar(self, "strength", self.strength, scene)
+    scale: float | Tensor = scalar(1.0, "positive")
+    strength: float | Tensor = scalar(1.0)
 
     def apply(self, ctx: StepContext) -> None:
         q = ctx.state.pos * ctx.scalar(self.scale) + 0.5 * ctx.world_time(3)
@@ -62,12 +61,8 @@ class Curl(Rule):
     is, exactly (analytic gradients of the noise).
     """
 
-    scale: float | Tensor = 1.0
-    strength: float | Tensor = 1.0
-
-    def validate(self, scene: Scene) -> None:
-        check_scalar(self, "scale", self.scale, scene, positive=True)
-        check_scalar(self, "strength", self.strength, scene)
+    scale: float | Tensor = scalar(1.0, "positive")
+    strength: float | Tensor = scalar(1.0)
 
     def apply(self, ctx: StepContext) -> None:
         scale = ctx.scalar(self.scale)
@@ -88,14 +83,9 @@ class Curl(Rule):
 class Wind(Rule):
     """Wind along ``direction``; with ``turbulence > 0`` its strength and direction gust with noise."""
 
-    direction: Vector
-    strength: float | Tensor = 1.0
-    turbulence: float | Tensor = 0.0
-
-    def validate(self, scene: Scene) -> None:
-        check_vector(self, "direction", self.direction, scene)
-        check_scalar(self, "strength", self.strength, scene)
-        check_scalar(self, "turbulence", self.turbulence, scene, nonnegative=True)
+    direction: Vector = vector()
+    strength: float | Tensor = scalar(1.0)
+    turbulence: float | Tensor = scalar(0.0, "nonnegative")
 
     def apply(self, ctx: StepContext) -> None:
         unit, _, _ = safe_unit(ctx.vector(self.direction))
@@ -118,14 +108,9 @@ class PositionNoise(Rule):
     displacement per second.
     """
 
-    scale: float | Tensor = 1.0
-    strength: float | Tensor = 0.1
-    speed: float | Tensor = 1.0
-
-    def validate(self, scene: Scene) -> None:
-        check_scalar(self, "scale", self.scale, scene, positive=True)
-        check_scalar(self, "strength", self.strength, scene)
-        check_scalar(self, "speed", self.speed, scene)
+    scale: float | Tensor = scalar(1.0, "positive")
+    strength: float | Tensor = scalar(0.1)
+    speed: float | Tensor = scalar(1.0)
 
     def constrain(self, ctx: StepContext) -> None:
         q = ctx.pos * ctx.scalar(self.scale) + ctx.world_time(3) * ctx.scalar(self.speed)

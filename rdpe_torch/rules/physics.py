@@ -13,7 +13,10 @@ from torch import Tensor
 
 from ..constants import constant
 
-from .base import Rule, Scene, StepContext, check_scalar, check_vector
+from ..scene import Scene
+from .base import Rule
+from .checks import check_scalar, scalar, vector
+from .context import StepContext
 from .vector_math import safe_unit
 
 
@@ -25,11 +28,8 @@ class Gravity(Rule):
         g: acceleration in scene units / s^2 (positive pulls toward -y).
     """
 
-    g: float | Tensor = 9.81
+    g: float | Tensor = scalar(9.81)
     conservative = True
-
-    def validate(self, scene: Scene) -> None:
-        check_scalar(self, "g", self.g, scene)
 
     def acceleration(self, ctx: StepContext) -> Tensor:
         a = torch.zeros_like(ctx.state.pos)
@@ -52,10 +52,7 @@ class Drag(Rule):
         k: rate in 1/s (>= 0).
     """
 
-    k: float | Tensor = 1.0
-
-    def validate(self, scene: Scene) -> None:
-        check_scalar(self, "k", self.k, scene, nonnegative=True)
+    k: float | Tensor = scalar(1.0, "nonnegative")
 
     def apply(self, ctx: StepContext) -> None:
         k = ctx.scalar(self.k)
@@ -71,10 +68,7 @@ class Acceleration(Rule):
         a: D numbers, or a ``[D]`` / ``[B, D]`` tensor, in scene units / s^2.
     """
 
-    a: tuple[float, ...] | Tensor = (0.0, 0.0, 0.0)
-
-    def validate(self, scene: Scene) -> None:
-        check_vector(self, "a", self.a, scene)
+    a: tuple[float, ...] | Tensor = vector((0.0, 0.0, 0.0))
 
     def apply(self, ctx: StepContext) -> None:
         ctx.accelerate(ctx.vector(self.a))
@@ -88,11 +82,12 @@ class SpeedLimit(Rule):
         min, max: speeds in scene units / s, ``0 <= min <= max``.
     """
 
-    min: float | Tensor = 0.0
+    min: float | Tensor = scalar(0.0, "nonnegative")
     max: float | Tensor = math.inf
+    velocity_constraint = True
 
     def validate(self, scene: Scene) -> None:
-        check_scalar(self, "min", self.min, scene, nonnegative=True)
+        super().validate(scene)
         if not (isinstance(self.max, (int, float)) and math.isinf(self.max) and self.max > 0):
             check_scalar(self, "max", self.max, scene, positive=True)
         if isinstance(self.min, (int, float)) and isinstance(self.max, (int, float)) and self.min > self.max:
@@ -122,14 +117,9 @@ class Friction(Rule):
         ground_y: height of the ground. strength: decay rate in 1/s. threshold: height of the layer.
     """
 
-    ground_y: float | Tensor = 0.0
-    strength: float | Tensor = 1.0
-    threshold: float | Tensor = 0.05
-
-    def validate(self, scene: Scene) -> None:
-        check_scalar(self, "ground_y", self.ground_y, scene)
-        check_scalar(self, "strength", self.strength, scene, nonnegative=True)
-        check_scalar(self, "threshold", self.threshold, scene, positive=True)
+    ground_y: float | Tensor = scalar(0.0)
+    strength: float | Tensor = scalar(1.0, "nonnegative")
+    threshold: float | Tensor = scalar(0.05, "positive")
 
     def apply(self, ctx: StepContext) -> None:
         h = ctx.state.pos[..., 1] - ctx.scalar(self.ground_y, 2)
@@ -156,12 +146,8 @@ class Buoyancy(Rule):
         surface_y: height of the surface. density: buoyancy per unit depth.
     """
 
-    surface_y: float | Tensor = 0.0
-    density: float | Tensor = 1.0
-
-    def validate(self, scene: Scene) -> None:
-        check_scalar(self, "surface_y", self.surface_y, scene)
-        check_scalar(self, "density", self.density, scene)
+    surface_y: float | Tensor = scalar(0.0)
+    density: float | Tensor = scalar(1.0)
 
     def apply(self, ctx: StepContext) -> None:
         depth = ctx.scalar(self.surface_y, 2) - ctx.state.pos[..., 1]

@@ -9,7 +9,10 @@ import torch
 from torch import Tensor
 
 from .. import random as rnd
-from .base import Rule, Scene, StepContext, check_scalar, check_vector
+from ..scene import Scene
+from .base import Rule
+from .checks import scalar, vector
+from .context import StepContext
 from .vector_math import safe_norm, safe_unit
 
 Vector = Sequence[float] | Tensor
@@ -26,14 +29,9 @@ def clamp_norm(v: Tensor, max_norm) -> Tensor:
 class Seek(Rule):
     """Steer toward ``target``: ``s = dir(T - x) * max_speed - v``, ``|s| <= max_force``, ``v += s dt``."""
 
-    target: Vector
-    max_speed: float | Tensor = 1.0
-    max_force: float | Tensor = 1.0
-
-    def validate(self, scene: Scene) -> None:
-        check_vector(self, "target", self.target, scene)
-        check_scalar(self, "max_speed", self.max_speed, scene, nonnegative=True)
-        check_scalar(self, "max_force", self.max_force, scene, nonnegative=True)
+    target: Vector = vector()
+    max_speed: float | Tensor = scalar(1.0, "nonnegative")
+    max_force: float | Tensor = scalar(1.0, "nonnegative")
 
     def apply(self, ctx: StepContext) -> None:
         unit, _, ok = safe_unit(ctx.vector(self.target) - ctx.state.pos, 1e-3)
@@ -45,16 +43,10 @@ class Seek(Rule):
 class Flee(Rule):
     """Steer away from ``target`` within ``panic_radius`` (everywhere if 0), like :class:`Seek` reversed."""
 
-    target: Vector
-    max_speed: float | Tensor = 1.0
-    max_force: float | Tensor = 1.0
-    panic_radius: float | Tensor = 0.0
-
-    def validate(self, scene: Scene) -> None:
-        check_vector(self, "target", self.target, scene)
-        check_scalar(self, "max_speed", self.max_speed, scene, nonnegative=True)
-        check_scalar(self, "max_force", self.max_force, scene, nonnegative=True)
-        check_scalar(self, "panic_radius", self.panic_radius, scene, nonnegative=True)
+    target: Vector = vector()
+    max_speed: float | Tensor = scalar(1.0, "nonnegative")
+    max_force: float | Tensor = scalar(1.0, "nonnegative")
+    panic_radius: float | Tensor = scalar(0.0, "nonnegative")
 
     def apply(self, ctx: StepContext) -> None:
         unit, d, ok = safe_unit(ctx.state.pos - ctx.vector(self.target), 1e-3)
@@ -68,16 +60,10 @@ class Flee(Rule):
 class Arrive(Rule):
     """Seek that slows down inside ``slowing_radius``: desired speed ``max_speed * min(1, d / slowing_radius)``."""
 
-    target: Vector
-    max_speed: float | Tensor = 1.0
-    max_force: float | Tensor = 1.0
-    slowing_radius: float | Tensor = 0.5
-
-    def validate(self, scene: Scene) -> None:
-        check_vector(self, "target", self.target, scene)
-        check_scalar(self, "max_speed", self.max_speed, scene, nonnegative=True)
-        check_scalar(self, "max_force", self.max_force, scene, nonnegative=True)
-        check_scalar(self, "slowing_radius", self.slowing_radius, scene, positive=True)
+    target: Vector = vector()
+    max_speed: float | Tensor = scalar(1.0, "nonnegative")
+    max_force: float | Tensor = scalar(1.0, "nonnegative")
+    slowing_radius: float | Tensor = scalar(0.5, "positive")
 
     def apply(self, ctx: StepContext) -> None:
         unit, d, ok = safe_unit(ctx.vector(self.target) - ctx.state.pos, 1e-3)
@@ -93,15 +79,11 @@ class Wander(Rule):
     Seeded: the force is a hash of (world seed, the rule, the time bucket, the particle).
     """
 
-    strength: float | Tensor = 1.0
-    frequency: float | Tensor = 2.0
-
-    def validate(self, scene: Scene) -> None:
-        check_scalar(self, "strength", self.strength, scene, nonnegative=True)
-        check_scalar(self, "frequency", self.frequency, scene, positive=True)
+    strength: float | Tensor = scalar(1.0, "nonnegative")
+    frequency: float | Tensor = scalar(2.0, "positive")
 
     def apply(self, ctx: StepContext) -> None:
         freq = ctx.param(self.frequency, 1).to(torch.float64)
         bucket = torch.floor(ctx.time * freq).to(torch.int64).expand(ctx.scene.num_worlds)
-        u = rnd.uniform(ctx.state.seed, bucket, ctx._stream(0), (ctx.scene.num_particles, ctx.scene.dim), ctx.dtype)
+        u = rnd.uniform(ctx.state.seed, bucket, ctx.stream(0), (ctx.scene.num_particles, ctx.scene.dim), ctx.dtype)
         ctx.accelerate((2 * u - 1) * ctx.scalar(self.strength))

@@ -8,17 +8,20 @@ so its results depend on order).
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
+from typing import ClassVar
 
 import torch
 from torch import Tensor
 
-from .base import Rule, Scene, StepContext, check_scalar
-from .neighbor_base import NeighborRule
+from ..pairwise.terms import PairTerm
+from .base import NeighborRule, Rule
+from .checks import scalar
+from .context import StepContext
 
 
-def _check_type(rule: Rule, name: str, value, scene: Scene, optional: bool = False) -> None:
+def check_type(rule: Rule, name: str, value, scene, optional: bool = False) -> None:
+    """``value`` is a type id of the scene (or None when ``optional``)."""
     if value is None and optional:
         return
     if not isinstance(value, int) or isinstance(value, bool) or value < 0:
@@ -46,38 +49,48 @@ class Typed(Rule):
     def conservative(self) -> bool:  # type: ignore[override]
         return False
 
+    @property
+    def velocity_constraint(self) -> bool:  # type: ignore[override]
+        return self.rule.velocity_constraint
+
     def neighbor_radius(self):
         return self.rule.neighbor_radius()
+
+    def pair_terms(self) -> tuple[PairTerm, ...]:
+        return tuple(t.restricted(self.self_type, self.other_type) for t in self.rule.pair_terms())
+
+    def periodic_axes(self, dim: int) -> tuple[int, ...]:
+        return self.rule.periodic_axes(dim)
 
     def requires(self) -> frozenset[str]:
         return self.rule.requires() | {"type"}
 
-    def prepare(self, scene: Scene) -> "Typed":
+    def prepare(self, scene) -> "Typed":
         inner = self.rule.prepare(scene)
         return self if inner is self.rule else Typed(inner, self.self_type, self.other_type, name=self.name)
 
-    def validate(self, scene: Scene) -> None:
-        _check_type(self, "self_type", self.self_type, scene)
-        _check_type(self, "other_type", self.other_type, scene, optional=True)
+    def validate(self, scene) -> None:
+        check_type(self, "self_type", self.self_type, scene)
+        check_type(self, "other_type", self.other_type, scene, optional=True)
         self.rule.validate(scene)
+        for term in self.rule.pair_terms():
+            if self.other_type is not None and term.neighbor_type not in (None, self.other_type):
+                raise ValueError(f"Typed.other_type: {self.other_type} contradicts the neighbor type "
+                                 f"{term.neighbor_type} that {self.rule.label} already reads")
 
-    def _mask(self, ctx: StepContext) -> Tensor:
-        return ctx.state.type == self.self_type
-
-    def _child(self, ctx: StepContext) -> StepContext:
-        child = ctx.restricted(self.other_type)
-        child.particle_mask = self._mask(ctx) if ctx.particle_mask is None else ctx.particle_mask & self._mask(ctx)
-        return child
+    def _child(self, ctx: StepContext) -> tuple[StepContext, Tensor]:
+        mask = ctx.state.type == self.self_type
+        return ctx.restricted(mask, self.other_type), mask
 
     def apply(self, ctx: StepContext) -> None:
-        child = self._child(ctx)
+        child, mask = self._child(ctx)
         self.rule.apply(child)
-        ctx.merge(child, self._mask(ctx))
+        ctx.merge(child, mask)
 
     def constrain(self, ctx: StepContext) -> None:
-        child = self._child(ctx)
+        child, mask = self._child(ctx)
         self.rule.constrain(child)
-        ctx.merge(child, self._mask(ctx))
+        ctx.merge(child, mask)
 
 
 @dataclass(frozen=True, eq=False)
@@ -96,40 +109,34 @@ class Convert(Rule):
     from_type: int = 0
     to_type: int = 1
     trigger_type: int | None = None
-    radius: float | Tensor | None = None
-    rate: float | Tensor | None = None
-    probability: float | Tensor | None = None
+    radius: float | Tensor | None = scalar(None, "positive", optional=True)
+    rate: float | Tensor | None = scalar(None, "nonnegative", optional=True)
+    probability: float | Tensor | None = scalar(None, "fraction", optional=True)
 
-    def neighbor_radius(self):
-        return self.radius if self.trigger_type is not None else None
+    def pair_terms(self) -> tuple[PairTerm, ...]:
+        if self.trigger_type is None:
+            return ()
+        return (PairTerm("contacts", 1.0, self.radius, own_type=self.from_type, neighbor_type=self.trigger_type),)
 
     def requires(self) -> frozenset[str]:
         return frozenset({"type"})
 
-    def validate(self, scene: Scene) -> None:
-        _check_type(self, "from_type", self.from_type, scene)
-        _check_type(self, "to_type", self.to_type, scene)
-        _check_type(self, "trigger_type", self.trigger_type, scene, optional=True)
+    def validate(self, scene) -> None:
+        super().validate(scene)
+        check_type(self, "from_type", self.from_type, scene)
+        check_type(self, "to_type", self.to_type, scene)
+        check_type(self, "trigger_type", self.trigger_type, scene, optional=True)
         if (self.rate is None) == (self.probability is None):
             raise ValueError("Convert: give exactly one of rate (per second) or probability (per step)")
-        if self.rate is not None:
-            check_scalar(self, "rate", self.rate, scene, nonnegative=True)
-        else:
-            check_scalar(self, "probability", self.probability, scene, nonnegative=True)
-            if isinstance(self.probability, (int, float)) and self.probability > 1:
-                raise ValueError(f"Convert.probability: expected at most 1, got {self.probability}")
-        if self.trigger_type is not None:
-            if self.radius is None:
-                raise ValueError("Convert.radius: required with a trigger_type (the contact distance)")
-            check_scalar(self, "radius", self.radius, scene, positive=True)
-        elif self.radius is not None:
+        if self.trigger_type is not None and self.radius is None:
+            raise ValueError("Convert.radius: required with a trigger_type (the contact distance)")
+        if self.trigger_type is None and self.radius is not None:
             raise ValueError("Convert.radius: only meaningful with a trigger_type")
 
     def apply(self, ctx: StepContext) -> None:
         types = ctx.state.type
         if self.trigger_type is not None:
-            p = ctx.pairs(self.radius)
-            contacts = p.count(p.gather(types) == self.trigger_type)
+            contacts = ctx.sums()["contacts"]
         else:
             contacts = torch.ones(types.shape, dtype=ctx.dtype, device=ctx.device)
         if self.rate is not None:
@@ -140,60 +147,61 @@ class Convert(Rule):
         ctx.set("type", torch.where(hit, self.to_type, ctx.value("type")))
 
 
-def _nearest_of_type(ctx: StepContext, radius, target_type: int) -> tuple[Tensor, Tensor]:
-    """(unit vector to the nearest neighbor of ``target_type`` within ``radius``, whether found)."""
-    p = ctx.pairs(radius)
-    candidate = p.mask & (p.gather(ctx.state.type) == target_type)
-    d2 = torch.where(candidate, p.dist2, math.inf)
-    nearest = d2.argmin(-1, keepdim=True)
-    found = candidate.any(-1)
-    unit = torch.gather(p.unit, 2, nearest[..., None].expand(-1, -1, -1, ctx.scene.dim)).squeeze(2)
-    return unit, found
+def toward(p):
+    """The unit vector to the neighbor (0 if coincident)."""
+    return p.unit
 
 
 @dataclass(frozen=True, eq=False)
-class Chase(NeighborRule):
+class _Pursuit(NeighborRule):
+    """Particles of ``self_type`` accelerate at ``strength`` relative to the nearest particle of
+    :meth:`_target` within ``radius``: toward it (``sign = +1``, Chase) or away (-1, Evade)."""
+
+    sign: ClassVar[float] = 1.0
+
+    def _target(self) -> int:
+        raise NotImplementedError
+
+    def requires(self) -> frozenset[str]:
+        return frozenset({"type"})
+
+    def validate(self, scene) -> None:
+        super().validate(scene)
+        check_type(self, "self_type", self.self_type, scene)  # type: ignore[attr-defined]
+        check_type(self, "target_type" if self.sign > 0 else "threat_type", self._target(), scene)
+
+    def pair_terms(self) -> tuple[PairTerm, ...]:
+        return (PairTerm("nearest", toward, self.radius, reduce="nearest",  # type: ignore[attr-defined]
+                         own_type=self.self_type, neighbor_type=self._target()),)  # type: ignore[attr-defined]
+
+    def apply(self, ctx: StepContext) -> None:
+        unit, found = ctx.sums()["nearest"]
+        act = (found & (ctx.state.type == self.self_type))[..., None]  # type: ignore[attr-defined]
+        ctx.accelerate(torch.where(act, unit, 0.0) * (self.sign * ctx.scalar(self.strength)))  # type: ignore[attr-defined]
+
+
+@dataclass(frozen=True, eq=False)
+class Chase(_Pursuit):
     """Particles of ``self_type`` accelerate at ``strength`` toward the nearest ``target_type`` within ``radius``."""
 
     self_type: int = 0
     target_type: int = 1
-    radius: float | Tensor = 0.3
-    strength: float | Tensor = 1.0
+    radius: float | Tensor = scalar(0.3, "positive")
+    strength: float | Tensor = scalar(1.0)
 
-    def requires(self) -> frozenset[str]:
-        return frozenset({"type"})
-
-    def validate(self, scene: Scene) -> None:
-        super().validate(scene)
-        _check_type(self, "self_type", self.self_type, scene)
-        _check_type(self, "target_type", self.target_type, scene)
-        check_scalar(self, "strength", self.strength, scene)
-
-    def apply(self, ctx: StepContext) -> None:
-        unit, found = _nearest_of_type(ctx, self.radius, self.target_type)
-        act = (found & (ctx.state.type == self.self_type))[..., None]
-        ctx.accelerate(torch.where(act, unit, 0.0) * ctx.scalar(self.strength))
+    def _target(self) -> int:
+        return self.target_type
 
 
 @dataclass(frozen=True, eq=False)
-class Evade(NeighborRule):
+class Evade(_Pursuit):
     """Particles of ``self_type`` accelerate at ``strength`` away from the nearest ``threat_type`` within ``radius``."""
 
     self_type: int = 1
     threat_type: int = 0
-    radius: float | Tensor = 0.3
-    strength: float | Tensor = 1.0
+    radius: float | Tensor = scalar(0.3, "positive")
+    strength: float | Tensor = scalar(1.0)
+    sign: ClassVar[float] = -1.0
 
-    def requires(self) -> frozenset[str]:
-        return frozenset({"type"})
-
-    def validate(self, scene: Scene) -> None:
-        super().validate(scene)
-        _check_type(self, "self_type", self.self_type, scene)
-        _check_type(self, "threat_type", self.threat_type, scene)
-        check_scalar(self, "strength", self.strength, scene)
-
-    def apply(self, ctx: StepContext) -> None:
-        unit, found = _nearest_of_type(ctx, self.radius, self.threat_type)
-        act = (found & (ctx.state.type == self.self_type))[..., None]
-        ctx.accelerate(-torch.where(act, unit, 0.0) * ctx.scalar(self.strength))
+    def _target(self) -> int:
+        return self.threat_type

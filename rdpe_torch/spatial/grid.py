@@ -19,6 +19,7 @@ from torch import Tensor
 
 from ..constants import constant
 
+from .geometry import minimum_image
 from .morton import MAX_BITS
 
 CELL_MARGIN = 1e-6
@@ -258,8 +259,7 @@ class Grid:
             return disp
         lengths = constant([length if wraps else 1.0 for length, wraps in zip(self.lengths, self.periodic)],
                            disp.dtype, disp.device)
-        mask = constant(self.periodic, disp.dtype, disp.device)
-        return disp - mask * lengths * torch.round(disp / lengths)
+        return torch.where(constant(self.periodic, torch.bool, disp.device), minimum_image(disp, lengths), disp)
 
     def wrap(self, pos: Tensor) -> Tensor:
         """Positions ``[..., D]`` with periodic axes mapped into ``[origin, origin + length)``."""

@@ -32,6 +32,7 @@ import torch
 from torch import Tensor
 
 from .cells import SENTINEL_KEY, CellTable, SpatialHash, TableKind
+from .geometry import minimum_image
 from .grid import Grid
 
 Strategy = Literal["first", "nearest"]
@@ -60,6 +61,11 @@ class NeighborCapacity:
             raise ValueError(f"neighbors: expected a non-negative int, got {self.neighbors!r}")
         if not (isinstance(self.cell, int) and self.cell >= 1):
             raise ValueError(f"cell: expected a positive int, got {self.cell!r}")
+
+    def grown(self, needed: Tensor | tuple[int, int], slack: float = 1.25) -> "NeighborCapacity":
+        """A capacity that holds ``needed`` = (neighbors, cell) with headroom (one host sync for a tensor)."""
+        most, occupancy = (int(v) for v in (needed.tolist() if isinstance(needed, Tensor) else needed))
+        return NeighborCapacity(max(self.neighbors, round_capacity(most, slack)), max(self.cell, round_capacity(occupancy, slack)))
 
 
 @dataclass(frozen=True)
@@ -133,7 +139,7 @@ class _Pairs:
     occupancy: int  # particles in the fullest cell
 
 
-def _compact_pairs(
+def compact_pairs(
     table: CellTable,
     pos: Tensor,
     radius: float,
@@ -200,7 +206,7 @@ def _compact_pairs(
             d = col.index_select(0, other) - col.index_select(0, center)
             for wrapped_axis, length in periodic:
                 if wrapped_axis == axis:
-                    d = d - length * torch.round(d / length)
+                    d = minimum_image(d, length)
             dist2 = d * d if dist2 is None else torch.addcmul(dist2, d, d)
         keep = dist2 < r2
         if not half:
@@ -247,7 +253,7 @@ def _neighbors_compact(
 ) -> Neighbors:
     device = pos.device
     num = table.num_particles
-    pairs = _compact_pairs(table, pos, radius, with_rank=max_neighbors is not None and strategy == "first",
+    pairs = compact_pairs(table, pos, radius, with_rank=max_neighbors is not None and strategy == "first",
                            chunk_size=chunk_size)
     center, other, dist2 = pairs.center, pairs.other, pairs.dist2
     rank, true_count = _rank_in_group(center, pairs.num_alive)
@@ -426,6 +432,33 @@ def _neighbors_triton(table: CellTable, pos: Tensor, radius: float, capacity: Ne
     return Neighbors(index, mask, count, overflow, torch.stack([most, occupancy.to(torch.int64)]), radius, table.grid)
 
 
+@dataclass(frozen=True)
+class NeighborPlan:
+    """How a step finds neighbor lists: fixed for one compiled or captured step.
+
+    Attributes:
+        grid: the hash grid (cells at least ``radius`` wide).
+        radius: the search radius, the largest radius of the step's neighbor rules.
+        capacity: list widths for padded lists (None where only exact edge lists are used).
+        method: how padded lists are built: ``"compact"``, ``"padded"`` or ``"triton"``.
+        max_neighbors, strategy: an optional cap on the lists (see :func:`find_neighbors`).
+    """
+
+    grid: Grid
+    radius: float
+    capacity: NeighborCapacity | None = None
+    method: str = "padded"
+    max_neighbors: int | None = None
+    strategy: str = "nearest"
+
+    def lists(self, table: CellTable, pos: Tensor) -> Neighbors:
+        """The padded :class:`Neighbors` of ``pos`` at the search radius."""
+        if self.capacity is None:
+            raise RuntimeError("NeighborPlan.lists: no capacity allocated")
+        return find_neighbors(table, pos, self.radius, self.capacity, max_neighbors=self.max_neighbors,
+                              strategy=self.strategy, method=self.method)
+
+
 def round_capacity(needed: int, slack: float = 1.25, multiple: int = 8) -> int:
     """A capacity above ``needed`` with headroom ``slack``, rounded up to ``multiple``."""
     want = max(1, math.ceil(needed * slack))
@@ -437,7 +470,7 @@ def estimate_capacity(
 ) -> NeighborCapacity:
     """Capacities that hold the current lists with headroom (the allocate step; syncs with the host)."""
     flat = pos.reshape(-1, pos.shape[-1])
-    pairs = _compact_pairs(table, flat, radius)
+    pairs = compact_pairs(table, flat, radius)
     _, sizes = _rank_in_group(pairs.center, pairs.num_alive)
     most = int(sizes.max()) if sizes.numel() else 0
     return NeighborCapacity(round_capacity(most, slack, multiple), round_capacity(pairs.occupancy, slack, multiple))
@@ -512,28 +545,39 @@ class NeighborSearch:
                 return nbrs
             if not bool(nbrs.overflow):
                 return nbrs
-            self._grow(nbrs.needed)
+            self.grow(nbrs.needed)
+
+    def record(self, overflow: Tensor, needed: Tensor) -> None:
+        """Remember an unchecked overflow flag and the capacity it needed (no host sync)."""
+        if self.pending_overflow is None:
+            self.pending_overflow, self.pending_needed = overflow, needed
+        else:
+            self.pending_overflow = self.pending_overflow | overflow
+            self.pending_needed = torch.maximum(self.pending_needed, needed)
 
     def _record(self, nbrs: Neighbors) -> None:
-        if self.pending_overflow is None:
-            self.pending_overflow, self.pending_needed = nbrs.overflow, nbrs.needed
-        else:
-            self.pending_overflow = self.pending_overflow | nbrs.overflow
-            self.pending_needed = torch.maximum(self.pending_needed, nbrs.needed)
+        self.record(nbrs.overflow, nbrs.needed)
 
-    def _grow(self, needed: Tensor) -> None:
-        most, occupancy = (int(v) for v in needed.tolist())
-        self.capacity = NeighborCapacity(
-            max(self.capacity.neighbors, round_capacity(most, self.slack)),
-            max(self.capacity.cell, round_capacity(occupancy, self.slack)),
-        )
+    def grow(self, needed: Tensor | tuple[int, int]) -> None:
+        """Grow the capacity to hold ``needed`` (neighbors, cell) with the search's slack."""
+        self.capacity = (self.capacity or NeighborCapacity(0, 1)).grown(needed, self.slack)
         self.reallocations += 1
+
+    def allocate(self, table: CellTable, pos: Tensor) -> NeighborCapacity:
+        """The capacity, estimated from ``pos`` on first use (one host sync)."""
+        if self.capacity is None:
+            self.capacity = estimate_capacity(table, pos, self.radius, slack=self.slack)
+        return self.capacity
+
+    def plan(self, method: str) -> "NeighborPlan":
+        """The search as a :class:`NeighborPlan` whose dense lists are built with ``method``."""
+        return NeighborPlan(self.grid, self.radius, self.capacity, method, self.max_neighbors, self.strategy)
 
     def resolve_pending(self) -> bool:
         """Whether an unchecked call since the last resolve overflowed (one host sync); if so,
         the capacity has been grown to what those calls needed."""
         overflowed = self.pending_overflow is not None and bool(self.pending_overflow)
         if overflowed:
-            self._grow(self.pending_needed)
+            self.grow(self.pending_needed)
         self.pending_overflow = self.pending_needed = None
         return overflowed

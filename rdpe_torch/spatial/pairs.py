@@ -26,6 +26,7 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor
 
+from .geometry import minimum_image
 from .grid import CELL_MARGIN, Grid
 
 DEFAULT_SUBDIVISIONS = 4
@@ -221,7 +222,7 @@ def pair_list(
             col = columns[axis]
             d = col.index_select(0, other) - col.index_select(0, center)
             if axis in periodic:
-                d = d - periodic[axis] * torch.round(d / periodic[axis])
+                d = minimum_image(d, periodic[axis])
             dist2 = d * d if dist2 is None else torch.addcmul(dist2, d, d)
         keep = dist2 < r2
         if not half:

@@ -1,0 +1,224 @@
+"""The pair backends: one object per simulation evaluates every declared pair term of a step.
+
+* :class:`EdgeBackend` (``"torch-edges"``): exact edge lists from the cell table, terms
+  evaluated on ``[E]`` edges. The CPU default; it synchronizes with the host (edge counts).
+* :class:`DenseBackend` (``"torch-dense"``): padded ``[B, N, K]`` lists of a fixed capacity;
+  no host synchronization, so it runs under ``torch.compile`` and in CUDA graphs. A list
+  longer than the capacity is reported (``overflow``, ``needed``), never truncated silently.
+* :class:`FusedBackend` (``"fused"``): one generated Triton kernel for all terms, no lists
+  (CUDA, or Triton's interpreter); its gradients come from the edge backend. Terms the code
+  generator cannot express go to a dense fallback, named in ``unfused``.
+
+:func:`choose_backend` picks one from the scene, once.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any, Sequence
+
+import torch
+from torch import Tensor
+
+from ..expr.nodes import Unsupported
+from ..spatial.cells import CellTable
+from ..spatial.grid import Grid
+from ..spatial.neighbors import NeighborCapacity, NeighborPlan, compact_pairs, find_neighbors
+from .codegen import trace_terms
+from .fused import FusedProgram, fused_columns, interpreting, triton_available
+from .terms import BoundTerm, resolve_terms
+from .torch_pairs import DenseLayout, EdgeLayout, PairInputs, evaluate_dense, evaluate_edges
+
+
+@dataclass
+class PairResult:
+    """One evaluation: ``sums`` per term key; ``overflow``/``needed`` from dense lists (else None)."""
+
+    sums: dict[tuple, Any]
+    overflow: Tensor | None = None
+    needed: Tensor | None = None
+
+
+def pair_inputs(state, channels: Sequence[str] = ()) -> PairInputs:
+    chans = {name: state.channels[name] for name in channels if name in state.channels}
+    return PairInputs(state.vel, state.type, chans or dict(state.channels))
+
+
+def dense_geometry(nbrs, pos: Tensor, grid: Grid) -> tuple[DenseLayout, Tensor, Tensor, Tensor]:
+    """``(layout, valid [B, N, K, 1], disp [B, N, K, D], dist2 [B, N, K, 1])`` of padded lists."""
+    b, n, d = pos.shape
+    k = nbrs.width
+    index = nbrs.index.reshape(b, n, k)
+    flat = pos.reshape(b * n, d)
+    disp = grid.minimum_image(flat.index_select(0, nbrs.index.reshape(-1)).reshape(b, n, k, d) - pos[:, :, None, :])
+    return DenseLayout(index), nbrs.mask.reshape(b, n, k, 1), disp, (disp * disp).sum(-1, keepdim=True)
+
+
+def edge_geometry(table: CellTable, pos: Tensor, plan: NeighborPlan) -> tuple[EdgeLayout, Tensor, Tensor]:
+    """``(layout, disp [E, D], dist2 [E, 1])``: every pair within the search radius (or the capped
+    lists' pairs), ``disp`` differentiable in ``pos``, ``dist2`` the search's own (for radius tests)."""
+    b, n, d = pos.shape
+    flat = pos.reshape(b * n, d)
+    if plan.max_neighbors is None:
+        pairs = compact_pairs(table, flat.detach(), plan.radius)
+        row = table.order.index_select(0, pairs.center)
+        col = table.order.index_select(0, pairs.other)
+        dist2 = pairs.dist2[:, None]
+    else:
+        nbrs = find_neighbors(table, flat.detach(), plan.radius, NeighborCapacity(plan.max_neighbors, 1),
+                              max_neighbors=plan.max_neighbors, strategy=plan.strategy, method="compact")
+        row, slot = nbrs.mask.nonzero(as_tuple=True)
+        col = nbrs.index[row, slot]
+        dist2 = None
+    disp = plan.grid.minimum_image(flat.index_select(0, col) - flat.index_select(0, row))
+    if dist2 is None:
+        dist2 = (disp.detach() * disp.detach()).sum(-1, keepdim=True)
+    world = torch.div(row, n, rounding_mode="floor")
+    return EdgeLayout(row, col, world, (b, n)), disp, dist2
+
+
+class EdgeBackend:
+    """Pair terms on exact edge lists (torch; synchronizes with the host)."""
+
+    name = "torch-edges"
+    syncs = True
+    unfused: tuple = ()
+
+    def evaluate(self, terms: Sequence[BoundTerm], table: CellTable, state, inputs, plan: NeighborPlan) -> PairResult:
+        if not terms:
+            return PairResult({})
+        layout, disp, dist2 = edge_geometry(table, state.pos, plan)
+        return PairResult(evaluate_edges(resolve_terms(terms, inputs), layout, disp, dist2, pair_inputs(state)))
+
+
+class DenseBackend:
+    """Pair terms on padded lists of a fixed capacity (torch; no host synchronization)."""
+
+    name = "torch-dense"
+    syncs = False
+    unfused: tuple = ()
+
+    def evaluate(self, terms: Sequence[BoundTerm], table: CellTable, state, inputs, plan: NeighborPlan) -> PairResult:
+        if not terms:
+            return PairResult({})
+        nbrs = plan.lists(table, state.pos)
+        layout, valid, disp, dist2 = dense_geometry(nbrs, state.pos, plan.grid)
+        sums = evaluate_dense(resolve_terms(terms, inputs), layout, valid, disp, dist2, pair_inputs(state))
+        return PairResult(sums, nbrs.overflow, nbrs.needed)
+
+
+class FusedBackend:
+    """Pair terms in one generated kernel (no lists); gradients through the edge backend.
+
+    Args:
+        block, tile: particles per program and neighbor candidates per inner step of the kernel.
+    """
+
+    name = "fused"
+    syncs = False
+
+    def __init__(self, dim: int, dtype: torch.dtype, block: int | None = None, tile: int | None = None) -> None:
+        self.dim, self.dtype = dim, dtype
+        self.block, self.tile = block, tile
+        self.fallback = DenseBackend()
+        self._programs: dict[int, tuple[Any, FusedProgram | None, list, list]] = {}
+        self.unfused: tuple = ()
+
+    def split(self, terms: Sequence[BoundTerm]) -> tuple[list[BoundTerm], list[BoundTerm]]:
+        """(terms the kernel computes, terms it cannot express)."""
+        fused, rest = [], []
+        for bound in terms:
+            try:
+                trace_terms([bound], self.dim)
+            except Unsupported:
+                rest.append(bound)
+            else:
+                fused.append(bound)
+        return fused, rest
+
+    def _program(self, terms: Sequence[BoundTerm]):
+        """The kernel for ``terms`` (one per distinct terms tuple: the step's, Verlet's, counts)."""
+        entry = self._programs.get(id(terms))
+        if entry is None or entry[0] is not terms:
+            fused, rest = self.split(terms)
+            options = {k: v for k, v in (("block", self.block), ("tile", self.tile)) if v is not None}
+            program = FusedProgram.build(fused, self.dim, self.dtype, **options) if fused else None
+            entry = (terms, program, fused, rest)
+            if len(self._programs) >= 32:
+                self._programs.clear()
+            self._programs[id(terms)] = entry
+            self.unfused = tuple(sorted(set(self.unfused) | {b.key for b in rest}))
+        return entry[1], entry[3]
+
+    def evaluate(self, terms: Sequence[BoundTerm], table: CellTable, state, inputs, plan: NeighborPlan) -> PairResult:
+        if not terms:
+            return PairResult({})
+        program, rest = self._program(terms)
+        sums: dict[tuple, Any] = {}
+        result = PairResult(sums)
+        if program is not None:
+            pos = state.pos
+            channels = {name: state.channels[name] for name in program.plan.channels}
+
+            def reference(swapped, pos_, vel_, channels_):
+                layout, disp, dist2 = edge_geometry(table, pos_, plan)
+                chans = {**state.channels, **channels_}
+                found = evaluate_edges(swapped, layout, disp, dist2, PairInputs(vel_, state.type, chans))
+                return program.join(found, pos_.shape[0] * pos_.shape[1], pos_.dtype, pos_.device)
+
+            columns = fused_columns(program, reference, table, pos, state.vel, state.type, channels, inputs)
+            sums.update(program.split(columns, tuple(pos.shape[:2])))
+        if rest:
+            other = self.fallback.evaluate(rest, table, state, inputs, plan)
+            sums.update(other.sums)
+            result.overflow, result.needed = other.overflow, other.needed
+        return result
+
+
+def fused_supported(device: torch.device, dtype: torch.dtype) -> tuple[bool, str]:
+    """Whether the fused kernel can run here, and if not, why."""
+    if not triton_available():
+        return False, "Triton is not installed"
+    if device.type != "cuda" and not interpreting():
+        return False, "the fused kernel needs CUDA (or TRITON_INTERPRET=1)"
+    if dtype not in (torch.float32, torch.float64):
+        return False, f"the fused kernel computes in float32 or float64, not {dtype}"
+    return True, ""
+
+
+def choose_backend(method: str, device: torch.device, dtype: torch.dtype, dim: int, dense_table: bool,
+                   capped: bool) -> tuple[Any, str]:
+    """The backend for ``method`` (``"auto"``, ``"compact"``, ``"padded"``, ``"triton"``, ``"fused"``)
+    and the dense list method it uses, with why (``backend.reason``)."""
+    fused_ok, why = fused_supported(device, dtype)
+    if not dense_table:
+        fused_ok, why = False, "the cell table is sparse (a region much larger than the particles)"
+    if capped:
+        fused_ok, why = False, "a neighbor cap (max_neighbors) selects lists, which the fused kernel has none of"
+    if method in ("triton", "fused"):
+        if not fused_ok:
+            raise ValueError(f"neighbor_method: {method!r} needs the fused kernel, but {why}")
+        backend = FusedBackend(dim, dtype)
+        backend.reason = f"neighbor_method={method!r}"
+        return backend, "triton" if device.type == "cuda" else "padded"
+    if method == "auto":
+        if device.type == "cuda" and fused_ok:
+            backend = FusedBackend(dim, dtype)
+            backend.reason = "CUDA with Triton: one fused kernel"
+            return backend, "triton" if dtype == torch.float32 else "padded"
+        if device.type == "cpu":
+            backend = EdgeBackend()
+            backend.reason = "CPU: exact edge lists"
+            return backend, "compact"
+        backend = DenseBackend()
+        backend.reason = f"padded lists ({why})"
+        return backend, "padded"
+    if method == "compact":
+        backend = EdgeBackend()
+        backend.reason = "neighbor_method='compact'"
+        return backend, "compact"
+    if method == "padded":
+        backend = DenseBackend()
+        backend.reason = "neighbor_method='padded'"
+        return backend, "padded"
+    raise ValueError(f"neighbor_method: expected 'auto', 'compact', 'padded', 'triton' or 'fused', got {method!r}")

@@ -1,0 +1,409 @@
+"""Generating the fused kernel: every pair term of a scene traced into one Triton kernel.
+
+:func:`trace_terms` calls each term's functions on symbolic pairs (:class:`SymPair`), which
+records the same arithmetic the torch backend runs as an expression graph
+(:mod:`rdpe_torch.expr`). :func:`kernel_source` turns the graph into the source of one kernel:
+per block of particles (in cell order), for each of the 3^D cells around them, tiles of the
+cell's particles are loaded, every term's mask and value computed in registers and reduced into
+per-particle accumulators. No neighbor list exists. Query-level values (own velocity, per-world
+parameters and what depends only on them) are hoisted out of the loops; equal subexpressions
+of different terms are one node, computed once.
+
+Numbers and ``[B]`` tensors among a term's ``radius``/``params`` are runtime arguments (one row
+each of a ``[P, B]`` parameter table), so changing them compiles nothing; only the functions'
+structure and literals are part of the kernel.
+"""
+
+from __future__ import annotations
+
+import hashlib
+from dataclasses import dataclass, field
+from typing import Any, Sequence
+
+from torch import Tensor
+
+from ..expr.nodes import Expr, Tracer, Unsupported, VecExpr
+from ..params import Input
+from ..spatial.geometry import minimum_image, pair_distance, pair_unit
+from .terms import BoundTerm, PairTerm, Table
+
+
+@dataclass
+class Plan:
+    """What the generated kernel reads and writes, in argument order.
+
+    Attributes:
+        params: one entry per row of the ``[P, B]`` parameter table: the number or tensor it holds.
+        tables: the :class:`Table` objects, one pointer argument each.
+        channels: scalar channels read (own or neighbor), one sorted column each.
+        reads_vel, reads_type: whether velocities / types are loaded.
+        columns: per term key, ``(first column, width, reduce)``; ``"nearest"`` adds a found flag column.
+        num_columns: columns of the ``[M, C]`` output.
+    """
+
+    params: list[Any] = field(default_factory=list)
+    tables: list[Table] = field(default_factory=list)
+    channels: list[str] = field(default_factory=list)
+    reads_vel: bool = False
+    reads_type: bool = False
+    columns: dict[tuple, tuple[int, int, str]] = field(default_factory=dict)
+    num_columns: int = 0
+
+
+class _Slots:
+    """Assigns parameter rows and table pointers, reusing one slot for one object."""
+
+    def __init__(self, tracer: Tracer, plan: Plan) -> None:
+        self.tracer, self.plan = tracer, plan
+        self._params: dict[Any, Expr] = {}
+        self._tables: dict[int, "SymTable"] = {}
+        self._keep: list[Any] = []
+
+    def value(self, value: Any) -> Any:
+        if isinstance(value, Table):
+            if id(value) not in self._tables:
+                self._tables[id(value)] = SymTable(self.tracer, len(self.plan.tables), value)
+                self.plan.tables.append(value)
+            return self._tables[id(value)]
+        if isinstance(value, (Tensor, Input)) or isinstance(value, (int, float)) and not isinstance(value, bool):
+            key = id(value) if isinstance(value, (Tensor, Input)) else ("number", float(value))
+            if key not in self._params:
+                self._params[key] = self.tracer.leaf(f"param.{len(self.plan.params)}")
+                self.plan.params.append(value)
+                if isinstance(value, (Tensor, Input)):
+                    self._keep.append(value)  # ids stay unique while the plan lives
+            return self._params[key]
+        return value  # bools, strings: structure, baked in
+
+
+class SymTable:
+    """A traced :class:`Table`: ``table[type_i, type_j]`` is a lookup node."""
+
+    def __init__(self, tracer: Tracer, slot: int, table: Table) -> None:
+        self.tracer, self.slot, self.table = tracer, slot, table
+
+    def __getitem__(self, types: tuple[Expr, Expr]) -> Expr:
+        ti, tj = types
+        return self.tracer.node("lookup", self.slot, ti, tj)
+
+
+class SymPair:
+    """A traced pair (see :mod:`rdpe_torch.pairwise.terms` for the attributes)."""
+
+    def __init__(self, tracer: Tracer, dim: int, plan: Plan) -> None:
+        self.tracer, self.dim, self.plan = tracer, dim, plan
+        self.disp = VecExpr(tuple(tracer.leaf(f"d{a}") for a in "xyz"[:dim]))
+        self.dist2 = tracer.leaf("d2")
+        self.dist = pair_distance(self.dist2)
+        self.unit = pair_unit(self.disp, self.dist2, self.dist)
+        self.radius: Any = None
+
+    @property
+    def vel_i(self) -> VecExpr:
+        self.plan.reads_vel = True
+        return VecExpr(tuple(self.tracer.leaf(f"own.v{a}") for a in "xyz"[:self.dim]))
+
+    @property
+    def vel_j(self) -> VecExpr:
+        self.plan.reads_vel = True
+        return VecExpr(tuple(self.tracer.leaf(f"nb.v{a}") for a in "xyz"[:self.dim]))
+
+    @property
+    def type_i(self) -> Expr:
+        self.plan.reads_type = True
+        return self.tracer.leaf("own.type", "i")
+
+    @property
+    def type_j(self) -> Expr:
+        self.plan.reads_type = True
+        return self.tracer.leaf("nb.type", "i")
+
+    def own(self, name: str) -> Expr:
+        return self.tracer.leaf(f"own.c{self._channel(name)}")
+
+    def other(self, name: str) -> Expr:
+        return self.tracer.leaf(f"nb.c{self._channel(name)}")
+
+    def _channel(self, name: str) -> int:
+        if name not in self.plan.channels:
+            self.plan.channels.append(name)
+        return self.plan.channels.index(name)
+
+
+@dataclass
+class TracedTerm:
+    key: tuple
+    mask: Any
+    value: Any
+    reduce: str
+
+
+def trace_terms(terms: Sequence[BoundTerm], dim: int) -> tuple[Tracer, Plan, list[TracedTerm]]:
+    """Trace every term (raises :class:`Unsupported` if one cannot be expressed)."""
+    tracer = Tracer()
+    plan = Plan()
+    slots = _Slots(tracer, plan)
+    traced = []
+    for bound in terms:
+        term = bound.term
+        pair = SymPair(tracer, dim, plan)
+        radius = slots.value(term.radius)
+        if isinstance(radius, SymTable):
+            radius = radius[pair.type_i, pair.type_j]
+        pair.radius = radius
+        params = {k: slots.value(v) for k, v in term.params.items()}
+        mask = pair.dist2 < radius * radius
+        if term.own_type is not None:
+            mask = mask & (pair.type_i == term.own_type)
+        if term.neighbor_type is not None:
+            mask = mask & (pair.type_j == term.neighbor_type)
+        if term.where is not None:
+            mask = mask & term.where(pair, **params)
+        value = term.value(pair, **params) if callable(term.value) else float(term.value)
+        if not isinstance(mask, Expr) or mask.kind != "b":
+            raise Unsupported(f"{bound.key}: the mask is not a pair bool")
+        traced.append(TracedTerm(bound.key, mask, value, term.reduce))
+    return tracer, plan, traced
+
+
+# ----------------------------------------------------------------------------- emission
+_BINARY = {"add": "+", "sub": "-", "mul": "*", "div": "/", "lt": "<", "le": "<=", "gt": ">", "ge": ">=",
+           "eq": "==", "ne": "!=", "and": "&", "or": "|"}
+_UNARY = {"sqrt": "tl.sqrt", "exp": "tl.exp", "log": "tl.log", "sin": "tl.sin", "cos": "tl.cos",
+          "floor": "tl.floor", "abs": "tl.abs"}
+_GEOMETRY = {"dx", "dy", "dz", "d2"}
+
+
+class _Emitter:
+    """Writes nodes as assignments, query-level ones before the loops, pair-level ones inside."""
+
+    def __init__(self, tracer: Tracer, plan: Plan, dim: int, prefix: str = "n") -> None:
+        self.tracer, self.plan, self.dim, self.prefix = tracer, plan, dim, prefix
+        self.names: dict[int, str] = {}
+        self.level: dict[int, int] = {}  # 0 constant, 1 query, 2 pair
+        self.outer: list[str] = []
+        self.inner: list[str] = []
+        self.broadcast: set[int] = set()
+
+    def ref(self, node: Any, inside: bool) -> str:
+        if not isinstance(node, Expr):
+            return repr(float(node)) if not isinstance(node, bool) else repr(node)
+        name = self.emit(node)
+        if inside and self.level[node.index] == 1:
+            self.broadcast.add(node.index)
+            return name + "_b"
+        return name
+
+    def emit(self, node: Expr) -> str:
+        if node.index in self.names:
+            return self.names[node.index]
+        if node.op == "const":
+            value = node.args[0]
+            self.names[node.index] = repr(value) if node.kind != "f" else repr(float(value))
+            self.level[node.index] = 0
+            return self.names[node.index]
+        if node.op == "leaf":
+            return self._leaf(node)
+        args = node.args
+        slot = args[0].args[0] if node.op == "lookup" else None
+        inner_args = args[1:] if node.op == "lookup" else args
+        for a in inner_args:
+            self.emit(a)
+        inside = max([1] + [self.level[a.index] for a in inner_args]) == 2
+        refs = [self.ref(a, inside) for a in inner_args]
+        op = node.op
+        if op in _BINARY:
+            code = f"({refs[0]} {_BINARY[op]} {refs[1]})"
+        elif op in _UNARY:
+            code = f"{_UNARY[op]}({refs[0]})"
+        elif op == "neg":
+            code = f"(-{refs[0]})"
+        elif op == "not":
+            code = f"({refs[0]} == 0)"
+        elif op == "where":
+            code = f"tl.where({refs[0]}, {refs[1]}, {refs[2]})"
+        elif op == "max":
+            code = f"tl.maximum({refs[0]}, {refs[1]})"
+        elif op == "min":
+            code = f"tl.minimum({refs[0]}, {refs[1]})"
+        elif op == "tanh":
+            code = f"(1.0 - 2.0 / (tl.exp(2.0 * {refs[0]}) + 1.0))"
+        elif op == "lookup":
+            code = self._lookup(slot, refs, inside)
+        else:
+            raise Unsupported(f"the fused kernel has no {op!r}")
+        name = f"{self.prefix}{node.index}"
+        (self.inner if inside else self.outer).append(f"{name} = {code}")
+        self.names[node.index] = name
+        self.level[node.index] = 2 if inside else 1
+        return name
+
+    def _lookup(self, slot: int, refs: list[str], inside: bool) -> str:
+        table = self.plan.tables[slot]
+        t = table.num_types
+        index = f"{refs[0]} * {t} + {refs[1]}"
+        if table.per_world:
+            w = "wq_b" if inside else "wq"
+            index = f"({w} * {t} + {refs[0]}) * {t} + {refs[1]}"
+        mask = "ok" if inside else "valid"
+        return f"tl.load(t{slot}_ptr + ({index}), mask={mask}, other=0.0)"
+
+    def _leaf(self, node: Expr) -> str:
+        name = node.args[0]
+        if name in _GEOMETRY:
+            self.names[node.index], self.level[node.index] = name, 2
+        elif name.startswith("nb."):
+            self.names[node.index], self.level[node.index] = name[3:] + "j", 2
+        elif name.startswith("own."):
+            self.names[node.index], self.level[node.index] = name[4:] + "q", 1
+        elif name.startswith("param."):
+            self.names[node.index], self.level[node.index] = "p" + name[6:], 1
+        else:
+            raise Unsupported(f"unknown leaf {name!r}")
+        return self.names[node.index]
+
+
+@dataclass
+class Source:
+    text: str
+    key: str
+    plan: Plan
+
+
+_INDENT = "    "
+
+
+def kernel_source(terms: Sequence[BoundTerm], dim: int, dtype_name: str) -> Source:
+    """The kernel's source for ``terms`` (``dtype_name``: ``"float32"`` or ``"float64"``)."""
+    tracer, plan, traced = trace_terms(terms, dim)
+    em = _Emitter(tracer, plan, dim)
+    acc_lines, update_lines, store_lines = [], [], []
+    col = 0
+    for k, t in enumerate(traced):
+        mask = em.ref(t.mask, True)
+        comps = t.value.components if isinstance(t.value, VecExpr) else (t.value,)
+        refs = [em.ref(c, True) for c in comps]
+        width = len(comps)
+        plan.columns[t.key] = (col, width, t.reduce)
+        if t.reduce == "sum":
+            for c, r in enumerate(refs):
+                acc_lines.append(f"a{k}_{c} = tl.zeros([BLOCK], dtype=DTYPE)")
+                update_lines.append(f"a{k}_{c} += tl.sum(tl.where(ok & {mask}, {r}, 0.0), axis=1)")
+                store_lines.append((col + c, f"a{k}_{c}"))
+        else:
+            acc_lines.append(f"best{k} = tl.full([BLOCK], float('inf'), dtype=DTYPE)")
+            for c in range(width):
+                acc_lines.append(f"a{k}_{c} = tl.zeros([BLOCK], dtype=DTYPE)")
+            update_lines += [
+                f"key{k} = tl.where(ok & {mask}, d2, float('inf'))",
+                f"kmin{k} = tl.min(key{k}, axis=1)",
+                f"first{k} = tl.min(tl.where(key{k} == kmin{k}[:, None], lanes[None, :], TILE), axis=1)",
+                f"pick{k} = lanes[None, :] == first{k}[:, None]",
+                f"better{k} = kmin{k} < best{k}",
+                f"best{k} = tl.where(better{k}, kmin{k}, best{k})",
+            ]
+            for c, r in enumerate(refs):
+                update_lines.append(
+                    f"a{k}_{c} = tl.where(better{k}, tl.sum(tl.where(pick{k}, {r} + tl.zeros_like(d2), 0.0), axis=1), a{k}_{c})")
+                store_lines.append((col + c, f"a{k}_{c}"))
+            store_lines.append((col + width, f"tl.where(best{k} < float('inf'), 1.0, 0.0)"))
+            width += 1
+        col += width
+    plan.num_columns = col
+    broadcasts = [f"{em.names[i]}_b = {em.names[i]}[:, None]" for i in sorted(em.broadcast)]
+    text = _template(dim, plan, em.outer, broadcasts, em.inner, acc_lines, update_lines, store_lines)
+    text = text.replace("DTYPE", f"tl.{dtype_name}")
+    key = hashlib.sha1(text.encode()).hexdigest()[:16]
+    return Source(text.replace("KERNEL_NAME", f"pair_sums_{key}"), key, plan)
+
+
+def _min_image_code(axis: str) -> str:
+    """The minimum-image line of one axis, from :func:`~rdpe_torch.spatial.geometry.minimum_image`."""
+    t = Tracer()
+    em = _Emitter(t, Plan(), 3, prefix=f"mi{axis}_")
+    raw, length = t.leaf("param.raw"), t.leaf("param.length")
+    em.names[raw.index], em.level[raw.index] = f"r{axis}", 1
+    em.names[length.index], em.level[length.index] = f"l{axis}", 1
+    result = minimum_image(raw, length)
+    em.emit(result)
+    body = "; ".join(em.outer)
+    return f"{body}; d{axis} = {em.names[result.index]}" if body else f"d{axis} = {em.names[result.index]}"
+
+
+def _template(dim, plan: Plan, outer, broadcasts, inner, acc_lines, update_lines, store_lines) -> str:
+    axes = "xyz"[:dim]
+    args = [f"{a}_ptr" for a in axes]
+    own_loads = [f"{a}q = tl.load({a}_ptr + q, mask=valid, other=0.0)" for a in axes]
+    nb_loads = []
+    if plan.reads_vel:
+        args += [f"v{a}_ptr" for a in axes]
+        own_loads += [f"v{a}q = tl.load(v{a}_ptr + q, mask=valid, other=0.0)" for a in axes]
+        nb_loads += [f"v{a}j = tl.load(v{a}_ptr + j, mask=ok, other=0.0)" for a in axes]
+    if plan.reads_type:
+        args.append("type_ptr")
+        own_loads.append("typeq = tl.load(type_ptr + q, mask=valid, other=0)")
+        nb_loads.append("typej = tl.load(type_ptr + j, mask=ok, other=0)")
+    for c in range(len(plan.channels)):
+        args.append(f"c{c}_ptr")
+        own_loads.append(f"c{c}q = tl.load(c{c}_ptr + q, mask=valid, other=0.0)")
+        nb_loads.append(f"c{c}j = tl.load(c{c}_ptr + j, mask=ok, other=0.0)")
+    args += [f"t{k}_ptr" for k in range(len(plan.tables))]
+    param_loads = [f"p{k} = tl.load(param_ptr + {k} * num_worlds + wq, mask=valid, other=1.0)"
+                   for k in range(len(plan.params))]
+    geometry = []
+    for a in axes:
+        geometry.append(f"r{a} = tl.load({a}_ptr + j, mask=ok, other=0.0) - {a}q_b")
+        geometry.append(f"if P{a.upper()}:")
+        geometry.append(_INDENT + _min_image_code(a))
+        geometry.append("else:")
+        geometry.append(_INDENT + f"d{a} = r{a}")
+    geometry.append("d2 = " + " + ".join(f"d{a} * d{a}" for a in axes))
+    own_b = [f"{a}q_b = {a}q[:, None]" for a in axes]
+    lines = [
+        "import triton",
+        "import triton.language as tl",
+        "from rdpe_torch.spatial.triton_neighbors import cell_run",
+        "",
+        "",
+        "@triton.jit",
+        "def KERNEL_NAME(" + ", ".join(args) + ",",
+        "        cx_ptr, cy_ptr, cz_ptr, world_ptr, active_ptr, order_ptr, start_ptr, end_ptr, off_ptr,",
+        "        param_ptr, out_ptr, num, num_worlds, nx, ny, nz, num_cells, lx, ly, lz,",
+        "        PX: tl.constexpr, PY: tl.constexpr, PZ: tl.constexpr, DIM: tl.constexpr,",
+        "        BLOCK: tl.constexpr, TILE: tl.constexpr, NUM_OFFSETS: tl.constexpr):",
+    ]
+    body = [
+        "pid = tl.program_id(0)",
+        "q = pid * BLOCK + tl.arange(0, BLOCK)",
+        "valid = q < num",
+        "cxq = tl.load(cx_ptr + q, mask=valid, other=0)",
+        "cyq = tl.load(cy_ptr + q, mask=valid, other=0)",
+        "czq = tl.load(cz_ptr + q, mask=valid, other=0)",
+        "wq = tl.load(world_ptr + q, mask=valid, other=0)",
+        "live = (tl.load(active_ptr + q, mask=valid, other=0) != 0) & valid",
+        *own_loads, *param_loads, *outer, *acc_lines,
+        "lanes = tl.arange(0, TILE)",
+        "q_b = q[:, None]",
+        "wq_b = wq[:, None]",
+        *own_b, *broadcasts,
+        "for o in range(NUM_OFFSETS):",
+    ]
+    loop = [
+        "s, length = cell_run(o, off_ptr, cxq, cyq, czq, wq, live, start_ptr, end_ptr, nx, ny, nz, num_cells,",
+        "                     PX, PY, PZ, DIM)",
+        "longest = tl.max(length)",
+        "s_b = s[:, None]",
+        "length_b = length[:, None]",
+        "for t0 in range(0, longest, TILE):",
+    ]
+    tile = [
+        "t = t0 + lanes[None, :]",
+        "j = s_b + t",
+        "ok = (t < length_b) & (j != q_b)",
+        *geometry, *nb_loads, *inner, *update_lines,
+    ]
+    stores = ["row = tl.load(order_ptr + q, mask=valid, other=0).to(tl.int64) * " + str(plan.num_columns)]
+    stores += [f"tl.store(out_ptr + row + {c}, {v}, mask=valid)" for c, v in store_lines]
+    out = lines + [_INDENT + b for b in body] + [_INDENT * 2 + b for b in loop]
+    out += [_INDENT * 3 + b for b in tile] + [_INDENT + s for s in stores]
+    return "\n".join(out) + "\n"
