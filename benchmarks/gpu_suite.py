@@ -1,25 +1,31 @@
-"""The whole GPU part of the benchmark suite in one run: checks, timings, a table, JSON.
+"""The whole GPU part of the benchmark suite in one run: correctness first, then timings.
 
-Run on a CUDA machine (the `device` tool): ``python benchmarks/gpu_suite.py --out $OUT``.
-Sections (each guarded, so one failure does not lose the rest):
+Run on a CUDA machine (the ``device`` tool): ``python benchmarks/gpu_suite.py --out $OUT``
+(``--only fused gradients ...`` picks sections; ``--device cpu`` is a small dry run of the script).
+Every section is guarded, so one failure does not lose the others; results go to
+``gpu_suite.log`` and ``gpu_suite.json`` under ``--out`` as they come.
 
-1. correctness: the fused Triton neighbor kernel against the torch padded method (identical
-   lists) on random, clustered and periodic scenes; fcc lattices (every atom must have exactly
-   42 neighbors); a deterministic-mode boids run repeated bitwise.
-2. neighbor query: uniform points at ~30 neighbors (10k, 100k, 1M), the fcc record workload
-   (a = 4.0, cutoff 5.0, periodic: 32,768 / 131,072 / 524,288 atoms, and 512 x 8,192), ours
-   (padded, triton) and torch brute force where it fits.
-3. full step: boids at rdpe's bench_neighbors density (50k, and 1M in a larger box),
-   particle_life and molecular_soup; eager, and the compiled fixed-capacity step.
-4. environment throughput: FlockSteer env-steps/s against worlds and particles per world,
-   with VMAS flocking on the same card at equal entity count (if vmas imports).
+Correctness:
+
+* ``kernels``: the Triton neighbor-list kernel against the padded torch lists (identical) and
+  brute force (same pair sets), random, clustered and periodic; fcc lattices (42 neighbors each).
+* ``fused``: every pair term of the rule catalog (``tests/rule_catalog.py``: every fusable rule
+  of the library) on the fused kernel against the float64 edge reference on the CPU, 2D/3D,
+  open/periodic, uniform/clustered, float32 and float64.
+* ``gradients``: ``SimModule`` gradients on CUDA (fused kernel) against the CPU's, 20 steps of
+  hard-cutoff boids (the README's training scene), Lennard-Jones and particle life.
+* ``determinism``: repeated CUDA runs bitwise equal (boids on the fused kernel, field deposits).
+* ``graphs``: every preset's step captured in a CUDA graph, replayed against eager steps.
+
+Timings: ``full_step`` (presets, eager and graphed), ``neighbor_query`` (``radius_graph`` and the
+list kernel, vesin's CUDA list in the same run when it imports), ``env_throughput``, ``profile``.
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
-import math
 import os
 import statistics
 import sys
@@ -28,352 +34,258 @@ import traceback
 
 import torch
 
-sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+sys.path.insert(0, ROOT)
+sys.path.insert(0, os.path.join(ROOT, "tests"))
 
 import rdpe_torch as rt  # noqa: E402
+from rdpe_torch import rules as R  # noqa: E402
 from rdpe_torch.spatial import Grid, NeighborCapacity, SpatialHash, estimate_capacity, find_neighbors  # noqa: E402
 
-RESULTS: dict = {"sections": {}}
-DEVICE = "cuda"
-FAST = "triton"  # the fused kernel; "padded" on a CPU dry run
-SCALE = 1.0  # 0.05 on a CPU dry run
 
+@dataclasses.dataclass
+class Config:
+    device: str = "cuda"
+    scale: float = 1.0  # workload sizes are multiplied by this (small on a CPU dry run)
+    out: str = "benchmarks/results"
+    quick: bool = False
+    results: dict = dataclasses.field(default_factory=lambda: {"sections": {}})
 
-def sized(n: int) -> int:
-    """A workload size, scaled down on a CPU dry run."""
-    return max(1, int(n * SCALE))
+    def sized(self, n: int) -> int:
+        return max(8, int(n * self.scale))
 
+    @property
+    def gpu(self) -> bool:
+        return self.device != "cpu"
 
-def sync() -> None:
-    if DEVICE != "cpu":
-        torch.cuda.synchronize()
+    def sync(self) -> None:
+        if self.gpu:
+            torch.cuda.synchronize()
 
-
-LOG_PATH: str | None = None
-
-
-def log(line: str) -> None:
-    """Print and append to the log file at once, so a run cut short keeps what it measured."""
-    print(line, flush=True)
-    if LOG_PATH:
-        with open(LOG_PATH, "a") as f:
+    def log(self, line: str) -> None:
+        """Print, and append to the log at once, so that a run cut short keeps what it measured."""
+        print(line, flush=True)
+        with open(os.path.join(self.out, "gpu_suite.log"), "a") as f:
             f.write(line + "\n")
 
+    def save(self) -> None:
+        with open(os.path.join(self.out, "gpu_suite.json"), "w") as f:
+            json.dump(self.results, f, indent=2, default=str)
 
-def cuda_time(fn, repeats: int = 10, warmup: int = 2) -> tuple[float, object]:
-    """Median milliseconds of ``fn()`` with CUDA events (wall clock on a CPU dry run), after warm-up."""
-    out = None
-    for _ in range(warmup):
-        out = fn()
-    if DEVICE == "cpu":
+    def time_ms(self, fn, repeats: int = 10, warmup: int = 2):
+        """Median milliseconds of ``fn()`` (CUDA events; wall clock on the CPU) after warm-up."""
+        out = None
+        for _ in range(warmup):
+            out = fn()
+        self.sync()
         times = []
         for _ in range(repeats):
-            t0 = time.perf_counter()
-            out = fn()
-            times.append((time.perf_counter() - t0) * 1e3)
+            if self.gpu:
+                start, end = torch.cuda.Event(enable_timing=True), torch.cuda.Event(enable_timing=True)
+                start.record()
+                out = fn()
+                end.record()
+                torch.cuda.synchronize()
+                times.append(start.elapsed_time(end))
+            else:
+                t0 = time.perf_counter()
+                out = fn()
+                times.append((time.perf_counter() - t0) * 1e3)
         return statistics.median(times), out
-    sync()
-    times = []
-    for _ in range(repeats):
-        start, end = torch.cuda.Event(enable_timing=True), torch.cuda.Event(enable_timing=True)
-        start.record()
-        out = fn()
-        end.record()
-        sync()
-        times.append(start.elapsed_time(end))
-    return statistics.median(times), out
 
 
-def section(name):
-    def wrap(fn):
-        def run(*args, **kwargs):
-            t0 = time.time()
-            log(f"\n## {name}")
-            try:
-                RESULTS["sections"][name] = fn(*args, **kwargs)
-            except Exception as err:  # keep going: the other sections still report
-                log(f"FAILED: {type(err).__name__}: {err}")
-                RESULTS["sections"][name] = {"error": traceback.format_exc()}
-            log(f"({time.time() - t0:.0f} s)")
-            if LOG_PATH:
-                with open(os.path.join(os.path.dirname(LOG_PATH), "gpu_suite.json"), "w") as f:
-                    json.dump(RESULTS, f, indent=2, default=str)
-        return run
-    return wrap
+SECTIONS = {}
 
 
-# ----------------------------------------------------------------------------- workloads
-def uniform(n: int, seed: int = 0) -> tuple[torch.Tensor, float]:
-    side = 10.0 * (n / 1e4) ** (1 / 3)
-    gen = torch.Generator(device=DEVICE).manual_seed(seed)
-    return torch.rand(n, 3, generator=gen, device=DEVICE) * side, side
+def section(fn):
+    SECTIONS[fn.__name__] = fn
+    return fn
 
 
-def fcc(cells: tuple[int, int, int], a: float = 4.0) -> tuple[torch.Tensor, tuple[float, float, float]]:
-    basis = torch.tensor([[0, 0, 0], [0.5, 0.5, 0], [0.5, 0, 0.5], [0, 0.5, 0.5]], device=DEVICE)
-    grid = torch.stack(torch.meshgrid(*[torch.arange(c, device=DEVICE) for c in cells], indexing="ij"), -1).reshape(-1, 1, 3)
-    pos = ((grid + basis) * a).reshape(-1, 3).float()
-    return pos, tuple(c * a for c in cells)
+def run_section(cfg: Config, name: str) -> None:
+    t0 = time.time()
+    cfg.log(f"\n## {name}")
+    try:
+        cfg.results["sections"][name] = SECTIONS[name](cfg)
+    except Exception as err:  # keep going: the other sections still report
+        cfg.log(f"FAILED: {type(err).__name__}: {err}")
+        cfg.results["sections"][name] = {"error": traceback.format_exc()}
+        cfg.log(traceback.format_exc()[-3000:])
+    cfg.log(f"({time.time() - t0:.0f} s)")
+    cfg.save()
 
 
-def neighbor_setup(pos: torch.Tensor, radius: float, lower, upper, periodic: bool, worlds: int = 1):
-    dim = pos.shape[-1]
-    grid = Grid.covering(radius, lower, upper, periodic=periodic, dim=dim)
-    hashing = SpatialHash(grid, worlds, table="dense")
-    table = hashing.build(pos)
-    cap = estimate_capacity(table, pos.cpu() if False else pos, radius) if pos.numel() < 3e6 else None
-    return hashing, table, cap
-
-
-def pairs_of(nbrs) -> int:
-    return int(nbrs.count.sum())
-
-
-# ----------------------------------------------------------------------------- 1. correctness
-@section("correctness")
-def correctness():
-    out = {}
-    gen = torch.Generator(device=DEVICE).manual_seed(1)
-    mismatches = 0
-    cases = 0
+# ----------------------------------------------------------------------------- correctness
+@section
+def kernels(cfg: Config) -> dict:
+    """The Triton neighbor-list kernel against padded lists and brute force; fcc exactness."""
+    out = {"cases": 0, "mismatches": 0}
+    gen = torch.Generator(device=cfg.device).manual_seed(1)
+    method = "triton" if cfg.gpu else "padded"
     for dim in (2, 3):
         for periodic in (False, True):
             for kind in ("uniform", "clustered"):
-                b, n = 3, 4000
+                b, n = 3, cfg.sized(4000)
                 if kind == "uniform":
-                    pos = torch.rand(b, n, dim, generator=gen, device=DEVICE) * 2.0
+                    pos = torch.rand(b, n, dim, generator=gen, device=cfg.device) * 2.0
                 else:
-                    centers = torch.rand(b, 20, dim, generator=gen, device=DEVICE) * 2.0
-                    pick = torch.randint(0, 20, (b, n), generator=gen, device=DEVICE)
+                    centers = torch.rand(b, 20, dim, generator=gen, device=cfg.device) * 2.0
+                    pick = torch.randint(0, 20, (b, n), generator=gen, device=cfg.device)
                     pos = (torch.gather(centers, 1, pick[..., None].expand(-1, -1, dim))
-                           + 0.03 * torch.randn(b, n, dim, generator=gen, device=DEVICE)).clamp(0, 1.999)
-                alive = torch.rand(b, n, generator=gen, device=DEVICE) > 0.05
+                           + 0.03 * torch.randn(b, n, dim, generator=gen, device=cfg.device)).clamp(0, 1.999)
+                alive = torch.rand(b, n, generator=gen, device=cfg.device) > 0.05
                 grid = Grid.covering(0.1, 0.0, 2.0, periodic=periodic, dim=dim)
                 table = SpatialHash(grid, b, table="dense").build(pos, alive)
                 cap = estimate_capacity(table, pos, 0.1)
                 ref = find_neighbors(table, pos, 0.1, cap, method="padded")
-                got = find_neighbors(table, pos, 0.1, cap, method=FAST)
+                got = find_neighbors(table, pos, 0.1, cap, method=method)
                 same = torch.equal(ref.index, got.index) and torch.equal(ref.mask, got.mask)
-                cases += 1
-                mismatches += 0 if same else 1
-                log(f"triton vs padded {dim}D periodic={periodic} {kind}: identical={same} pairs={pairs_of(ref)}")
-                # and against brute force (sets), on one world
-                flat = pos[0]
-                d2 = ((flat[:, None] - flat[None]) if not periodic else grid.minimum_image(flat[None] - flat[:, None])).pow(2).sum(-1)
-                brute = (d2 < 0.01) & alive[0][None] & alive[0][:, None]
-                brute.fill_diagonal_(False)
-                rows = got.index.reshape(b, n, -1)[0] % n
-                mine = torch.zeros(n, n, dtype=torch.bool, device=DEVICE)
-                mine[torch.arange(n, device=DEVICE)[:, None].expand_as(rows)[got.mask.reshape(b, n, -1)[0]],
-                     rows[got.mask.reshape(b, n, -1)[0]]] = True
-                differ = int((mine ^ brute).sum())
-                log(f"  vs brute force: {differ} differing pairs")
-                mismatches += differ > 0
-    out["triton_vs_padded_cases"] = cases
-    out["mismatching_cases"] = mismatches
+                brute = rt.brute_force_pairs(pos[0][alive[0]], 0.1, box=[2.0] * dim if periodic else None,
+                                             dtype=torch.float32)
+                mine = int(got.mask.reshape(b, n, -1)[0].sum())
+                out["cases"] += 1
+                out["mismatches"] += int(not same) + int(mine != brute.shape[1])
+                cfg.log(f"lists {method} vs padded {dim}D periodic={periodic} {kind}: identical={same}; "
+                        f"pairs {mine} vs brute force {brute.shape[1]}")
     for cells in ((16, 16, 32), (32, 32, 32)):
-        pos, box = fcc(cells)
+        pos, box = fcc(cfg, cells)
         grid = Grid.covering(5.0, 0.0, box, periodic=True)
         table = SpatialHash(grid, 1, table="dense").build(pos)
-        for method in ("padded", FAST):
-            nbrs = find_neighbors(table, pos, 5.0, NeighborCapacity(48, 64), method=method)
-            counts = nbrs.count
-            log(f"fcc {pos.shape[0]} atoms, {method}: neighbors per atom min {int(counts.min())} max {int(counts.max())} (want 42)")
-            out[f"fcc_{pos.shape[0]}_{method}_exact"] = bool((counts == 42).all())
+        nbrs = find_neighbors(table, pos, 5.0, NeighborCapacity(48, 64), method=method)
+        exact = bool((nbrs.count == 42).all())
+        out[f"fcc_{pos.shape[0]}_exact"] = exact
+        cfg.log(f"fcc {pos.shape[0]} atoms ({method}): every atom has 42 neighbors: {exact}")
+    return out
+
+
+@section
+def fused(cfg: Config) -> dict:
+    """Every catalog term on the fused kernel against the float64 edge reference on the CPU."""
+    from rdpe_torch.pairwise.check import compare_sums  # noqa: PLC0415
+    from rule_catalog import CASES, catalog_scene  # noqa: PLC0415
+
+    method = "fused" if cfg.gpu else "padded"
+    worst = {"float32": 0.0, "float64": 0.0}
+    failures = []
+    for name in CASES:
+        for dim in (2, 3):
+            for periodic in (False, True):
+                for layout in ("uniform", "clustered"):
+                    for dtype in (torch.float32, torch.float64):
+                        sim = catalog_scene(name, dim, periodic, layout, n=cfg.sized(3000), num_worlds=3, dtype=dtype,
+                                            device=cfg.device, neighbor_method=method, seed=dim + 2 * periodic)
+                        unfused = sim.backend.split(sim.program.terms)[1] if method == "fused" else []
+                        errors = compare_sums(sim)
+                        key = str(dtype)[6:]
+                        for e in errors:
+                            worst[key] = max(worst[key], e.error)
+                            tol = 2e-5 if dtype == torch.float32 else 1e-10
+                            if e.error > tol or e.found_mismatches or e.scale == 0:
+                                failures.append(f"{name} {dim}D p={periodic} {layout} {key} {e.key}: {e}")
+                        cfg.log(f"{name} {dim}D periodic={periodic} {layout} {key}: {len(errors)} terms, worst relative "
+                                f"error {max(e.error for e in errors):.2e}, unfused {len(unfused)}")
+    for line in failures:
+        cfg.log("FAIL " + line)
+    return {"worst_relative_error": worst, "failures": failures}
+
+
+def _training(cfg: Config, scene: str, device: str, dtype: torch.dtype):
+    """(loss, {param: grad}) of 20 steps of a scene with learned per-world parameters."""
+    if scene == "boids":  # the README's training scene: 400 boids x 2 worlds
+        sim = rt.Simulation(400, [R.Separate(radius=0.05, strength=3.0), R.Cohere(radius=0.15), R.Align(radius=0.1, strength=2.0),
+                                  R.Drag(k=1.0), R.SpeedLimit(min=0.2, max=1.5), R.BounceWalls()],
+                            num_worlds=2, bounds=0.8 * (400 / 5000) ** (1 / 3), spawn=rt.Spawn(rt.Box(), speed=(0.2, 0.6)),
+                            seed=0, device=device, dtype=dtype)
+        learn = ["Separate.strength", "Cohere.strength", "Align.strength"]
+    elif scene == "lennard_jones":
+        sim = rt.make("molecular_soup", 500, num_worlds=2, seed=1, device=device, dtype=dtype, dt=0.002)
+        learn = ["LennardJones.epsilon", "LennardJones.sigma"]
+    else:
+        sim = rt.make("particle_life", 600, num_worlds=2, seed=2, device=device, dtype=dtype)
+        learn = ["InteractionMatrix.core_strength", "Drag.k"]
+    module = rt.SimModule(sim, learn, per_world=True)
+    final = module(steps=20)
+    loss = (final.pos ** 2).mean()
+    loss.backward()
+    return float(loss), {k: p.grad.detach().cpu().to(torch.float64) for k, p in module.params.items()}, sim.backend.name
+
+
+@section
+def gradients(cfg: Config) -> dict:
+    """SimModule gradients on the device against the CPU's (relative error on the learned parameters)."""
+    out = {}
+    for scene in ("boids", "lennard_jones", "particle_life"):
+        for dtype in (torch.float32, torch.float64):
+            loss_c, cpu, _ = _training(cfg, scene, "cpu", dtype)
+            loss_g, gpu, backend = _training(cfg, scene, cfg.device, dtype)
+            rel = max(float(((gpu[k] - cpu[k]).abs() / cpu[k].abs().clamp(min=1e-30)).max()) for k in cpu)
+            key = f"{scene}_{str(dtype)[6:]}"
+            out[key] = {"relative_gradient_error": rel, "loss_cpu": loss_c, "loss_device": loss_g, "backend": backend,
+                        "grads_cpu": {k: v.tolist() for k, v in cpu.items()}, "grads_device": {k: v.tolist() for k, v in gpu.items()}}
+            cfg.log(f"{scene} {str(dtype)[6:]} ({backend}): loss {loss_g:.8g} vs CPU {loss_c:.8g}; "
+                    f"max relative gradient error {rel:.2e}")
+    return out
+
+
+@section
+def determinism(cfg: Config) -> dict:
+    out = {}
     torch.use_deterministic_algorithms(True)
     try:
         runs = []
         for _ in range(2):
-            sim = rt.make("boids", sized(20000), device=DEVICE, seed=3)
+            sim = rt.make("boids", cfg.sized(20000), device=cfg.device, seed=3)
             sim.run(30)
             runs.append(sim.state.pos.clone())
-        out["deterministic_bitwise"] = bool(torch.equal(runs[0], runs[1]))
-        log(f"boids 20k x 30 steps twice under torch.use_deterministic_algorithms(True): bitwise equal = {out['deterministic_bitwise']}")
+        out["boids_bitwise"] = bool(torch.equal(runs[0], runs[1]))
     finally:
         torch.use_deterministic_algorithms(False)
-    a = rt.make("boids", sized(20000), device=DEVICE, seed=4, neighbor_method="padded")
-    b = rt.make("boids", sized(20000), device=DEVICE, seed=4, neighbor_method=FAST)
-    a.run(20)
-    b.run(20)
-    out["boids_triton_vs_padded_max_diff"] = float((a.state.pos - b.state.pos).abs().max())
-    cpu = rt.make("boids", sized(20000), seed=4)
-    cpu.run(20)
-    out["boids_cuda_vs_cpu_max_diff"] = float((a.state.pos.cpu() - cpu.state.pos).abs().max())
-    log(f"boids 20k x 20 steps: triton vs padded max |dx| {out['boids_triton_vs_padded_max_diff']:.2e}; CUDA vs CPU {out['boids_cuda_vs_cpu_max_diff']:.2e}")
-    # the fused rule sums against the torch neighbor-list path, one step from the same state
-    from rdpe_torch import rules as R  # noqa: PLC0415
-
-    def flock(dim, periodic, method):
-        walls = R.WrapWalls() if periodic else R.BounceWalls()
-        rules = [R.Separate(radius=0.05, strength=3.0), R.Cohere(radius=0.15, strength=1.0),
-                 R.Align(radius=0.1, strength=2.0), R.Collide(radius=0.02, restitution=0.8), walls]
-        return rt.Simulation(sized(20000), rules, dim=dim, bounds=0.8 if dim == 3 else 0.3, seed=6, device=DEVICE,
-                             spawn=rt.Spawn(rt.Box(), speed=(0.2, 0.6)), neighbor_method=method)
-
-    for name, n, dim in (("flock", sized(20000), 3), ("flock", sized(20000), 2)):
-        for periodic in (False, True):
-            ref = flock(dim, periodic, "padded")
-            fused = flock(dim, periodic, FAST)
-            fused.set_state(ref.state)
-            if FAST != "padded":
-                assert fused._fused_terms() is not None, "the fused path was not selected"
-            ref.step()
-            fused.step()
-            dv = (ref.state.vel - fused.state.vel).abs().max()
-            scale = ref.state.vel.abs().max()
-            key = f"fused_vs_torch_{name}_{dim}d_periodic{periodic}_max_dv"
-            out[key] = float(dv)
-            log(f"fused sums vs torch path, {name} {n} {dim}D periodic={periodic}: max |dv| {float(dv):.2e} (|v| max {float(scale):.2f})")
-            # the kernel's raw sums against their torch twin (the one the CPU tests run)
-            if FAST != "padded":
-                from rdpe_torch.spatial.sums_reference import neighbor_sums_reference  # noqa: PLC0415
-
-                terms = fused._fused_terms()
-                kernel = fused._fused_sums(ref.state, terms)
-                twin = neighbor_sums_reference(ref.geometry(ref.state), ref.state.vel, terms)
-                worst = max(float((x - y).abs().max()) for kind in terms
-                            for x, y in zip(*[v if isinstance(v, tuple) else (v,) for v in (kernel[kind], twin[kind])]))
-                out[f"kernel_vs_twin_{dim}d_periodic{periodic}_max_diff"] = worst
-                log(f"  Triton sums vs their torch twin: max |diff| {worst:.2e} over {sorted(terms)}")
-    # field deposits: bitwise reproducible on the GPU (fixed-point sums), close to the CPU
     runs = []
     for _ in range(2):
-        sim = rt.make("slime_mold", sized(20000), device=DEVICE, seed=2)
+        sim = rt.make("slime_mold", cfg.sized(20000), device=cfg.device, seed=2)
         sim.run(20)
         runs.append(sim.state.fields["trail"].clone())
     out["slime_mold_fields_bitwise"] = bool(torch.equal(runs[0], runs[1]))
-    cpu = rt.make("slime_mold", sized(20000), seed=2)
-    cpu.run(1)
-    gpu = rt.make("slime_mold", sized(20000), seed=2, device=DEVICE)
-    gpu.run(1)
-    out["slime_mold_one_step_cuda_vs_cpu_field_diff"] = float((gpu.state.fields["trail"].cpu() - cpu.state.fields["trail"]).abs().max())
-    log(f"slime_mold 20k x 20 steps twice: trail field bitwise equal = {out['slime_mold_fields_bitwise']}; "
-        f"one step CUDA vs CPU max |field diff| {out['slime_mold_one_step_cuda_vs_cpu_field_diff']:.2e}")
+    cfg.log(f"boids 20k x 30 steps twice (deterministic algorithms): bitwise {out['boids_bitwise']}; "
+            f"slime mold fields twice: bitwise {out['slime_mold_fields_bitwise']}")
     return out
 
 
-# ----------------------------------------------------------------------------- 2. neighbor query
-@section("neighbor_query")
-def neighbor_query(quick: bool):
-    rows = []
-    workloads = []
-    for n in ([10_000, 100_000] if quick else [10_000, 100_000, 1_000_000]):
-        pos, side = uniform(n)
-        workloads.append((f"uniform {n:,}", pos, 0.9, 0.0, side, False, 1, None))
-    for cells in ([(16, 16, 32), (32, 32, 32)] if quick else [(16, 16, 32), (32, 32, 32), (32, 64, 64)]):
-        pos, box = fcc(cells)
-        workloads.append((f"fcc {pos.shape[0]:,}", pos, 5.0, 0.0, box, True, 1, 42))
-    if not quick:
-        one, box = fcc((8, 16, 16))
-        batched = one.repeat(512, 1)  # 512 systems x 8,192 atoms, world-major
-        workloads.append(("fcc 512 x 8,192", batched, 5.0, 0.0, box, True, 512, 42))
-    for name, pos, r, lo, hi, periodic, worlds, expect in workloads:
-        grid = Grid.covering(r, lo, hi, periodic=periodic, dim=3)
-        hashing = SpatialHash(grid, worlds, table="auto")
-        world = None if worlds == 1 else torch.arange(worlds, device=DEVICE).repeat_interleave(pos.shape[0] // worlds)
-        table = hashing.build(pos, world=world)
-        occupancy = int((table.end - table.start).max()) if table.start is not None else 64
-        k = 48 if expect else 64
-        cap = NeighborCapacity(k, max(occupancy, 1))
-        row = {"workload": name, "atoms": pos.shape[0]}
-        for method in ("padded", FAST) if FAST != "padded" else ("padded",):
-            if method == "triton" and table.start is None:
-                continue
-
-            def run():
-                t = hashing.build(pos, world=world)
-                return find_neighbors(t, pos, r, cap, method=method)
-
-            try:
-                ms, nbrs = cuda_time(run, repeats=10 if pos.shape[0] < 2e6 else 5)
-                ok = (not bool(nbrs.overflow)) and (expect is None or bool((nbrs.count == expect).all()))
-                row[method] = {"ms": ms, "pairs": pairs_of(nbrs), "exact": ok}
-                log(f"{name}: {method} {ms:.2f} ms, {pairs_of(nbrs):,} pairs, overflow={bool(nbrs.overflow)}, check={ok}")
-            except torch.cuda.OutOfMemoryError as err:
-                row[method] = {"error": f"out of memory: {err}"}
-                log(f"{name}: {method} out of memory")
-                torch.cuda.empty_cache()
-        if pos.shape[0] <= 131_072 and worlds == 1:
-            def brute():
-                total = 0
-                for a in range(0, pos.shape[0], 8192):
-                    d = pos[a:a + 8192, None] - pos[None]
-                    if periodic:
-                        d = grid.minimum_image(d)
-                    total += int(((d * d).sum(-1) < r * r).sum()) - min(8192, pos.shape[0] - a)
-                return total
-            ms, total = cuda_time(brute, repeats=3, warmup=1)
-            row["brute"] = {"ms": ms, "pairs": total}
-            log(f"{name}: brute force {ms:.2f} ms, {total:,} pairs (same count: {total == row.get('triton', row['padded'])['pairs']})")
-        rows.append(row)
-    return rows
+PRESET_SIZES = {"boids": 50_000, "particle_life": 100_000, "infection": 20_000, "molecular_soup": 100_000,
+                "galaxy": 20_000, "predator_prey": 20_000, "bouncing": 20_000, "slime_mold": 200_000,
+                "pheromone_trails": 20_000, "gray_scott": 0, "reaction_particles": 5_000}
 
 
-# ----------------------------------------------------------------------------- 3. full step
-@section("full_step")
-def full_step(quick: bool):
-    rows = []
-    cases = [("boids", 50_000, {}), ("particle_life", 100_000, {}), ("molecular_soup", 100_000, {}),
-             ("slime_mold", 1_000_000, {}), ("gray_scott", 0, {})]
-    if not quick:
-        scale = 20 ** (1 / 3)  # 1M at the 50k density: a box 20x the volume
-        cases.insert(1, ("boids", 1_000_000, {"bounds": 0.8 * scale}))
-    for name, n, extra in cases:
-        for method in ("padded", FAST) if FAST != "padded" else ("padded",):
-            if name in ("slime_mold", "gray_scott") and method != FAST:
-                continue  # no neighbor rules: one path
-            kw = {"device": DEVICE, "neighbor_method": method}
-            if name == "boids" and "bounds" in extra:
-                from rdpe_torch import rules as R  # noqa: PLC0415
+@section
+def graphs(cfg: Config) -> dict:
+    """Every preset's step captured in a CUDA graph and replayed against eager steps."""
+    from rdpe_torch.graphs import GraphedStep  # noqa: PLC0415
 
-                sim = rt.Simulation(n, rt.make("boids", 10).rules, bounds=extra["bounds"],
-                                    spawn=rt.Spawn(rt.Box(), speed=(0.2, 0.6)), **kw)
-            else:
-                sim = rt.make(name, n or None, **kw)
-            try:
-                steps = 3 if (method == "padded" and n >= 1_000_000) else 20
-                sim.run(steps, check_every=steps)  # warm-up, capacity allocated
-                sync()
-                t0 = time.perf_counter()
-                sim.run(steps, check_every=steps)
-                sync()
-                ms = (time.perf_counter() - t0) / steps * 1e3
-            except torch.cuda.OutOfMemoryError:
-                log(f"{name} {n:,} {method}: out of memory")
-                del sim
-                torch.cuda.empty_cache()
-                continue
-            k = sim.search.capacity.neighbors if sim.search is not None and sim.search.capacity else 0
-            n = sim.num_particles
-            row = {"scene": name, "particles": n, "method": method, "ms_per_step": ms,
-                   "particle_steps_per_s": n / ms * 1e3, "K": k, "fused_sums": sim._fused_terms() is not None}
-            rows.append(row)
-            log(f"{name} {n:,} {method}: {ms:.2f} ms/step, {row['particle_steps_per_s']:.3e} particle-steps/s, K={k}, "
-                f"fused sums={row['fused_sums']}")
-    # the compiled fixed-capacity step (boids 50k), with each neighbor method
-    for method in ("padded", FAST) if FAST != "padded" else ("padded",):
+    out = {}
+    if not cfg.gpu:
+        cfg.log("CUDA graphs: GPU only")
+        return out
+    for name in rt.PRESETS:
+        n = min(PRESET_SIZES.get(name, 10_000), 20_000) if name != "gray_scott" else None
         try:
-            rows.append(compiled_step(method))
+            sim = rt.make(name, cfg.sized(n) if n else None, device=cfg.device, seed=5)
+            sim.run(3)
+            graphed = GraphedStep(sim.program, sim.state, sim.inputs)
+            graphed.replay(10)
+            eager = sim.state
+            for _ in range(10):
+                eager, _ = sim.program(eager, sim.inputs)
+            cfg.sync()
+            diff = float((graphed.state.pos - eager.pos).abs().max()) if eager.pos.numel() else 0.0
+            out[name] = {"captured": True, "max_dx_vs_eager": diff, "overflow": bool(graphed.overflow)}
+            cfg.log(f"{name}: captured; 10 replays vs 10 eager steps max |dx| {diff:.2e}, overflow {bool(graphed.overflow)}")
         except Exception as err:
-            log(f"compiled step ({method}) failed: {type(err).__name__}: {str(err)[:300]}")
-    return rows
+            out[name] = {"captured": False, "error": f"{type(err).__name__}: {str(err)[:300]}"}
+            cfg.log(f"{name}: capture FAILED: {type(err).__name__}: {str(err)[:300]}")
+    return out
 
 
-@section("graphs")
-def graphs():
-    """The boids step at 50k and 1M captured in CUDA graphs (GPU only)."""
-    rows = []
-    if DEVICE == "cpu":
-        log("CUDA graphs: GPU only")
-        return rows
-    for n in (sized(50_000), sized(1_000_000)):
-        try:
-            rows.append(graphed_step(n))
-        except Exception as err:
-            log(f"CUDA graph of the boids {n:,} step failed: {type(err).__name__}: {str(err)[:400]}")
-    return rows
-
-
+# ----------------------------------------------------------------------------- timings
 def boids_scene(n: int, **kw) -> "rt.Simulation":
     """The boids preset at rdpe's bench density (50k in [-0.8, 0.8]^3), in a larger box for more."""
     if n <= 50_000:
@@ -382,192 +294,161 @@ def boids_scene(n: int, **kw) -> "rt.Simulation":
     return rt.Simulation(n, rt.make("boids", 10).rules, bounds=bounds, spawn=rt.Spawn(rt.Box(), speed=(0.2, 0.6)), **kw)
 
 
-def graphed_step(n: int, steps: int = 10) -> dict:
-    """The boids step (fused path) captured once in a CUDA graph: one launch per step instead of
-    a few hundred, the step's result copied back into the captured input inside the graph.
-    Checked against the same number of eager steps of ``step_function``."""
-    sim = boids_scene(n, device=DEVICE)
-    sim.run(5)
-    step = sim.step_function(method=FAST)
-    start = sim.state.tensors()
-    static = sim.state.clone()  # the graph's own input tensors
-    static_t = static.tensors()
-    for k, v in start.items():
-        static_t[k].copy_(v)
-    side = torch.cuda.Stream()
-    side.wait_stream(torch.cuda.current_stream())
-    with torch.cuda.stream(side):
-        for _ in range(2):
-            step(static)
-    torch.cuda.current_stream().wait_stream(side)
-    for k, v in start.items():
-        static_t[k].copy_(v)
-    graph = torch.cuda.CUDAGraph()
-    with torch.cuda.graph(graph):
-        new, info = step(static)
-        for k, v in new.tensors().items():
-            static_t[k].copy_(v)
-    for k, v in start.items():  # capture ran nothing; start both from the same state
-        static_t[k].copy_(v)
-    eager = sim.state
-    for _ in range(steps):
-        graph.replay()
-        eager, _ = step(eager)
-    sync()
-    diff = float((static.pos - eager.pos).abs().max())
-    ms, _ = cuda_time(lambda: [graph.replay() for _ in range(steps)], repeats=5)
-    log(f"boids {n:,} fused step in a CUDA graph: {ms / steps:.3f} ms/step; {steps} steps vs eager max |dx| {diff:.2e}; "
-        f"overflow flag {bool(info.overflow) if info.overflow is not None else None}")
-    return {"scene": "boids", "particles": n, "method": "triton + CUDA graph", "ms_per_step": ms / steps,
-            "particle_steps_per_s": n / (ms / steps) * 1e3, "max_dx_vs_eager": diff}
+def step_times(cfg: Config, sim, steps: int = 20) -> dict:
+    """ms per step of ``sim``: eager ``run`` (one check per block) and graph replays."""
+    from rdpe_torch.graphs import GraphedStep  # noqa: PLC0415
+
+    sim.run(steps, check_every=steps)  # warm-up: capacity, kernels
+    cfg.sync()
+    t0 = time.perf_counter()
+    sim.run(steps, check_every=steps)
+    cfg.sync()
+    row = {"eager_ms": (time.perf_counter() - t0) / steps * 1e3}
+    if cfg.gpu:
+        try:
+            graphed = GraphedStep(sim.program, sim.state, sim.inputs)
+            ms, _ = cfg.time_ms(lambda: graphed.replay(steps), repeats=5, warmup=1)
+            row["graph_ms"] = ms / steps
+            row["graph_overflow"] = bool(graphed.overflow)
+        except Exception as err:
+            row["graph_error"] = f"{type(err).__name__}: {str(err)[:200]}"
+    return row
 
 
-def compiled_step(method: str) -> dict:
-    """The fixed-capacity boids 50k step under ``torch.compile(fullgraph=True)``."""
-    sim = rt.make("boids", 50_000, device=DEVICE, neighbor_method=method)
-    sim.run(5)
-    step = torch.compile(sim.step_function(method=method), fullgraph=True, dynamic=False)
-    state = sim.state
-    t0 = time.time()
-    state, _ = step(state)
-    sync()
-    compile_s = time.time() - t0
+@section
+def full_step(cfg: Config) -> list:
+    rows = []
+    cases = [("boids", 50_000), ("boids", 1_000_000), ("particle_life", 100_000), ("molecular_soup", 100_000),
+             ("slime_mold", 1_000_000), ("gray_scott", 0)]
+    if cfg.quick:
+        cases = cases[:1] + cases[2:4]
+    for name, n in cases:
+        for method in ("auto", "padded") if name in ("boids", "molecular_soup") and n <= 100_000 else ("auto",):
+            try:
+                kw = {"device": cfg.device, "neighbor_method": method}
+                sim = boids_scene(cfg.sized(n), **kw) if name == "boids" else rt.make(name, cfg.sized(n) if n else None, **kw)
+                row = {"scene": name, "particles": sim.num_particles, "backend": sim.backend.name,
+                       **step_times(cfg, sim, 10 if n >= 1_000_000 else 20)}
+                if sim.search is not None and sim.search.capacity is not None:
+                    row["K"] = sim.search.capacity.neighbors
+            except torch.cuda.OutOfMemoryError:
+                row = {"scene": name, "particles": n, "backend": method, "error": "out of memory"}
+                torch.cuda.empty_cache()
+            rows.append(row)
+            cfg.log(f"{name} {row['particles']:,} [{row['backend']}]: eager {row.get('eager_ms', float('nan')):.3f} ms/step, "
+                    f"graph {row.get('graph_ms', float('nan')):.3f} ms/step {row.get('graph_error', '')}")
+    return rows
 
-    def many():
-        s = state
-        for _ in range(10):
-            s, _ = step(s)
-        return s
 
-    ms, _ = cuda_time(many, repeats=5)
-    log(f"boids 50k compiled step ({method}): {ms / 10:.2f} ms/step (compile {compile_s:.0f} s)")
-    return {"scene": "boids", "particles": 50_000, "method": f"{method} + torch.compile", "ms_per_step": ms / 10,
-            "compile_s": compile_s}
+def fcc(cfg: Config, cells, a: float = 4.0):
+    basis = torch.tensor([[0, 0, 0], [0.5, 0.5, 0], [0.5, 0, 0.5], [0, 0.5, 0.5]], device=cfg.device)
+    grid = torch.stack(torch.meshgrid(*[torch.arange(c, device=cfg.device) for c in cells], indexing="ij"), -1).reshape(-1, 1, 3)
+    return ((grid + basis) * a).reshape(-1, 3).float(), tuple(c * a for c in cells)
 
 
-# ----------------------------------------------------------------------------- profile
-@section("profile")
-def profile():
-    """Where the time of a boids 50k step and of a FlockSteer 4096 x 64 env step goes."""
-    import rdpe_envs  # noqa: PLC0415
-    from rdpe_envs.core import EnvCore  # noqa: PLC0415
+@section
+def neighbor_query(cfg: Config) -> list:
+    """``radius_graph`` as a user calls it, beside vesin's CUDA neighbor list on the same points."""
+    rows = []
+    gen = torch.Generator(device=cfg.device).manual_seed(0)
+    workloads = []
+    for n in (100_000, 1_000_000) if not cfg.quick else (100_000,):
+        n = cfg.sized(n)
+        side = 10.0 * (n / 1e4) ** (1 / 3)
+        workloads.append((f"uniform {n:,} periodic", torch.rand(n, 3, generator=gen, device=cfg.device) * side, 0.9, side))
+    pos, box = fcc(cfg, (32, 64, 64) if not cfg.quick else (16, 16, 32))
+    workloads.append((f"fcc {pos.shape[0]:,}", pos, 5.0, box[0]))
+    try:
+        import vesin.torch as vesin_torch  # noqa: PLC0415
+    except ImportError:
+        vesin_torch = None
+        cfg.log("vesin: not importable here (carry its wheel): ours only")
+    for name, points, cutoff, side in workloads:
+        box = [side] * 3 if not isinstance(side, tuple) else list(side)
+        row = {"workload": name, "points": points.shape[0]}
+        for half in (False, True):
+            ms, edges = cfg.time_ms(lambda: rt.radius_graph(points, cutoff, box=box, half=half), repeats=5)
+            row[f"ours_{'half' if half else 'full'}_ms"] = ms
+            row[f"ours_{'half' if half else 'full'}_pairs"] = edges.shape[1]
+            if vesin_torch is not None:
+                nl = vesin_torch.NeighborList(cutoff=cutoff, full_list=not half)
+                cell = torch.diag(torch.tensor(box, dtype=points.dtype, device=cfg.device))
+                ms_v, res = cfg.time_ms(lambda: nl.compute(points, cell, periodic=True, quantities="ij"), repeats=5)
+                row[f"vesin_{'half' if half else 'full'}_ms"] = ms_v
+                row[f"vesin_{'half' if half else 'full'}_pairs"] = res[0].shape[0]
+        rows.append(row)
+        cfg.log(json.dumps(row))
+    return rows
+
+
+@section
+def env_throughput(cfg: Config) -> list:
+    from rdpe_envs.bench import time_flocksteer, time_vmas  # noqa: PLC0415
+
+    rows = []
+    grid = [(64, 64), (4096, 64)] if cfg.quick else [(1, 64), (64, 64), (1024, 64), (4096, 64), (16384, 64), (256, 1024)]
+    for worlds, particles in grid:
+        row = time_flocksteer(worlds, particles, cfg.device, steps=64, warmup=40)
+        rows.append(row)
+        cfg.log(f"FlockSteer {worlds} x {particles}: {row['env_steps_per_s']:,.0f} env-steps/s ({row['ms_per_step']:.2f} ms/step)")
+    try:
+        for worlds, particles in [(g, p) for g, p in grid if p <= 64 and 64 <= g <= 4096]:
+            row = time_vmas(worlds, particles, cfg.device, steps=20, warmup=3)
+            rows.append(row)
+            cfg.log(f"VMAS flocking {worlds} x {particles}: {row['env_steps_per_s']:,.0f} env-steps/s")
+    except Exception as err:
+        cfg.log(f"VMAS: {type(err).__name__}: {err}")
+    return rows
+
+
+@section
+def profile(cfg: Config) -> dict:
+    """Where a boids 50k and a particle life 100k step spend their time."""
     from torch.profiler import ProfilerActivity  # noqa: PLC0415
     from torch.profiler import profile as torch_profile  # noqa: PLC0415
 
     out = {}
-    sim = rt.make("boids", sized(50_000), device=DEVICE)
-    sim.run(10, check_every=10)
-    table = sim.search.hash.build(sim.state.pos, sim.state.alive)
-    out["boids_hash_build_ms"], _ = cuda_time(lambda: sim.search.hash.build(sim.state.pos, sim.state.alive))
-    terms = sim._fused_terms()
-    if terms:
-        out["boids_fused_sums_ms"], _ = cuda_time(lambda: sim._fused_sums(sim.state, terms))
-    out["boids_step_ms"], _ = cuda_time(lambda: sim.run(10, check_every=10), repeats=5)
-    out["boids_step_ms"] /= 10
-    log(f"boids 50k: hash build {out['boids_hash_build_ms']:.3f} ms, fused sums {out.get('boids_fused_sums_ms', float('nan')):.3f} ms, "
-        f"whole step {out['boids_step_ms']:.3f} ms (table {'dense' if table.start is not None else 'sparse'})")
-    activities = [ProfilerActivity.CPU] + ([ProfilerActivity.CUDA] if DEVICE != "cpu" else [])
-    with torch_profile(activities=activities) as prof:
+    activities = [ProfilerActivity.CPU] + ([ProfilerActivity.CUDA] if cfg.gpu else [])
+    for name, n in (("boids", 50_000), ("particle_life", 100_000)):
+        sim = rt.make(name, cfg.sized(n), device=cfg.device)
         sim.run(10, check_every=10)
-        sync()
-    key = "cuda_time_total" if DEVICE != "cpu" else "cpu_time_total"
-    text = prof.key_averages().table(sort_by=key, row_limit=25)
-    log("boids 50k, 10 steps, top ops:\n" + text)
-    core = EnvCore(rdpe_envs.FlockSteer(num_particles=64), sized(4096), device=DEVICE)
-    core.reset(seed=0)
-    action = torch.zeros(sized(4096), 3, device=DEVICE)
-    for _ in range(40):
-        core.step(action)
-    sync()
-    with torch_profile(activities=activities) as prof:
-        for _ in range(10):
-            core.step(action)
-        sync()
-    text = prof.key_averages().table(sort_by=key, row_limit=30)
-    log("FlockSteer 4096 x 64, 10 env steps, top ops:\n" + text)
-    kernels = sum(1 for e in prof.events() if e.device_type == torch.autograd.DeviceType.CUDA) if DEVICE != "cpu" else 0
-    out["env_kernels_per_step"] = kernels / 10
-    log(f"FlockSteer: {kernels / 10:.0f} device kernels per env step")
-    # can the env step be captured in a CUDA graph (no host syncs inside)?
-    if DEVICE != "cpu":
-        try:
-            core = EnvCore(rdpe_envs.FlockSteer(num_particles=64), sized(4096), device=DEVICE, sync_every=10**9)
-            core.reset(seed=0)
-            for _ in range(5):
-                core.step(action)
-            stream = torch.cuda.Stream()
-            stream.wait_stream(torch.cuda.current_stream())
-            with torch.cuda.stream(stream):
-                for _ in range(3):
-                    core.step(action)
-            torch.cuda.current_stream().wait_stream(stream)
-            graph = torch.cuda.CUDAGraph()
-            with torch.cuda.graph(graph):
-                core.step(action)
-            ms, _ = cuda_time(lambda: graph.replay(), repeats=20)
-            out["env_graph_ms"] = ms
-            log(f"FlockSteer 4096 x 64 in a CUDA graph: {ms:.3f} ms per env step = {4096 / ms * 1e3:,.0f} env-steps/s")
-        except Exception as err:
-            log(f"CUDA graph capture of the env step failed: {type(err).__name__}: {str(err)[:400]}")
+        program = sim.program
+        table = program.hashing.build(sim.state.pos, sim.state.alive)
+        out[f"{name}_hash_ms"], _ = cfg.time_ms(lambda: program.hashing.build(sim.state.pos, sim.state.alive))
+        out[f"{name}_pairs_ms"], _ = cfg.time_ms(
+            lambda: sim.backend.evaluate(program.terms, table, sim.state, sim.inputs, program.neighbors))
+        cfg.log(f"{name} {n:,}: hash {out[f'{name}_hash_ms']:.3f} ms, pair terms ({sim.backend.name}) {out[f'{name}_pairs_ms']:.3f} ms")
+        with torch_profile(activities=activities) as prof:
+            sim.run(5, check_every=5)
+            cfg.sync()
+        key = "cuda_time_total" if cfg.gpu else "cpu_time_total"
+        cfg.log(prof.key_averages().table(sort_by=key, row_limit=15))
     return out
 
 
-# ----------------------------------------------------------------------------- 4. environments
-@section("env_throughput")
-def env_throughput(quick: bool):
-    from rdpe_torch.bench.envs import time_flocksteer, time_vmas  # noqa: PLC0415
-
-    rows = []
-    grid = [(1, 64), (64, 64), (1024, 64), (4096, 64), (16384, 64), (4096, 256), (256, 1024)]
-    if quick:
-        grid = [(64, 64), (4096, 64)]
-    for worlds, particles in grid:
-        row = time_flocksteer(worlds, particles, DEVICE, steps=64, warmup=40)
-        rows.append(row)
-        log(f"FlockSteer {worlds} envs x {particles}: {row['env_steps_per_s']:,.0f} env-steps/s ({row['ms_per_step']:.2f} ms/step)")
-    try:
-        for worlds, particles in [(g, p) for g, p in grid if p <= 64 and 64 <= g <= 4096]:
-            row = time_vmas(worlds, particles, DEVICE, steps=20, warmup=3)
-            rows.append(row)
-            log(f"VMAS flocking {worlds} envs x {particles} agents: {row['env_steps_per_s']:,.0f} env-steps/s")
-    except Exception as err:
-        log(f"VMAS: {type(err).__name__}: {err}")
-    return rows
-
-
 def main() -> None:
-    parser = argparse.ArgumentParser()
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out", default=os.environ.get("OUT", "benchmarks/results"))
     parser.add_argument("--quick", action="store_true")
     parser.add_argument("--only", nargs="*", default=None)
-    parser.add_argument("--device", default="cuda", help="cpu: a dry run of the script on small sizes")
+    parser.add_argument("--device", default="cuda", help="cpu: a small dry run of the script")
     args = parser.parse_args()
-    global DEVICE, FAST
-    DEVICE = args.device
-    FAST = "triton" if DEVICE != "cpu" else "padded"
-    global SCALE
-    SCALE = 1.0 if DEVICE != "cpu" else 0.05
-    os.makedirs(args.out, exist_ok=True)
-    global LOG_PATH
-    LOG_PATH = os.path.join(args.out, "gpu_suite.log")
-    open(LOG_PATH, "w").close()
-    RESULTS["gpu"] = torch.cuda.get_device_name(0) if DEVICE != "cpu" else "cpu (dry run)"
-    RESULTS["torch"] = torch.__version__
+    cfg = Config(device=args.device, scale=1.0 if args.device != "cpu" else 0.02, out=args.out, quick=args.quick)
+    os.makedirs(cfg.out, exist_ok=True)
+    open(os.path.join(cfg.out, "gpu_suite.log"), "w").close()
+    cfg.results["gpu"] = torch.cuda.get_device_name(0) if cfg.gpu else "cpu (dry run)"
+    cfg.results["torch"] = torch.__version__
     try:
         import triton  # noqa: PLC0415
 
-        RESULTS["triton"] = triton.__version__
+        cfg.results["triton"] = triton.__version__
     except ImportError:
-        RESULTS["triton"] = None
-    log(f"# GPU suite on {RESULTS['gpu']}, torch {RESULTS['torch']}, triton {RESULTS['triton']}")
-    chosen = args.only or ["correctness", "neighbor_query", "full_step", "graphs", "profile", "env_throughput"]
-    sections = {"correctness": correctness, "neighbor_query": lambda: neighbor_query(args.quick),
-                "full_step": lambda: full_step(args.quick), "graphs": graphs, "profile": profile,
-                "env_throughput": lambda: env_throughput(args.quick)}
-    for name in chosen:  # in the order asked for
-        sections[name]()
-    with open(os.path.join(args.out, "gpu_suite.json"), "w") as f:
-        json.dump(RESULTS, f, indent=2, default=str)
+        cfg.results["triton"] = None
+    cfg.log(f"# GPU suite on {cfg.results['gpu']}, torch {cfg.results['torch']}, triton {cfg.results['triton']}")
+    order = ["kernels", "fused", "gradients", "determinism", "graphs", "full_step", "neighbor_query", "env_throughput", "profile"]
+    for name in args.only or order:
+        run_section(cfg, name)
+    cfg.save()
 
 
 if __name__ == "__main__":

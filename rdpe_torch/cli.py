@@ -100,6 +100,17 @@ def _run(args) -> int:
     return 0
 
 
+def _plugin_suite(name: str):
+    """A benchmark suite another package registers (entry point group ``rdpe_torch.bench``):
+    the environments' suite lives in ``rdpe_envs``, which this package does not import."""
+    from importlib.metadata import entry_points  # noqa: PLC0415
+
+    for point in entry_points(group="rdpe_torch.bench"):
+        if point.name == name:
+            return point.load()
+    raise ImportError(f"the {name!r} benchmark comes with the environments: pip install 'rdpe-torch[envs]'")
+
+
 def _bench(args) -> int:
     unknown = [s for s in args.suites if s not in BENCH_SUITES]
     if unknown:
@@ -119,13 +130,9 @@ def _bench(args) -> int:
 
             speed_error.main((["--quick"] if args.quick else []) + ["--out", args.out])
         elif suite == "envs":
-            from .bench import envs  # noqa: PLC0415
-
-            envs.main((["--quick"] if args.quick else []) + ["--out", args.out])
+            _plugin_suite("envs")((["--quick"] if args.quick else []) + ["--out", args.out])
         elif suite == "scaling":
-            from .bench import scaling  # noqa: PLC0415
-
-            scaling.main((["--quick"] if args.quick else []) + ["--out", args.out])
+            _plugin_suite("scaling")((["--quick"] if args.quick else []) + ["--out", args.out])
     return 0
 
 

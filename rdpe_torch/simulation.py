@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import warnings
 from typing import Any, Callable, Literal, Mapping, Sequence
 
 import numpy as np
@@ -143,6 +144,9 @@ class Simulation:
             state before it is kept. ``"quarantine"``: the bad particles are killed (``alive``
             cleared, position and velocity restored to their start-of-step values) and counted
             in ``diagnostics["quarantined"]``; the step goes on, with no host synchronization.
+        cuda_graphs: on CUDA with a backend that never synchronizes (the fused kernel, padded
+            lists), :meth:`run` replays the step as one CUDA graph per step, checking once per
+            block (a failed capture warns and steps eagerly).
 
     Attributes:
         state: the current :class:`ParticleState`.
@@ -179,6 +183,7 @@ class Simulation:
         check_finite: bool = True,
         nan_policy: Literal["raise", "quarantine"] = "raise",
         fields: Sequence[Field] = (),
+        cuda_graphs: bool = True,
     ) -> None:
         _check_arguments(num_particles, num_worlds, world_offset, dim, dt, substeps, integrator, nan_policy, dtype, seed)
         device = resolve_device(device)
@@ -220,6 +225,8 @@ class Simulation:
         self._program_key: tuple = ()
         self._carry: tuple[ParticleState, Tensor] | None = None
         self._pending: list[StepInfo] = []
+        self.cuda_graphs = cuda_graphs
+        self._graph = None
         self.world_offset = world_offset
         self.state = self._spawn(rnd.derive_seeds(seed, num_worlds, device, world_offset))
         if check_finite:
@@ -500,7 +507,46 @@ class Simulation:
             bar.close()
         return self.state
 
+    def _graphed(self):
+        """The current program captured in a CUDA graph, or None where graphs do not apply
+        (the CPU, a backend that synchronizes, ``cuda_graphs=False``, or a failed capture)."""
+        if not (self.cuda_graphs and self.device.type == "cuda" and not self.backend.syncs):
+            return None
+        program = self.program
+        if self._graph is None or self._graph.program is not program:
+            from .graphs import GraphedStep  # noqa: PLC0415
+
+            try:
+                self._graph = GraphedStep(program, self.state, self.inputs, self._accel_for(self.state))
+            except Exception as err:  # a host synchronization inside the step: step eagerly from now on
+                warnings.warn(f"CUDA graph capture of the step failed ({type(err).__name__}: {err}); stepping eagerly",
+                              RuntimeWarning, stacklevel=3)
+                self.cuda_graphs, self._graph = False, None
+        return self._graph
+
+    def _run_graphed(self, graph, block: int) -> bool:
+        """``block`` steps as graph replays; False (nothing changed) if a check failed."""
+        graph.load(self.state, self.inputs, self._accel_for(self.state))
+        graph.replay(block)
+        flags = [graph.overflow] + ([graph.nonfinite] if self._raises() else [])
+        failed = bool(torch.stack(flags).any())
+        if self.search is not None and not failed and self.program.radius_needed() is not None:
+            failed = float(graph.radius) > self.search.radius
+        if failed:
+            return False
+        self.state = graph.state.clone()
+        self._carry = (self.state, graph.accel.clone()) if graph.accel is not None else None
+        for name, value in graph.reports.items():
+            self.diagnostics[name] = self.diagnostics[name] + value.clone() if name in self.diagnostics else value.clone()
+        return True
+
     def _run_block(self, block: int) -> None:
+        graph = self._graphed()
+        if graph is not None:
+            if not self._run_graphed(graph, block):
+                for _ in range(block):  # redo step by step, checked (re-allocating where needed)
+                    self.step()
+            return
         start, carry = self.state, self._carry
         state, infos = start, []
         for _ in range(block):

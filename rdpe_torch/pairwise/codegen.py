@@ -394,13 +394,15 @@ def _template(dim, plan: Plan, outer, broadcasts, inner, acc_lines, update_lines
         "longest = tl.max(length)",
         "s_b = s[:, None]",
         "length_b = length[:, None]",
-        "for t0 in range(0, longest, TILE):",
+        "t0 = longest * 0",
+        "while t0 < longest:  # (a while loop: Triton's interpreter cannot take a tensor range bound)",
     ]
     tile = [
         "t = t0 + lanes[None, :]",
         "j = s_b + t",
         "ok = (t < length_b) & (j != q_b)",
         *geometry, *nb_loads, *inner, *update_lines,
+        "t0 += TILE",
     ]
     stores = ["row = tl.load(order_ptr + q, mask=valid, other=0).to(tl.int64) * " + str(plan.num_columns)]
     stores += [f"tl.store(out_ptr + row + {c}, {v}, mask=valid)" for c, v in store_lines]

@@ -102,7 +102,8 @@ if triton is not None:
             s, length = cell_run(o, off_ptr, cxq, cyq, czq, wq, live, start_ptr, end_ptr, nx, ny, nz, num_cells,
                                  PX, PY, PZ, DIM)
             longest = tl.max(length)
-            for t in range(0, longest):
+            t = longest * 0
+            while t < longest:  # (a while loop: Triton's interpreter cannot take a tensor range bound)
                 ok = t < length
                 j = s + t
                 xj = tl.load(x_ptr + j, mask=ok, other=0.0)
@@ -125,6 +126,7 @@ if triton is not None:
                 tl.store(out_index_ptr + row.to(tl.int64) * width + count, neighbor, mask=put)
                 tl.store(out_mask_ptr + row.to(tl.int64) * width + count, 1, mask=put)
                 count += hit.to(tl.int32)
+                t += 1
         tl.store(out_count_ptr + row, count, mask=valid)
 
 

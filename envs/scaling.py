@@ -6,7 +6,7 @@ warm-up on every rank, and takes the job's throughput as all ranks' env-steps ov
 rank's time; the median of ``--repeats`` launches is reported with the efficiency
 ``rate(N) / (N * rate(1))``.
 
-Run: ``python -m rdpe_torch.bench.scaling [--device cpu|cuda] [--ranks 1 2] [--worlds-per-rank 64]``.
+Run: ``python -m rdpe_envs.scaling [--device cpu|cuda] [--ranks 1 2] [--worlds-per-rank 64]``.
 """
 
 from __future__ import annotations
@@ -22,7 +22,7 @@ from pathlib import Path
 
 import torch
 
-from .timing import machine_description, markdown_table, write_report
+from rdpe_torch.bench.timing import machine_description, markdown_table, write_report
 
 
 def _launch(ranks: int, device: str, args) -> dict:

@@ -2,7 +2,7 @@
 VMAS's flocking scenario on the same device at equal entity count (zero actions for both; above 64
 agents VMAS's spawn spacing is scaled so that they fit its arena).
 
-Run: ``python -m rdpe_torch.bench.envs [--device cpu|cuda] [--quick] [--out DIR]``.
+Run: ``python -m rdpe_envs.bench [--device cpu|cuda] [--quick] [--out DIR]``.
 """
 
 from __future__ import annotations
@@ -12,7 +12,7 @@ import time
 
 import torch
 
-from .timing import machine_description, markdown_table, write_report
+from rdpe_torch.bench.timing import machine_description, markdown_table, write_report
 
 GRID = [(1, 64), (64, 64), (1024, 64), (4096, 64), (16384, 64), (256, 256), (64, 1024)]
 QUICK = [(1, 64), (64, 64), (256, 64)]
@@ -31,8 +31,8 @@ def _rate(step, worlds: int, steps: int, device: str) -> tuple[float, float]:
 
 def time_flocksteer(worlds: int, particles: int, device: str, steps: int, warmup: int = 5) -> dict:
     """One row: env-steps/s of FlockSteer (``EnvCore``, zero actions) after ``warmup`` steps."""
-    from rdpe_envs import FlockSteer  # noqa: PLC0415  (the envs extra)
-    from rdpe_envs.core import EnvCore  # noqa: PLC0415
+    from . import FlockSteer  # noqa: PLC0415
+    from .core import EnvCore  # noqa: PLC0415
 
     core = EnvCore(FlockSteer(num_particles=particles), worlds, device=device)
     core.reset(seed=0)

@@ -1,0 +1,59 @@
+"""The generated fused kernel under Triton's interpreter (run by ``test_backends.py`` with
+``TRITON_INTERPRET=1``; also by hand: ``TRITON_INTERPRET=1 python tests/interpret_fused.py``).
+
+Forward: every catalog scene on the fused backend (float32 and float64) against the float64 edge
+reference. Gradients: a SimModule run on the fused backend against the same run on edge lists.
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+import time
+
+import torch
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+
+import rdpe_torch as rt  # noqa: E402
+from rdpe_torch.pairwise.check import compare_sums  # noqa: E402
+from rule_catalog import CASES, catalog_scene  # noqa: E402
+
+assert os.environ.get("TRITON_INTERPRET") == "1", "run with TRITON_INTERPRET=1"
+torch.set_num_threads(1)
+failures = []
+start = time.time()
+for name in CASES:
+    for dim, periodic, layout, dtype in ((2, True, "clustered", torch.float32), (3, False, "uniform", torch.float64)):
+        sim = catalog_scene(name, dim, periodic, layout, n=60, dtype=dtype, neighbor_method="fused")
+        assert sim.backend.name == "fused" and not sim.backend.split(sim.program.terms)[1], "every term must fuse"
+        tol = 2e-5 if dtype == torch.float32 else 1e-11
+        for e in compare_sums(sim):
+            ok = e.error < tol and e.found_mismatches == 0 and e.scale > 0
+            print(f"{name} {dim}D periodic={periodic} {layout} {str(dtype)[6:]} {e.key}: error {e.error:.2e} "
+                  f"(scale {e.scale:.2e}, found mismatches {e.found_mismatches}) {'ok' if ok else 'FAIL'}")
+            if not ok:
+                failures.append((name, dim, e))
+
+
+def gradients(method):
+    sim = catalog_scene("boids", 2, True, "clustered", n=60, dtype=torch.float64, neighbor_method=method)
+    module = rt.SimModule(sim, ["Separate.strength", "Cohere.strength", "Collide.radius"], per_world=True)
+    final = module(steps=4)
+    loss = (final.pos ** 2).mean()
+    loss.backward()
+    return {k: p.grad.clone() for k, p in module.params.items()}
+
+
+fused, edges = gradients("fused"), gradients("compact")
+for key in edges:
+    rel = float(((fused[key] - edges[key]).abs() / edges[key].abs().clamp(min=1e-30)).max())
+    ok = rel < 1e-8 and bool(edges[key].abs().min() > 0)
+    print(f"gradient {key}: fused {fused[key].tolist()} edges {edges[key].tolist()} relative {rel:.1e} {'ok' if ok else 'FAIL'}")
+    if not ok:
+        failures.append(("gradient", key, rel))
+print(f"{time.time() - start:.0f} s")
+if failures:
+    print("FAILURES:", failures)
+    sys.exit(1)
+print("all checks passed")

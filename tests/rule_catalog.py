@@ -1,0 +1,78 @@
+"""Scenes that together hold every neighbor rule of the library that has pair terms, for checking
+backends against each other (CPU tests, the Triton interpreter run, the GPU suite).
+
+``catalog_scene(name, dim, periodic, layout, ...)`` builds one; ``CASES`` names them.
+"""
+
+from __future__ import annotations
+
+import torch
+
+import rdpe_torch as rt
+from rdpe_torch import rules as R
+
+
+def _rules(name: str, num_worlds: int, dtype: torch.dtype, device) -> list:
+    t = lambda values: torch.tensor(values, dtype=dtype, device=device)  # noqa: E731
+    if name == "boids":
+        return [R.Separate(radius=0.05, strength=3.0), R.Cohere(radius=0.15), R.Align(radius=0.1, strength=2.0),
+                R.Collide(radius=0.03, restitution=0.8)]
+    if name == "smooth_boids":
+        return [R.Cohere(radius=0.12, smooth=True), R.Align(radius=0.1, smooth=True), R.Flock(radius=0.1),
+                R.Flock(radius=0.08, smooth=True), R.Avoid(radius=0.07)]
+    if name == "fluids":
+        return [R.Viscosity(radius=0.1, strength=2.0), R.Pressure(radius=0.1, target_density=2.0),
+                R.SurfaceTension(radius=0.1, threshold=6.0)]
+    if name == "molecular":
+        return [R.LennardJones(sigma=0.03, cutoff=0.08), R.LennardJones(sigma=0.02, cutoff=0.06, smooth=True, max_force=50.0),
+                R.NBodyGravity(strength=1e-3, softening=0.01, radius=0.1), R.NBodyGravity(radius=0.12, smooth=True)]
+    if name == "types":
+        matrix = [[0.5, -1.0, 0.3], [0.2, 0.4, -0.6], [-0.3, 0.8, 0.1]]
+        per_world = t([matrix] * num_worlds) * t([1.0 + 0.5 * w for w in range(num_worlds)])[:, None, None]
+        radii = t([[0.1, 0.12, 0.08], [0.12, 0.1, 0.09], [0.08, 0.09, 0.11]])
+        return [R.Magnetism(radius=0.1, same_repel=False),
+                R.InteractionMatrix(strength=matrix, radius=0.12, kernel="particle_life", core=0.3, core_strength=2.0),
+                R.InteractionMatrix(strength=per_world, radius=radii, kernel="rdpe"),
+                R.Chase(self_type=0, target_type=1, radius=0.15), R.Evade(self_type=1, threat_type=0, radius=0.1),
+                R.Convert(from_type=0, to_type=2, trigger_type=1, radius=0.05, rate=1.0),
+                R.Typed(R.Separate(radius=0.06), self_type=1, other_type=2)]
+    if name == "per_world":
+        radius = t([0.05 + 0.03 * w for w in range(num_worlds)])
+        strength = t([1.0 + w for w in range(num_worlds)])
+        return [R.Separate(radius=radius, strength=strength), R.Cohere(radius=radius * 2, strength=strength),
+                R.Collide(radius=radius * 0.5, restitution=strength * 0.2)]
+    raise KeyError(name)
+
+
+CASES = ("boids", "smooth_boids", "fluids", "molecular", "types", "per_world")
+
+
+def _clustered(ctx: rt.SpawnContext) -> dict:
+    """Particles in a few tight Gaussian blobs (many neighbors, coincident-ish pairs)."""
+    scene = ctx.scene
+    n, d = scene.num_particles, scene.dim
+    lo = torch.tensor(scene.lower, dtype=scene.dtype, device=scene.device)
+    hi = torch.tensor(scene.upper, dtype=scene.dtype, device=scene.device)
+    centers = lo + ctx.uniform(4, d, stream="centers") * (hi - lo)
+    pick = (ctx.uniform(n, stream="pick") * 4).long().clamp(max=3)
+    pos = torch.gather(centers, 1, pick[..., None].expand(-1, -1, d)) + 0.03 * ctx.normal(n, d, stream="jitter")
+    return pos.clamp(lo + 1e-4, hi - 1e-4)
+
+
+def catalog_scene(name: str, dim: int = 2, periodic: bool = False, layout: str = "uniform", *, n: int = 120,
+                  num_worlds: int = 2, dtype: torch.dtype = torch.float32, device="cpu", seed: int = 0,
+                  neighbor_method: str = "auto") -> rt.Simulation:
+    """The catalog scene ``name``: ``n`` particles per world of 3 types, ``layout`` uniform or
+    clustered, in a box sized for about ten neighbors within 0.1, walls or periodic."""
+    bounds = 0.35 if dim == 2 else 0.22
+    rules = _rules(name, num_worlds, dtype, device) + [R.WrapWalls() if periodic else R.BounceWalls()]
+    counts = [n // 3, n // 3, n - 2 * (n // 3)]
+
+    def spawn(ctx: rt.SpawnContext) -> dict:
+        out = rt.Spawn(rt.Box(), speed=(0.1, 0.5), types=counts)(ctx)
+        if layout == "clustered":
+            out["pos"] = _clustered(ctx)
+        return out
+
+    return rt.Simulation(n, rules, num_worlds=num_worlds, dim=dim, bounds=bounds, spawn=spawn, num_types=3, seed=seed,
+                         dtype=dtype, device=device, neighbor_method=neighbor_method)

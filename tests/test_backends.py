@@ -1,0 +1,75 @@
+"""Every pair backend against the exact reference (float64 edge lists on the CPU), forward and gradient.
+
+The fused kernel runs here too, in Triton's interpreter (``tests/interpret_fused.py`` in a
+subprocess with ``TRITON_INTERPRET=1``), where Triton is installed; the GPU suite runs the same
+checks compiled on a GPU.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import os
+import subprocess
+import sys
+
+import pytest
+import torch
+
+import rdpe_torch as rt
+from rdpe_torch.pairwise.check import compare_sums
+from rule_catalog import CASES, catalog_scene
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+
+
+@pytest.mark.parametrize("name", CASES)
+@pytest.mark.parametrize("dim,periodic,layout", [(2, True, "clustered"), (3, False, "uniform"), (2, False, "uniform")])
+def test_padded_lists_match_the_edge_reference(name, dim, periodic, layout):
+    sim = catalog_scene(name, dim, periodic, layout, dtype=torch.float64, neighbor_method="padded")
+    assert sim.backend.name == "torch-dense"
+    errors = compare_sums(sim)
+    assert errors and all(e.scale > 0 for e in errors), [(e.key, e.scale) for e in errors]  # every term saw pairs
+    for e in errors:
+        assert e.error < 1e-12 and e.found_mismatches == 0, e
+
+
+def test_float32_edges_are_within_float32_rounding_of_the_float64_reference():
+    for name in CASES:
+        sim = catalog_scene(name, 3, True, "clustered", dtype=torch.float32)
+        for e in compare_sums(sim):
+            assert e.error < 2e-5 and e.found_mismatches == 0, (name, e)
+
+
+def _gradients(method: str, name: str = "boids"):
+    sim = catalog_scene(name, 2, True, "clustered", dtype=torch.float64, neighbor_method=method)
+    learn = {"boids": ["Separate.strength", "Cohere.strength", "Collide.radius"],
+             "molecular": ["0.epsilon", "0.sigma", "2.strength"],
+             "types": ["Magnetism.strength", "1.core_strength", "Chase.strength"]}[name]
+    module = rt.SimModule(sim, learn, per_world=True)
+    start = sim.state.replace(pos=sim.state.pos.clone().requires_grad_(True))
+    final = module(start, steps=6)
+    loss = (final.pos ** 2).mean() + (final.vel ** 2).mean()
+    loss.backward()
+    return loss.detach(), {k: p.grad.clone() for k, p in module.params.items()}, start.pos.grad.clone()
+
+
+@pytest.mark.parametrize("name", ["boids", "molecular", "types"])
+def test_gradients_of_the_dense_lists_equal_the_edge_lists(name):
+    loss_e, grads_e, pos_e = _gradients("compact", name)
+    loss_d, grads_d, pos_d = _gradients("padded", name)
+    torch.testing.assert_close(loss_d, loss_e, rtol=1e-12, atol=0)
+    for key in grads_e:
+        assert grads_e[key].abs().max() > 0, key  # the parameter matters
+        torch.testing.assert_close(grads_d[key], grads_e[key], rtol=1e-9, atol=1e-14)
+    torch.testing.assert_close(pos_d, pos_e, rtol=1e-9, atol=1e-14)
+
+
+@pytest.mark.skipif(importlib.util.find_spec("triton") is None, reason="Triton is not installed (the dev extra has it)")
+def test_generated_kernel_in_the_triton_interpreter():
+    """The fused kernel, generated from the same declarations, run by Triton's CPU interpreter:
+    forward against the float64 reference on the catalog, gradients against the edge lists."""
+    env = {**os.environ, "TRITON_INTERPRET": "1", "PYTHONPATH": HERE + os.pathsep + os.environ.get("PYTHONPATH", "")}
+    done = subprocess.run([sys.executable, os.path.join(HERE, "interpret_fused.py")], env=env, capture_output=True,
+                          text=True, timeout=900)
+    assert done.returncode == 0, done.stdout[-4000:] + done.stderr[-4000:]
+    assert "all checks passed" in done.stdout
