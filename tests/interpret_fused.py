@@ -45,6 +45,23 @@ def gradients(method):
     return {k: p.grad.clone() for k, p in module.params.items()}
 
 
+from rdpe_torch.spatial import Grid, SpatialHash, estimate_capacity, find_neighbors  # noqa: E402
+
+for dim in (2, 3):
+    for periodic in (False, True):
+        gen = torch.Generator().manual_seed(dim + periodic)
+        pos = torch.rand(2, 150, dim, generator=gen) * 0.6
+        alive = torch.rand(2, 150, generator=gen) > 0.1
+        grid = Grid.covering(0.1, 0.0, 0.6, periodic=periodic, dim=dim)
+        table = SpatialHash(grid, 2, table="dense").build(pos, alive)
+        cap = estimate_capacity(table, pos, 0.1)
+        ref = find_neighbors(table, pos, 0.1, cap, method="padded")
+        got = find_neighbors(table, pos, 0.1, cap, method="triton")
+        same = torch.equal(ref.index, got.index) and torch.equal(ref.mask, got.mask) and int(ref.count.sum()) > 0
+        print(f"list kernel {dim}D periodic={periodic}: identical to the padded lists {same}")
+        if not same:
+            failures.append(("lists", dim, periodic))
+
 fused, edges = gradients("fused"), gradients("compact")
 for key in edges:
     rel = float(((fused[key] - edges[key]).abs() / edges[key].abs().clamp(min=1e-30)).max())

@@ -25,7 +25,8 @@ from ..spatial.cells import CellTable
 from ..spatial.grid import Grid
 from ..spatial.neighbors import NeighborCapacity, NeighborPlan, compact_pairs, find_neighbors
 from .codegen import trace_terms
-from .fused import FusedProgram, fused_columns, interpreting, triton_available
+from ..expr.triton import interpreting
+from .fused import FusedProgram, fused_columns, triton_available
 from .terms import BoundTerm, resolve_terms
 from .torch_pairs import DenseLayout, EdgeLayout, PairInputs, evaluate_dense, evaluate_edges
 

@@ -23,9 +23,10 @@ from typing import Any, Sequence
 from torch import Tensor
 
 from ..expr.nodes import Expr, Tracer, Unsupported, VecExpr
+from ..expr.triton import PAIR, QUERY, TritonEmitter
 from ..params import Input
-from ..spatial.geometry import minimum_image, pair_distance, pair_unit
-from .terms import BoundTerm, PairTerm, Table
+from ..spatial.geometry import minimum_image_code, pair_distance, pair_unit
+from .terms import BoundTerm, PairTerm, Table, term_mask, term_value
 
 
 @dataclass
@@ -152,14 +153,8 @@ def trace_terms(terms: Sequence[BoundTerm], dim: int) -> tuple[Tracer, Plan, lis
             radius = radius[pair.type_i, pair.type_j]
         pair.radius = radius
         params = {k: slots.value(v) for k, v in term.params.items()}
-        mask = pair.dist2 < radius * radius
-        if term.own_type is not None:
-            mask = mask & (pair.type_i == term.own_type)
-        if term.neighbor_type is not None:
-            mask = mask & (pair.type_j == term.neighbor_type)
-        if term.where is not None:
-            mask = mask & term.where(pair, **params)
-        value = term.value(pair, **params) if callable(term.value) else float(term.value)
+        mask = term_mask(term, pair, params)
+        value = term_value(term, pair, params)
         if not isinstance(mask, Expr) or mask.kind != "b":
             raise Unsupported(f"{bound.key}: the mask is not a pair bool")
         traced.append(TracedTerm(bound.key, mask, value, term.reduce))
@@ -167,79 +162,25 @@ def trace_terms(terms: Sequence[BoundTerm], dim: int) -> tuple[Tracer, Plan, lis
 
 
 # ----------------------------------------------------------------------------- emission
-_BINARY = {"add": "+", "sub": "-", "mul": "*", "div": "/", "lt": "<", "le": "<=", "gt": ">", "ge": ">=",
-           "eq": "==", "ne": "!=", "and": "&", "or": "|"}
-_UNARY = {"sqrt": "tl.sqrt", "exp": "tl.exp", "log": "tl.log", "sin": "tl.sin", "cos": "tl.cos",
-          "floor": "tl.floor", "abs": "tl.abs"}
 _GEOMETRY = {"dx", "dy", "dz", "d2"}
 
 
-class _Emitter:
-    """Writes nodes as assignments, query-level ones before the loops, pair-level ones inside."""
+def _leaf(name: str) -> tuple[str, int]:
+    """The kernel variable of a pair leaf and its level."""
+    if name in _GEOMETRY:
+        return name, PAIR
+    if name.startswith("nb."):
+        return name[3:] + "j", PAIR
+    if name.startswith("own."):
+        return name[4:] + "q", QUERY
+    if name.startswith("param."):
+        return "p" + name[6:], QUERY
+    raise Unsupported(f"unknown leaf {name!r}")
 
-    def __init__(self, tracer: Tracer, plan: Plan, dim: int, prefix: str = "n") -> None:
-        self.tracer, self.plan, self.dim, self.prefix = tracer, plan, dim, prefix
-        self.names: dict[int, str] = {}
-        self.level: dict[int, int] = {}  # 0 constant, 1 query, 2 pair
-        self.outer: list[str] = []
-        self.inner: list[str] = []
-        self.broadcast: set[int] = set()
 
-    def ref(self, node: Any, inside: bool) -> str:
-        if not isinstance(node, Expr):
-            return repr(float(node)) if not isinstance(node, bool) else repr(node)
-        name = self.emit(node)
-        if inside and self.level[node.index] == 1:
-            self.broadcast.add(node.index)
-            return name + "_b"
-        return name
-
-    def emit(self, node: Expr) -> str:
-        if node.index in self.names:
-            return self.names[node.index]
-        if node.op == "const":
-            value = node.args[0]
-            self.names[node.index] = repr(value) if node.kind != "f" else repr(float(value))
-            self.level[node.index] = 0
-            return self.names[node.index]
-        if node.op == "leaf":
-            return self._leaf(node)
-        args = node.args
-        slot = args[0].args[0] if node.op == "lookup" else None
-        inner_args = args[1:] if node.op == "lookup" else args
-        for a in inner_args:
-            self.emit(a)
-        inside = max([1] + [self.level[a.index] for a in inner_args]) == 2
-        refs = [self.ref(a, inside) for a in inner_args]
-        op = node.op
-        if op in _BINARY:
-            code = f"({refs[0]} {_BINARY[op]} {refs[1]})"
-        elif op in _UNARY:
-            code = f"{_UNARY[op]}({refs[0]})"
-        elif op == "neg":
-            code = f"(-{refs[0]})"
-        elif op == "not":
-            code = f"({refs[0]} == 0)"
-        elif op == "where":
-            code = f"tl.where({refs[0]}, {refs[1]}, {refs[2]})"
-        elif op == "max":
-            code = f"tl.maximum({refs[0]}, {refs[1]})"
-        elif op == "min":
-            code = f"tl.minimum({refs[0]}, {refs[1]})"
-        elif op == "tanh":
-            code = f"(1.0 - 2.0 / (tl.exp(2.0 * {refs[0]}) + 1.0))"
-        elif op == "lookup":
-            code = self._lookup(slot, refs, inside)
-        else:
-            raise Unsupported(f"the fused kernel has no {op!r}")
-        name = f"{self.prefix}{node.index}"
-        (self.inner if inside else self.outer).append(f"{name} = {code}")
-        self.names[node.index] = name
-        self.level[node.index] = 2 if inside else 1
-        return name
-
-    def _lookup(self, slot: int, refs: list[str], inside: bool) -> str:
-        table = self.plan.tables[slot]
+def _table_lookup(plan: Plan):
+    def lookup(slot: int, refs: list[str], inside: bool) -> str:
+        table = plan.tables[slot]
         t = table.num_types
         index = f"{refs[0]} * {t} + {refs[1]}"
         if table.per_world:
@@ -248,19 +189,7 @@ class _Emitter:
         mask = "ok" if inside else "valid"
         return f"tl.load(t{slot}_ptr + ({index}), mask={mask}, other=0.0)"
 
-    def _leaf(self, node: Expr) -> str:
-        name = node.args[0]
-        if name in _GEOMETRY:
-            self.names[node.index], self.level[node.index] = name, 2
-        elif name.startswith("nb."):
-            self.names[node.index], self.level[node.index] = name[3:] + "j", 2
-        elif name.startswith("own."):
-            self.names[node.index], self.level[node.index] = name[4:] + "q", 1
-        elif name.startswith("param."):
-            self.names[node.index], self.level[node.index] = "p" + name[6:], 1
-        else:
-            raise Unsupported(f"unknown leaf {name!r}")
-        return self.names[node.index]
+    return lookup
 
 
 @dataclass
@@ -276,7 +205,7 @@ _INDENT = "    "
 def kernel_source(terms: Sequence[BoundTerm], dim: int, dtype_name: str) -> Source:
     """The kernel's source for ``terms`` (``dtype_name``: ``"float32"`` or ``"float64"``)."""
     tracer, plan, traced = trace_terms(terms, dim)
-    em = _Emitter(tracer, plan, dim)
+    em = TritonEmitter(_leaf, _table_lookup(plan))
     acc_lines, update_lines, store_lines = [], [], []
     col = 0
     for k, t in enumerate(traced):
@@ -310,24 +239,10 @@ def kernel_source(terms: Sequence[BoundTerm], dim: int, dtype_name: str) -> Sour
             width += 1
         col += width
     plan.num_columns = col
-    broadcasts = [f"{em.names[i]}_b = {em.names[i]}[:, None]" for i in sorted(em.broadcast)]
-    text = _template(dim, plan, em.outer, broadcasts, em.inner, acc_lines, update_lines, store_lines)
+    text = _template(dim, plan, em.outer, em.broadcasts(), em.inner, acc_lines, update_lines, store_lines)
     text = text.replace("DTYPE", f"tl.{dtype_name}")
     key = hashlib.sha1(text.encode()).hexdigest()[:16]
     return Source(text.replace("KERNEL_NAME", f"pair_sums_{key}"), key, plan)
-
-
-def _min_image_code(axis: str) -> str:
-    """The minimum-image line of one axis, from :func:`~rdpe_torch.spatial.geometry.minimum_image`."""
-    t = Tracer()
-    em = _Emitter(t, Plan(), 3, prefix=f"mi{axis}_")
-    raw, length = t.leaf("param.raw"), t.leaf("param.length")
-    em.names[raw.index], em.level[raw.index] = f"r{axis}", 1
-    em.names[length.index], em.level[length.index] = f"l{axis}", 1
-    result = minimum_image(raw, length)
-    em.emit(result)
-    body = "; ".join(em.outer)
-    return f"{body}; d{axis} = {em.names[result.index]}" if body else f"d{axis} = {em.names[result.index]}"
 
 
 def _template(dim, plan: Plan, outer, broadcasts, inner, acc_lines, update_lines, store_lines) -> str:
@@ -354,7 +269,7 @@ def _template(dim, plan: Plan, outer, broadcasts, inner, acc_lines, update_lines
     for a in axes:
         geometry.append(f"r{a} = tl.load({a}_ptr + j, mask=ok, other=0.0) - {a}q_b")
         geometry.append(f"if P{a.upper()}:")
-        geometry.append(_INDENT + _min_image_code(a))
+        geometry.append(_INDENT + minimum_image_code(f"r{a}", f"l{a}", f"d{a}"))
         geometry.append("else:")
         geometry.append(_INDENT + f"d{a} = r{a}")
     geometry.append("d2 = " + " + ".join(f"d{a} * d{a}" for a in axes))

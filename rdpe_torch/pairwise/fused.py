@@ -10,20 +10,16 @@ and differentiates them: gradients are the torch backend's, on any device.
 from __future__ import annotations
 
 import dataclasses
-import importlib.util
-import os
-import sys
-import tempfile
 from typing import Any, Callable, Sequence
 
 import torch
 from torch import Tensor
 
+from ..expr.triton import compile_source, interpreting
 from ..params import resolve
 from .codegen import Plan, Source, kernel_source
 from .terms import BoundTerm, Nearest, PairTerm, Table, resolve_terms
 
-_KERNELS: dict[str, Any] = {}
 DEFAULT_BLOCK = 32
 DEFAULT_TILE = 16
 
@@ -36,37 +32,9 @@ def triton_available() -> bool:
     return True
 
 
-def interpreting() -> bool:
-    """Whether Triton runs kernels in its CPU interpreter (``TRITON_INTERPRET=1``)."""
-    return os.environ.get("TRITON_INTERPRET", "0") not in ("", "0")
-
-
-def _kernel_dir() -> str:
-    path = os.path.join(tempfile.gettempdir(), f"rdpe_torch_kernels_{os.getuid() if hasattr(os, 'getuid') else 0}")
-    os.makedirs(path, exist_ok=True)
-    return path
-
-
 def compile_kernel(source: Source) -> Any:
-    """The jitted kernel of ``source`` (written to a module file once: Triton reads kernels' source)."""
-    mode = "interp" if interpreting() else "jit"
-    cache_key = f"{source.key}_{mode}"
-    kernel = _KERNELS.get(cache_key)
-    if kernel is None:
-        path = os.path.join(_kernel_dir(), f"pair_sums_{source.key}.py")
-        if not os.path.exists(path):
-            tmp = f"{path}.{os.getpid()}.tmp"
-            with open(tmp, "w") as handle:
-                handle.write(source.text)
-            os.replace(tmp, path)
-        name = f"rdpe_torch_generated_{source.key}_{mode}"
-        spec = importlib.util.spec_from_file_location(name, path)
-        module = importlib.util.module_from_spec(spec)
-        sys.modules[name] = module
-        spec.loader.exec_module(module)
-        kernel = getattr(module, f"pair_sums_{source.key}")
-        _KERNELS[cache_key] = kernel
-    return kernel
+    """The jitted kernel of ``source``."""
+    return compile_source(source.text, f"pair_sums_{source.key}", f"pair_sums_{source.key}")
 
 
 @dataclasses.dataclass

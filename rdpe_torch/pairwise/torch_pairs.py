@@ -22,7 +22,7 @@ import torch
 from torch import Tensor
 
 from ..spatial.geometry import pair_distance, pair_unit
-from .terms import BoundTerm, Nearest, PairTerm, Table
+from .terms import BoundTerm, Nearest, PairTerm, Table, term_mask, term_value
 
 
 class PairInputs:
@@ -174,23 +174,6 @@ def pair_radius(term: PairTerm, pair: TorchPair) -> Any:
     return pair.layout.per_world(term.radius)
 
 
-def term_mask(term: PairTerm, pair: TorchPair, params: dict[str, Any], dist2: Tensor) -> Tensor:
-    """Where the pair takes part in ``term``: within its radius, of the right types, and ``where``."""
-    r = pair_radius(term, pair)
-    keep = dist2 < r * r
-    if term.own_type is not None:
-        keep = keep & (pair.type_i == term.own_type)
-    if term.neighbor_type is not None:
-        keep = keep & (pair.type_j == term.neighbor_type)
-    if term.where is not None:
-        keep = keep & term.where(pair, **params)
-    return keep
-
-
-def term_value(term: PairTerm, pair: TorchPair, params: dict[str, Any]) -> Any:
-    return term.value(pair, **params) if callable(term.value) else term.value
-
-
 # ----------------------------------------------------------------------------- edges
 def evaluate_edges(terms: Sequence[BoundTerm], layout: EdgeLayout, disp: Tensor, dist2: Tensor,
                    inputs: PairInputs) -> dict[tuple, Any]:
@@ -201,6 +184,7 @@ def evaluate_edges(terms: Sequence[BoundTerm], layout: EdgeLayout, disp: Tensor,
     for bound in terms:
         term = bound.term
         full = TorchPair(layout, disp, dist2, None, inputs)
+        full.radius = pair_radius(term, full)
         params = {k: bind(v, layout) for k, v in term.params.items()}
         key = _subset_key(term)
         if key not in subsets:
@@ -266,9 +250,9 @@ def evaluate_dense(terms: Sequence[BoundTerm], layout: DenseLayout, valid: Tenso
     for bound in terms:
         term = bound.term
         raw = TorchPair(layout, disp, dist2, None, inputs)
+        radius = raw.radius = pair_radius(term, raw)
         params = {k: bind(v, layout) for k, v in term.params.items()}
-        keep = valid & term_mask(term, raw, params, dist2)
-        radius = pair_radius(term, raw)
+        keep = valid & term_mask(term, raw, params)
         # masked-out slots: the geometry of a pair at the radius, so that no function sees d = 0 there
         at_radius = torch.zeros_like(disp)
         at_radius[..., :1] = at_radius[..., :1] + radius

@@ -13,6 +13,7 @@ Supported: dense cell tables, float32/float64, open and periodic axes, no cap or
 
 from __future__ import annotations
 
+import hashlib
 from dataclasses import dataclass
 
 import torch
@@ -27,8 +28,10 @@ except ImportError:  # pragma: no cover - exercised where Triton is missing
 
 
 def available(device: torch.device) -> bool:
-    """Whether the fused kernel can run on ``device``."""
-    return triton is not None and device.type == "cuda"
+    """Whether the list kernel can run on ``device`` (CUDA, or the CPU under ``TRITON_INTERPRET=1``)."""
+    from ..expr.triton import interpreting  # noqa: PLC0415
+
+    return triton is not None and (device.type == "cuda" or interpreting())
 
 
 if triton is not None:
@@ -62,72 +65,82 @@ if triton is not None:
         e = tl.load(end_ptr + slot, mask=inside, other=0)
         return s, tl.where(inside, e - s, 0)
 
-    @triton.jit
-    def min_image(d, length, PERIODIC: tl.constexpr):
-        """A coordinate difference mapped to its nearest periodic image (unchanged on open axes)."""
-        if PERIODIC:
-            d = d - length * tl.floor(d / length + 0.5)
-        return d
 
-    @triton.jit
-    def _neighbor_kernel(
-        x_ptr, y_ptr, z_ptr,  # sorted positions per axis (z unused in 2D)
-        cx_ptr, cy_ptr, cz_ptr,  # sorted cell coordinates (int32)
-        world_ptr, active_ptr, order_ptr,  # sorted world ids, alive flags, sorted -> flat index
-        start_ptr, end_ptr,  # dense table (int32) over world * num_cells + linear cell
-        off_ptr,  # [O, 3] int32 cell offsets
-        out_index_ptr, out_mask_ptr, out_count_ptr,  # [M, K] int64, [M, K] bool, [M] int32
-        num, width, cap_first, r2,
-        nx, ny, nz, num_cells,
-        lx, ly, lz,  # periodic lengths (0 on open axes)
-        PX: tl.constexpr, PY: tl.constexpr, PZ: tl.constexpr, DIM: tl.constexpr, BLOCK: tl.constexpr,
-        NUM_OFFSETS: tl.constexpr,
-    ):
-        pid = tl.program_id(0)
-        q = pid * BLOCK + tl.arange(0, BLOCK)
-        valid = q < num
-        xq = tl.load(x_ptr + q, mask=valid, other=0.0)
-        yq = tl.load(y_ptr + q, mask=valid, other=0.0)
-        cxq = tl.load(cx_ptr + q, mask=valid, other=0)
-        cyq = tl.load(cy_ptr + q, mask=valid, other=0)
-        czq = tl.load(cz_ptr + q, mask=valid, other=0)  # zeros in 2D
-        if DIM == 3:
-            zq = tl.load(z_ptr + q, mask=valid, other=0.0)
-        wq = tl.load(world_ptr + q, mask=valid, other=0)
-        live = (tl.load(active_ptr + q, mask=valid, other=0) != 0) & valid
-        row = tl.load(order_ptr + q, mask=valid, other=0)
-        count = tl.zeros([BLOCK], dtype=tl.int32)
-        candidates = tl.zeros([BLOCK], dtype=tl.int32)
-        for o in range(NUM_OFFSETS):
-            s, length = cell_run(o, off_ptr, cxq, cyq, czq, wq, live, start_ptr, end_ptr, nx, ny, nz, num_cells,
-                                 PX, PY, PZ, DIM)
-            longest = tl.max(length)
-            t = longest * 0
-            while t < longest:  # (a while loop: Triton's interpreter cannot take a tensor range bound)
-                ok = t < length
-                j = s + t
-                xj = tl.load(x_ptr + j, mask=ok, other=0.0)
-                yj = tl.load(y_ptr + j, mask=ok, other=0.0)
-                dx = min_image(xj - xq, lx, PX)
-                dy = min_image(yj - yq, ly, PY)
-                d2 = dx * dx + dy * dy
-                if DIM == 3:
-                    zj = tl.load(z_ptr + j, mask=ok, other=0.0)
-                    dz = min_image(zj - zq, lz, PZ)
-                    d2 = d2 + dz * dz
-                candidate = ok & (j != q)
-                candidates += candidate.to(tl.int32)
-                hit = candidate & (d2 < r2)
-                if cap_first > 0:
-                    hit = hit & (candidates <= cap_first)
-                put = hit & (count < width)
-                target = order_ptr + j
-                neighbor = tl.load(target, mask=put, other=0)
-                tl.store(out_index_ptr + row.to(tl.int64) * width + count, neighbor, mask=put)
-                tl.store(out_mask_ptr + row.to(tl.int64) * width + count, 1, mask=put)
-                count += hit.to(tl.int32)
-                t += 1
-        tl.store(out_count_ptr + row, count, mask=valid)
+_NEIGHBOR_KERNEL = """
+import triton
+import triton.language as tl
+from rdpe_torch.spatial.triton_neighbors import cell_run
+
+
+@triton.jit
+def neighbor_lists(
+    x_ptr, y_ptr, z_ptr,  # sorted positions per axis (z unused in 2D)
+    cx_ptr, cy_ptr, cz_ptr,  # sorted cell coordinates (int32)
+    world_ptr, active_ptr, order_ptr,  # sorted world ids, alive flags, sorted -> flat index
+    start_ptr, end_ptr,  # dense table (int32) over world * num_cells + linear cell
+    off_ptr,  # [O, 3] int32 cell offsets
+    out_index_ptr, out_mask_ptr, out_count_ptr,  # [M, K] int64, [M, K] bool, [M] int32
+    num, width, cap_first, r2,
+    nx, ny, nz, num_cells,
+    lx, ly, lz,  # periodic lengths (0 on open axes)
+    PX: tl.constexpr, PY: tl.constexpr, PZ: tl.constexpr, DIM: tl.constexpr, BLOCK: tl.constexpr,
+    NUM_OFFSETS: tl.constexpr,
+):
+    pid = tl.program_id(0)
+    q = pid * BLOCK + tl.arange(0, BLOCK)
+    valid = q < num
+    xq = tl.load(x_ptr + q, mask=valid, other=0.0)
+    yq = tl.load(y_ptr + q, mask=valid, other=0.0)
+    zq = tl.load(z_ptr + q, mask=valid, other=0.0)
+    cxq = tl.load(cx_ptr + q, mask=valid, other=0)
+    cyq = tl.load(cy_ptr + q, mask=valid, other=0)
+    czq = tl.load(cz_ptr + q, mask=valid, other=0)  # zeros in 2D
+    wq = tl.load(world_ptr + q, mask=valid, other=0)
+    live = (tl.load(active_ptr + q, mask=valid, other=0) != 0) & valid
+    row = tl.load(order_ptr + q, mask=valid, other=0)
+    count = tl.zeros([BLOCK], dtype=tl.int32)
+    candidates = tl.zeros([BLOCK], dtype=tl.int32)
+    for o in range(NUM_OFFSETS):
+        s, length = cell_run(o, off_ptr, cxq, cyq, czq, wq, live, start_ptr, end_ptr, nx, ny, nz, num_cells,
+                             PX, PY, PZ, DIM)
+        longest = tl.max(length)
+        t = longest * 0
+        while t < longest:  # (a while loop: Triton's interpreter cannot take a tensor range bound)
+            ok = t < length
+            j = s + t
+            rx = tl.load(x_ptr + j, mask=ok, other=0.0) - xq
+            ry = tl.load(y_ptr + j, mask=ok, other=0.0) - yq
+            rz = tl.load(z_ptr + j, mask=ok, other=0.0) - zq
+            MIN_IMAGE
+            d2 = dx * dx + dy * dy
+            if DIM == 3:
+                d2 = d2 + dz * dz
+            candidate = ok & (j != q)
+            candidates += candidate.to(tl.int32)
+            hit = candidate & (d2 < r2)
+            if cap_first > 0:
+                hit = hit & (candidates <= cap_first)
+            put = hit & (count < width)
+            neighbor = tl.load(order_ptr + j, mask=put, other=0)
+            tl.store(out_index_ptr + row.to(tl.int64) * width + count, neighbor, mask=put)
+            tl.store(out_mask_ptr + row.to(tl.int64) * width + count, 1, mask=put)
+            count += hit.to(tl.int32)
+            t += 1
+    tl.store(out_count_ptr + row, count, mask=valid)
+"""
+
+
+def _neighbor_kernel():
+    """The list kernel, its minimum image generated from :func:`~rdpe_torch.spatial.geometry.minimum_image`."""
+    from ..expr.triton import compile_source  # noqa: PLC0415
+    from .geometry import minimum_image_code  # noqa: PLC0415
+
+    lines = []
+    for a in "xyz":
+        lines += [f"if P{a.upper()}:", "    " + minimum_image_code(f"r{a}", f"l{a}", f"d{a}"), "else:", f"    d{a} = r{a}"]
+    text = _NEIGHBOR_KERNEL.replace("MIN_IMAGE", "\n            ".join(lines))
+    key = "neighbor_lists_" + hashlib.sha1(text.encode()).hexdigest()[:16]
+    return compile_source(text, key, "neighbor_lists")
 
 
 @dataclass(frozen=True)
@@ -191,7 +204,7 @@ def neighbors_triton(table, pos: Tensor, radius: float, width: int, max_first: i
     mask = torch.zeros(num, width, dtype=torch.bool, device=device)
     found = torch.zeros(num, dtype=torch.int32, device=device)
     if num:
-        _neighbor_kernel[(triton.cdiv(num, block),)](
+        _neighbor_kernel()[(triton.cdiv(num, block),)](
             *k.cols, *k.cells,
             table.world.to(torch.int32), k.active, table.order,
             table.start.to(torch.int32), table.end.to(torch.int32),
