@@ -62,6 +62,21 @@ for dim in (2, 3):
         if not same:
             failures.append(("lists", dim, periodic))
 
+from rdpe_torch import rules as R  # noqa: E402
+
+xs = torch.arange(6, dtype=torch.float64) * 0.1 - 0.25
+lattice = torch.stack(torch.meshgrid(xs, xs, indexing="ij"), -1).reshape(1, -1, 2)
+checker = (torch.arange(36) % 2).reshape(1, -1)
+tied = {}
+for method in ("fused", "compact"):
+    sim = rt.Simulation(36, [R.Chase(self_type=0, target_type=1, radius=0.15)], dim=2, bounds=1.0, dt=0.1,
+                        spawn=lambda ctx: {"pos": lattice, "type": checker}, dtype=torch.float64, neighbor_method=method)
+    tied[method] = sim.step().vel
+tie_error = float((tied["fused"] - tied["compact"]).abs().max())
+print(f"nearest with ties on a lattice: fused vs edges max |dv| {tie_error:.1e}")
+if tie_error > 1e-12:
+    failures.append(("ties", tie_error))
+
 fused, edges = gradients("fused"), gradients("compact")
 for key in edges:
     rel = float(((fused[key] - edges[key]).abs() / edges[key].abs().clamp(min=1e-30)).max())

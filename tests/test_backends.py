@@ -73,3 +73,25 @@ def test_generated_kernel_in_the_triton_interpreter():
                           text=True, timeout=900)
     assert done.returncode == 0, done.stdout[-4000:] + done.stderr[-4000:]
     assert "all checks passed" in done.stdout
+
+
+def test_nearest_ties_go_to_the_smallest_index_on_every_backend():
+    """On a lattice every chaser has several equidistant targets: the nearest reduction must pick
+    the same one (the smallest particle index) whatever the list order of the backend."""
+    from rdpe_torch import rules as R
+
+    xs = torch.arange(6, dtype=torch.float64) * 0.1 - 0.25
+    grid = torch.stack(torch.meshgrid(xs, xs, indexing="ij"), -1).reshape(-1, 2)
+    types = (torch.arange(36) % 2).reshape(1, -1)  # a checkerboard along the rows
+
+    def step(method):
+        sim = rt.Simulation(36, [R.Chase(self_type=0, target_type=1, radius=0.15, strength=1.0)], dim=2, bounds=1.0,
+                            spawn=lambda ctx: {"pos": grid[None], "type": types}, dtype=torch.float64,
+                            neighbor_method=method, dt=0.1)
+        sim.step()
+        return sim.state.vel
+
+    edges, dense = step("compact"), step("padded")
+    assert torch.equal(edges, dense)
+    chasers = types[0] == 0
+    assert bool((edges[0, chasers].norm(dim=-1) > 0).all())  # every chaser found a target

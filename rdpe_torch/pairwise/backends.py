@@ -23,7 +23,8 @@ from torch import Tensor
 from ..expr.nodes import Unsupported
 from ..spatial.cells import CellTable
 from ..spatial.grid import Grid
-from ..spatial.neighbors import NeighborCapacity, NeighborPlan, compact_pairs, find_neighbors
+from ..spatial.neighbors import NeighborCapacity, NeighborPlan, find_neighbors
+from ..spatial.pairs import pair_list
 from .codegen import trace_terms
 from ..expr.triton import interpreting
 from .fused import FusedProgram, fused_columns, triton_available
@@ -55,27 +56,47 @@ def dense_geometry(nbrs, pos: Tensor, grid: Grid) -> tuple[DenseLayout, Tensor, 
     return DenseLayout(index), nbrs.mask.reshape(b, n, k, 1), disp, (disp * disp).sum(-1, keepdim=True)
 
 
-def edge_geometry(table: CellTable, pos: Tensor, plan: NeighborPlan) -> tuple[EdgeLayout, Tensor, Tensor]:
-    """``(layout, disp [E, D], dist2 [E, 1])``: every pair within the search radius (or the capped
-    lists' pairs), ``disp`` differentiable in ``pos``, ``dist2`` the search's own (for radius tests)."""
+def edge_geometry(table: CellTable, pos: Tensor, plan: NeighborPlan, alive: Tensor | None = None
+                  ) -> tuple[EdgeLayout, Tensor, Tensor]:
+    """``(layout, disp [E, D], dist2 [E, 1])``: every ordered pair within the search radius (or the
+    capped lists' pairs), ``disp`` differentiable in ``pos``, ``dist2`` the search's own (for the
+    radius tests, so that they agree with the search exactly).
+
+    Without a cap the pairs come from one half list by runs of cells (:func:`pair_list`: each
+    unordered pair found once, from about a third of the 3^D-cell candidates) and are mirrored.
+    """
     b, n, d = pos.shape
     flat = pos.reshape(b * n, d)
-    if plan.max_neighbors is None:
-        pairs = compact_pairs(table, flat.detach(), plan.radius)
-        row = table.order.index_select(0, pairs.center)
-        col = table.order.index_select(0, pairs.other)
-        dist2 = pairs.dist2[:, None]
-    else:
+    if plan.max_neighbors is not None:
         nbrs = find_neighbors(table, flat.detach(), plan.radius, NeighborCapacity(plan.max_neighbors, 1),
                               max_neighbors=plan.max_neighbors, strategy=plan.strategy, method="compact")
         row, slot = nbrs.mask.nonzero(as_tuple=True)
         col = nbrs.index[row, slot]
-        dist2 = None
-    disp = plan.grid.minimum_image(flat.index_select(0, col) - flat.index_select(0, row))
-    if dist2 is None:
+        disp = plan.grid.minimum_image(flat.index_select(0, col) - flat.index_select(0, row))
         dist2 = (disp.detach() * disp.detach()).sum(-1, keepdim=True)
-    world = torch.div(row, n, rounding_mode="floor")
-    return EdgeLayout(row, col, world, (b, n)), disp, dist2
+        return EdgeLayout(row, col, (b, n)), disp, dist2
+    first, second, dist2 = alive_pairs(flat.detach(), alive, plan, b, n)
+    disp = plan.grid.minimum_image(flat.index_select(0, second) - flat.index_select(0, first))
+    if plan.grid.half_shell_ok:  # a half list: each pair in both directions
+        first, second = torch.cat([first, second]), torch.cat([second, first])
+        disp, dist2 = torch.cat([disp, -disp]), torch.cat([dist2, dist2])
+    return EdgeLayout(first, second, (b, n)), disp, dist2[:, None]
+
+
+def alive_pairs(flat: Tensor, alive: Tensor | None, plan: NeighborPlan, b: int, n: int) -> tuple[Tensor, Tensor, Tensor]:
+    """``(first, second, dist2)``: the pairs of alive particles within the search radius, as flat
+    indices (a half list where the grid allows one, else every ordered pair)."""
+    world = torch.arange(b, device=flat.device).repeat_interleave(n) if b > 1 else None
+    keep = None
+    if alive is not None:
+        keep = alive.reshape(-1).nonzero().squeeze(1)
+        flat = flat.index_select(0, keep)
+        world = None if world is None else world.index_select(0, keep)
+    pairs = pair_list(flat, plan.radius, plan.grid, world, b, half=plan.grid.half_shell_ok)
+    first, second = pairs.first, pairs.second
+    if keep is not None:
+        first, second = keep.index_select(0, first), keep.index_select(0, second)
+    return first, second, pairs.dist2
 
 
 class EdgeBackend:
@@ -88,8 +109,9 @@ class EdgeBackend:
     def evaluate(self, terms: Sequence[BoundTerm], table: CellTable, state, inputs, plan: NeighborPlan) -> PairResult:
         if not terms:
             return PairResult({})
-        layout, disp, dist2 = edge_geometry(table, state.pos, plan)
-        return PairResult(evaluate_edges(resolve_terms(terms, inputs), layout, disp, dist2, pair_inputs(state)))
+        layout, disp, dist2 = edge_geometry(table, state.pos, plan, state.alive)
+        return PairResult(evaluate_edges(resolve_terms(terms, inputs), layout, disp, dist2, pair_inputs(state),
+                                         plan.radius))
 
 
 class DenseBackend:
@@ -162,9 +184,9 @@ class FusedBackend:
             channels = {name: state.channels[name] for name in program.plan.channels}
 
             def reference(swapped, pos_, vel_, channels_):
-                layout, disp, dist2 = edge_geometry(table, pos_, plan)
+                layout, disp, dist2 = edge_geometry(table, pos_, plan, state.alive)
                 chans = {**state.channels, **channels_}
-                found = evaluate_edges(swapped, layout, disp, dist2, PairInputs(vel_, state.type, chans))
+                found = evaluate_edges(swapped, layout, disp, dist2, PairInputs(vel_, state.type, chans), plan.radius)
                 return program.join(found, pos_.shape[0] * pos_.shape[1], pos_.dtype, pos_.device)
 
             columns = fused_columns(program, reference, table, pos, state.vel, state.type, channels, inputs)

@@ -47,6 +47,7 @@ class Plan:
     channels: list[str] = field(default_factory=list)
     reads_vel: bool = False
     reads_type: bool = False
+    reads_index: bool = False
     columns: dict[tuple, tuple[int, int, str]] = field(default_factory=dict)
     num_columns: int = 0
 
@@ -220,16 +221,21 @@ def kernel_source(terms: Sequence[BoundTerm], dim: int, dtype_name: str) -> Sour
                 update_lines.append(f"a{k}_{c} += tl.sum(tl.where(ok & {mask}, {r}, 0.0), axis=1)")
                 store_lines.append((col + c, f"a{k}_{c}"))
         else:
+            # the nearest pair; ties go to the neighbor of smallest (flat) index, as in the torch backend
+            plan.reads_index = True
             acc_lines.append(f"best{k} = tl.full([BLOCK], float('inf'), dtype=DTYPE)")
+            acc_lines.append(f"besti{k} = tl.full([BLOCK], 2147483647, dtype=tl.int64)")
             for c in range(width):
                 acc_lines.append(f"a{k}_{c} = tl.zeros([BLOCK], dtype=DTYPE)")
             update_lines += [
                 f"key{k} = tl.where(ok & {mask}, d2, float('inf'))",
                 f"kmin{k} = tl.min(key{k}, axis=1)",
-                f"first{k} = tl.min(tl.where(key{k} == kmin{k}[:, None], lanes[None, :], TILE), axis=1)",
-                f"pick{k} = lanes[None, :] == first{k}[:, None]",
-                f"better{k} = kmin{k} < best{k}",
+                f"idx{k} = tl.where((key{k} == kmin{k}[:, None]) & ok & {mask}, indexj, 2147483647)",
+                f"imin{k} = tl.min(idx{k}, axis=1)",
+                f"pick{k} = (idx{k} == imin{k}[:, None]) & (imin{k}[:, None] < 2147483647)",
+                f"better{k} = (kmin{k} < best{k}) | ((kmin{k} == best{k}) & (imin{k} < besti{k}))",
                 f"best{k} = tl.where(better{k}, kmin{k}, best{k})",
+                f"besti{k} = tl.where(better{k}, imin{k}, besti{k})",
             ]
             for c, r in enumerate(refs):
                 update_lines.append(
@@ -254,6 +260,8 @@ def _template(dim, plan: Plan, outer, broadcasts, inner, acc_lines, update_lines
         args += [f"v{a}_ptr" for a in axes]
         own_loads += [f"v{a}q = tl.load(v{a}_ptr + q, mask=valid, other=0.0)" for a in axes]
         nb_loads += [f"v{a}j = tl.load(v{a}_ptr + j, mask=ok, other=0.0)" for a in axes]
+    if plan.reads_index:
+        nb_loads.append("indexj = tl.load(order_ptr + j, mask=ok, other=0)")
     if plan.reads_type:
         args.append("type_ptr")
         own_loads.append("typeq = tl.load(type_ptr + q, mask=valid, other=0)")

@@ -102,17 +102,17 @@ class PairTerm:
             isinstance(v, Table) for v in self.params.values())
 
 
-def term_mask(term: "PairTerm", pair: Any, params: Mapping[str, Any], dist2: Any = None) -> Any:
+def term_mask(term: "PairTerm", pair: Any, params: Mapping[str, Any], dist2: Any = None, where: bool = True) -> Any:
     """Where a pair takes part in ``term``: ``dist2 < radius**2`` (``dist2`` defaults to the
-    pair's own), of the term's types, and its ``where``. One definition for every backend: the
-    pair may be torch tensors or traced expressions."""
+    pair's own), of the term's types, and (if ``where``) its ``where``. One definition for every
+    backend: the pair may be torch tensors or traced expressions."""
     radius = pair.radius
     keep = (pair.dist2 if dist2 is None else dist2) < radius * radius
     if term.own_type is not None:
         keep = keep & (pair.type_i == term.own_type)
     if term.neighbor_type is not None:
         keep = keep & (pair.type_j == term.neighbor_type)
-    if term.where is not None:
+    if where and term.where is not None:
         keep = keep & term.where(pair, **params)
     return keep
 

@@ -40,10 +40,18 @@ class PairInputs:
 
 
 class EdgeLayout:
-    """Edges ``row -> col`` (flat particle indices into B * N) with ``world [E]``."""
+    """Edges ``row -> col`` (flat particle indices into B * N); the world of each edge on first use."""
 
-    def __init__(self, row: Tensor, col: Tensor, world: Tensor, shape: tuple[int, int]) -> None:
-        self.row, self.col, self.world, self.shape = row, col, world, shape
+    def __init__(self, row: Tensor, col: Tensor, shape: tuple[int, int]) -> None:
+        self.row, self.col, self.shape = row, col, shape
+        self._world: Tensor | None = None
+
+    @property
+    def world(self) -> Tensor:
+        if self._world is None:
+            self._world = torch.div(self.row, self.shape[1], rounding_mode="floor") if self.shape[0] > 1 \
+                else torch.zeros_like(self.row)
+        return self._world
 
     def own(self, values: Tensor) -> Tensor:
         return _flat(values).index_select(0, self.row)
@@ -61,7 +69,7 @@ class EdgeLayout:
 
     def subset(self, keep: Tensor) -> tuple["EdgeLayout", Tensor]:
         picked = keep.reshape(-1).nonzero().squeeze(1)
-        return EdgeLayout(self.row[picked], self.col[picked], self.world[picked], self.shape), picked
+        return EdgeLayout(self.row.index_select(0, picked), self.col.index_select(0, picked), self.shape), picked
 
 
 class DenseLayout:
@@ -176,22 +184,23 @@ def pair_radius(term: PairTerm, pair: TorchPair) -> Any:
 
 # ----------------------------------------------------------------------------- edges
 def evaluate_edges(terms: Sequence[BoundTerm], layout: EdgeLayout, disp: Tensor, dist2: Tensor,
-                   inputs: PairInputs) -> dict[tuple, Any]:
+                   inputs: PairInputs, list_radius: float = float("inf")) -> dict[tuple, Any]:
     """Every term over the edges (``disp [E, D]`` differentiable, ``dist2 [E, 1]`` the list's own
-    squared distances, used for the radius tests so that they match the list exactly)."""
+    squared distances, used for the radius tests so that they match the list exactly). A term
+    whose radius is the list's and that filters nothing else takes every edge as it is."""
     out: dict[tuple, Any] = {}
     subsets: dict[tuple, tuple] = {}
     for bound in terms:
         term = bound.term
-        full = TorchPair(layout, disp, dist2, None, inputs)
-        full.radius = pair_radius(term, full)
-        params = {k: bind(v, layout) for k, v in term.params.items()}
         key = _subset_key(term)
         if key not in subsets:
-            keep = term_mask(term, full, params, dist2)
-            sub, picked = layout.subset(keep)
-            sub_disp = disp.index_select(0, picked)
-            subsets[key] = (sub, sub_disp, (sub_disp * sub_disp).sum(-1, keepdim=True), dist2.index_select(0, picked))
+            if _takes_every_edge(term, list_radius):
+                subsets[key] = (layout, disp, (disp * disp).sum(-1, keepdim=True), dist2)
+            else:  # compact by radius and types first, then by ``where`` on the (usually far fewer) pairs left
+                sub, sub_disp, sub_dist2 = _compacted(term, layout, disp, dist2, inputs, where=False)
+                if term.where is not None:
+                    sub, sub_disp, sub_dist2 = _compacted(term, sub, sub_disp, sub_dist2, inputs, where=True)
+                subsets[key] = (sub, sub_disp, (sub_disp * sub_disp).sum(-1, keepdim=True), sub_dist2)
         sub, sub_disp, sub_dist2, list_dist2 = subsets[key]
         pair = TorchPair(sub, sub_disp, sub_dist2, None, inputs)
         pair.radius = pair_radius(term, pair)
@@ -202,6 +211,19 @@ def evaluate_edges(terms: Sequence[BoundTerm], layout: EdgeLayout, disp: Tensor,
         else:
             out[bound.key] = _sum_edges(sub, value, disp.dtype)
     return out
+
+
+def _compacted(term: PairTerm, layout: EdgeLayout, disp: Tensor, dist2: Tensor, inputs: PairInputs, where: bool):
+    pair = TorchPair(layout, disp, dist2, None, inputs)
+    pair.radius = pair_radius(term, pair)
+    keep = term_mask(term, pair, {k: bind(v, layout) for k, v in term.params.items()}, dist2, where=where)
+    sub, picked = layout.subset(keep)
+    return sub, disp.index_select(0, picked), dist2.index_select(0, picked)
+
+
+def _takes_every_edge(term: PairTerm, list_radius: float) -> bool:
+    return (isinstance(term.radius, (int, float)) and term.radius >= list_radius and term.where is None
+            and term.own_type is None and term.neighbor_type is None)
 
 
 def _subset_key(term: PairTerm) -> tuple:
@@ -222,8 +244,9 @@ def _sum_edges(layout: EdgeLayout, value: Any, dtype: torch.dtype) -> Tensor:
 
 
 def _nearest_edges(layout: EdgeLayout, dist2: Tensor, value: Any, dtype: torch.dtype) -> Nearest:
+    """Per particle, the value of its nearest edge (ties: the neighbor of smallest index)."""
     b, n = layout.shape
-    row = layout.row
+    row, col = layout.row, layout.col
     d2 = dist2.reshape(-1)
     if not isinstance(value, Tensor):
         value = torch.full((row.shape[0], 1), float(value), dtype=dtype, device=row.device)
@@ -231,13 +254,13 @@ def _nearest_edges(layout: EdgeLayout, dist2: Tensor, value: Any, dtype: torch.d
     best = torch.full((b * n,), float("inf"), dtype=d2.dtype, device=row.device).scatter_reduce(
         0, row, d2, "amin", include_self=True)
     at_best = d2 == best.index_select(0, row)
-    position = torch.arange(row.shape[0], device=row.device)
-    first = torch.full((b * n,), row.shape[0], dtype=torch.int64, device=row.device).scatter_reduce(
-        0, row, torch.where(at_best, position, row.shape[0]), "amin", include_self=True)
-    found = first < row.shape[0]
-    picked = value.new_zeros(b * n, width)
-    rows = found.nonzero().squeeze(1)
-    picked = picked.index_copy(0, rows, value.index_select(0, first.index_select(0, rows)))
+    none = b * n
+    best_col = torch.full((b * n,), none, dtype=torch.int64, device=row.device).scatter_reduce(
+        0, row, torch.where(at_best, col, none), "amin", include_self=True)
+    picked_edges = (at_best & (col == best_col.index_select(0, row))).nonzero().squeeze(1)
+    found = best_col < none
+    picked = value.new_zeros(b * n, width).index_copy(0, row.index_select(0, picked_edges),
+                                                      value.index_select(0, picked_edges))
     picked = picked.reshape(b, n, width) if width > 1 else picked.reshape(b, n)
     return Nearest(picked, found.reshape(b, n))
 
@@ -260,7 +283,7 @@ def evaluate_dense(terms: Sequence[BoundTerm], layout: DenseLayout, valid: Tenso
         pair = TorchPair(layout, safe_disp, (safe_disp * safe_disp).sum(-1, keepdim=True), radius, inputs)
         value = term_value(term, pair, params)
         if term.reduce == "nearest":
-            out[bound.key] = _nearest_dense(keep, dist2, value, disp.dtype)
+            out[bound.key] = _nearest_dense(keep, dist2, layout.index, value, disp.dtype)
         else:
             out[bound.key] = _sum_dense(keep, value, disp.dtype)
     return out
@@ -273,9 +296,11 @@ def _sum_dense(keep: Tensor, value: Any, dtype: torch.dtype) -> Tensor:
     return total if total.shape[-1] > 1 else total.squeeze(-1)
 
 
-def _nearest_dense(keep: Tensor, dist2: Tensor, value: Any, dtype: torch.dtype) -> Nearest:
+def _nearest_dense(keep: Tensor, dist2: Tensor, index: Tensor, value: Any, dtype: torch.dtype) -> Nearest:
+    """Per particle, the value of its nearest slot (ties: the neighbor of smallest index)."""
     key = torch.where(keep, dist2, float("inf")).squeeze(-1)
-    nearest = key.argmin(2, keepdim=True)
+    at_best = keep.squeeze(-1) & (key == key.amin(2, keepdim=True))
+    nearest = torch.where(at_best, index, index.numel()).argmin(2, keepdim=True)
     found = keep.squeeze(-1).any(2)
     if not isinstance(value, Tensor):
         value = torch.full_like(dist2, float(value))
