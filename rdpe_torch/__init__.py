@@ -5,8 +5,10 @@ Build a :class:`Simulation` from rules (:mod:`rdpe_torch.rules`), step it, read 
 """
 
 from . import fields, rules
+from .channels import Channel
 from .fields import Field
 from .module import SimModule
+from .params import Input
 from .presets import PRESETS, make
 from .simulation import NonFiniteStateError, Simulation, StepInfo
 from .spatial import (
@@ -27,10 +29,12 @@ __version__ = "0.1.0"
 __all__ = [
     "PRESETS",
     "Box",
+    "Channel",
     "Disk",
     "Field",
     "Gaussian",
     "Grid",
+    "Input",
     "Lattice",
     "NeighborCapacity",
     "NeighborSearch",

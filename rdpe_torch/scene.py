@@ -22,7 +22,7 @@ class Scene:
         dim: 2 or 3. num_worlds: B. num_particles: N per world.
         lower, upper: the box per axis (scene units). periodic: per axis, whether it wraps.
         device, dtype: where and in what precision the state lives.
-        channels: user float channels, name -> components (0 for ``[B, N]``).
+        channels: user channels, name -> :class:`~rdpe_torch.channels.Channel` (kind, components, default).
         num_types: particle types, if known.
         fields: grid fields by name (:class:`rdpe_torch.fields.FieldGrid`).
     """
@@ -35,7 +35,7 @@ class Scene:
     periodic: tuple[bool, ...]
     device: torch.device
     dtype: torch.dtype
-    channels: dict[str, int]
+    channels: dict[str, Any]
     num_types: int | None = None
     fields: dict[str, Any] = field(default_factory=dict)
 

@@ -25,6 +25,7 @@ import torch
 from torch import Tensor
 
 from . import random as rnd
+from .channels import channel_spec
 from .fields import Field, field_grid, initial_values
 from .pairwise.backends import DenseBackend, FusedBackend, choose_backend
 from .pairwise.terms import radius_bound
@@ -127,7 +128,8 @@ class Simulation:
             batch (see :mod:`rdpe_torch.distributed`): world i here is world
             ``world_offset + i`` there, with the same seed and hence the same trajectory.
         device, dtype: where and in what precision the state lives.
-        channels: user float channels, name -> components (0 for ``[B, N]``, C for ``[B, N, C]``).
+        channels: user channels by name: a component count for a float channel (0 for ``[B, N]``, C
+            for ``[B, N, C]``), or a :class:`~rdpe_torch.channels.Channel` (float, int or bool, a default).
         num_types: the number of particle types, if not implied by ``spawn.types``.
         cell_size: the spatial hash's cell (default: the largest neighbor radius; smaller is an error).
         max_neighbors, neighbor_strategy: an optional neighbor cap (``"first"`` = rdpe's
@@ -192,10 +194,10 @@ class Simulation:
             if not isinstance(rule, Rule):
                 raise TypeError(f"rules[{i}]: expected a Rule, got {type(rule).__name__}")
         num_types = self._check_spawn(spawn, num_particles, num_types)
-        channels = dict(channels or {})
-        for name, comps in channels.items():
-            if name in BUILTIN_CHANNELS or not isinstance(comps, int) or comps < 0:
-                raise ValueError(f"channels[{name!r}]: expected a new name and a component count >= 0")
+        channels = {name: channel_spec(name, spec) for name, spec in (channels or {}).items()}
+        for name in channels:
+            if name in BUILTIN_CHANNELS or name in ("pos", "vel") or not isinstance(name, str):
+                raise ValueError(f"channels[{name!r}]: expected a new name (not a built-in field)")
         lower, upper = parse_bounds(bounds, dim)
         declared = {a for rule in rules for a in rule.periodic_axes(dim)}
         wraps = parse_periodic(periodic, dim, declared)
@@ -316,10 +318,14 @@ class Simulation:
                 value = fields.get(name)
                 kw[name] = torch.full((b, n), fill, dtype=dtype, device=scene.device) if value is None else value.to(scene.device, dtype)
         chans = {}
-        for name, comps in scene.channels.items():
-            value = fields.get(name)
-            shape = (b, n) if comps == 0 else (b, n, comps)
-            chans[name] = torch.zeros(shape, dtype=scene.dtype, device=scene.device) if value is None else value.to(scene.device, scene.dtype)
+        for name, spec in scene.channels.items():
+            value, dtype, shape = fields.get(name), spec.dtype(scene.dtype), spec.shape(b, n)
+            if value is None:
+                chans[name] = torch.full(shape, spec.default, dtype=dtype, device=scene.device)
+            elif not isinstance(value, Tensor) or tuple(value.shape) != shape:
+                raise ValueError(f"spawn: channel {name!r} must be a tensor of shape {shape}, got {getattr(value, 'shape', value)}")
+            else:
+                chans[name] = value.to(scene.device, dtype)
         grids = {name: initial_values(grid, b, scene.dtype, scene.device) for name, grid in scene.fields.items()}
         state = ParticleState(pos, vel, channels=chans, fields=grids, seed=seeds.to(scene.device), **kw)
         if state.type is not None and scene.num_types is not None and n and b:

@@ -2,7 +2,7 @@
 
 Every tensor has the batch dimensions ``[B worlds, N particles]`` (per-particle fields) or
 ``[B]`` (per-world clocks). Only the channels a scene asks for exist: ``type``, ``alive``,
-``age`` and user-named float channels are optional. The state is immutable (a frozen
+``age`` and user-named channels are optional. The state is immutable (a frozen
 dataclass); a step returns a new one. It is registered as a pytree, so ``torch.compile``,
 ``torch.func`` and ``torch.utils._pytree`` see through it.
 """
@@ -19,6 +19,8 @@ import torch.utils._pytree as pytree
 from torch import Tensor
 
 PARTICLE_FIELDS = ("pos", "vel", "type", "alive", "age")
+CHANNEL_DTYPES = (torch.int32, torch.int64, torch.bool)
+"""Non-float dtypes a user channel may hold (see :mod:`rdpe_torch.channels`)."""
 WORLD_FIELDS = ("time", "step", "seed")
 
 
@@ -37,7 +39,7 @@ class ParticleState:
         type: optional ``[B, N]`` int64 type ids (>= 0).
         alive: optional ``[B, N]`` bool; dead particles are neither stepped nor anyone's neighbor.
         age: optional ``[B, N]`` float seconds since (re)birth.
-        channels: user-named float channels, each ``[B, N]`` or ``[B, N, C]``.
+        channels: user-named channels (float, int or bool), each ``[B, N]`` or ``[B, N, C]``.
         fields: grid fields of the scene, each ``[B, C, *resolution]`` (see :mod:`rdpe_torch.fields`).
         time: ``[B]`` float64 simulated seconds per world (default zeros).
         step: ``[B]`` int64 steps taken per world (default zeros); drives the random streams.
@@ -80,8 +82,9 @@ class ParticleState:
             if name in PARTICLE_FIELDS or name in WORLD_FIELDS:
                 raise ValueError(f"channels: {name!r} is a built-in field name")
             if (not isinstance(value, Tensor) or value.dim() not in (2, 3) or value.shape[:2] != bn
-                    or not value.is_floating_point() or value.device != dev):
-                _fail(f"channels[{name!r}]", f"a float tensor [B, N] or [B, N, C] with B, N = {tuple(bn)} on {dev}", value)
+                    or value.dtype not in CHANNEL_DTYPES and not value.is_floating_point() or value.device != dev):
+                _fail(f"channels[{name!r}]", f"a float, int32/int64 or bool tensor [B, N] or [B, N, C] with B, N = "
+                      f"{tuple(bn)} on {dev}", value)
         object.__setattr__(self, "channels", channels)
         grids = dict(self.fields)
         for name, value in grids.items():
@@ -168,7 +171,7 @@ class ParticleState:
                 kw[name] = float_fn(value)
             else:
                 kw[name] = fn(value)
-        kw["channels"] = {k: float_fn(v) for k, v in self.channels.items()}
+        kw["channels"] = {k: float_fn(v) if v.is_floating_point() else fn(v) for k, v in self.channels.items()}
         kw["fields"] = {k: float_fn(v) for k, v in self.fields.items()}
         return ParticleState(**kw)
 
