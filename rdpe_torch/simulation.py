@@ -217,9 +217,14 @@ class Simulation:
         self.cell_size, self.max_neighbors, self.neighbor_strategy = cell_size, max_neighbors, neighbor_strategy
         self.neighbor_method = neighbor_method
         self.inputs: dict[str, Tensor] = {}
+        self._input_specs: dict[str, Input] = {}
         for rule in self.rules:
             for slot in _inputs_of(rule):
-                self.inputs.setdefault(slot.name, torch.full((num_worlds,), float(slot.default), dtype=dtype, device=device))
+                known = self._input_specs.setdefault(slot.name, slot)
+                if known.per_particle != slot.per_particle:
+                    raise ValueError(f"inputs: {slot.name!r} is declared with two shapes ({known} and {slot})")
+                self.inputs.setdefault(slot.name, torch.full(slot.shape(num_worlds, num_particles), float(slot.default),
+                                                             dtype=dtype, device=device))
         self.search = self._make_search()
         dense = self.search is None or self.search.hash.uses_dense(num_worlds * num_particles)
         self.backend, self._list_method = choose_backend(neighbor_method, device, dtype, dim, dense, max_neighbors is not None)
@@ -683,22 +688,24 @@ class Simulation:
         self.cover()
         return self.rules[i]
 
-    def set_inputs(self, **values: Any) -> None:
-        """Set the current value of inputs by name: a number or a ``[B]`` tensor (checked: shape,
-        device, finite). The next steps read them (no rule is rebuilt)."""
-        b = self.num_worlds
+    def set_inputs(self, *, check: bool = True, **values: Any) -> None:
+        """Set the current value of inputs by name: a number or a tensor of the input's shape
+        (``[B]``, or ``[B, N(, C)]`` per particle), checked for shape, device and (with ``check``,
+        one host sync) finiteness. The next steps read them (no rule is rebuilt)."""
         for name, value in values.items():
-            if name not in self.inputs:
+            spec = self._input_specs.get(name)
+            if spec is None:
                 raise KeyError(f"set_inputs: no input named {name!r} (inputs: {sorted(self.inputs)})")
+            shape = spec.shape(self.num_worlds, self.num_particles)
             if isinstance(value, (int, float)) and not isinstance(value, bool):
-                if not math.isfinite(value):
-                    raise ValueError(f"set_inputs: {name} = {value} is not finite")
-                value = torch.full((b,), float(value), dtype=self.scene.dtype, device=self.device)
-            elif not isinstance(value, Tensor) or value.shape != (b,):
-                raise ValueError(f"set_inputs: {name} expected a number or a tensor of shape ({b},), got "
+                value = torch.full(shape, float(value), dtype=self.scene.dtype, device=self.device)
+            elif not isinstance(value, Tensor) or tuple(value.shape) != shape:
+                raise ValueError(f"set_inputs: {name} expected a number or a tensor of shape {shape}, got "
                                  f"{tuple(value.shape) if isinstance(value, Tensor) else type(value).__name__}")
             elif value.device != self.device:
                 raise ValueError(f"set_inputs: {name} is on {value.device}, the simulation on {self.device}")
+            if check and not bool(torch.isfinite(value).all()):
+                raise ValueError(f"set_inputs: {name} holds non-finite values")
             self.inputs[name] = value.to(self.scene.dtype)
 
     def to(self, device: torch.device | str) -> "Simulation":

@@ -36,7 +36,7 @@ from .interactions import (
 from .learned import LearnedPairForce, pair_feature_size
 from .lifecycle import Age, Burst, Emitter, Lifetime
 from .noise import Curl, PositionNoise, Turbulence, Wind
-from .physics import Acceleration, Buoyancy, Drag, Friction, Gravity, SpeedLimit
+from .physics import Acceleration, Buoyancy, Drag, Friction, Gravity, SpeedLimit, Thrust
 from .steering import Arrive, Flee, Seek, Wander
 from .types import Chase, Convert, Evade, Typed
 
@@ -48,5 +48,5 @@ __all__ = [
     "PositionNoise", "Pressure", "Pulse", "Radial", "RepelFrom", "RespawnBelow", "Rule", "Scene", "Seek", "Sense",
     "Separate", "Shockwave", "SpeedLimit", "Spring", "StepChanges", "StepContext", "SurfaceTension", "Sync", "Table",
     "Turbulence",
-    "Typed", "Viscosity", "Vortex", "Wander", "Wind", "WrapWalls", "pair_feature_size", "scalar", "vector",
+    "Thrust", "Typed", "Viscosity", "Vortex", "Wander", "Wind", "WrapWalls", "pair_feature_size", "scalar", "vector",
 ]

@@ -14,6 +14,7 @@ from torch import Tensor
 from ..constants import constant
 
 from ..scene import Scene
+from ..params import Input
 from .base import Rule
 from .checks import check_scalar, scalar, vector
 from .context import StepContext
@@ -72,6 +73,34 @@ class Acceleration(Rule):
 
     def apply(self, ctx: StepContext) -> None:
         ctx.accelerate(ctx.vector(self.a))
+
+
+@dataclass(frozen=True, eq=False)
+class Thrust(Rule):
+    """A per-particle acceleration given from outside every step (agents' actions): ``v += a dt``.
+
+    Args:
+        input: the :class:`~rdpe_torch.params.Input` holding ``a``, declared with
+            ``per_particle=D`` (scene units / s^2); set it with ``Simulation.set_inputs``.
+        max: the largest magnitude applied (longer accelerations are scaled down); inf: none.
+    """
+
+    input: Input = None  # type: ignore[assignment]
+    max: float = math.inf
+
+    def validate(self, scene: Scene) -> None:
+        super().validate(scene)
+        if not isinstance(self.input, Input) or self.input.per_particle != scene.dim:
+            raise ValueError(f"Thrust.input: expected Input(name, per_particle={scene.dim}), got {self.input!r}")
+        if not (isinstance(self.max, (int, float)) and self.max > 0):
+            raise ValueError(f"Thrust.max: expected a positive number, got {self.max!r}")
+
+    def apply(self, ctx: StepContext) -> None:
+        a = ctx.inputs[self.input.name]
+        if math.isfinite(self.max):
+            norm = a.norm(dim=-1, keepdim=True)
+            a = a * torch.where(norm > self.max, self.max / norm.clamp(min=1e-30), 1.0)
+        ctx.accelerate(torch.where(ctx.alive()[..., None], a, 0.0))
 
 
 @dataclass(frozen=True, eq=False)
