@@ -7,7 +7,7 @@ Build a :class:`Simulation` from rules (:mod:`rdpe_torch.rules`), step it, read 
 from . import fields, rules
 from .channels import Channel
 from .fields import Field
-from .module import SimModule
+from .module import NonFiniteGradientError, SimModule
 from .params import Input
 from .presets import PRESETS, make
 from .simulation import NonFiniteStateError, Simulation, StepInfo
@@ -39,6 +39,7 @@ __all__ = [
     "NeighborCapacity",
     "NeighborSearch",
     "Neighbors",
+    "NonFiniteGradientError",
     "NonFiniteStateError",
     "ParticleState",
     "Shell",

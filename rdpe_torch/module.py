@@ -45,6 +45,39 @@ def _parse(key: str, sim: Simulation) -> tuple[int, str]:
     return index, field
 
 
+class NonFiniteGradientError(FloatingPointError):
+    """A backward pass through ``SimModule`` produced NaN or inf gradients."""
+
+
+class GradientWatch:
+    """Where the gradient of a rollout first goes non-finite, found in one host sync per backward.
+
+    Each step's state gets tensor hooks that record, on the device, whether the gradient
+    reaching it is finite; each learned parameter gets a hook that checks its final gradient
+    and, if it is not finite, raises :class:`NonFiniteGradientError` naming the parameter and
+    the latest step (backpropagating from the last) whose state gradient was non-finite.
+    """
+
+    def __init__(self) -> None:
+        self.flags: dict[int, list[Tensor]] = {}
+
+    def state(self, state: ParticleState, step: int) -> None:
+        for name in ("pos", "vel"):
+            t = getattr(state, name)
+            if t.requires_grad:
+                t.register_hook(lambda g, step=step: self.flags.setdefault(step, []).append(~torch.isfinite(g).all()))
+
+    def check(self, name: str, grad: Tensor, total: int) -> None:
+        if bool(torch.isfinite(grad).all()):
+            return
+        bad = sorted(k for k, v in self.flags.items() if bool(torch.stack(v).any()))
+        where = (f"the gradient of the state became non-finite at step {bad[-1]} of {total} (backpropagating from "
+                 f"the last step)" if bad else "no state gradient was non-finite (the parameter's own use is)")
+        raise NonFiniteGradientError(
+            f"non-finite gradient of {name}: {where}. Chaotic or stiff rollouts grow gradients exponentially: "
+            f"use a smaller dt, fewer steps, detach_every=k (truncated backpropagation), or smooth=True rule variants")
+
+
 class SimModule(nn.Module):
     """A :class:`Simulation` whose chosen parameters are learnable.
 
@@ -57,6 +90,14 @@ class SimModule(nn.Module):
         detach_every: truncate backpropagation every k steps (None: never).
         checkpoint_every: recompute chunks of k steps in the backward pass (None: keep all).
         compile: compile the step with ``torch.compile(fullgraph=True)``.
+        check_gradients: raise :class:`NonFiniteGradientError` from ``backward()`` when a learned
+            parameter's gradient is NaN or inf, naming it and the step where the state's gradient
+            first went non-finite (one host sync per backward).
+
+    Keeping gradients bounded: gradients through a chaotic or stiff scene grow exponentially
+    with the horizon (Lennard-Jones at a large dt overflows within tens of steps). Use a smaller
+    ``dt``, fewer steps, ``detach_every`` (truncated backpropagation through time) and the
+    ``smooth=True`` variants of Cohere, Align, LennardJones and NBodyGravity.
     """
 
     def __init__(
@@ -68,6 +109,7 @@ class SimModule(nn.Module):
         detach_every: int | None = None,
         checkpoint_every: int | None = None,
         compile: bool = False,
+        check_gradients: bool = True,
     ) -> None:
         super().__init__()
         if not isinstance(sim, Simulation):
@@ -95,6 +137,14 @@ class SimModule(nn.Module):
             self.params[safe] = nn.Parameter(value)
             self.targets[safe] = (index, field)
         self.models = nn.ModuleList([r.model for r in sim.rules if isinstance(r, LearnedPairForce)])
+        self.check_gradients = check_gradients
+        self._watch = GradientWatch()
+        self._steps_total = 0
+        if check_gradients:
+            named = [(f"rules[{i}].{f} ({sim.rules[i].label}.{f})", self.params[k]) for k, (i, f) in self.targets.items()]
+            named += [(f"models.{n}", p) for n, p in self.models.named_parameters()]
+            for name, param in named:
+                param.register_hook(lambda g, name=name: self._watch.check(name, g, self._steps_total))
         self._step = None
         self._step_key: tuple = ()
         self._capacity: NeighborCapacity | None = None
@@ -146,6 +196,7 @@ class SimModule(nn.Module):
         if not (isinstance(steps, int) and steps >= 0):
             raise ValueError(f"steps: expected a non-negative int, got {steps!r}")
         state = self.sim.state if state is None else state
+        self._watch, self._steps_total = GradientWatch(), steps
         while True:
             key = tuple(id(self.params[k]) for k in self.targets)  # changes under torch.func.functional_call
             if self._step is None or self._step_key != key or self._radius_grew():
@@ -179,8 +230,9 @@ class SimModule(nn.Module):
                 k = min(k, self.detach_every - done % self.detach_every)
             if self.checkpoint_every and torch.is_grad_enabled():
                 state, chunk_infos, chunk_frames = self._checkpointed(state, k, done, trajectory, every)
+                self._watch.state(state, done + k)
             else:
-                state, chunk_infos, chunk_frames = self._chunk(state, k, done, trajectory, every)
+                state, chunk_infos, chunk_frames = self._chunk(state, k, done, trajectory, every, watch=True)
             infos += chunk_infos
             for name, values in chunk_frames.items():
                 frames[name] += values
@@ -189,11 +241,13 @@ class SimModule(nn.Module):
                 state = state.detach()
         return state, frames, infos
 
-    def _chunk(self, state: ParticleState, k: int, done: int, trajectory: bool, every: int):
+    def _chunk(self, state: ParticleState, k: int, done: int, trajectory: bool, every: int, watch: bool = False):
         infos, frames = [], {"pos": [], "vel": []} if trajectory else {}
         for i in range(k):
             state, info = self._step(state)
             infos.append(info)
+            if watch and self.check_gradients:
+                self._watch.state(state, done + i + 1)
             if trajectory and (done + i + 1) % every == 0:
                 frames["pos"].append(state.pos)
                 frames["vel"].append(state.vel)

@@ -57,6 +57,8 @@ def particle_life(n: int = 3000, dim: int = 2, num_types: int = 6, seed: int = 0
 
 def infection(n: int = 3000, dim: int = 2, infected: int = 10, **kw: Any) -> Simulation:
     """SIR epidemic: susceptible (0) catch it on contact with infected (1), who recover (2)."""
+    if n < infected:
+        raise ValueError(f"n: the infection scene starts {infected} infected particles, so n must be at least {infected}, got {n}")
     rules = [
         R.Convert(from_type=0, to_type=1, trigger_type=1, radius=0.04, rate=4.0),
         R.Convert(from_type=1, to_type=2, rate=0.1),
@@ -71,7 +73,12 @@ def infection(n: int = 3000, dim: int = 2, infected: int = 10, **kw: Any) -> Sim
 
 
 def molecular_soup(n: int = 3000, dim: int = 3, **kw: Any) -> Simulation:
-    """Lennard-Jones soup (rdpe's molecular_soup): particles cluster into droplets."""
+    """Lennard-Jones soup (rdpe's molecular_soup): particles cluster into droplets.
+
+    The step is 1/480 s: the LJ time scale here is ``sigma sqrt(m / eps)`` = 0.028 s, and rdpe's
+    1/60 s step (0.6 of it) pumps energy in without bound (the total energy grows 1e4-fold in
+    640 steps, hidden only by the speed limit)."""
+    kw.setdefault("dt", 1.0 / 480.0)
     rules = [
         R.LennardJones(epsilon=2.0, sigma=0.04, cutoff=0.1),
         R.Drag(k=0.5),
@@ -108,6 +115,8 @@ def galaxy(n: int = 4000, dim: int = 3, **kw: Any) -> Simulation:
 
 def predator_prey(n: int = 2000, dim: int = 2, predators: int = 20, **kw: Any) -> Simulation:
     """Predators (0) chase the nearest prey (1); prey flock and evade predators."""
+    if n < predators:
+        raise ValueError(f"n: the predator_prey scene has {predators} predators, so n must be at least {predators}, got {n}")
     rules = [
         R.Chase(self_type=0, target_type=1, radius=0.3, strength=2.0),
         R.Evade(self_type=1, threat_type=0, radius=0.2, strength=4.0),
@@ -143,7 +152,8 @@ def slime_mold(n: int = 8000, dim: int = 2, **kw: Any) -> Simulation:
         R.Deposit(field="trail", amount=5.0, kernel="nearest"),
         R.WrapWalls(),
     ]
-    return Simulation(n, rules, dim=2, bounds=1.0, fields=[trail], spawn=Spawn(Box(), speed=1.0), dt=1 / steps_per_s, **kw)
+    kw.setdefault("dt", 1 / steps_per_s)
+    return Simulation(n, rules, dim=2, bounds=1.0, fields=[trail], spawn=Spawn(Box(), speed=1.0), **kw)
 
 
 def pheromone_trails(n: int = 2000, dim: int = 2, **kw: Any) -> Simulation:

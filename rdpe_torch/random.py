@@ -90,18 +90,26 @@ def random_bits(seed: Tensor, counter: Tensor, stream: int, shape: tuple[int, ..
     return bits.reshape(seed.shape[0], *shape)
 
 
+def _working(dtype: torch.dtype) -> torch.dtype:
+    """Random numbers are made in at least float32 (24 bits do not fit a half-precision mantissa)."""
+    return torch.float32 if dtype in (torch.float16, torch.bfloat16) else dtype
+
+
 def uniform(seed: Tensor, counter: Tensor, stream: int, shape: tuple[int, ...], dtype=torch.float32) -> Tensor:
-    """``[B, *shape]`` uniform numbers in ``[0, 1)`` with 24 random bits each."""
+    """``[B, *shape]`` uniform numbers in ``[0, 1)`` with 24 random bits each (drawn in float32
+    or wider, then cast to ``dtype``)."""
     bits = random_bits(seed, counter, stream, shape)
-    return (bits >> 8).to(dtype) * (1.0 / (1 << 24))
+    return ((bits >> 8).to(_working(dtype)) * (1.0 / (1 << 24))).to(dtype)
 
 
 def normal(seed: Tensor, counter: Tensor, stream: int, shape: tuple[int, ...], dtype=torch.float32) -> Tensor:
-    """``[B, *shape]`` standard normal numbers (Box-Muller on two uniform streams)."""
-    u1 = uniform(seed, counter, stream, shape, dtype)
-    u2 = uniform(seed, counter, mix32_int(stream + 1), shape, dtype)
+    """``[B, *shape]`` standard normal numbers (Box-Muller on two uniform streams, in float32 or
+    wider, then cast to ``dtype``)."""
+    work = _working(dtype)
+    u1 = uniform(seed, counter, stream, shape, work)
+    u2 = uniform(seed, counter, mix32_int(stream + 1), shape, work)
     radius = torch.sqrt(-2.0 * torch.log1p(-u1))  # 1 - u1 in (0, 1]: finite
-    return radius * torch.cos(2.0 * torch.pi * u2)
+    return (radius * torch.cos(2.0 * torch.pi * u2)).to(dtype)
 
 
 def mix32_int(value: int) -> int:

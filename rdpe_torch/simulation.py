@@ -103,6 +103,10 @@ def _check_arguments(num_particles, num_worlds, world_offset, dim, dt, substeps,
         raise ValueError(f"nan_policy: expected 'raise' or 'quarantine', got {nan_policy!r}")
     if not isinstance(dtype, torch.dtype) or not dtype.is_floating_point:
         raise ValueError(f"dtype: expected a floating-point torch dtype, got {dtype}")
+    if dtype in (torch.float16, torch.bfloat16):
+        raise ValueError(f"dtype: {dtype} is not supported for the particle state: half precision cannot hold "
+                         f"positions, squared distances and their small guards (1e-4) accurately; use torch.float32 "
+                         f"(or float64)")
     rnd.check_seed(seed)
 
 
@@ -234,8 +238,10 @@ class Simulation:
         self._pending: list[StepInfo] = []
         self.cuda_graphs = cuda_graphs
         self._graph = None
+        self._energy: Any = None  # the energy watch: None (not started), False (off), or [start, scale, steps]
         self.world_offset = world_offset
         self.state = self._spawn(rnd.derive_seeds(seed, num_worlds, device, world_offset))
+        self._infer_types()
         if check_finite:
             ensure_finite(self.state, "in the initial state")
 
@@ -338,6 +344,23 @@ class Simulation:
             if low < 0 or top >= scene.num_types:
                 raise ValueError(f"spawn: type ids must lie in [0, {scene.num_types}), got {low} to {top}")
         return state
+
+    def _infer_types(self) -> None:
+        """With no ``num_types`` given, take it from the spawned type ids and check the rules
+        against it (a 2 x 2 interaction matrix cannot serve type 7)."""
+        types = self.state.type
+        if self.scene.num_types is not None or types is None or types.numel() == 0:
+            return
+        low = int(types.min())
+        if low < 0:
+            raise ValueError(f"spawn: type ids must be non-negative, got {low}")
+        self.scene = dataclasses.replace(self.scene, num_types=int(types.max()) + 1)
+        for i, rule in enumerate(self.rules):
+            try:
+                rule.validate(self.scene)
+            except (ValueError, TypeError) as err:
+                raise type(err)(f"spawn: type ids reach {self.scene.num_types - 1}, but rules[{i}] ({rule.label}): "
+                                f"{err}") from None
 
     # ------------------------------------------------------------------ properties
     @property
@@ -447,6 +470,8 @@ class Simulation:
         ``check=False`` nothing synchronizes: the step's flags are kept until
         :meth:`resolve_deferred` (what the environments do on GPUs).
         """
+        if check:
+            self._start_energy_watch()
         while True:
             new, info = self._attempt(self.state)
             if not check:
@@ -457,7 +482,44 @@ class Simulation:
         if check and self.check_finite and self.nan_policy == "raise":
             ensure_finite(new, f"after step {int(self.state.step.max()) + 1}")
         self._commit(new, info)
+        if check:
+            self._watch_energy(1)
         return new
+
+    ENERGY_EVERY = 64
+    """Steps between two looks at the total energy of a conservative scene (see :meth:`_watch_energy`)."""
+
+    def _watch_energy(self, steps: int) -> None:
+        """In a scene of conservative and dissipative rules only, the total energy cannot grow:
+        warn once if it grows by orders of magnitude (an unstable dt, overlapping starts), which
+        no finiteness check catches. One energy evaluation every :attr:`ENERGY_EVERY` steps."""
+        if not self._energy:
+            return
+        self._energy[2] += steps
+        if self._energy[2] < self.ENERGY_EVERY:
+            return
+        self._energy[2] = 0
+        start, scale, _ = self._energy
+        now = self.energy()["total"]
+        grown = now - start > 100 * scale
+        if bool(grown.any()):
+            w = int(grown.nonzero()[0, 0])
+            warnings.warn(f"the total energy of world {w} grew from {float(start[w]):.3g} to {float(now[w]):.3g} in a "
+                          f"scene of conservative and dissipative rules only (it cannot grow): the integration is "
+                          f"unstable; use a smaller dt (now {self.dt}), substeps, a guard (LennardJones.max_force) "
+                          f"or integrator='verlet'", RuntimeWarning, stacklevel=3)
+            self._energy = False
+
+    def _start_energy_watch(self) -> None:
+        """The reference energy of :meth:`_watch_energy`, taken before the first checked step."""
+        if self._energy is not None:
+            return
+        rules = self.rules
+        if not rules or not any(r.conservative for r in rules) or not all(r.conservative or r.dissipative for r in rules):
+            self._energy = False
+            return
+        energy = self.energy()
+        self._energy = [energy["total"], (energy["total"].abs() + energy["kinetic"]).clamp(min=1e-12), 0]
 
     def _commit(self, new: ParticleState, info: StepInfo) -> None:
         self.state = new
@@ -552,11 +614,14 @@ class Simulation:
         return True
 
     def _run_block(self, block: int) -> None:
+        self._start_energy_watch()
         graph = self._graphed()
         if graph is not None:
             if not self._run_graphed(graph, block):
                 for _ in range(block):  # redo step by step, checked (re-allocating where needed)
                     self.step()
+            else:
+                self._watch_energy(block)
             return
         start, carry = self.state, self._carry
         state, infos = start, []
@@ -580,6 +645,7 @@ class Simulation:
         for info in infos:
             for name, value in info.reports.items():
                 self.diagnostics[name] = self.diagnostics[name] + value if name in self.diagnostics else value
+        self._watch_energy(block)
 
     def trajectory(self, steps: int, every: int = 1, fields: Sequence[str] = ("pos",)) -> dict[str, Tensor]:
         """Run ``steps`` steps, recording ``fields`` every ``every`` steps (the start included): ``[T, B, N, ...]``."""

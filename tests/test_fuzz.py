@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import re
 
 import pytest
 import torch
@@ -127,8 +128,17 @@ def test_random_valid_scenes_keep_their_invariants(config):
     has_emitter = any(isinstance(r, R.Emitter) for r in sim.rules)
     has_lifetime = any(isinstance(r, R.Lifetime) for r in sim.rules)
     for _ in range(4):
+        before = sim.state
         sim.step()
         s = sim.state
+        assert torch.equal(s.step, before.step + 1) and torch.equal(s.time, before.time + sim.dt)
+        if sim.integrator == "euler" and not has_emitter:  # (emitters move revived particles)
+            # x_new = x + v_new dt for particles that were alive and far from every wall (the drift happened)
+            drifted = before.pos + s.vel * sim.dt
+            margin = sim.dt * (before.vel.norm(dim=-1) + s.vel.norm(dim=-1) + 10.0)[..., None]
+            inside = ((before.pos.abs() < 0.5 - margin) & (s.pos.abs() < 0.5 - margin)).all(-1)
+            inside &= before.alive_mask() & s.alive_mask()
+            torch.testing.assert_close(s.pos[inside], drifted[inside], rtol=1e-5, atol=1e-6)
         assert torch.isfinite(s.pos).all() and torch.isfinite(s.vel).all()
         if wall == "bounce":
             assert (s.pos.abs() <= 0.5).all()
@@ -141,24 +151,23 @@ def test_random_valid_scenes_keep_their_invariants(config):
             assert alive == alive0
         if has_lifetime and not has_emitter:
             assert alive <= alive0
-        assert int(s.step.min()) == int(s.step.max())
 
 
 INVALID = [
-    ("radius", lambda v: R.Separate(radius=v), [0.0, -1.0, math.nan, math.inf]),
-    ("strength", lambda v: R.Cohere(radius=0.1, strength=v), [math.nan, "strong", torch.ones(7), torch.ones(2, dtype=torch.float16)]),
-    ("k", lambda v: R.Drag(k=v), [-1.0, math.inf, True]),
-    ("point", lambda v: R.AttractTo(point=v), [(0.0,), (1.0, math.nan, 0.0), "origin", torch.zeros(5)]),
-    ("seconds", lambda v: R.Lifetime(seconds=v), [0.0, -2.0]),
-    ("to_type", lambda v: R.Convert(from_type=0, to_type=v, rate=1.0), [-1, 9, 1.5]),
-    ("cutoff", lambda v: R.LennardJones(cutoff=v), [0.0, -0.1]),
-    ("falloff", lambda v: R.Radial(point=(0.0, 0.0, 0.0), falloff=v), ["cubic"]),
-    ("restitution", lambda v: R.BounceWalls(restitution=v), [-0.5, 2.0]),
+    ("Separate.radius", lambda v: R.Separate(radius=v), [0.0, -1.0, math.nan, math.inf, torch.tensor([0.1, -0.1])]),
+    ("Cohere.strength", lambda v: R.Cohere(radius=0.1, strength=v),
+     [math.nan, "strong", torch.ones(7), torch.ones(2, dtype=torch.float16), torch.tensor([1.0, math.inf])]),
+    ("Drag.k", lambda v: R.Drag(k=v), [-1.0, math.inf, True, torch.tensor([-50.0, 1.0])]),
+    ("AttractTo.point", lambda v: R.AttractTo(point=v), [(0.0,), (1.0, math.nan, 0.0), "origin", torch.zeros(5)]),
+    ("Lifetime.seconds", lambda v: R.Lifetime(seconds=v), [0.0, -2.0]),
+    ("Convert.to_type", lambda v: R.Convert(from_type=0, to_type=v, rate=1.0), [-1, 9, 1.5]),
+    ("LennardJones.cutoff", lambda v: R.LennardJones(cutoff=v), [0.0, -0.1]),
+    ("Radial.falloff", lambda v: R.Radial(point=(0.0, 0.0, 0.0), falloff=v), ["cubic"]),
+    ("BounceWalls.restitution", lambda v: R.BounceWalls(restitution=v), [-0.5, 2.0]),
 ]
 
 
-@given(st.sampled_from([(name, make, bad) for name, make, values in INVALID for bad in values]))
-def test_random_invalid_parameters_raise_naming_the_parameter(case):
-    name, make, bad = case
-    with pytest.raises((ValueError, TypeError), match=name):
+@pytest.mark.parametrize("name,make,bad", [(name, make, bad) for name, make, values in INVALID for bad in values])
+def test_invalid_parameters_raise_naming_the_rule_and_parameter(name, make, bad):
+    with pytest.raises((ValueError, TypeError), match=re.escape(name)):
         rt.Simulation(20, [make(bad)], num_worlds=2, spawn=rt.Spawn(types=[10, 10]))

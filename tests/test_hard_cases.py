@@ -44,6 +44,25 @@ def test_gradients_are_finite_at_coincident_particles_and_exactly_at_the_cutoff(
     (out.pos.square().sum() + out.vel.square().sum()).backward()
     assert torch.isfinite(strength.grad) and torch.isfinite(start.pos.grad).all()
 
+    # and they are the right gradients: central differences of the same loss (float64), away
+    # from the coincident pair's kink (particles 2 and 3) and for the shared strength
+    def loss(s: float, p: torch.Tensor) -> float:
+        rules_s = [R.Separate(radius=0.1, strength=s), R.Cohere(radius=0.1, strength=s), R.Align(radius=0.1, strength=s),
+                   R.LennardJones(epsilon=s, sigma=0.02, cutoff=0.1), R.Collide(radius=0.1, restitution=s)]
+        sim_s = scene(rules_s, p, torch.ones_like(p) * 0.1)
+        new = sim_s.advance(sim_s.state)
+        return float(new.pos.square().sum() + new.vel.square().sum())
+
+    h = 1e-6
+    numeric = (loss(1.0 + h, pos) - loss(1.0 - h, pos)) / (2 * h)
+    assert abs(float(strength.grad) - numeric) < 1e-5 * max(1.0, abs(numeric))
+    for i, axis in ((3, 0), (3, 1)):
+        up, down = pos.clone(), pos.clone()
+        up[i, axis] += h
+        down[i, axis] -= h
+        numeric = (loss(1.0, up) - loss(1.0, down)) / (2 * h)
+        assert abs(float(start.pos.grad[0, i, axis]) - numeric) < 1e-5 * max(1.0, abs(numeric))
+
 
 def test_dense_cluster_is_exact():
     pos = torch.randn(3000, 3, generator=gen, dtype=torch.float64) * 0.01
@@ -89,6 +108,7 @@ def test_float32_and_float64_agree_over_a_short_run():
     a.run(20)
     b.run(20)
     assert (a.state.pos - b.state.pos.double()).abs().max() < 1e-4
+    assert (a.state.pos - pos).norm(dim=-1).mean() > 0.05  # and the run did move them (about |v| * 20 dt)
 
 
 # ----------------------------------------------------------------------------- huge velocities and stiffness
@@ -175,17 +195,43 @@ def test_tiny_scenes(dim, n):
              R.InteractionMatrix(strength=[[0.0, 1.0, 0.5], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]], radius=0.2),
              R.BounceWalls()]
     types = [n, 0, 0]  # one type used, two types with no particles
-    sim = rt.Simulation(n, rules, dim=dim, spawn=rt.Spawn(types=types))
+    sim = rt.Simulation(n, rules, dim=dim, spawn=rt.Spawn(types=types), dtype=torch.float64)
+    start = sim.state
     sim.run(3)
     assert sim.state.pos.shape == (1, n, dim) and torch.isfinite(sim.state.pos).all()
+    if n == 2:  # one pair of types 0 and 1 at 0.05: each rule's force on particle 0, by hand
+        pos = torch.zeros(1, 2, dim, dtype=torch.float64)
+        pos[0, 1, 0] = 0.05
+        pair = rt.Simulation(2, [r for r in rules if not isinstance(r, R.Convert)], dim=dim, dtype=torch.float64,
+                             spawn=lambda ctx: {"pos": pos, "type": torch.tensor([[0, 1]])}, num_types=3)
+        pair.step()
+        unit = torch.zeros(dim, dtype=torch.float64)
+        unit[0] = 1.0
+        separate = -unit * (0.1 - 0.05) / 0.1
+        cohere = unit
+        matrix = unit * 1.0 * (1 - 0.05 / 0.2) ** 2  # s_01 = 1, rdpe kernel
+        torch.testing.assert_close(pair.state.vel[0, 0] / pair.dt, separate + cohere + matrix, rtol=1e-9, atol=1e-12)
 
 
 def test_one_world_one_type_many_worlds():
     sim = rt.make("particle_life", 100, num_types=1, num_worlds=1)
     sim.run(3)
     many = rt.make("particle_life", 50, num_worlds=7)
+    start = many.state
     many.run(3)
     assert many.state.pos.shape == (7, 50, 2)
+    # each world of the batch is the same world stepped alone (worlds do not leak into each other)
+    for w in (0, 6):
+        alone = rt.make("particle_life", 50, num_worlds=1)
+        alone.set_state(start.select_worlds(torch.tensor([w])))
+        alone.run(3)
+        torch.testing.assert_close(alone.state.pos[0], many.state.pos[w], rtol=0, atol=1e-6)
+    # and the matrix acts: without it (drag, speed limit and walls only) the worlds move otherwise
+    inert = rt.make("particle_life", 50, num_worlds=7)
+    inert.set_params("InteractionMatrix", strength=torch.zeros(6, 6), core_strength=0.0)
+    inert.set_state(start)
+    inert.run(3)
+    assert (inert.state.vel - many.state.vel).abs().max() > 1e-3
 
 
 # ----------------------------------------------------------------------------- bad input

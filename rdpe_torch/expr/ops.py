@@ -8,6 +8,7 @@ both backends run.
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import torch
@@ -25,11 +26,17 @@ def _tracer(*values: Any) -> Tracer:
     raise AssertionError("no traced value")
 
 
+_MATH = {"sqrt": math.sqrt, "exp": math.exp, "log": math.log, "sin": math.sin, "cos": math.cos,
+         "floor": math.floor, "tanh": math.tanh, "atan": math.atan, "abs": abs}
+
+
 def _unary(op: str, x: Any, torch_fn) -> Any:
     if isinstance(x, VecExpr):
         return VecExpr(tuple(_unary(op, c, torch_fn) for c in x.components))
     if isinstance(x, Expr):
         return x.tracer.node(op, x)
+    if isinstance(x, (int, float)):  # a parameter given as a number
+        return _MATH[op](x)
     return torch_fn(x)
 
 

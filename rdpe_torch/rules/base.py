@@ -51,6 +51,9 @@ class Rule:
     name: str | None = field(default=None, kw_only=True)
 
     conservative: ClassVar[bool] = False
+    dissipative: ClassVar[bool] = False
+    """True for rules that never add energy (drag, speed limits, inelastic contacts, walls): a
+    scene of conservative and dissipative rules only has its total energy watched for blow-ups."""
     velocity_constraint: ClassVar[bool] = False
     """True for rules that bound the velocity (SpeedLimit): the Verlet integrator applies them
     again after its final half kick, so that they hold at the end of every step."""

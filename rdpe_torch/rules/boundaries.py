@@ -45,6 +45,8 @@ class BounceWalls(Rule):
         axes: the axes that have walls (default all).
     """
 
+    dissipative = True
+
     restitution: float | Tensor = scalar(1.0, "nonnegative")
     axes: tuple[int, ...] | None = None
 
@@ -83,6 +85,8 @@ class WrapWalls(Rule):
     Args:
         axes: the axes that wrap (default all).
     """
+
+    dissipative = True
 
     axes: tuple[int, ...] | None = None
 

@@ -46,6 +46,8 @@ class Collide(NeighborRule):
     its overlap push is a per-frame velocity kick; ``stiffness = 120`` matches it at 60 FPS).
     """
 
+    dissipative = True
+
     radius: float | Tensor = scalar(0.02, "positive")
     restitution: float | Tensor = scalar(0.8, "nonnegative")
     stiffness: float | Tensor = scalar(120.0, "nonnegative")
@@ -216,6 +218,8 @@ def fading_velocity(p):
 @dataclass(frozen=True, eq=False)
 class Viscosity(NeighborRule):
     """Relax toward the neighbors' weighted mean velocity (weights ``1 - d/R``) at rate ``strength``."""
+
+    dissipative = True
 
     radius: float | Tensor = scalar(0.1, "positive")
     strength: float | Tensor = scalar(1.0, "nonnegative")

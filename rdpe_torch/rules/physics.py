@@ -53,6 +53,8 @@ class Drag(Rule):
         k: rate in 1/s (>= 0).
     """
 
+    dissipative = True
+
     k: float | Tensor = scalar(1.0, "nonnegative")
 
     def apply(self, ctx: StepContext) -> None:
@@ -111,6 +113,8 @@ class SpeedLimit(Rule):
         min, max: speeds in scene units / s, ``0 <= min <= max``.
     """
 
+    dissipative = True
+
     min: float | Tensor = scalar(0.0, "nonnegative")
     max: float | Tensor = math.inf
     velocity_constraint = True
@@ -145,6 +149,8 @@ class Friction(Rule):
     Args:
         ground_y: height of the ground. strength: decay rate in 1/s. threshold: height of the layer.
     """
+
+    dissipative = True
 
     ground_y: float | Tensor = scalar(0.0)
     strength: float | Tensor = scalar(1.0, "nonnegative")

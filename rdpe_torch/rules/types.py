@@ -53,6 +53,10 @@ class Typed(Rule):
     def velocity_constraint(self) -> bool:  # type: ignore[override]
         return self.rule.velocity_constraint
 
+    @property
+    def dissipative(self) -> bool:  # type: ignore[override]
+        return self.rule.dissipative
+
     def neighbor_radius(self):
         return self.rule.neighbor_radius()
 

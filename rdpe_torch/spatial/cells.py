@@ -120,6 +120,7 @@ class SpatialHash:
             raise ValueError(f"num_worlds: expected a positive int, got {num_worlds!r}")
         if table not in ("auto", "dense", "sparse"):
             raise ValueError(f"table: expected 'auto', 'dense' or 'sparse', got {table!r}")
+        grid.check_morton()
         world_bits = (num_worlds - 1).bit_length()
         cell_bits = grid.dim * grid.morton_bits
         if cell_bits + world_bits > 62:

@@ -71,10 +71,14 @@ class Grid:
             raise ValueError(f"origin: expected finite values, got {self.origin}")
         if not all(int(s) >= 1 for s in self.shape):
             raise ValueError(f"shape: expected at least one cell per axis, got {self.shape}")
-        if max(self.shape) > 2 ** MAX_BITS[dim]:
+
+    def check_morton(self) -> None:
+        """Raise a clear error if the cells do not fit a Morton key (the spatial hash needs one;
+        the run-based pair lists of :func:`radius_graph` do not)."""
+        if max(self.shape) > 2 ** MAX_BITS[self.dim]:
             raise ValueError(
-                f"shape: {self.shape} cells exceed the {MAX_BITS[dim]} bits per axis of a {dim}D "
-                f"Morton key; use a larger cell size or a smaller region"
+                f"shape: {self.shape} cells exceed the {MAX_BITS[self.dim]} bits per axis of a {self.dim}D "
+                f"Morton key; use a larger cell size (Simulation(cell_size=...)) or a smaller region"
             )
 
     # ------------------------------------------------------------------ construction

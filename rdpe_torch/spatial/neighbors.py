@@ -116,7 +116,8 @@ class Neighbors:
         return torch.stack([self.index[self.mask], center[self.mask]])
 
 
-def _check_cap(max_neighbors: int | None, strategy: str) -> None:
+def check_cap(max_neighbors: int | None, strategy: str) -> None:
+    """Raise a clear error for a bad cap (``max_neighbors``) or strategy."""
     if strategy not in ("first", "nearest"):
         raise ValueError(f"strategy: expected 'first' or 'nearest', got {strategy!r}")
     if max_neighbors is not None and not (isinstance(max_neighbors, int) and max_neighbors >= 0):
@@ -242,6 +243,32 @@ def _rank_in_group(group: Tensor, num_groups: int) -> tuple[Tensor, Tensor]:
     return rank, sizes
 
 
+def capped_pairs(table: CellTable, pos: Tensor, radius: float, max_neighbors: int | None, strategy: str,
+                 chunk_size: int = DEFAULT_CHUNK) -> tuple[_Pairs, Tensor, Tensor, int]:
+    """The compact pairs, capped per center with ``strategy`` if ``max_neighbors`` is given:
+    ``(pairs, rank of each pair in its center's list, kept neighbors per center, most found)``."""
+    pairs = compact_pairs(table, pos, radius, with_rank=max_neighbors is not None and strategy == "first",
+                          chunk_size=chunk_size)
+    rank, row_count = _rank_in_group(pairs.center, pairs.num_alive)
+    most = int(row_count.max()) if row_count.numel() else 0
+    if max_neighbors is None:
+        return pairs, rank, row_count, most
+    center, other, dist2 = pairs.center, pairs.other, pairs.dist2
+    if strategy == "first":
+        keep = pairs.rank < max_neighbors
+        center, other, dist2 = center[keep], other[keep], dist2[keep]
+    else:
+        # stable sort by distance, then stable by center: rows ordered by distance, ties in cell order
+        by_dist = torch.sort(dist2, stable=True).indices
+        by_center = torch.sort(center[by_dist], stable=True).indices
+        perm = by_dist[by_center]
+        center, other, dist2 = center[perm], other[perm], dist2[perm]
+    rank, row_count = _rank_in_group(center, pairs.num_alive)
+    keep = rank < max_neighbors
+    capped = _Pairs(center[keep], other[keep], dist2[keep], None, pairs.num_alive, pairs.occupancy)
+    return capped, rank[keep], row_count.clamp(max=max_neighbors), most
+
+
 def _neighbors_compact(
     table: CellTable,
     pos: Tensor,
@@ -251,27 +278,14 @@ def _neighbors_compact(
     strategy: str,
     chunk_size: int,
 ) -> Neighbors:
+    """Lists of ``width`` slots (with a cap: as wide as the longest capped list, never wider than the cap)."""
     device = pos.device
     num = table.num_particles
-    pairs = compact_pairs(table, pos, radius, with_rank=max_neighbors is not None and strategy == "first",
-                           chunk_size=chunk_size)
-    center, other, dist2 = pairs.center, pairs.other, pairs.dist2
-    rank, true_count = _rank_in_group(center, pairs.num_alive)
-    most = int(true_count.max()) if true_count.numel() else 0
-    row_count = true_count
+    pairs, rank, row_count, most = capped_pairs(table, pos, radius, max_neighbors, strategy, chunk_size)
+    center, other = pairs.center, pairs.other
     if max_neighbors is not None:
-        width = max_neighbors
-        if strategy == "first":
-            keep = pairs.rank < max_neighbors
-            center, other, dist2 = center[keep], other[keep], dist2[keep]
-        else:
-            # stable sort by distance, then stable by center: rows ordered by distance, ties in cell order
-            by_dist = torch.sort(dist2, stable=True).indices
-            by_center = torch.sort(center[by_dist], stable=True).indices
-            perm = by_dist[by_center]
-            center, other, dist2 = center[perm], other[perm], dist2[perm]
-        rank, row_count = _rank_in_group(center, pairs.num_alive)
-    if most > width:  # only the pairs that fit (a cap, or an overflow reported below)
+        width = min(max_neighbors, most)
+    if most > width:  # only the pairs that fit (an overflow, reported below)
         fits = rank < width
         center, other, rank = center[fits], other[fits], rank[fits]
     order = table.order
@@ -391,7 +405,7 @@ def find_neighbors(
             CPU, triton on CUDA where it applies, padded otherwise.
         chunk_size, padded_budget: memory bounds of the two methods (candidates per chunk).
     """
-    _check_cap(max_neighbors, strategy)
+    check_cap(max_neighbors, strategy)
     table.grid.check_radius(radius)
     flat = pos.reshape(-1, pos.shape[-1])
     if flat.shape[0] != table.num_particles:
@@ -506,7 +520,7 @@ class NeighborSearch:
         slack: float = 1.25,
     ) -> None:
         grid.check_radius(radius)
-        _check_cap(max_neighbors, strategy)
+        check_cap(max_neighbors, strategy)
         self.hash = SpatialHash(grid, num_worlds, table)
         self.radius = float(radius)
         self.max_neighbors = max_neighbors

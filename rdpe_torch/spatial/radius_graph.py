@@ -1,13 +1,18 @@
-"""``radius_graph``: the standalone neighbor query, a drop-in for ``torch_cluster.radius_graph``.
+"""``radius_graph``: the standalone neighbor query, with ``torch_cluster.radius_graph``'s signature.
 
-Differences from torch-cluster, all on purpose: no silent 32-neighbor default (no cap unless
-asked, and then with a named strategy), periodic boxes, an unsorted ``batch`` is fine, the
-output is sorted and deterministic, and it is a pure-torch function (nothing to compile).
+The positional order and names are torch-cluster's (``x, r, batch, loop, max_num_neighbors,
+flow, num_workers, batch_size``), so calls written for torch-cluster run unchanged. One default
+differs on purpose: ``max_num_neighbors=None`` keeps every neighbor (exact), where torch-cluster
+silently keeps at most 32; for its behaviour take :func:`rdpe_torch.compat.radius_graph`, whose
+default cap is 32. A cap here keeps a named choice (``strategy``: the nearest, or rdpe's first
+candidates), not an implementation-defined subset. Further keyword-only options: periodic
+boxes, half lists, unsorted output; an unsorted ``batch`` is fine; the output is deterministic.
 """
 
 from __future__ import annotations
 
 import math
+import numbers
 from typing import Literal, Sequence
 
 import torch
@@ -15,45 +20,71 @@ from torch import Tensor
 
 from .cells import SpatialHash
 from .grid import Grid
-from .neighbors import DEFAULT_CHUNK, Strategy, _check_cap, _neighbors_compact
+from .neighbors import DEFAULT_CHUNK, Strategy, capped_pairs, check_cap
 from .pairs import pair_list
 
 
-def _check_points(pos: Tensor, batch: Tensor | None) -> int:
+def _check_points(pos: Tensor, batch: Tensor | None, batch_size: int | None) -> int:
     if not isinstance(pos, Tensor):
-        raise TypeError(f"pos: expected a torch.Tensor, got {type(pos).__name__}")
+        raise TypeError(f"x: expected a torch.Tensor, got {type(pos).__name__}")
     if pos.dim() != 2 or pos.shape[1] not in (2, 3):
-        raise ValueError(f"pos: expected shape [N, 2] or [N, 3], got {tuple(pos.shape)}")
+        raise ValueError(f"x: expected shape [N, 2] or [N, 3], got {tuple(pos.shape)}")
     if not pos.is_floating_point():
-        raise TypeError(f"pos: expected a floating-point tensor, got {pos.dtype}")
+        raise TypeError(f"x: expected a floating-point tensor, got {pos.dtype}")
     if pos.numel() and not bool(torch.isfinite(pos).all()):
         bad = (~torch.isfinite(pos)).any(1).nonzero().squeeze(1)[:5].tolist()
-        raise ValueError(f"pos: non-finite coordinates at points {bad}")
+        raise ValueError(f"x: non-finite coordinates at points {bad}")
     if batch is None:
-        return 1
+        return 1 if batch_size is None else batch_size
     if not isinstance(batch, Tensor) or batch.dtype.is_floating_point or batch.dtype == torch.bool:
         raise TypeError("batch: expected an integer tensor of batch ids")
     if batch.shape != (pos.shape[0],):
         raise ValueError(f"batch: expected shape ({pos.shape[0]},), got {tuple(batch.shape)}")
     if batch.device != pos.device:
-        raise ValueError(f"batch: on {batch.device}, but pos is on {pos.device}")
+        raise ValueError(f"batch: on {batch.device}, but x is on {pos.device}")
     if batch.numel() == 0:
         return 1
     if int(batch.min()) < 0:
         raise ValueError("batch: ids must be non-negative")
-    return int(batch.max()) + 1
+    found = int(batch.max()) + 1
+    if batch_size is not None and found > batch_size:
+        raise ValueError(f"batch_size: {batch_size}, but batch holds ids up to {found - 1}")
+    return found if batch_size is None else batch_size
+
+
+def _check_options(r, loop, max_num_neighbors, flow, num_workers, batch_size, strategy, half, chunk_size) -> float:
+    if isinstance(r, Tensor) and r.numel() == 1:
+        r = float(r)
+    if isinstance(r, bool) or not isinstance(r, numbers.Real) or not (math.isfinite(r) and r > 0):
+        raise ValueError(f"r: expected a positive finite number, got {r!r}")
+    if not isinstance(loop, bool):
+        raise TypeError(f"loop: expected a bool, got {loop!r}")
+    check_cap(max_num_neighbors, strategy)
+    if flow not in ("source_to_target", "target_to_source"):
+        raise ValueError(f"flow: expected 'source_to_target' or 'target_to_source', got {flow!r}")
+    if not (isinstance(num_workers, int) and num_workers >= 1):
+        raise ValueError(f"num_workers: expected a positive int, got {num_workers!r}")
+    if batch_size is not None and not (isinstance(batch_size, int) and batch_size >= 1):
+        raise ValueError(f"batch_size: expected None or a positive int, got {batch_size!r}")
+    if half and max_num_neighbors is not None:
+        raise ValueError("half: a per-point cap (max_num_neighbors) has no meaning for a half list")
+    if not (isinstance(chunk_size, int) and not isinstance(chunk_size, bool) and chunk_size >= 1):
+        raise ValueError(f"chunk_size: expected a positive int (candidates per chunk), got {chunk_size!r}")
+    return float(r)
 
 
 def radius_graph(
-    pos: Tensor,
+    x: Tensor,
     r: float,
     batch: Tensor | None = None,
-    *,
-    box: Sequence[float] | Tensor | None = None,
     loop: bool = False,
     max_num_neighbors: int | None = None,
-    strategy: Strategy = "nearest",
     flow: Literal["source_to_target", "target_to_source"] = "source_to_target",
+    num_workers: int = 1,
+    batch_size: int | None = None,
+    *,
+    box: Sequence[float] | Tensor | float | None = None,
+    strategy: Strategy = "nearest",
     half: bool = False,
     sort: bool = True,
     chunk_size: int = DEFAULT_CHUNK,
@@ -61,47 +92,49 @@ def radius_graph(
     """Edges between points closer than ``r``, as a PyG ``edge_index``.
 
     Args:
-        pos: ``[N, D]`` points, D = 2 or 3, any float dtype.
+        x: ``[N, D]`` points, D = 2 or 3, any float dtype.
         r: cutoff radius; a pair is an edge when its squared distance, computed in the dtype of
-            ``pos``, is below ``r**2`` (the same test as :func:`brute_force_pairs`).
+            ``x``, is below ``r**2`` (the same test as :func:`brute_force_pairs`).
         batch: ``[N]`` integer example ids (any order, non-negative); edges never cross examples.
-        box: per-axis lengths of a periodic box spanning ``[0, L)`` on each axis, with ``inf``
-            for open axes; None for open space. Distances use the minimum image; ``r`` must not
-            exceed half of any periodic length.
         loop: add a self loop ``(i, i)`` to every point.
         max_num_neighbors: None (default) keeps every neighbor. An int caps each point's
             neighbors, chosen by ``strategy``: ``"nearest"`` keeps the closest, ``"first"``
-            keeps those within ``r`` among the first candidates in rdpe's cell order.
+            keeps those within ``r`` among the first candidates in rdpe's cell order. No
+            ``[N, max_num_neighbors]`` buffer is made: memory follows the true degree.
         flow: ``"source_to_target"`` gives rows (neighbor j, center i), like torch-cluster;
             ``"target_to_source"`` gives (center i, neighbor j).
+        num_workers: accepted for torch-cluster compatibility; torch's own threads are used
+            (``rdpe_torch.threads``).
+        batch_size: the number of examples, if known (checked against ``batch``).
+        box: per-axis lengths of a periodic box spanning ``[0, L)`` on each axis (a number for
+            all axes); ``inf`` or ``0`` marks an open axis; None for open space. Distances use
+            the minimum image; ``r`` must not exceed half of any periodic length.
+        strategy: how a cap chooses (see ``max_num_neighbors``).
         half: each unordered pair once as ``(i, j)`` with ``i < j`` (no cap, no flow).
         sort: sort edges by center, then neighbor (by ``i`` then ``j`` when ``half``). Without it
             the order is still deterministic (cell order).
         chunk_size: candidates processed at a time (bounds temporary memory).
 
     Returns:
-        ``[2, E]`` int64 ``edge_index`` on the device of ``pos``.
+        ``[2, E]`` int64 ``edge_index`` on the device of ``x``.
     """
-    num_worlds = _check_points(pos, batch)
-    if not (isinstance(r, (int, float)) and math.isfinite(r) and r > 0):
-        raise ValueError(f"r: expected a positive finite number, got {r!r}")
-    _check_cap(max_num_neighbors, strategy)
-    if flow not in ("source_to_target", "target_to_source"):
-        raise ValueError(f"flow: expected 'source_to_target' or 'target_to_source', got {flow!r}")
-    if half and max_num_neighbors is not None:
-        raise ValueError("half: a per-point cap (max_num_neighbors) has no meaning for a half list")
-    n = pos.shape[0]
-    device = pos.device
-    grid = Grid.around(pos, float(r), box=box)
+    num_worlds = _check_points(x, batch, batch_size)
+    r = _check_options(r, loop, max_num_neighbors, flow, num_workers, batch_size, strategy, half, chunk_size)
+    if isinstance(box, (int, float)) and not isinstance(box, bool):
+        box = [float(box)] * x.shape[1]
+    n = x.shape[0]
+    device = x.device
+    grid = Grid.around(x, r, box=box)
     world = None if batch is None else batch.to(torch.int64)
     if max_num_neighbors is not None:
-        table = SpatialHash(grid, num_worlds).build(pos, world=world)
-        nbrs = _neighbors_compact(table, pos, float(r), 0, max_num_neighbors, strategy, chunk_size)
-        j, i = nbrs.to_edge_index()
+        table = SpatialHash(grid, num_worlds).build(x, world=world)
+        pairs, _, _, _ = capped_pairs(table, x, r, max_num_neighbors, strategy, chunk_size)
+        i, j = table.order.index_select(0, pairs.center), table.order.index_select(0, pairs.other)
     else:
         use_half = half and grid.half_shell_ok
-        pairs = pair_list(pos, float(r), grid, world, num_worlds, half=use_half, chunk_size=chunk_size)
+        pairs = pair_list(x, r, grid, world, num_worlds, half=use_half, chunk_size=chunk_size)
         i, j = pairs.first, pairs.second
+        del pairs
         if use_half:
             i, j = torch.minimum(i, j), torch.maximum(i, j)
         elif half:
