@@ -23,6 +23,7 @@ from .spatial import (
 )
 from .spawn import Box, Disk, Gaussian, Lattice, Shell, Spawn, SpawnContext, Sphere
 from .state import ParticleState
+from .threads import get_threads, set_threads, threads
 
 __version__ = "0.1.0"
 
@@ -53,7 +54,10 @@ __all__ = [
     "brute_force_pairs",
     "fields",
     "find_neighbors",
+    "get_threads",
     "make",
     "radius_graph",
     "rules",
+    "set_threads",
+    "threads",
 ]

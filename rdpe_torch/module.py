@@ -168,7 +168,10 @@ class SimModule(nn.Module):
         sim = self.sim
         rules = self.bound_rules()
         sim.cover(rules)  # the search follows learned (or grown) radii
-        program = sim.build_program(rules, capacity=self._capacity, sync_free=True)
+        # a synchronization-free backend where it pays (compiled steps, GPUs); on the CPU the
+        # exact edge lists are both faster and differentiable
+        sync_free = self.compile or sim.device.type != "cpu"
+        program = sim.build_program(rules, capacity=self._capacity, sync_free=sync_free)
         if program.neighbors is not None:
             self._capacity = program.neighbors.capacity
         self.search_radius = None if program.neighbors is None else program.neighbors.radius

@@ -61,7 +61,8 @@ class Renderer:
         radius: disc radius in pixels (at the box center's depth in perspective).
         color_by: ``"type"`` (palette), ``"speed"`` (colormap over ``[0, value_range[1]]``),
             a user channel name (colormap over ``value_range``), or ``None`` (``color``).
-        value_range: ``(low, high)`` for the colormap; None = each frame's range.
+        value_range: ``(low, high)`` for the colormap; None = a robust range: the 1st to 99th
+            percentile of the frame, its top smoothed over the frames of a recording.
         color: RGB of every particle when ``color_by`` is None.
         background, box_color: RGB; ``box_color=None`` draws no outline.
         projection: 3D only, ``"orthographic"`` or ``"perspective"``.
@@ -186,9 +187,24 @@ class Renderer:
         if self.value_range is not None:
             low, high = self.value_range
         else:
-            high = float(values.max()) if values.numel() else 1.0
-            low = float(values.min()) if low is None and values.numel() else (low or 0.0)
+            low, high = self._robust_range(values, low)
         return colormap((values - low) / max(high - low, 1e-12))
+
+    def _robust_range(self, values: Tensor, low: float | None) -> tuple[float, float]:
+        """A colour scale that one outlier cannot set and that does not flicker: the 1st and 99th
+        percentiles of this frame, the top smoothed over frames (it decays by 10% a frame at most)."""
+        if not values.numel():
+            return (low or 0.0), 1.0
+        flat = values.reshape(-1)
+        sample = flat[:: max(1, flat.numel() // 100_000)]  # quantile on a bounded sample
+        q = torch.quantile(sample, torch.tensor([0.01, 0.99], device=sample.device)).tolist()
+        low = q[0] if low is None else low
+        top = max(q[1], low + 1e-12)
+        previous = self._cache.get("color_top")
+        if previous is not None:
+            top = max(top, 0.9 * previous)
+        self._cache["color_top"] = top
+        return low, top
 
     # ------------------------------------------------------------------ drawing
     def __call__(self, state: ParticleState, worlds: Tensor | Sequence[int] | None = None) -> Tensor:
@@ -287,29 +303,33 @@ class Renderer:
         return cls(scene.lower, scene.upper, **kw)
 
 
-def _writer_modules():
+def writer_modules(suffix: str = ".gif"):
+    """The video writer (imageio, and imageio-ffmpeg for .mp4), or an install hint."""
     try:
         import imageio.v2 as imageio  # noqa: PLC0415 (the viz extra)
     except ImportError:
         raise ImportError("recording needs imageio: pip install 'rdpe-torch[viz]'") from None
-    return imageio
-
-
-def write_video(path: str, frames: list, fps: int = 30) -> None:
-    """Write ``[H, W, 3]`` uint8 frames (tensors or arrays) to a .gif or .mp4 file."""
-    imageio = _writer_modules()
-    frames = [f.cpu().numpy() if isinstance(f, Tensor) else f for f in frames]
-    suffix = str(path).lower().rsplit(".", 1)[-1]
-    if suffix == "gif":
-        imageio.mimsave(path, frames, duration=1000.0 / fps, loop=0)
-    elif suffix == "mp4":
+    if suffix.lower().lstrip(".") == "mp4":
         try:
             import imageio_ffmpeg  # noqa: F401, PLC0415
         except ImportError:
             raise ImportError("MP4 output needs imageio-ffmpeg: pip install 'rdpe-torch[viz]'") from None
-        imageio.mimsave(path, frames, fps=fps, macro_block_size=1)
-    else:
+    return imageio
+
+
+def write_video(path: str, frames: list, fps: int = 30) -> None:
+    """Write ``[H, W, 3]`` uint8 frames (tensors or arrays) to a .gif or .mp4 file at ``fps`` (>= 1)."""
+    if not (isinstance(fps, int) and fps >= 1):
+        raise ValueError(f"fps: expected a positive int, got {fps!r}")
+    suffix = str(path).lower().rsplit(".", 1)[-1]
+    if suffix not in ("gif", "mp4"):
         raise ValueError(f"path: expected a .gif or .mp4 file, got {path!r}")
+    imageio = writer_modules(suffix)
+    frames = [f.cpu().numpy() if isinstance(f, Tensor) else f for f in frames]
+    if suffix == "gif":
+        imageio.mimsave(path, frames, duration=1000.0 / fps, loop=0)
+    else:
+        imageio.mimsave(path, frames, fps=fps, macro_block_size=1)
 
 
 def record(sim, path: str, steps: int, *, every: int = 1, world: int = 0, fps: int = 30,
@@ -317,7 +337,7 @@ def record(sim, path: str, steps: int, *, every: int = 1, world: int = 0, fps: i
     """Run ``sim`` for ``steps`` steps and write every ``every``-th frame of ``world`` to ``path``
     (.gif or .mp4). Returns the number of frames written."""
     renderer = renderer or Renderer.for_scene(sim)
-    _writer_modules()  # fail before simulating if the extra is missing
+    writer_modules(str(path).rsplit(".", 1)[-1])  # fail before simulating if the extra is missing
     frames = [renderer(sim.state, [world])[0].cpu()]
     bar = progress_bar(steps, progress)
     for i in range(steps):

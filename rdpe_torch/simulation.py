@@ -16,6 +16,7 @@ A scene allocates only what its rules need: no spatial hash without neighbor rul
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 import warnings
 from typing import Any, Callable, Literal, Mapping, Sequence
@@ -38,6 +39,7 @@ from .scene import Scene, parse_bounds, parse_periodic, resolve_device
 from .spatial import Grid, NeighborCapacity, NeighborSearch, estimate_capacity
 from .spawn import Spawn, SpawnContext, Spawner
 from .state import ParticleState
+from .threads import applied as threads_applied
 
 Integrator = Literal["euler", "verlet"]
 
@@ -59,6 +61,17 @@ def ensure_finite(state: ParticleState, when: str) -> None:
             listed = ", ".join(f"(world {w}, particle {n})" for w, n in bad.nonzero()[:5].tolist())
             found.append(f"{name} at {listed}")
     raise NonFiniteStateError(f"non-finite values {when}: {'; '.join(found)}; the state before it is kept")
+
+
+def _threaded(method):
+    """Run a stepping method with the thread count of :mod:`rdpe_torch.threads` for the scene's size."""
+
+    @functools.wraps(method)
+    def wrapper(self, *args, **kwargs):
+        with threads_applied(self.num_worlds * self.num_particles, self.device):
+            return method(self, *args, **kwargs)
+
+    return wrapper
 
 
 def _move_rule(rule: Rule, device: torch.device) -> Rule:
@@ -454,6 +467,7 @@ class Simulation:
             return "capacity"
         return None
 
+    @_threaded
     def advance(self, state: ParticleState, *, check: bool = True) -> ParticleState:
         """The state one step (``substeps`` sub-steps) after ``state``; changes nothing on
         ``self`` but the neighbor capacity. With ``check=False`` nothing is verified."""
@@ -462,6 +476,7 @@ class Simulation:
             if not check or self._problem(info) is None:
                 return new
 
+    @_threaded
     def step(self, *, check: bool = True) -> ParticleState:
         """Advance every world by ``dt``; returns the new state (also ``self.state``).
 
@@ -542,6 +557,7 @@ class Simulation:
     def _raises(self) -> bool:
         return self.check_finite and self.nan_policy == "raise"
 
+    @_threaded
     def run(self, steps: int, *, progress: bool = False, callback: Callable[[int, ParticleState], None] | None = None,
             check_every: int | None = None) -> ParticleState:
         """Take ``steps`` steps; returns the final state.
@@ -647,6 +663,7 @@ class Simulation:
                 self.diagnostics[name] = self.diagnostics[name] + value if name in self.diagnostics else value
         self._watch_energy(block)
 
+    @_threaded
     def trajectory(self, steps: int, every: int = 1, fields: Sequence[str] = ("pos",)) -> dict[str, Tensor]:
         """Run ``steps`` steps, recording ``fields`` every ``every`` steps (the start included): ``[T, B, N, ...]``."""
         if not (isinstance(every, int) and every >= 1):
@@ -793,6 +810,7 @@ class Simulation:
         """The state as numpy arrays (copied to the CPU)."""
         return self.state.numpy()
 
+    @_threaded
     def energy(self, state: ParticleState | None = None) -> dict[str, Tensor]:
         """Kinetic, potential (of the conservative rules) and total energy per world ``[B]`` (unit masses)."""
         return self.program.energy(self.state if state is None else state, self.inputs)

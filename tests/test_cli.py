@@ -53,3 +53,70 @@ def test_bad_arguments_answer_in_one_line(args, needle):
     assert out.returncode == 2
     lines = [line for line in out.stderr.splitlines() if line.strip()]
     assert len(lines) == 1 and needle in lines[0] and "Traceback" not in out.stderr
+
+
+@pytest.mark.parametrize("args,needle", [
+    (["--out", "/nonexistent/folder/x.gif"], "--out: the folder '/nonexistent/folder' does not exist"),
+    (["--out", "/nonexistent/folder/x.npz"], "does not exist"),
+    (["--fps", "0", "--out", "x.gif"], "--fps: expected at least 1"),
+    (["--fps", "-3", "--out", "x.mp4"], "--fps: expected at least 1"),
+    (["--every", "0", "--out", "x.npz"], "--every: expected at least 1"),
+    (["--every", "-1", "--out", "x.gif"], "--every: expected at least 1"),
+    (["--dt", "1e300"], "--dt: expected a positive number"),
+    (["--threads", "zero"], "--threads"),
+])
+def test_argument_errors_come_before_any_work(tmp_path, args, needle):
+    """A billion steps of a million particles: only an error found before the work returns in time."""
+    out = cli("run", "boids", "--n", "1000000", "--steps", "1000000000", *args, cwd=tmp_path)
+    assert out.returncode == 2, out.stderr
+    lines = [line for line in out.stderr.splitlines() if line.strip()]
+    assert len(lines) == 1 and needle in lines[0], out.stderr
+    assert not list(tmp_path.iterdir())  # nothing written
+
+
+def test_output_paths_are_written_as_given_and_particle_free_scenes_refuse_particles(tmp_path):
+    out = cli("run", "bouncing", "--n", "30", "--steps", "10", "--out", str(tmp_path / "X.NPZ"), "--no-progress")
+    assert out.returncode == 0 and (tmp_path / "X.NPZ").exists() and not (tmp_path / "X.NPZ.npz").exists()
+    assert "simulated in" in out.stdout
+    out = cli("run", "gray_scott", "--n", "300")
+    assert out.returncode == 2 and "no particles" in out.stderr
+
+
+def test_usage_version_and_help():
+    bare = cli()
+    assert bare.returncode == 2 and "usage: rdpe-torch" in bare.stderr
+    assert cli("--version").stdout.startswith("rdpe-torch ")
+    text = cli("run", "--help").stdout
+    for option in ("--steps", "--seed", "--fps", "--device", "--threads", "--every"):
+        assert option in text
+    assert "(default: 300)" in text
+
+
+def test_ctrl_c_keeps_the_frames_made_so_far(tmp_path):
+    import signal
+    import time
+
+    path = tmp_path / "cut.gif"
+    proc = subprocess.Popen([sys.executable, "-m", "rdpe_torch", "run", "boids", "--n", "500", "--steps", "100000",
+                             "--every", "2", "--size", "32", "--out", str(path)], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+    deadline = time.time() + 120
+    while time.time() < deadline:  # wait until it is stepping (the progress bar prints)
+        time.sleep(1.0)
+        if proc.poll() is not None:
+            break
+        if proc.stderr and _has_progress(proc):
+            break
+    time.sleep(2.0)
+    proc.send_signal(signal.SIGINT)
+    stdout, stderr = proc.communicate(timeout=120)
+    assert proc.returncode == 130, stderr
+    assert "interrupted after" in stderr and "kept what was made" in stderr
+    assert path.exists() and path.stat().st_size > 0 and "wrote" in stdout
+
+
+def _has_progress(proc) -> bool:
+    import select
+
+    ready, _, _ = select.select([proc.stderr], [], [], 0)
+    return bool(ready) and "step" in proc.stderr.read(64)

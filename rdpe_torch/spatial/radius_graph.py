@@ -118,6 +118,15 @@ def radius_graph(
     Returns:
         ``[2, E]`` int64 ``edge_index`` on the device of ``x``.
     """
+    from ..threads import applied  # noqa: PLC0415  (the thread policy, for the CPU)
+
+    with applied(x.shape[0] if isinstance(x, Tensor) and x.dim() >= 1 else 0, x.device if isinstance(x, Tensor) else "cpu"):
+        return _radius_graph(x, r, batch, loop, max_num_neighbors, flow, num_workers, batch_size, box, strategy, half,
+                             sort, chunk_size)
+
+
+def _radius_graph(x, r, batch, loop, max_num_neighbors, flow, num_workers, batch_size, box, strategy, half, sort,
+                  chunk_size) -> Tensor:
     num_worlds = _check_points(x, batch, batch_size)
     r = _check_options(r, loop, max_num_neighbors, flow, num_workers, batch_size, strategy, half, chunk_size)
     if isinstance(box, (int, float)) and not isinstance(box, bool):

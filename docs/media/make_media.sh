@@ -1,0 +1,6 @@
+#!/usr/bin/env bash
+# Regenerate the README's media from the commands the README shows (run from the repository root).
+set -euo pipefail
+cmd=$(awk '/^## Set-up/{f=1} f && /^```bash/{getline; print; exit}' README.md | sed 's/.*&& //')
+echo "main job: $cmd"
+eval "${cmd/--out boids.gif/--out docs/media/boids.gif} --no-progress"
