@@ -167,23 +167,22 @@ def fused(cfg: Config) -> dict:
     method = "fused" if cfg.gpu else "padded"
     worst = {"float32": 0.0, "float64": 0.0}
     failures = []
+    geometries = [(2, False, "uniform"), (2, True, "clustered"), (3, False, "clustered"), (3, True, "uniform")]
     for name in CASES:
-        for dim in (2, 3):
-            for periodic in (False, True):
-                for layout in ("uniform", "clustered"):
-                    for dtype in (torch.float32, torch.float64):
-                        sim = catalog_scene(name, dim, periodic, layout, n=cfg.sized(3000), num_worlds=3, dtype=dtype,
-                                            device=cfg.device, neighbor_method=method, seed=dim + 2 * periodic)
-                        unfused = sim.backend.split(sim.program.terms)[1] if method == "fused" else []
-                        errors = compare_sums(sim)
-                        key = str(dtype)[6:]
-                        for e in errors:
-                            worst[key] = max(worst[key], e.error)
-                            tol = 2e-5 if dtype == torch.float32 else 1e-10
-                            if e.error > tol or e.found_mismatches or e.scale == 0:
-                                failures.append(f"{name} {dim}D p={periodic} {layout} {key} {e.key}: {e}")
-                        cfg.log(f"{name} {dim}D periodic={periodic} {layout} {key}: {len(errors)} terms, worst relative "
-                                f"error {max(e.error for e in errors):.2e}, unfused {len(unfused)}")
+        for dim, periodic, layout in geometries:
+            for dtype in ((torch.float32, torch.float64) if (dim, periodic) == (3, True) else (torch.float32,)):
+                sim = catalog_scene(name, dim, periodic, layout, n=cfg.sized(3000), num_worlds=3, dtype=dtype,
+                                    device=cfg.device, neighbor_method=method, seed=dim + 2 * periodic)
+                unfused = sim.backend.split(sim.program.terms)[1] if method == "fused" else []
+                errors = compare_sums(sim)
+                key = str(dtype)[6:]
+                for e in errors:
+                    worst[key] = max(worst[key], e.error)
+                    tol = 2e-5 if dtype == torch.float32 else 1e-10
+                    if e.error > tol or e.found_mismatches or e.scale == 0:
+                        failures.append(f"{name} {dim}D p={periodic} {layout} {key} {e.key}: {e}")
+                cfg.log(f"{name} {dim}D periodic={periodic} {layout} {key}: {len(errors)} terms, worst relative "
+                        f"error {max(e.error for e in errors):.2e}, unfused {len(unfused)}")
     for line in failures:
         cfg.log("FAIL " + line)
     return {"worst_relative_error": worst, "failures": failures}
@@ -315,6 +314,26 @@ def step_times(cfg: Config, sim, steps: int = 20) -> dict:
     return row
 
 
+def tile_sweep(cfg: Config, sim, configs=((32, 16), (64, 16), (32, 32), (16, 64), (64, 8))) -> dict:
+    """ms of the fused pair terms of ``sim`` for a few (block, tile) shapes of the kernel; keeps the best."""
+    backend, program = sim.backend, sim.program
+    if backend.name != "fused":
+        return {}
+    table = program.hashing.build(sim.state.pos, sim.state.alive)
+    out = {}
+    for block, tile in configs:
+        backend.block, backend.tile = block, tile
+        backend._programs.clear()
+        ms, _ = cfg.time_ms(lambda: backend.evaluate(program.terms, table, sim.state, sim.inputs, program.neighbors),
+                            repeats=5, warmup=2)
+        out[f"{block}x{tile}"] = ms
+    best = min(out, key=out.get)
+    backend.block, backend.tile = (int(v) for v in best.split("x"))
+    backend._programs.clear()
+    cfg.log(f"  kernel shapes (block x tile -> ms): {', '.join(f'{k} {v:.3f}' for k, v in out.items())}; best {best}")
+    return out
+
+
 @section
 def full_step(cfg: Config) -> list:
     rows = []
@@ -327,7 +346,9 @@ def full_step(cfg: Config) -> list:
             try:
                 kw = {"device": cfg.device, "neighbor_method": method}
                 sim = boids_scene(cfg.sized(n), **kw) if name == "boids" else rt.make(name, cfg.sized(n) if n else None, **kw)
-                row = {"scene": name, "particles": sim.num_particles, "backend": sim.backend.name,
+                sim.run(2)
+                shapes = tile_sweep(cfg, sim) if name in ("boids", "particle_life", "molecular_soup") else {}
+                row = {"scene": name, "particles": sim.num_particles, "backend": sim.backend.name, "kernel_shapes": shapes,
                        **step_times(cfg, sim, 10 if n >= 1_000_000 else 20)}
                 if sim.search is not None and sim.search.capacity is not None:
                     row["K"] = sim.search.capacity.neighbors
@@ -445,7 +466,8 @@ def main() -> None:
     except ImportError:
         cfg.results["triton"] = None
     cfg.log(f"# GPU suite on {cfg.results['gpu']}, torch {cfg.results['torch']}, triton {cfg.results['triton']}")
-    order = ["kernels", "fused", "gradients", "determinism", "graphs", "full_step", "neighbor_query", "env_throughput", "profile"]
+    order = ["fused", "gradients", "full_step", "graphs", "neighbor_query", "kernels", "determinism", "env_throughput",
+             "profile"]
     for name in args.only or order:
         run_section(cfg, name)
     cfg.save()

@@ -77,6 +77,26 @@ print(f"nearest with ties on a lattice: fused vs edges max |dv| {tie_error:.1e}"
 if tie_error > 1e-12:
     failures.append(("ties", tie_error))
 
+# radius_graph through the list kernel (two passes, CSR) against the run-based pair lists
+import importlib  # noqa: E402
+
+rg_module = importlib.import_module("rdpe_torch.spatial.radius_graph")
+
+points = torch.rand(400, 3, generator=torch.Generator().manual_seed(5))
+batch = torch.randint(0, 3, (400,), generator=torch.Generator().manual_seed(6))
+for kwargs in ({}, {"half": True}, {"box": [1.0, 1.0, 1.0]}, {"half": True, "box": [1.0, 1.0, 1.0]}):
+    through_kernel = rt.radius_graph(points, 0.15, batch, **kwargs)
+    saved = rg_module._kernel_applies
+    rg_module._kernel_applies = lambda *a: False
+    try:
+        reference = rt.radius_graph(points, 0.15, batch, **kwargs)
+    finally:
+        rg_module._kernel_applies = saved
+    same = torch.equal(through_kernel, reference) and reference.shape[1] > 0
+    print(f"radius_graph through the list kernel {kwargs}: identical {same} ({reference.shape[1]} edges)")
+    if not same:
+        failures.append(("radius_graph", kwargs))
+
 fused, edges = gradients("fused"), gradients("compact")
 for key in edges:
     rel = float(((fused[key] - edges[key]).abs() / edges[key].abs().clamp(min=1e-30)).max())

@@ -24,6 +24,20 @@ from .neighbors import DEFAULT_CHUNK, Strategy, capped_pairs, check_cap
 from .pairs import pair_list
 
 
+def _kernel_applies(x: Tensor, grid: Grid, num_worlds: int) -> bool:
+    """Whether the Triton list kernel serves this query (CUDA, float32, a dense cell table)."""
+    from ..expr.triton import interpreting  # noqa: PLC0415
+    from .triton_neighbors import available  # noqa: PLC0415
+
+    if (x.device.type != "cuda" and not interpreting()) or x.dtype != torch.float32 or not available(x.device):
+        return False
+    try:
+        hashing = SpatialHash(grid, num_worlds)
+    except ValueError:
+        return False
+    return hashing.uses_dense(x.shape[0])
+
+
 def _check_points(pos: Tensor, batch: Tensor | None, batch_size: int | None) -> int:
     if not isinstance(pos, Tensor):
         raise TypeError(f"x: expected a torch.Tensor, got {type(pos).__name__}")
@@ -139,6 +153,15 @@ def _radius_graph(x, r, batch, loop, max_num_neighbors, flow, num_workers, batch
         table = SpatialHash(grid, num_worlds).build(x, world=world)
         pairs, _, _, _ = capped_pairs(table, x, r, max_num_neighbors, strategy, chunk_size)
         i, j = table.order.index_select(0, pairs.center), table.order.index_select(0, pairs.other)
+    elif _kernel_applies(x, grid, num_worlds):
+        # the list kernel: pairs written straight into a CSR array (grouped by center already)
+        from .triton_neighbors import pairs_triton  # noqa: PLC0415
+
+        table = SpatialHash(grid, num_worlds).build(x, world=world)
+        i, j = pairs_triton(table, x, r, half=half and grid.half_shell_ok)
+        if half and not grid.half_shell_ok:
+            keep = i < j
+            i, j = i[keep], j[keep]
     else:
         use_half = half and grid.half_shell_ok
         pairs = pair_list(x, r, grid, world, num_worlds, half=use_half, chunk_size=chunk_size)

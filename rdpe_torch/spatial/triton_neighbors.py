@@ -79,12 +79,13 @@ def neighbor_lists(
     world_ptr, active_ptr, order_ptr,  # sorted world ids, alive flags, sorted -> flat index
     start_ptr, end_ptr,  # dense table (int32) over world * num_cells + linear cell
     off_ptr,  # [O, 3] int32 cell offsets
-    out_index_ptr, out_mask_ptr, out_count_ptr,  # [M, K] int64, [M, K] bool, [M] int32
+    out_index_ptr, out_mask_ptr, out_count_ptr,  # [M, K] int64, [M, K] bool, [M] int32 (CSR: [E] int64, -, [M])
+    row_start_ptr,  # CSR only: [M] int64 first slot of each particle's neighbors in out_index
     num, width, cap_first, r2,
     nx, ny, nz, num_cells,
     lx, ly, lz,  # periodic lengths (0 on open axes)
     PX: tl.constexpr, PY: tl.constexpr, PZ: tl.constexpr, DIM: tl.constexpr, BLOCK: tl.constexpr,
-    NUM_OFFSETS: tl.constexpr,
+    NUM_OFFSETS: tl.constexpr, CSR: tl.constexpr, HALF: tl.constexpr,
 ):
     pid = tl.program_id(0)
     q = pid * BLOCK + tl.arange(0, BLOCK)
@@ -98,6 +99,8 @@ def neighbor_lists(
     wq = tl.load(world_ptr + q, mask=valid, other=0)
     live = (tl.load(active_ptr + q, mask=valid, other=0) != 0) & valid
     row = tl.load(order_ptr + q, mask=valid, other=0)
+    if CSR:
+        base = tl.load(row_start_ptr + row, mask=valid, other=0)
     count = tl.zeros([BLOCK], dtype=tl.int32)
     candidates = tl.zeros([BLOCK], dtype=tl.int32)
     for o in range(NUM_OFFSETS):
@@ -120,10 +123,15 @@ def neighbor_lists(
             hit = candidate & (d2 < r2)
             if cap_first > 0:
                 hit = hit & (candidates <= cap_first)
+            if HALF:  # each unordered pair once: from the particle of smaller index
+                hit = hit & (tl.load(order_ptr + j, mask=ok, other=0) > row)
             put = hit & (count < width)
             neighbor = tl.load(order_ptr + j, mask=put, other=0)
-            tl.store(out_index_ptr + row.to(tl.int64) * width + count, neighbor, mask=put)
-            tl.store(out_mask_ptr + row.to(tl.int64) * width + count, 1, mask=put)
+            if CSR:
+                tl.store(out_index_ptr + base + count, neighbor, mask=put)
+            else:
+                tl.store(out_index_ptr + row.to(tl.int64) * width + count, neighbor, mask=put)
+                tl.store(out_mask_ptr + row.to(tl.int64) * width + count, 1, mask=put)
             count += hit.to(tl.int32)
             t += 1
     tl.store(out_count_ptr + row, count, mask=valid)
@@ -193,27 +201,56 @@ def kernel_inputs(table, pos: Tensor) -> KernelInputs:
     )
 
 
+def _launch(table, pos: Tensor, k: KernelInputs, radius: float, outputs: tuple, row_start, width: int,
+            max_first: int | None, csr: bool, half: bool, block: int) -> None:
+    grid = table.grid
+    num = table.num_particles
+    if not num:
+        return
+    _neighbor_kernel()[(triton.cdiv(num, block),)](
+        *k.cols, *k.cells,
+        table.world.to(torch.int32), k.active, table.order,
+        table.start.to(torch.int32), table.end.to(torch.int32),
+        k.offsets,
+        *outputs, row_start,
+        num, width, max_first or 0, float(radius * radius),
+        *k.shape, grid.num_cells,
+        *(float(v) for v in k.lengths),
+        PX=k.periodic[0], PY=k.periodic[1], PZ=k.periodic[2], DIM=grid.dim, BLOCK=block,
+        NUM_OFFSETS=k.offsets.shape[0], CSR=csr, HALF=half,
+    )
+
+
 def neighbors_triton(table, pos: Tensor, radius: float, width: int, max_first: int | None, block: int = 64):
     """``(index [M, K], mask [M, K], found [M])`` from the fused kernel; ``found`` counts every
     neighbor within the radius (it exceeds K where a list overflowed)."""
-    grid = table.grid
     num = table.num_particles
     device = pos.device
     k = kernel_inputs(table, pos)
     index = torch.arange(num, device=device)[:, None].repeat(1, width)
     mask = torch.zeros(num, width, dtype=torch.bool, device=device)
     found = torch.zeros(num, dtype=torch.int32, device=device)
-    if num:
-        _neighbor_kernel()[(triton.cdiv(num, block),)](
-            *k.cols, *k.cells,
-            table.world.to(torch.int32), k.active, table.order,
-            table.start.to(torch.int32), table.end.to(torch.int32),
-            k.offsets,
-            index, mask, found,
-            num, width, max_first or 0, float(radius * radius),
-            *k.shape, grid.num_cells,
-            *(float(v) for v in k.lengths),
-            PX=k.periodic[0], PY=k.periodic[1], PZ=k.periodic[2], DIM=grid.dim, BLOCK=block,
-            NUM_OFFSETS=k.offsets.shape[0],
-        )
+    _launch(table, pos, k, radius, (index, mask, found), found, width, max_first, False, False, block)
     return index, mask, found
+
+
+def pairs_triton(table, pos: Tensor, radius: float, half: bool, block: int = 64) -> tuple[Tensor, Tensor]:
+    """Every pair within ``radius`` as flat ``(first, second)`` indices, grouped by ``first``
+    ascending (CSR order; a half list keeps ``first < second``). Two passes of the list kernel: one
+    counts each particle's neighbors, the other writes them straight into their slots of one
+    ``[E]`` array (one host synchronization, for E)."""
+    num = table.num_particles
+    device = pos.device
+    k = kernel_inputs(table, pos)
+    found = torch.zeros(num, dtype=torch.int32, device=device)
+    nothing = torch.zeros(1, dtype=torch.int64, device=device)
+    _launch(table, pos, k, radius, (nothing, nothing, found), found, 0, None, False, half, block)
+    counts = found.to(torch.int64)
+    row_start = torch.cumsum(counts, 0) - counts
+    total = int(counts.sum()) if num else 0
+    second = torch.empty(total, dtype=torch.int64, device=device)
+    again = torch.zeros(num, dtype=torch.int32, device=device)
+    if total:
+        _launch(table, pos, k, radius, (second, nothing, again), row_start, 2**31 - 1, None, True, half, block)
+    first = torch.repeat_interleave(torch.arange(num, device=device), counts, output_size=total)
+    return first, second
