@@ -294,16 +294,23 @@ def boids_scene(n: int, **kw) -> "rt.Simulation":
 
 
 def step_times(cfg: Config, sim, steps: int = 20) -> dict:
-    """ms per step of ``sim``: eager ``run`` (one check per block) and graph replays."""
+    """ms per step of ``sim``: the default ``run`` path (CUDA graphs, one check per block of 16),
+    the same with graphs off (eager launches), and bare graph replays (no checks at all)."""
     from rdpe_torch.graphs import GraphedStep  # noqa: PLC0415
 
-    sim.run(steps, check_every=steps)  # warm-up: capacity, kernels
-    cfg.sync()
-    t0 = time.perf_counter()
-    sim.run(steps, check_every=steps)
-    cfg.sync()
-    row = {"eager_ms": (time.perf_counter() - t0) / steps * 1e3}
+    def per_step(graphs: bool) -> float:
+        sim.cuda_graphs = graphs
+        sim.run(steps)  # warm-up: capacity, kernels, the graph capture
+        cfg.sync()
+        t0 = time.perf_counter()
+        sim.run(steps)
+        cfg.sync()
+        return (time.perf_counter() - t0) / steps * 1e3
+
+    row = {"run_ms": per_step(True)}
     if cfg.gpu:
+        row["eager_ms"] = per_step(False)
+        sim.cuda_graphs = True
         try:
             graphed = GraphedStep(sim.program, sim.state, sim.inputs)
             ms, _ = cfg.time_ms(lambda: graphed.replay(steps), repeats=5, warmup=1)
@@ -356,8 +363,9 @@ def full_step(cfg: Config) -> list:
                 row = {"scene": name, "particles": n, "backend": method, "error": "out of memory"}
                 torch.cuda.empty_cache()
             rows.append(row)
-            cfg.log(f"{name} {row['particles']:,} [{row['backend']}]: eager {row.get('eager_ms', float('nan')):.3f} ms/step, "
-                    f"graph {row.get('graph_ms', float('nan')):.3f} ms/step {row.get('graph_error', '')}")
+            cfg.log(f"{name} {row['particles']:,} [{row['backend']}]: run {row.get('run_ms', float('nan')):.3f} ms/step "
+                    f"(eager {row.get('eager_ms', float('nan')):.3f}, bare graph {row.get('graph_ms', float('nan')):.3f}) "
+                    f"{row.get('graph_error', '')}")
     return rows
 
 
@@ -378,7 +386,7 @@ def neighbor_query(cfg: Config) -> list:
         side = 10.0 * (n / 1e4) ** (1 / 3)
         workloads.append((f"uniform {n:,} periodic", torch.rand(n, 3, generator=gen, device=cfg.device) * side, 0.9, side))
     pos, box = fcc(cfg, (32, 64, 64) if not cfg.quick else (16, 16, 32))
-    workloads.append((f"fcc {pos.shape[0]:,}", pos, 5.0, box[0]))
+    workloads.append((f"fcc {pos.shape[0]:,}", pos, 5.0, box))
     try:
         import vesin.torch as vesin_torch  # noqa: PLC0415
     except ImportError:
@@ -391,12 +399,24 @@ def neighbor_query(cfg: Config) -> list:
             ms, edges = cfg.time_ms(lambda: rt.radius_graph(points, cutoff, box=box, half=half), repeats=5)
             row[f"ours_{'half' if half else 'full'}_ms"] = ms
             row[f"ours_{'half' if half else 'full'}_pairs"] = edges.shape[1]
+            ms_u, _ = cfg.time_ms(lambda: rt.radius_graph(points, cutoff, box=box, half=half, sort=False), repeats=5)
+            row[f"ours_{'half' if half else 'full'}_unsorted_ms"] = ms_u
             if vesin_torch is not None:
                 nl = vesin_torch.NeighborList(cutoff=cutoff, full_list=not half)
                 cell = torch.diag(torch.tensor(box, dtype=points.dtype, device=cfg.device))
                 ms_v, res = cfg.time_ms(lambda: nl.compute(points, cell, periodic=True, quantities="ij"), repeats=5)
                 row[f"vesin_{'half' if half else 'full'}_ms"] = ms_v
                 row[f"vesin_{'half' if half else 'full'}_pairs"] = res[0].shape[0]
+        rows.append(row)
+        cfg.log(json.dumps(row))
+    if not cfg.quick:  # batched: 512 fcc systems of 8,192 atoms, one call
+        one, box = fcc(cfg, (8, 16, 16))
+        batched = one.repeat(512, 1)
+        batch = torch.arange(512, device=cfg.device).repeat_interleave(one.shape[0])
+        ms, edges = cfg.time_ms(lambda: rt.radius_graph(batched, 5.0, batch, box=list(box), sort=False), repeats=5)
+        ms_half, half = cfg.time_ms(lambda: rt.radius_graph(batched, 5.0, batch, box=list(box), half=True, sort=False), repeats=5)
+        row = {"workload": "fcc 512 x 8,192 batched", "points": batched.shape[0], "ours_full_unsorted_ms": ms,
+               "pairs": edges.shape[1], "exact_42": edges.shape[1] == 42 * batched.shape[0], "ours_half_unsorted_ms": ms_half}
         rows.append(row)
         cfg.log(json.dumps(row))
     return rows
