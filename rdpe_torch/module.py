@@ -20,7 +20,6 @@ import dataclasses
 from typing import Any, Mapping, Sequence
 
 import torch
-import torch.utils._pytree as pytree
 from torch import Tensor, nn
 from torch.utils.checkpoint import checkpoint
 
@@ -28,7 +27,7 @@ from .rules.base import Rule
 from .rules.learned import LearnedPairForce
 from .simulation import NonFiniteStateError, Simulation, StepInfo
 from .spatial import NeighborCapacity
-from .state import ParticleState
+from .state import ParticleState, flatten_state, unflatten_state
 
 
 def _parse(key: str, sim: Simulation) -> tuple[int, str]:
@@ -65,7 +64,11 @@ class GradientWatch:
         for name in ("pos", "vel"):
             t = getattr(state, name)
             if t.requires_grad:
-                t.register_hook(lambda g, step=step: self.flags.setdefault(step, []).append(~torch.isfinite(g).all()))
+                t.register_hook(lambda g, step=step: self._flag(g, step))
+
+    def _flag(self, grad: Tensor | None, step: int) -> None:
+        if grad is not None:  # (None where a caller backpropagates an undefined gradient, as gradcheck does)
+            self.flags.setdefault(step, []).append(~torch.isfinite(grad).all())
 
     def check(self, name: str, grad: Tensor, total: int) -> None:
         if bool(torch.isfinite(grad).all()):
@@ -257,19 +260,19 @@ class SimModule(nn.Module):
         return state, infos, frames
 
     def _checkpointed(self, state: ParticleState, k: int, done: int, trajectory: bool, every: int):
-        leaves, spec = pytree.tree_flatten(state)
+        leaves, spec = flatten_state(state)
         holder: dict[str, Any] = {}
 
         def run(*flat: Tensor):
-            new, infos, frames = self._chunk(pytree.tree_unflatten(list(flat), spec), k, done, trajectory, every)
-            new_leaves, new_spec = pytree.tree_flatten(new)
-            holder.update(spec=new_spec, infos=infos, frame_counts={n: len(v) for n, v in frames.items()})
+            new, infos, frames = self._chunk(unflatten_state(flat, spec), k, done, trajectory, every)
+            new_leaves, new_spec = flatten_state(new)
+            holder.update(spec=new_spec, count=len(new_leaves), infos=infos,
+                          frame_counts={n: len(v) for n, v in frames.items()})
             return (*new_leaves, *[t for v in frames.values() for t in v])
 
         outputs = checkpoint(run, *leaves, use_reentrant=False)
-        spec_out = holder["spec"]
-        n_leaves = spec_out.num_leaves
-        new = pytree.tree_unflatten(list(outputs[:n_leaves]), spec_out)
+        n_leaves = holder["count"]
+        new = unflatten_state(outputs[:n_leaves], holder["spec"])
         frames, at = {}, n_leaves
         for name, count in holder["frame_counts"].items():
             frames[name] = list(outputs[at: at + count])

@@ -359,20 +359,22 @@ class Simulation:
         return state
 
     def _infer_types(self) -> None:
-        """With no ``num_types`` given, take it from the spawned type ids and check the rules
-        against it (a 2 x 2 interaction matrix cannot serve type 7)."""
+        """With no ``num_types`` given, take it from the spawned type ids and the ids rules give
+        particles (``Convert.to_type``), and check the rules against it (a 2 x 2 interaction
+        matrix cannot serve type 7)."""
         types = self.state.type
         if self.scene.num_types is not None or types is None or types.numel() == 0:
             return
         low = int(types.min())
         if low < 0:
             raise ValueError(f"spawn: type ids must be non-negative, got {low}")
-        self.scene = dataclasses.replace(self.scene, num_types=int(types.max()) + 1)
+        produced = [t for rule in self.rules for t in rule.produced_types()]
+        self.scene = dataclasses.replace(self.scene, num_types=max([int(types.max())] + produced) + 1)
         for i, rule in enumerate(self.rules):
             try:
                 rule.validate(self.scene)
             except (ValueError, TypeError) as err:
-                raise type(err)(f"spawn: type ids reach {self.scene.num_types - 1}, but rules[{i}] ({rule.label}): "
+                raise type(err)(f"spawn: type ids reach {self.scene.num_types - 1} (rules' included), but rules[{i}] ({rule.label}): "
                                 f"{err}") from None
 
     # ------------------------------------------------------------------ properties

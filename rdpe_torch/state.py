@@ -226,7 +226,9 @@ class ParticleState:
                 f"{self.device}, channels={extra})")
 
 
-def _flatten(state: ParticleState):
+def flatten_state(state: ParticleState) -> tuple[list[Tensor], tuple]:
+    """The state's tensors (fields present, then channels and grids by name) and the structure
+    that :func:`unflatten_state` rebuilds it from."""
     present = tuple(n for n in PARTICLE_FIELDS + WORLD_FIELDS if getattr(state, n) is not None)
     names = tuple(sorted(state.channels))
     grids = tuple(sorted(state.fields))
@@ -235,8 +237,10 @@ def _flatten(state: ParticleState):
     return children, (present, names, grids)
 
 
-def _unflatten(children, context):
-    # Rebuilt without validation: pytree utilities may map leaves to non-tensors (shapes, None).
+def unflatten_state(children, context: tuple) -> ParticleState:
+    """The state of :func:`flatten_state`'s structure ``context`` holding ``children``.
+
+    Rebuilt without validation: pytree utilities may map leaves to non-tensors (shapes, None)."""
     present, names, grids = context
     children = list(children)
     state = object.__new__(ParticleState)
@@ -250,9 +254,11 @@ def _unflatten(children, context):
     return state
 
 
+# torch has no public API for a custom pytree node with its own flatten (torch.export.register_dataclass
+# would rebuild through the validating constructor), so the private registry it uses itself is used here.
 pytree.register_pytree_node(
     ParticleState,
-    _flatten,
-    _unflatten,
+    flatten_state,
+    unflatten_state,
     serialized_type_name="rdpe_torch.ParticleState",
 )

@@ -84,16 +84,35 @@ rg_module = importlib.import_module("rdpe_torch.spatial.radius_graph")
 
 points = torch.rand(400, 3, generator=torch.Generator().manual_seed(5))
 batch = torch.randint(0, 3, (400,), generator=torch.Generator().manual_seed(6))
-for kwargs in ({}, {"half": True}, {"box": [1.0, 1.0, 1.0]}, {"half": True, "box": [1.0, 1.0, 1.0]}):
-    through_kernel = rt.radius_graph(points, 0.15, batch, **kwargs)
+lists_module = importlib.import_module("rdpe_torch.spatial.triton_neighbors")
+
+
+def in_order(edges):
+    return edges[:, torch.sort(edges[0] * 1000 + edges[1]).indices]
+
+
+cases = ({}, {"half": True}, {"box": [1.0, 1.0, 1.0]}, {"half": True, "box": [1.0, 1.0, 1.0]}, {"loop": True},
+         {"sort": False}, {"row_limit": 8})
+for kwargs in cases:
+    kwargs = dict(kwargs)
+    row_limit = kwargs.pop("row_limit", lists_module.SORT_ROWS_LIMIT)
+    saved_limit, lists_module.SORT_ROWS_LIMIT = lists_module.SORT_ROWS_LIMIT, row_limit  # 8: the global-sort path
+    try:
+        through_kernel = rt.radius_graph(points, 0.15, batch, **kwargs)
+    finally:
+        lists_module.SORT_ROWS_LIMIT = saved_limit
+    if kwargs.get("sort") is False:
+        through_kernel = in_order(through_kernel)
     saved = rg_module._kernel_applies
     rg_module._kernel_applies = lambda *a: False
     try:
         reference = rt.radius_graph(points, 0.15, batch, **kwargs)
+        if kwargs.get("sort") is False:
+            reference = in_order(reference)
     finally:
         rg_module._kernel_applies = saved
     same = torch.equal(through_kernel, reference) and reference.shape[1] > 0
-    print(f"radius_graph through the list kernel {kwargs}: identical {same} ({reference.shape[1]} edges)")
+    print(f"radius_graph through the list kernel {kwargs} row limit {row_limit}: identical {same} ({reference.shape[1]} edges)")
     if not same:
         failures.append(("radius_graph", kwargs))
 

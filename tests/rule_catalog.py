@@ -61,7 +61,7 @@ def _clustered(ctx: rt.SpawnContext) -> dict:
 
 def catalog_scene(name: str, dim: int = 2, periodic: bool = False, layout: str = "uniform", *, n: int = 120,
                   num_worlds: int = 2, dtype: torch.dtype = torch.float32, device="cpu", seed: int = 0,
-                  neighbor_method: str = "auto") -> rt.Simulation:
+                  neighbor_method: str = "auto", dt: float = 1.0 / 60.0) -> rt.Simulation:
     """The catalog scene ``name``: ``n`` particles per world of 3 types, ``layout`` uniform or
     clustered, in a box sized for about ten neighbors within 0.1, walls or periodic."""
     bounds = 0.35 if dim == 2 else 0.22
@@ -75,4 +75,4 @@ def catalog_scene(name: str, dim: int = 2, periodic: bool = False, layout: str =
         return out
 
     return rt.Simulation(n, rules, num_worlds=num_worlds, dim=dim, bounds=bounds, spawn=spawn, num_types=3, seed=seed,
-                         dtype=dtype, device=device, neighbor_method=neighbor_method)
+                         dtype=dtype, device=device, neighbor_method=neighbor_method, dt=dt)

@@ -40,8 +40,23 @@ def test_float32_edges_are_within_float32_rounding_of_the_float64_reference():
             assert e.error < 2e-5 and e.found_mismatches == 0, (name, e)
 
 
+def _lattice(sim, spacing: float = 0.0318) -> torch.Tensor:
+    """Jittered square lattice positions ``[B, N, 2]``: Lennard-Jones pairs near its minimum, none overlapping."""
+    b, n = sim.state.pos.shape[:2]
+    side = int(n ** 0.5) + 1
+    k = torch.arange(n, dtype=torch.float64)
+    grid = torch.stack([k % side, k // side], -1) * spacing + spacing / 2
+    jitter = 0.002 * torch.randn(b, n, 2, dtype=torch.float64, generator=torch.Generator().manual_seed(3))
+    return grid + jitter
+
+
 def _gradients(method: str, name: str = "boids"):
-    sim = catalog_scene(name, 2, True, "clustered", dtype=torch.float64, neighbor_method=method)
+    # Lennard-Jones in the blobs at 1/60 s reaches forces of ~1e30 in a step (chaos, not a test of
+    # gradients): from rest on a lattice, at a step its time scale (sigma / sqrt(epsilon) = 0.03) resolves
+    dt = 2e-4 if name == "molecular" else 1.0 / 60.0
+    sim = catalog_scene(name, 2, True, "clustered", dtype=torch.float64, neighbor_method=method, dt=dt)
+    if name == "molecular":
+        sim.state = sim.state.replace(pos=_lattice(sim), vel=torch.zeros_like(sim.state.vel))
     learn = {"boids": ["Separate.strength", "Cohere.strength", "Collide.radius"],
              "molecular": ["0.epsilon", "0.sigma", "2.strength"],
              "types": ["Magnetism.strength", "1.core_strength", "Chase.strength"]}[name]
@@ -59,7 +74,7 @@ def test_gradients_of_the_dense_lists_equal_the_edge_lists(name):
     loss_d, grads_d, pos_d = _gradients("padded", name)
     torch.testing.assert_close(loss_d, loss_e, rtol=1e-12, atol=0)
     for key in grads_e:
-        assert grads_e[key].abs().max() > 0, key  # the parameter matters
+        assert 0 < grads_e[key].abs().max() < 1e6, key  # the parameter matters, and the scene is not exploding
         torch.testing.assert_close(grads_d[key], grads_e[key], rtol=1e-9, atol=1e-14)
     torch.testing.assert_close(pos_d, pos_e, rtol=1e-9, atol=1e-14)
 

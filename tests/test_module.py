@@ -118,7 +118,8 @@ def test_detach_and_checkpoint_keep_the_forward_and_checkpoint_keeps_the_gradien
 
 
 def test_overflow_inside_forward_grows_capacity_and_redoes_the_pass():
-    sim = rt.make("boids", 300, seed=1, dtype=torch.float64)
+    sim = rt.make("boids", 300, seed=1, dtype=torch.float64, neighbor_method="padded")  # capped [N, K] lists
+    assert sim.backend.name == "torch-dense"
     module = rt.SimModule(sim, ["Separate.strength"])
     from rdpe_torch.spatial import NeighborCapacity
 

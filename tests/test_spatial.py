@@ -207,13 +207,13 @@ def test_radius_graph_loop_and_cap():
 
 def test_radius_graph_bad_input_errors_name_the_argument():
     pos = torch.rand(10, 3)
-    with pytest.raises(ValueError, match="pos: expected shape"):
+    with pytest.raises(ValueError, match="x: expected shape"):
         radius_graph(torch.rand(10, 4), 0.1)
-    with pytest.raises(TypeError, match="pos: expected a floating-point"):
+    with pytest.raises(TypeError, match="x: expected a floating-point"):
         radius_graph(torch.ones(10, 3, dtype=torch.int64), 0.1)
     bad = pos.clone()
     bad[3, 1] = math.nan
-    with pytest.raises(ValueError, match=r"pos: non-finite coordinates at points \[3\]"):
+    with pytest.raises(ValueError, match=r"x: non-finite coordinates at points \[3\]"):
         radius_graph(bad, 0.1)
     with pytest.raises(ValueError, match="r: expected a positive"):
         radius_graph(pos, -1.0)

@@ -121,11 +121,11 @@ def _kernel_dir() -> str:
 
 
 def compile_source(text: str, key: str, function: str) -> Any:
-    """The jitted ``function`` of the generated module ``text`` (cached by ``key`` and the interpreter mode)."""
+    """The jitted ``function`` of the generated module ``text`` (modules cached by ``key`` and the interpreter mode)."""
     mode = "interp" if interpreting() else "jit"
     cache_key = f"{key}_{mode}"
-    kernel = _KERNELS.get(cache_key)
-    if kernel is None:
+    module = _KERNELS.get(cache_key)
+    if module is None:
         path = os.path.join(_kernel_dir(), f"{key}.py")
         if not os.path.exists(path):
             tmp = f"{path}.{os.getpid()}.tmp"
@@ -137,6 +137,5 @@ def compile_source(text: str, key: str, function: str) -> Any:
         module = importlib.util.module_from_spec(spec)
         sys.modules[name] = module
         spec.loader.exec_module(module)
-        kernel = getattr(module, function)
-        _KERNELS[cache_key] = kernel
-    return kernel
+        _KERNELS[cache_key] = module
+    return getattr(module, function)

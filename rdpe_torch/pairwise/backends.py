@@ -25,7 +25,7 @@ from ..spatial.cells import CellTable
 from ..spatial.grid import Grid
 from ..spatial.neighbors import NeighborCapacity, NeighborPlan, find_neighbors
 from ..spatial.pairs import pair_list
-from .codegen import trace_terms
+from .codegen import kernel_source
 from ..expr.triton import interpreting
 from .fused import FusedProgram, fused_columns, triton_available
 from .terms import BoundTerm, resolve_terms
@@ -152,7 +152,7 @@ class FusedBackend:
         fused, rest = [], []
         for bound in terms:
             try:
-                trace_terms([bound], self.dim)
+                kernel_source([bound], self.dim, "float32")  # traced and emitted: every op must have code
             except Unsupported:
                 rest.append(bound)
             else:

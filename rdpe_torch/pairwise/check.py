@@ -24,12 +24,17 @@ from .terms import Nearest, Table, resolve_terms
 @dataclass
 class TermError:
     """One term's disagreement: ``error`` is ``max |got - ref| / max(max |ref|, floor)``;
-    for ``"nearest"`` terms ``found_mismatches`` counts particles whose found flag differs."""
+    ``outliers`` counts particles whose own error exceeds ``1e-4`` of the scale (in float32 a
+    pair within rounding of the radius, or of a ``where`` guard such as ``d > 1e-4``, can fall on
+    either side: a few such particles are float32, not a wrong formula); for ``"nearest"`` terms
+    ``found_mismatches`` counts particles whose found flag differs; ``particles`` is the count."""
 
     key: tuple
     error: float
     scale: float
     found_mismatches: int = 0
+    outliers: int = 0
+    particles: int = 0
 
 
 def _float64_copies(terms, device: torch.device) -> dict[int, Tensor]:
@@ -78,5 +83,7 @@ def compare_sums(sim, state=None, floor: float = 1e-12) -> list[TermError]:
         diff = (value.detach().cpu().to(torch.float64) - expected).abs()
         scale = float(expected.abs().max()) if expected.numel() else 0.0
         error = float(diff.max()) / max(scale, floor) if diff.numel() else 0.0
-        out.append(TermError(key, error, scale, mismatches))
+        per_particle = diff.reshape(*diff.shape[:2], -1).amax(-1) if diff.numel() else diff
+        outliers = int((per_particle > 1e-4 * max(scale, floor)).sum())
+        out.append(TermError(key, error, scale, mismatches, outliers, int(per_particle.numel())))
     return out

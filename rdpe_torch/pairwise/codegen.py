@@ -291,7 +291,7 @@ def _template(dim, plan: Plan, outer, broadcasts, inner, acc_lines, update_lines
         "@triton.jit",
         "def KERNEL_NAME(" + ", ".join(args) + ",",
         "        cx_ptr, cy_ptr, cz_ptr, world_ptr, active_ptr, order_ptr, start_ptr, end_ptr, off_ptr,",
-        "        param_ptr, out_ptr, num, num_worlds, nx, ny, nz, num_cells, lx, ly, lz,",
+        "        param_ptr, box_ptr, out_ptr, num, num_worlds, nx, ny, nz, num_cells,",
         "        PX: tl.constexpr, PY: tl.constexpr, PZ: tl.constexpr, DIM: tl.constexpr,",
         "        BLOCK: tl.constexpr, TILE: tl.constexpr, NUM_OFFSETS: tl.constexpr):",
     ]
@@ -304,6 +304,9 @@ def _template(dim, plan: Plan, outer, broadcasts, inner, acc_lines, update_lines
         "czq = tl.load(cz_ptr + q, mask=valid, other=0)",
         "wq = tl.load(world_ptr + q, mask=valid, other=0)",
         "live = (tl.load(active_ptr + q, mask=valid, other=0) != 0) & valid",
+        "lx = tl.load(box_ptr + 0)  # periodic lengths in the kernel's dtype (a float argument would be float32)",
+        "ly = tl.load(box_ptr + 1)",
+        "lz = tl.load(box_ptr + 2)",
         *own_loads, *param_loads, *outer, *acc_lines,
         "lanes = tl.arange(0, TILE)",
         "q_b = q[:, None]",

@@ -20,8 +20,8 @@ from ..params import resolve
 from .codegen import Plan, Source, kernel_source
 from .terms import BoundTerm, Nearest, PairTerm, Table, resolve_terms
 
-DEFAULT_BLOCK = 32
-DEFAULT_TILE = 16
+DEFAULT_BLOCK = 64
+DEFAULT_TILE = 8
 
 
 def triton_available() -> bool:
@@ -90,7 +90,7 @@ class FusedProgram:
             self.kernel[(-(-num // self.block),)](
                 *args, *k.cells, table.world.to(torch.int32), k.active, table.order,
                 table.start.to(torch.int32), table.end.to(torch.int32), k.offsets,
-                params, out, num, b, *k.shape, table.grid.num_cells, *(float(v) for v in k.lengths),
+                params, _box(k.lengths, dtype, device), out, num, b, *k.shape, table.grid.num_cells,
                 PX=k.periodic[0], PY=k.periodic[1], PZ=k.periodic[2], DIM=dim,
                 BLOCK=self.block, TILE=self.tile, NUM_OFFSETS=k.offsets.shape[0],
             )
@@ -121,6 +121,13 @@ class FusedProgram:
             else:
                 parts.append(value.reshape(num, width).to(dtype))
         return torch.cat(parts, 1) if parts else torch.zeros(num, 1, dtype=dtype, device=device)
+
+
+def _box(lengths: list[float], dtype: torch.dtype, device: torch.device) -> Tensor:
+    """The periodic lengths as a ``[3]`` tensor of the kernel's dtype (cached: no copy per step)."""
+    from ..constants import constant  # noqa: PLC0415
+
+    return constant([float(v) for v in lengths], dtype, device)
 
 
 def _param_table(params: list[Any], b: int, dtype: torch.dtype, device: torch.device) -> Tensor:

@@ -74,6 +74,10 @@ class Rule:
         """Axes this rule needs to wrap (``WrapWalls``); the scene is periodic on them."""
         return ()
 
+    def produced_types(self) -> tuple[int, ...]:
+        """Type ids this rule gives particles (a scene that infers its number of types counts them)."""
+        return ()
+
     def requires(self) -> frozenset[str]:
         """Channels the rule reads or writes besides pos and vel (built-in or user-named)."""
         return frozenset()

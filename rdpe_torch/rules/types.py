@@ -125,6 +125,9 @@ class Convert(Rule):
     def requires(self) -> frozenset[str]:
         return frozenset({"type"})
 
+    def produced_types(self) -> tuple[int, ...]:
+        return (self.to_type,) if isinstance(self.to_type, int) else ()
+
     def validate(self, scene) -> None:
         super().validate(scene)
         check_type(self, "from_type", self.from_type, scene)

@@ -157,27 +157,29 @@ class Grid:
         box: Sequence[float] | Tensor | None = None,
         cell_size: float | Sequence[float] | None = None,
     ) -> "Grid":
-        """A grid fitted to the points ``pos`` ``[..., D]`` (one host sync for their bounds).
+        """A grid fitted to the points ``pos`` ``[..., D]`` (one host sync for their bounds, none
+        when every axis is periodic).
 
         ``box`` gives per-axis periods of a box spanning ``[0, L)``; an axis whose length is
         ``inf`` (or 0) is open. Open axes span the points' range.
         """
         dim = pos.shape[-1]
+        periodic = [False] * dim
+        lengths = _per_axis(box, dim, "box") if box is not None else [math.inf] * dim
+        for axis, length in enumerate(lengths):
+            if math.isfinite(length) and length > 0:
+                periodic[axis] = True
+            elif not (length == 0 or length == math.inf):
+                raise ValueError(f"box: expected positive lengths (inf or 0 for open axes), got {lengths}")
         flat = pos.detach().reshape(-1, dim)
-        if flat.shape[0] > 0:
+        if flat.shape[0] > 0 and not all(periodic):
             lo = flat.amin(0).double().cpu().tolist()
             hi = flat.amax(0).double().cpu().tolist()
         else:
             lo, hi = [0.0] * dim, [0.0] * dim
-        periodic = [False] * dim
-        if box is not None:
-            lengths = _per_axis(box, dim, "box")
-            for axis, length in enumerate(lengths):
-                if math.isfinite(length) and length > 0:
-                    periodic[axis] = True
-                    lo[axis], hi[axis] = 0.0, length
-                elif not (length == 0 or length == math.inf):
-                    raise ValueError(f"box: expected positive lengths (inf or 0 for open axes), got {lengths}")
+        for axis in range(dim):
+            if periodic[axis]:
+                lo[axis], hi[axis] = 0.0, lengths[axis]
         return cls.covering(radius, lo, hi, periodic=periodic, cell_size=cell_size, dim=dim)
 
     # ------------------------------------------------------------------ properties

@@ -64,6 +64,7 @@ def pair_list(
     num_worlds: int = 1,
     *,
     half: bool = True,
+    by_first: bool = False,
     subdivisions: int = DEFAULT_SUBDIVISIONS,
     chunk_size: int = 1 << 18,
 ) -> PairList:
@@ -75,6 +76,8 @@ def pair_list(
         grid: cells at least ``radius`` wide (its x cells are subdivided here).
         world: ``[M]`` int64 world ids in ``[0, num_worlds)`` (any order); pairs never cross worlds.
         half: each unordered pair once (needs :attr:`Grid.half_shell_ok`), else each ordered pair.
+        by_first: pairs grouped by ``first`` ascending (centers visited in index order, not in
+            cell order: a little less locality, no sort needed to group them).
         subdivisions: fine x cells per coarse cell.
         chunk_size: candidates processed at a time (bounds temporaries; about 20 bytes each).
     """
@@ -189,6 +192,11 @@ def pair_list(
             ends.append(e)
     start = torch.stack(starts, 1)
     seg_count = (torch.stack(ends, 1) - start).clamp(min=0)
+    visit = None  # the sorted position of the k-th center visited (k itself in cell order)
+    if by_first:
+        visit = torch.empty_like(order)
+        visit[order] = torch.arange(num, device=device)
+        start, seg_count = start.index_select(0, visit), seg_count.index_select(0, visit)
     num_runs = start.shape[1]
     per_query = seg_count.sum(1, dtype=torch.int32)
     query_end = torch.cumsum(per_query, 0, dtype=torch.int64)
@@ -217,6 +225,8 @@ def pair_list(
         base = flat_start[a * num_runs : b * num_runs] - (torch.cumsum(counts, 0, dtype=torch.int32) - counts)
         other = torch.arange(n_cand, dtype=torch.int32, device=device) + base.index_select(0, seg)
         center = torch.repeat_interleave(per_query[a:b], output_size=n_cand) + a
+        if visit is not None:
+            center = visit.index_select(0, center)
         dist2 = None
         for axis in range(dim):
             col = columns[axis]

@@ -24,6 +24,17 @@ from .neighbors import DEFAULT_CHUNK, Strategy, capped_pairs, check_cap
 from .pairs import pair_list
 
 
+def lexicographic_order(first: Tensor, second: Tensor, n: int) -> Tensor:
+    """The permutation that sorts pairs by ``first``, then ``second`` (both in ``[0, n)``): two stable
+    sorts of int32 keys, least significant first, instead of one sort of ``first * n + second``
+    (which needs int64 keys of up to 2 log2(n) bits)."""
+    if n >= 2**31:
+        return torch.sort(first * n + second).indices
+    by_second = torch.sort(second.to(torch.int32), stable=True).indices
+    by_first = torch.sort(first.index_select(0, by_second).to(torch.int32), stable=True).indices
+    return by_second.index_select(0, by_first)
+
+
 def _kernel_applies(x: Tensor, grid: Grid, num_worlds: int) -> bool:
     """Whether the Triton list kernel serves this query (CUDA, float32, a dense cell table)."""
     from ..expr.triton import interpreting  # noqa: PLC0415
@@ -158,16 +169,27 @@ def _radius_graph(x, r, batch, loop, max_num_neighbors, flow, num_workers, batch
         from .triton_neighbors import pairs_triton  # noqa: PLC0415
 
         table = SpatialHash(grid, num_worlds).build(x, world=world)
-        i, j = pairs_triton(table, x, r, half=half and grid.half_shell_ok)
+        i, j = pairs_triton(table, x, r, half=half and grid.half_shell_ok, sort=sort)
         if half and not grid.half_shell_ok:
             keep = i < j
             i, j = i[keep], j[keep]
+        sort = sort and loop  # rows come sorted from the kernel; only self loops still need placing
     else:
         use_half = half and grid.half_shell_ok
-        pairs = pair_list(x, r, grid, world, num_worlds, half=use_half, chunk_size=chunk_size)
+        symmetric = sort and not use_half and not loop and n < 2**31
+        pairs = pair_list(x, r, grid, world, num_worlds, half=use_half, by_first=symmetric, chunk_size=chunk_size)
         i, j = pairs.first, pairs.second
         del pairs
-        if use_half:
+        if symmetric:
+            # grouped by i ascending; the full list holds (j, i) for every (i, j), so one stable sort
+            # of the swapped pairs by their first element orders them by (j, i): lexicographic
+            j, by = torch.sort(j.to(torch.int32), stable=True)
+            i, j = j.to(torch.int64), i.index_select(0, by)
+            if half:
+                keep = i < j
+                i, j = i[keep], j[keep]
+            sort = False
+        elif use_half:
             i, j = torch.minimum(i, j), torch.maximum(i, j)
         elif half:
             keep = i < j
@@ -176,8 +198,8 @@ def _radius_graph(x, r, batch, loop, max_num_neighbors, flow, num_workers, batch
         self_loops = torch.arange(n, device=device)
         i, j = torch.cat([i, self_loops]), torch.cat([j, self_loops])
     if sort and i.numel():
-        perm = torch.sort(i * n + j).indices
-        i, j = i[perm], j[perm]
+        perm = lexicographic_order(i, j, n)
+        i, j = i.index_select(0, perm), j.index_select(0, perm)
     if half or flow == "target_to_source":
         return torch.stack([i, j])
     return torch.stack([j, i])

@@ -1,9 +1,10 @@
 """A fused Triton kernel for fixed-width neighbor lists (the CUDA fast path of the padded method).
 
 Each program takes a block of particles in sorted (Morton) order and, for each of the 3^D cell
-offsets, loops over the neighbor cell's run of the sorted order, testing distances in
-registers and writing hits straight into the ``[M, K]`` lists: no ``[M, 3^D * cap]`` candidate
-tensor exists. The neighbor order is the torch padded method's (cell offset, then sorted order
+offsets, walks the neighbor cell's run of the sorted order a tile of candidates at a time
+(``[BLOCK, TILE]`` distances in registers; slots of the hits from a running count and a
+cumulative sum along the tile), writing hits straight into the ``[M, K]`` lists or one CSR
+array: no ``[M, 3^D * cap]`` candidate tensor exists. The neighbor order is the torch padded method's (cell offset, then sorted order
 within the cell), so both give the same lists; ``find_neighbors(method="padded")`` is the
 reference the GPU check compares against (and what CPU runs use).
 
@@ -85,7 +86,7 @@ def neighbor_lists(
     nx, ny, nz, num_cells,
     lx, ly, lz,  # periodic lengths (0 on open axes)
     PX: tl.constexpr, PY: tl.constexpr, PZ: tl.constexpr, DIM: tl.constexpr, BLOCK: tl.constexpr,
-    NUM_OFFSETS: tl.constexpr, CSR: tl.constexpr, HALF: tl.constexpr,
+    TILE: tl.constexpr, NUM_OFFSETS: tl.constexpr, CSR: tl.constexpr, HALF: tl.constexpr,
 ):
     pid = tl.program_id(0)
     q = pid * BLOCK + tl.arange(0, BLOCK)
@@ -99,47 +100,72 @@ def neighbor_lists(
     wq = tl.load(world_ptr + q, mask=valid, other=0)
     live = (tl.load(active_ptr + q, mask=valid, other=0) != 0) & valid
     row = tl.load(order_ptr + q, mask=valid, other=0)
+    row_b = row[:, None]
     if CSR:
-        base = tl.load(row_start_ptr + row, mask=valid, other=0)
+        base_b = tl.load(row_start_ptr + row, mask=valid, other=0)[:, None]
     count = tl.zeros([BLOCK], dtype=tl.int32)
     candidates = tl.zeros([BLOCK], dtype=tl.int32)
+    lanes = tl.arange(0, TILE)
+    q_b = q[:, None]
+    xq_b = xq[:, None]
+    yq_b = yq[:, None]
+    zq_b = zq[:, None]
     for o in range(NUM_OFFSETS):
         s, length = cell_run(o, off_ptr, cxq, cyq, czq, wq, live, start_ptr, end_ptr, nx, ny, nz, num_cells,
                              PX, PY, PZ, DIM)
         longest = tl.max(length)
-        t = longest * 0
-        while t < longest:  # (a while loop: Triton's interpreter cannot take a tensor range bound)
-            ok = t < length
-            j = s + t
-            rx = tl.load(x_ptr + j, mask=ok, other=0.0) - xq
-            ry = tl.load(y_ptr + j, mask=ok, other=0.0) - yq
-            rz = tl.load(z_ptr + j, mask=ok, other=0.0) - zq
+        s_b = s[:, None]
+        length_b = length[:, None]
+        t0 = longest * 0
+        while t0 < longest:  # (a while loop: Triton's interpreter cannot take a tensor range bound)
+            t = t0 + lanes[None, :]
+            ok = t < length_b
+            j = s_b + t
+            rx = tl.load(x_ptr + j, mask=ok, other=0.0) - xq_b
+            ry = tl.load(y_ptr + j, mask=ok, other=0.0) - yq_b
+            rz = tl.load(z_ptr + j, mask=ok, other=0.0) - zq_b
             MIN_IMAGE
             d2 = dx * dx + dy * dy
             if DIM == 3:
                 d2 = d2 + dz * dz
-            candidate = ok & (j != q)
-            candidates += candidate.to(tl.int32)
+            candidate = ok & (j != q_b)
+            rank = candidates[:, None] + tl.cumsum(candidate.to(tl.int32), axis=1)  # 1-based, in candidate order
+            candidates += tl.sum(candidate.to(tl.int32), axis=1)
             hit = candidate & (d2 < r2)
             if cap_first > 0:
-                hit = hit & (candidates <= cap_first)
+                hit = hit & (rank <= cap_first)
+            neighbor = tl.load(order_ptr + j, mask=ok, other=0)
             if HALF:  # each unordered pair once: from the particle of smaller index
-                hit = hit & (tl.load(order_ptr + j, mask=ok, other=0) > row)
-            put = hit & (count < width)
-            neighbor = tl.load(order_ptr + j, mask=put, other=0)
+                hit = hit & (neighbor > row_b)
+            slot = count[:, None] + tl.cumsum(hit.to(tl.int32), axis=1) - 1
+            put = hit & (slot < width)
             if CSR:
-                tl.store(out_index_ptr + base + count, neighbor, mask=put)
+                tl.store(out_index_ptr + base_b + slot, neighbor, mask=put)
             else:
-                tl.store(out_index_ptr + row.to(tl.int64) * width + count, neighbor, mask=put)
-                tl.store(out_mask_ptr + row.to(tl.int64) * width + count, 1, mask=put)
-            count += hit.to(tl.int32)
-            t += 1
+                tl.store(out_index_ptr + row_b.to(tl.int64) * width + slot, neighbor, mask=put)
+                tl.store(out_mask_ptr + row_b.to(tl.int64) * width + slot, 1, mask=put)
+            count += tl.sum(hit.to(tl.int32), axis=1)
+            t0 += TILE
     tl.store(out_count_ptr + row, count, mask=valid)
+
+
+@triton.jit
+def sort_rows(values_ptr, row_start_ptr, counts_ptr, num_rows, ROWS: tl.constexpr, K: tl.constexpr):
+    r = tl.program_id(0) * ROWS + tl.arange(0, ROWS)
+    ok = r < num_rows
+    start = tl.load(row_start_ptr + r, mask=ok, other=0)
+    count = tl.load(counts_ptr + r, mask=ok, other=0)
+    k = tl.arange(0, K)
+    inside = (k[None, :] < count[:, None]) & ok[:, None]
+    where = values_ptr + start[:, None] + k[None, :]
+    v = tl.load(where, mask=inside, other=9223372036854775807)
+    tl.store(where, tl.sort(v, 1), mask=inside)
 """
 
 
-def _neighbor_kernel():
-    """The list kernel, its minimum image generated from :func:`~rdpe_torch.spatial.geometry.minimum_image`."""
+def _list_kernels(function: str = "neighbor_lists"):
+    """A kernel of the list module (``neighbor_lists`` or ``sort_rows``), its minimum image generated
+    from :func:`~rdpe_torch.spatial.geometry.minimum_image`."""
     from ..expr.triton import compile_source  # noqa: PLC0415
     from .geometry import minimum_image_code  # noqa: PLC0415
 
@@ -148,7 +174,7 @@ def _neighbor_kernel():
         lines += [f"if P{a.upper()}:", "    " + minimum_image_code(f"r{a}", f"l{a}", f"d{a}"), "else:", f"    d{a} = r{a}"]
     text = _NEIGHBOR_KERNEL.replace("MIN_IMAGE", "\n            ".join(lines))
     key = "neighbor_lists_" + hashlib.sha1(text.encode()).hexdigest()[:16]
-    return compile_source(text, key, "neighbor_lists")
+    return compile_source(text, key, function)
 
 
 @dataclass(frozen=True)
@@ -201,13 +227,20 @@ def kernel_inputs(table, pos: Tensor) -> KernelInputs:
     )
 
 
+LIST_BLOCK, LIST_TILE = 64, 8
+"""Particles per program and candidates per inner step of the list kernel."""
+SORT_ROWS_LIMIT = 1024
+"""The longest neighbor row sorted in registers; longer rows take a global sort."""
+
+
 def _launch(table, pos: Tensor, k: KernelInputs, radius: float, outputs: tuple, row_start, width: int,
-            max_first: int | None, csr: bool, half: bool, block: int) -> None:
+            max_first: int | None, csr: bool, half: bool, block: int | None) -> None:
+    block = block or LIST_BLOCK
     grid = table.grid
     num = table.num_particles
     if not num:
         return
-    _neighbor_kernel()[(triton.cdiv(num, block),)](
+    _list_kernels()[(triton.cdiv(num, block),)](
         *k.cols, *k.cells,
         table.world.to(torch.int32), k.active, table.order,
         table.start.to(torch.int32), table.end.to(torch.int32),
@@ -216,12 +249,12 @@ def _launch(table, pos: Tensor, k: KernelInputs, radius: float, outputs: tuple, 
         num, width, max_first or 0, float(radius * radius),
         *k.shape, grid.num_cells,
         *(float(v) for v in k.lengths),
-        PX=k.periodic[0], PY=k.periodic[1], PZ=k.periodic[2], DIM=grid.dim, BLOCK=block,
+        PX=k.periodic[0], PY=k.periodic[1], PZ=k.periodic[2], DIM=grid.dim, BLOCK=block, TILE=LIST_TILE,
         NUM_OFFSETS=k.offsets.shape[0], CSR=csr, HALF=half,
     )
 
 
-def neighbors_triton(table, pos: Tensor, radius: float, width: int, max_first: int | None, block: int = 64):
+def neighbors_triton(table, pos: Tensor, radius: float, width: int, max_first: int | None, block: int | None = None):
     """``(index [M, K], mask [M, K], found [M])`` from the fused kernel; ``found`` counts every
     neighbor within the radius (it exceeds K where a list overflowed)."""
     num = table.num_particles
@@ -234,11 +267,13 @@ def neighbors_triton(table, pos: Tensor, radius: float, width: int, max_first: i
     return index, mask, found
 
 
-def pairs_triton(table, pos: Tensor, radius: float, half: bool, block: int = 64) -> tuple[Tensor, Tensor]:
+def pairs_triton(table, pos: Tensor, radius: float, half: bool, sort: bool = False,
+                 block: int | None = None) -> tuple[Tensor, Tensor]:
     """Every pair within ``radius`` as flat ``(first, second)`` indices, grouped by ``first``
-    ascending (CSR order; a half list keeps ``first < second``). Two passes of the list kernel: one
-    counts each particle's neighbors, the other writes them straight into their slots of one
-    ``[E]`` array (one host synchronization, for E)."""
+    ascending (CSR order; a half list keeps ``first < second``); with ``sort`` each particle's
+    neighbors ascend too. Two passes of the list kernel: one counts each particle's neighbors, the
+    other writes them straight into their slots of one ``[E]`` array (one host synchronization,
+    for E); rows are sorted in registers by a third small kernel."""
     num = table.num_particles
     device = pos.device
     k = kernel_inputs(table, pos)
@@ -247,10 +282,17 @@ def pairs_triton(table, pos: Tensor, radius: float, half: bool, block: int = 64)
     _launch(table, pos, k, radius, (nothing, nothing, found), found, 0, None, False, half, block)
     counts = found.to(torch.int64)
     row_start = torch.cumsum(counts, 0) - counts
-    total = int(counts.sum()) if num else 0
+    total, longest = (torch.stack([counts.sum(), counts.max()]).tolist() if num else (0, 0))
     second = torch.empty(total, dtype=torch.int64, device=device)
     again = torch.zeros(num, dtype=torch.int32, device=device)
     if total:
         _launch(table, pos, k, radius, (second, nothing, again), row_start, 2**31 - 1, None, True, half, block)
     first = torch.repeat_interleave(torch.arange(num, device=device), counts, output_size=total)
+    if sort and total:
+        width = max(16, 1 << (int(longest) - 1).bit_length())
+        if width <= SORT_ROWS_LIMIT:
+            rows = max(1, 2048 // width)
+            _list_kernels("sort_rows")[(triton.cdiv(num, rows),)](second, row_start, counts, num, ROWS=rows, K=width)
+        else:  # rows too long for registers: one global sort of (first, second)
+            second = second[torch.sort(first * num + second).indices]
     return first, second
