@@ -41,10 +41,37 @@ def _rules(name: str, num_worlds: int, dtype: torch.dtype, device) -> list:
         strength = t([1.0 + w for w in range(num_worlds)])
         return [R.Separate(radius=radius, strength=strength), R.Cohere(radius=radius * 2, strength=strength),
                 R.Collide(radius=radius * 0.5, restitution=strength * 0.2)]
+    if name == "messages":  # neighbor rules that write channels (rdpe_torch.rules.messages)
+        rate = t([1.0 + w for w in range(num_worlds)])
+        return [R.Diffuse("heat", rate=2.0, radius=0.08), R.Diffuse("heat", rate=rate, radius=0.1),
+                R.Accumulate("heat", "total", radius=0.1), R.Accumulate("heat", "mean", radius=0.09, operation="average",
+                                                                         falloff="smooth"),
+                R.Accumulate("state", "total", radius=0.07, operation="average"),
+                R.Signal("heat", "heard", radius=0.1, strength=rate, falloff="inverse"),
+                R.Signal("lit", "heard", radius=0.06, falloff="linear"),
+                R.OnCollision(radius=0.05, where=lambda p: p.other("lit") & (p.other("heat") > 0.5),
+                              action=R.Set("lit", True)),
+                R.DLA(seed_type=2, mobile_type=0, stick_radius=0.05, diffusion_strength=0.1),
+                R.Send("inbox", lambda p, gain: p.other("heat") * gain * (1 - p.dist / 0.1), radius=0.1,
+                       params={"gain": rate}, component=1),
+                R.Send("inbox", lambda p: p.own("state") * 1.0 - p.other("state"), radius=0.08, component=0,
+                       where=lambda p: p.type_j == 1)]
     raise KeyError(name)
 
 
-CASES = ("boids", "smooth_boids", "fluids", "molecular", "types", "per_world")
+CASES = ("boids", "smooth_boids", "fluids", "molecular", "types", "per_world", "messages")
+
+CHANNELS = {"messages": {"heat": 0, "total": 0, "mean": 0, "heard": 0, "inbox": 2, "state": rt.Channel("int"),
+                         "lit": rt.Channel("bool")}}
+"""The channels a case's rules read and write."""
+
+
+def _channel_values(name: str, ctx: rt.SpawnContext) -> dict:
+    n = ctx.scene.num_particles
+    if name != "messages":
+        return {}
+    return {"heat": ctx.uniform(n, stream="heat"), "state": (ctx.uniform(n, stream="state") * 4).to(torch.int32),
+            "lit": ctx.uniform(n, stream="lit") < 0.3}
 
 
 def _clustered(ctx: rt.SpawnContext) -> dict:
@@ -72,7 +99,8 @@ def catalog_scene(name: str, dim: int = 2, periodic: bool = False, layout: str =
         out = rt.Spawn(rt.Box(), speed=(0.1, 0.5), types=counts)(ctx)
         if layout == "clustered":
             out["pos"] = _clustered(ctx)
+        out.update(_channel_values(name, ctx))
         return out
 
     return rt.Simulation(n, rules, num_worlds=num_worlds, dim=dim, bounds=bounds, spawn=spawn, num_types=3, seed=seed,
-                         dtype=dtype, device=device, neighbor_method=neighbor_method)
+                         dtype=dtype, device=device, neighbor_method=neighbor_method, channels=CHANNELS.get(name))

@@ -39,8 +39,53 @@ from .noise import Curl, PositionNoise, Turbulence, Wind
 from .physics import Acceleration, Buoyancy, Drag, Friction, Gravity, SpeedLimit, Thrust
 from .steering import Arrive, Flee, Seek, Wander
 from .types import Chase, Convert, Evade, Typed
+from .actions import Add, Set
+from .agents import Agent, AgentState, State, Transition
+from .events import Die, Gate, Maybe, OnCondition, OnDeath, OnInterval, OnSpawn, Periodic, Switch, Trigger
+from .messages import (
+    DLA,
+    Absorb,
+    Accumulate,
+    Contacts,
+    Diffuse,
+    OnCollision,
+    OnCollisionDynamic,
+    Receive,
+    Send,
+    Signal,
+)
+from .signals import (
+    And,
+    Blend,
+    Clamp,
+    Copy,
+    CopyField,
+    Decay,
+    Edge,
+    Grow,
+    Hysteresis,
+    Latch,
+    Lerp,
+    Modulo,
+    Noise,
+    Not,
+    Or,
+    Quantize,
+    Refractory,
+    Remap,
+    Select,
+    Smooth,
+    Threshold,
+    Tween,
+    Xor,
+)
 
 __all__ = [
+    "Absorb", "Accumulate", "Add", "Agent", "AgentState", "And", "Blend", "Clamp", "Contacts", "Copy", "CopyField",
+    "DLA", "Decay", "Die", "Diffuse", "Edge", "Gate", "Grow", "Hysteresis", "Latch", "Lerp", "Maybe", "Modulo", "Noise",
+    "Not", "OnCollision", "OnCollisionDynamic", "OnCondition", "OnDeath", "OnInterval", "OnSpawn", "Or", "Periodic",
+    "Quantize", "Receive", "Refractory", "Remap", "Select", "Send", "Set", "Signal", "Smooth", "State", "Switch",
+    "Threshold", "Transition", "Trigger", "Tween", "Xor",
     "Acceleration", "Age", "Align", "Arrive", "AttractTo", "Avoid", "BounceWalls", "Buoyancy", "Burst",
     "Chase", "Cohere", "Collide", "Consume", "Convert", "Curl", "Current", "Custom", "Deposit", "Drag", "Emitter", "Evade", "Falloff",
     "Flee", "Flock", "Friction", "Gradient", "Gravity", "Input", "InteractionMatrix", "LearnedPairForce", "LennardJones", "Lifetime", "Magnetism",

@@ -59,11 +59,18 @@ class Custom(Rule):
 class NeighborCustom(Rule):
     """A neighbor rule from a function of the :class:`PairContext` within ``radius``.
 
-    ``fn(pairs)`` returns either per-pair accelerations ``[B, N, K, D]`` (masked to the radius
-    and summed over neighbors by the engine) or per-particle accelerations ``[B, N, D]``.
-    The pair context offers ``disp`` (``x_j - x_i``), ``dist``, ``unit``, ``mask``, ``vel``
-    (neighbors' velocities), ``gather(values)`` (e.g. ``pairs.gather(ctx.state.type)``) and
-    ``ctx`` (the step context).
+    ``fn(pairs)`` returns per-pair accelerations ``[B, N, K, D]`` (masked to the radius and
+    summed over neighbors by the engine), per-particle accelerations ``[B, N, D]``, or None when
+    it wrote what it changes itself through ``pairs.ctx`` (``pairs.ctx.set(channel, value)``,
+    ``pairs.ctx.vel``): like rdpe's NeighborCustom it may change any particle channel (declare
+    them in ``channels``). The pair context offers ``disp`` (``x_j - x_i``), ``dist``, ``unit``,
+    ``mask``, ``vel`` (neighbors' velocities), ``gather(values)`` (e.g.
+    ``pairs.gather(ctx.state.type)``, a neighbor channel ``pairs.gather(ctx.state.channels["e"])``)
+    and ``ctx`` (the step context).
+
+    rdpe runs its code on every candidate of the 27 cells around the particle, with no radius
+    test (so what it sees depends on the cell size); here ``fn`` sees the neighbors within
+    ``radius`` only (``pairs.mask``), whatever the cell size.
     """
 
     fn: Callable[[PairContext], Tensor] = None  # type: ignore[assignment]
@@ -83,10 +90,12 @@ class NeighborCustom(Rule):
     def apply(self, ctx: StepContext) -> None:
         p = ctx.pairs(self.radius)
         out = self.fn(p)
+        if out is None:
+            return
         if isinstance(out, Tensor) and out.shape == p.disp.shape:
             ctx.accelerate(p.sum(out))
         elif isinstance(out, Tensor) and out.shape == ctx.vel.shape:
             ctx.accelerate(out)
         else:
             raise ValueError(f"NeighborCustom.fn: returned {type(out).__name__} {getattr(out, 'shape', '')}; "
-                             f"expected per-pair {tuple(p.disp.shape)} or per-particle {tuple(ctx.vel.shape)} accelerations")
+                             f"expected None, per-pair {tuple(p.disp.shape)} or per-particle {tuple(ctx.vel.shape)} accelerations")
