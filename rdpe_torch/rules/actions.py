@@ -39,7 +39,7 @@ if TYPE_CHECKING:
     from .context import StepContext
 
 Condition = Callable[["StepContext"], Tensor]
-Action = Union[Rule, Sequence[Rule], Callable[["StepContext"], Any]]
+Action = Union[Rule, Callable[["StepContext"], Any], Sequence[Union[Rule, Callable[["StepContext"], Any]]]]
 
 BUILTIN = ("type", "alive", "age")
 
@@ -71,8 +71,8 @@ def as_rules(action: Action | None, owner: str = "action") -> tuple[Rule, ...]:
         return (action,)
     if callable(action):
         return (Custom(fn=action),)
-    if isinstance(action, (list, tuple)) and all(isinstance(r, Rule) for r in action):
-        return tuple(action)
+    if isinstance(action, (list, tuple)) and all(isinstance(r, Rule) or callable(r) for r in action):
+        return tuple(r if isinstance(r, Rule) else Custom(fn=r) for r in action)
     raise TypeError(f"{owner}: expected a Rule, a list of rules or a function of the step context, "
                     f"got {type(action).__name__}")
 

@@ -36,6 +36,7 @@ from .actions import (
     check_channel,
     evaluate,
     run_masked,
+    run_rules,
 )
 from .base import Rule
 from .checks import scalar
@@ -207,8 +208,18 @@ class _LifeEvent(_Event):
     def constrain(self, ctx: StepContext) -> None:
         mask = self.qualify(ctx)
         rules = self.groups()[0]
-        run_masked(ctx, rules, mask, "velocity")
-        run_masked(ctx, rules, mask, "position")
+        if not rules:
+            return
+        child = ctx.restricted(mask)
+        # the action acts on these particles as rules act on alive ones (the dead included, for OnDeath)
+        alive_now = ctx.alive()
+        pretend = alive_now | mask
+        child.changes.edits["alive"] = pretend
+        run_rules(child, rules, "velocity")
+        run_rules(child, rules, "position")
+        if child.changes.edits.get("alive") is pretend:  # the action did not change alive: keep the true flags
+            child.changes.edits["alive"] = alive_now
+        ctx.merge(child, mask)
 
 
 @dataclass(frozen=True, eq=False)
