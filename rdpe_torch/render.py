@@ -60,7 +60,11 @@ class Renderer:
         size: ``(height, width)`` in pixels.
         radius: disc radius in pixels (at the box center's depth in perspective).
         color_by: ``"type"`` (palette), ``"speed"`` (colormap over ``[0, value_range[1]]``),
-            a user channel name (colormap over ``value_range``), or ``None`` (``color``).
+            ``"color"`` (the scene's RGBA ``color`` channel, values in [0, 1], alpha blended
+            over the background: see :mod:`rdpe_torch.rules.looks`), a user channel name
+            (colormap over ``value_range``), or ``None`` (``color``).
+        scale_by: a float channel that multiplies each particle's disc radius (default
+            ``"scale"`` where the state has one; 0 or less: not drawn), or None.
         value_range: ``(low, high)`` for the colormap; None = each frame's range.
         color: RGB of every particle when ``color_by`` is None.
         background, box_color: RGB; ``box_color=None`` draws no outline.
@@ -77,6 +81,7 @@ class Renderer:
     size: tuple[int, int] = (256, 256)
     radius: float = 1.5
     color_by: str | None = "speed"
+    scale_by: str | None = "scale"
     value_range: tuple[float, float] | None = None
     color: tuple[int, int, int] = (230, 230, 230)
     background: tuple[int, int, int] = (12, 12, 20)
@@ -166,6 +171,17 @@ class Renderer:
         """``[B, N, 3]`` uint8 particle colors."""
         b, n = state.pos.shape[:2]
         device = state.device
+        if self.color_by == "color":
+            rgba = state.get("color")
+            if rgba is None or rgba.dim() != 3 or rgba.shape[-1] not in (3, 4):
+                raise ValueError("color_by='color': the state has no RGB/RGBA 'color' channel")
+            rgba = rgba.to(torch.float32).clamp(0, 1)
+            rgb = rgba[..., :3]
+            if rgba.shape[-1] == 4:  # alpha over the background
+                alpha = rgba[..., 3:]
+                back = constant(self.background, torch.float32, device) / 255.0
+                rgb = rgb * alpha + back * (1 - alpha)
+            return (rgb * 255.0).round().to(torch.uint8)
         if self.color_by is None:
             return constant(self.color, torch.uint8, device).expand(b, n, 3)
         if self.color_by == "type":
@@ -213,13 +229,22 @@ class Renderer:
         alive = state.alive_mask()
         pix, depth, scale = self.project(state.pos)
         colors = self.colors(state)
+        sizes = state.get(self.scale_by) if self.scale_by is not None else None
+        growth = 1.0
+        if sizes is not None:
+            if sizes.dim() != 2:
+                raise ValueError(f"scale_by: {self.scale_by!r} must be a scalar channel [B, N]")
+            sizes = sizes.to(torch.float64)
+            alive = alive & (sizes > 0)  # a particle shrunk to nothing is not drawn
+            scale = scale * sizes.clamp(min=0)
+            growth = max(1.0, float(sizes.max())) if sizes.numel() else 1.0
         # depth rank per world (nearest = largest), packed with the particle index: the z-buffer key
         order = torch.argsort(depth, dim=1, stable=True)
         rank = torch.empty_like(order)
         rank.scatter_(1, order, torch.arange(n, device=device).expand(b, n))
         key = rank * n + torch.arange(n, device=device)
         # a disc as large as the nearest particle's; each particle keeps the offsets within its own radius
-        disc = self._disc(max(self.radius * 1.8, 0.5), device)  # [S, 2] (row, col) offsets
+        disc = self._disc(max(self.radius * 1.8 * growth, 0.5), device)  # [S, 2] (row, col) offsets
         reach = (self.radius * scale).clamp(min=0.5)
         inside = (disc * disc).sum(-1).to(torch.float64) <= reach[..., None] ** 2 + 1e-9
         center = pix.round().long()
@@ -271,7 +296,9 @@ class Renderer:
         """A renderer of a simulation's bounds; ``field`` names a field to draw (default: the
         scene's only field, if it has exactly one)."""
         scene = sim.scene
-        kw.setdefault("color_by", "type" if sim.state.type is not None else "speed")
+        color = sim.state.get("color")
+        has_color = color is not None and color.dim() == 3 and color.shape[-1] in (3, 4)
+        kw.setdefault("color_by", "color" if has_color else "type" if sim.state.type is not None else "speed")
         if field is None and len(scene.fields) == 1:
             field = next(iter(scene.fields))
         if field is not None:
