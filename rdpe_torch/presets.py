@@ -25,6 +25,8 @@ class Preset:
     num_particles: int
     dim: int
     build: Callable[..., Simulation]
+    example: str | None = None
+    """The rdpe example this scene reproduces with rdpe's parameters (a path in rdpe's repository), if any."""
 
 
 def boids(n: int = 5000, dim: int = 3, **kw: Any) -> Simulation:
@@ -195,13 +197,74 @@ def reaction_particles(n: int = 600, dim: int = 2, **kw: Any) -> Simulation:
     return Simulation(n, rules, dim=dim, bounds=(0.0, 2.5), fields=[field], spawn=Spawn(Box(), speed=0.005), **kw)
 
 
+def _examples() -> list[Preset]:
+    from . import rdpe_examples as X  # noqa: PLC0415
+
+    ex = lambda name, text, n, dim, build, path: Preset(name, text, n, dim, build, path)  # noqa: E731
+    return [
+        ex("agent_demo", "4-state creatures on an Agent state machine chasing food", 500, 3, X.agent_demo,
+           "examples/agent_demo.rs"),
+        ex("inbox", "energy spreading through inbox messages on a sheet", 5000, 3, X.inbox, "examples/inbox.rs"),
+        ex("bioluminescent_deep_sea", "plankton flashing, passing glow on (Diffuse) and recharging (Refractory)", 15000, 3,
+           X.bioluminescent_deep_sea, "examples/bioluminescent_deep_sea.rs"),
+        ex("crystal_growth", "Brownian particles freezing onto crystals on contact (OnCollision)", 15000, 3,
+           X.crystal_growth, "examples/crystal_growth.rs"),
+        ex("mycelial_network", "hyphae growing toward nutrient nodes, sharing nutrients by inbox", 3010, 2,
+           X.mycelial_network, "examples/experimental/mycelial_network_interactive.rs"),
+        ex("chemistry", "H, O, N, C atoms: H + O -> water, typed cohesion, charges", 1500, 3, X.chemistry,
+           "examples/chemistry.rs"),
+        ex("boids_classic", "rdpe's boids example (Separate 0.05/5, Cohere, Align, Drag 2)", 5000, 3, X.boids_classic,
+           "examples/boids.rs"),
+        ex("infection_classic", "rdpe's SIR example with its per-step probabilities", 3000, 3, X.infection_classic,
+           "examples/infection.rs"),
+        ex("aquarium", "a fish school evading a shark, panicking and darting", 301, 3, X.aquarium, "examples/aquarium.rs"),
+        ex("multi_particle", "boids and hungry predators", 1010, 3, X.multi_particle, "examples/multi_particle.rs"),
+        ex("shockwave", "a shell hit by repeating shockwaves, breathing", 20000, 3, X.shockwave, "examples/shockwave.rs"),
+        ex("glow", "a swirling ball of rainbow sparks", 50000, 3, X.glow, "examples/glow.rs"),
+        ex("particle_inspector", "wandering particles charging their brightness", 5000, 3, X.particle_inspector,
+           "examples/particle_inspector.rs"),
+        ex("custom_dynamic", "the rule-inspector demo: runtime parameters as Inputs", 5000, 3, X.custom_dynamic,
+           "examples/custom_dynamic.rs"),
+        ex("cpu_readback", "followers heading for the leaders' center of mass", 2000, 3, X.cpu_readback,
+           "examples/cpu_readback.rs"),
+        ex("input_demo", "motes attracted and repelled by a scripted mouse", 20000, 3, X.input_demo,
+           "examples/input_demo.rs"),
+        ex("erosion", "rain droplets flowing down a heightmap, carrying sediment", 5000, 3, X.erosion,
+           "examples/erosion.rs"),
+        ex("gravity_visualizer", "n-body masses depositing a potential field", 8000, 3, X.gravity_visualizer,
+           "examples/gravity_visualizer.rs"),
+        ex("volume_render", "swirling agents laying a density field", 5000, 3, X.volume_render,
+           "examples/volume_render.rs"),
+        ex("lorenz_attractor", "particles on the Lorenz flow", 20000, 3, X.lorenz_attractor,
+           "examples/experimental/lorenz_attractor_interactive.rs"),
+        ex("aurora", "charged particles spiraling in a dipole field (Lorentz force)", 150000, 3, X.aurora,
+           "examples/experimental/aurora.rs"),
+        ex("galaxy_classic", "rdpe's galaxy example: central mass and mass-weighted star gravity", 30000, 3,
+           X.galaxy_classic, "examples/galaxy.rs"),
+        ex("particle_life_classic", "rdpe's particle life example, its ecosystem matrix", 6000, 3,
+           X.particle_life_classic, "examples/experimental/particle_life_interactive.rs"),
+        Preset("rope", "a hanging rope (ChainSprings), one end pinned", 40, 2, X.rope),
+        Preset("cloth", "a cloth sheet (BondSprings on a grid), its top row pinned", 400, 3, X.cloth),
+        Preset("soft_body", "a soft wheel (RadialSprings) bouncing on the floor", 33, 2, X.soft_body),
+        Preset("fire", "rdpe's Lifecycle.fire: a cone of fading, shrinking flames", 3000, 3, X.fire),
+        Preset("fountain", "rdpe's Lifecycle.fountain: a jet under gravity", 3000, 3, X.fountain),
+        Preset("explosion", "rdpe's Lifecycle.explosion: one burst, embers falling", 3000, 3, X.explosion),
+        Preset("smoke", "rdpe's Lifecycle.smoke: a slow gray plume", 3000, 3, X.smoke),
+        Preset("sparkler", "rdpe's Lifecycle.sparkler: short-lived sparks", 3000, 3, X.sparkler),
+        Preset("rain", "rdpe's Lifecycle.rain, each drop splashing (a SubEmitter on death)", 3000, 3, X.rain),
+    ]
+
+
+EXAMPLE_PRESETS = _examples()
+
 PRESETS: dict[str, Preset] = {
     p.name: p
     for p in [
         Preset("boids", "3D flock at rdpe's bench_neighbors settings", 5000, 3, boids),
         Preset("particle_life", "6 types, random attraction matrix, periodic 2D box", 3000, 2, particle_life),
         Preset("infection", "SIR epidemic spreading on contact (Convert)", 3000, 2, infection),
-        Preset("molecular_soup", "Lennard-Jones particles condensing into droplets", 3000, 3, molecular_soup),
+        Preset("molecular_soup", "Lennard-Jones particles condensing into droplets", 3000, 3, molecular_soup,
+               "examples/molecular_soup.rs"),
         Preset("galaxy", "stars orbiting a central mass with softened n-body gravity", 4000, 3, galaxy),
         Preset("predator_prey", "predators chase, flocking prey evade", 2000, 2, predator_prey),
         Preset("bouncing", "balls under gravity bouncing off the walls", 500, 3, bouncing),
@@ -209,6 +272,7 @@ PRESETS: dict[str, Preset] = {
         Preset("pheromone_trails", "ants depositing and following pheromone", 2000, 2, pheromone_trails),
         Preset("gray_scott", "Gray-Scott reaction-diffusion field (no particles)", 0, 2, gray_scott),
         Preset("reaction_particles", "particles feeding and climbing a Gray-Scott field", 600, 2, reaction_particles),
+        *EXAMPLE_PRESETS,
     ]
 }
 

@@ -54,6 +54,10 @@ from .messages import (
     Send,
     Signal,
 )
+from .bonds import Bond, BondSprings, ChainSprings, RadialSprings, bond_lengths, chain_bonds, grid_bonds
+from .lifecycles import Lifecycle, SubEmitter
+from .looks import ColorByAge, ColorBySpeed, ColorOverLife, FadeOut, ScaleBySpeed, ShrinkOut
+from .mass import DensityBuoyancy, Mass
 from .signals import (
     And,
     Blend,
@@ -81,6 +85,9 @@ from .signals import (
 )
 
 __all__ = [
+    "Bond", "BondSprings", "ChainSprings", "ColorByAge", "ColorBySpeed", "ColorOverLife", "DensityBuoyancy", "FadeOut",
+    "Lifecycle", "Mass", "RadialSprings", "ScaleBySpeed", "ShrinkOut", "SubEmitter", "bond_lengths", "chain_bonds",
+    "grid_bonds",
     "Absorb", "Accumulate", "Add", "Agent", "AgentState", "And", "Blend", "Clamp", "Contacts", "Copy", "CopyField",
     "DLA", "Decay", "Die", "Diffuse", "Edge", "Gate", "Grow", "Hysteresis", "Latch", "Lerp", "Maybe", "Modulo", "Noise",
     "Not", "OnCollision", "OnCollisionDynamic", "OnCondition", "OnDeath", "OnInterval", "OnSpawn", "Or", "Periodic",
