@@ -244,7 +244,8 @@ def test_sync_coupling_advances_phases_only_above_the_threshold():
         sim.step()
     dtheta_free = free.state.channels["phase"][0] - phases
     dtheta = coupled.state.channels["phase"][0] - phases
-    extra = 2 * math.pi * 0.01 * 2.0 * torch.sin(phases.double() / 2) * 0.3
+    # rdpe's order: the coupling reads the phase after the natural advance
+    extra = 2 * math.pi * 0.01 * 2.0 * torch.sin((phases.double() + dtheta_free) / 2) * 0.3
     assert torch.allclose(dtheta - dtheta_free, extra, atol=1e-12)
     assert torch.equal(blind.state.channels["phase"], free.state.channels["phase"])
     with pytest.raises(ValueError, match="channel 'phase'"):

@@ -60,17 +60,29 @@ class BounceWalls(Rule):
         lo = constant(scene.lower, ctx.dtype, ctx.device)
         hi = constant(scene.upper, ctx.dtype, ctx.device)
         length = hi - lo
-        u = ctx.pos - lo
+        pos, vel = ctx.pos, ctx.vel
+        u = pos - lo
         crossings = torch.floor(u / length)
         folded = torch.remainder(u, 2 * length)
         folded = torch.where(folded > length, 2 * length - folded, folded)
         inside = torch.minimum(torch.maximum(lo + folded, lo), hi)
         reflections = crossings.abs()
         sign = 1.0 - 2.0 * torch.remainder(reflections, 2)
-        factor = sign * torch.pow(ctx.scalar(self.restitution), reflections)
+        restitution = ctx.scalar(self.restitution)
+        factor = sign * torch.pow(restitution, reflections)
         walls = _axis_mask(axes, scene.dim, ctx.device)
-        ctx.pos = torch.where(walls, inside, ctx.pos)
-        ctx.vel = torch.where(walls, ctx.vel * factor, ctx.vel)
+        out_now = (pos < lo) | (pos > hi)
+        # a particle that started the step outside (an emitter or a spawn put it there) is not
+        # folded back as if it had crossed: as in rdpe it goes onto the wall, moving inward
+        start = ctx.state.pos
+        out_before = (start < lo) | (start > hi)
+        onto_wall = torch.minimum(torch.maximum(pos, lo), hi)
+        inward = torch.where(pos < lo, vel.abs(), -vel.abs()) * restitution
+        new_pos = torch.where(out_before, onto_wall, inside)
+        new_vel = torch.where(out_before, inward, vel * factor)
+        act = walls & out_now  # positions inside the box stay bit for bit
+        ctx.pos = torch.where(act, new_pos, pos)
+        ctx.vel = torch.where(act, new_vel, vel)
 
 
 @dataclass(frozen=True, eq=False)

@@ -180,7 +180,8 @@ class Sync(Rule):
 
     Each particle's phase ``theta`` (channel ``phase``, radians in ``[0, 2 pi)``) advances by
     ``2 pi frequency dt``; where the field it senses (start of step) exceeds
-    ``detection_threshold``, it advances further by ``2 pi coupling sin(theta / 2) s dt``
+    ``detection_threshold``, it then advances further by ``2 pi coupling sin(theta / 2) s dt``
+    at the advanced phase (rdpe's order)
     (``s`` the sensed value), which pulls phases toward firing together. When ``theta``
     reaches ``2 pi`` the particle fires: ``theta -= 2 pi`` and it adds ``emit_amount`` (once,
     not per second) to the field at its position, which its neighbors then sense. ``fired``
@@ -215,11 +216,12 @@ class Sync(Rule):
         sensed = F.sample(grid, ctx.field(self.field), ctx.state.pos)[..., self.component]
         theta = ctx.value(self.phase)
         step = 2 * math.pi * ctx.dt
-        advance = step * ctx.scalar(self.frequency, 2) + torch.where(
-            sensed > ctx.scalar(self.detection_threshold, 2),
-            step * ctx.scalar(self.coupling, 2) * torch.sin(theta / 2) * sensed, 0.0)
         acting = ctx.acting()
-        theta = torch.where(acting, theta + advance, theta)
+        # as rdpe: the natural advance first, then the coupling at the advanced phase
+        advanced = theta + step * ctx.scalar(self.frequency, 2)
+        nudged = advanced + torch.where(sensed > ctx.scalar(self.detection_threshold, 2),
+                                        step * ctx.scalar(self.coupling, 2) * torch.sin(advanced / 2) * sensed, 0.0)
+        theta = torch.where(acting, nudged, theta)
         fire = acting & (theta >= 2 * math.pi)
         ctx.set(self.phase, torch.where(fire, torch.remainder(theta, 2 * math.pi), theta))
         if self.fired:

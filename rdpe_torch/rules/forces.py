@@ -105,7 +105,8 @@ class Spring(Rule):
         return torch.where(ctx.state.alive_mask(), energy, 0.0).sum(1)
 
     def apply(self, ctx: StepContext) -> None:
-        ctx.accelerate(self.acceleration(ctx) - ctx.state.vel * ctx.scalar(self.damping))
+        # the damping reads the running velocity, as rdpe's ``-p.velocity * damping`` and Drag do
+        ctx.accelerate(self.acceleration(ctx) - ctx.vel * ctx.scalar(self.damping))
 
 
 class Falloff(str, Enum):

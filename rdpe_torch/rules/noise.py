@@ -24,6 +24,21 @@ from .vector_math import safe_unit
 Vector = Sequence[float] | Tensor
 
 
+NOISE_GAIN = {3: 0.372 / 0.2702, 2: 0.372 / 0.2155}
+"""Scales the seeded gradient noise to rdpe's simplex amplitude: rdpe's ``noise3`` has a standard
+deviation of 0.372 (measured in the audit, ``shared/reference/rdpe-audit.md`` U2); the Perlin
+noise here has 0.2702 in 3D and 0.2155 in 2D (measured over 4e5 points)."""
+
+CURL_GAIN = 3.39 / 1.645
+"""Scales Curl's flow to rdpe's magnitude: rdpe's mean |a| at strength 1 is 3.39 (the audit,
+scales 0.5 to 8), this curl's 1.645 (measured, 2e4 points, before the gain)."""
+
+
+def noise_values(ctx: StepContext, q: Tensor, seed: Tensor) -> Tensor:
+    """Gradient noise at ``q`` scaled to rdpe's amplitude (:data:`NOISE_GAIN`)."""
+    return rnd.gradient_noise(q, seed) * NOISE_GAIN[ctx.scene.dim]
+
+
 def _noise_seed(ctx: StepContext, salt: int = 0) -> Tensor:
     return rnd.mix32(ctx.state.seed ^ ctx.stream(salt))
 
@@ -38,7 +53,7 @@ def noise_vector(ctx: StepContext, q: Tensor, amount: float = 100.0) -> Tensor:
     """``[B, N, D]``: D decorrelated noise values at ``q [B, N, D]``."""
     seed = _noise_seed(ctx)
     off = _offsets(ctx.scene.dim, amount, ctx)
-    return torch.stack([rnd.gradient_noise(q + off[k], seed) for k in range(ctx.scene.dim)], -1)
+    return torch.stack([noise_values(ctx, q + off[k], seed) for k in range(ctx.scene.dim)], -1)
 
 
 @dataclass(frozen=True, eq=False)
@@ -55,10 +70,13 @@ class Turbulence(Rule):
 
 @dataclass(frozen=True, eq=False)
 class Curl(Rule):
-    """A divergence-free flow: the curl of a noise vector potential (2D: of a stream function).
+    """A divergence-free flow: the curl of a noise vector potential (2D: of a stream function),
+    taken in the scaled coordinate ``q = x · scale``: ``a = strength · CURL_GAIN · curl_q ψ(q)``.
 
     rdpe's Curl mixes partials of three unrelated fields and is not divergence-free; this one
-    is, exactly (analytic gradients of the noise).
+    is, exactly (analytic gradients of the noise). As in rdpe the magnitude does not grow with
+    ``scale`` (the derivatives are with respect to ``q``), and :data:`CURL_GAIN` brings the mean
+    magnitude to rdpe's (3.39 at strength 1).
     """
 
     scale: float | Tensor = scalar(1.0, "positive")
@@ -76,7 +94,7 @@ class Curl(Rule):
             grads = [rnd.gradient_noise(q + off[k], seed, with_gradient=True)[1] for k in range(3)]
             (ax, ay, az) = grads  # gradients of the potential's x, y, z components
             flow = torch.stack([az[..., 1] - ay[..., 2], ax[..., 2] - az[..., 0], ay[..., 0] - ax[..., 1]], -1)
-        ctx.accelerate(flow * scale * ctx.scalar(self.strength))
+        ctx.accelerate(flow * (CURL_GAIN * (NOISE_GAIN[ctx.scene.dim] / NOISE_GAIN[3])) * ctx.scalar(self.strength))
 
 
 @dataclass(frozen=True, eq=False)
@@ -95,7 +113,7 @@ class Wind(Rule):
             ctx.accelerate(unit * strength)
             return
         q = 3.0 * ctx.state.pos + 2.0 * ctx.world_time(3)
-        gust = rnd.gradient_noise(q, _noise_seed(ctx, 1))[..., None]
+        gust = noise_values(ctx, q, _noise_seed(ctx, 1))[..., None]
         wobble = noise_vector(ctx, q)
         ctx.accelerate((unit + wobble * turb * 0.5) * strength * (1 + gust * turb))
 

@@ -153,7 +153,8 @@ class Friction(Rule):
     def apply(self, ctx: StepContext) -> None:
         h = ctx.state.pos[..., 1] - ctx.scalar(self.ground_y, 2)
         thr = ctx.scalar(self.threshold, 2)
-        rate = torch.where(h < thr, ctx.scalar(self.strength, 2) * (1 - h / thr).clamp(max=1.0), 0.0)
+        # as rdpe's, the factor 1 - h/threshold keeps growing below the ground (h < 0)
+        rate = torch.where(h < thr, ctx.scalar(self.strength, 2) * (1 - h / thr), 0.0)
         keep = torch.exp(-rate * ctx.dt)[..., None]
         horizontal = constant([0.0 if a == 1 else 1.0 for a in range(ctx.scene.dim)], ctx.dtype, ctx.device)
         ctx.vel = ctx.vel * (keep * horizontal + (1 - horizontal))

@@ -38,8 +38,7 @@ from .actions import (
 from .base import Rule
 from .checks import scalar
 from .context import StepContext
-from .noise import _noise_seed
-from .. import random as rnd
+from .noise import _noise_seed, noise_values
 
 
 def mix(a, b, t):
@@ -208,7 +207,7 @@ class Modulo(_OneChannel):
 @dataclass(frozen=True, eq=False)
 class Noise(_OneChannel):
     """``f += amplitude · noise(x · frequency + t · time_scale)`` every step (rdpe: every frame;
-    the noise is the seeded gradient noise of Turbulence, std about 0.27 against rdpe's simplex 0.37)."""
+    the noise is Turbulence's seeded gradient noise, scaled to rdpe's amplitude, std 0.372)."""
 
     amplitude: float | Tensor = scalar(0.1)
     frequency: float | Tensor = scalar(1.0)
@@ -217,7 +216,7 @@ class Noise(_OneChannel):
     def new_value(self, ctx, value):
         t = ctx.state.time.to(ctx.dtype) + ctx.dt  # rdpe's uniforms.time: the step's end
         q = ctx.state.pos * ctx.scalar(self.frequency) + (t.reshape(-1, 1, 1) * ctx.scalar(self.time_scale))
-        n = rnd.gradient_noise(q, _noise_seed(ctx, 3))
+        n = noise_values(ctx, q, _noise_seed(ctx, 3))
         return value + _like(n * ctx.scalar(self.amplitude, 2), value)
 
 

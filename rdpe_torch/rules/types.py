@@ -152,6 +152,11 @@ def toward(p):
     return p.unit
 
 
+def distance(p):
+    """The distance to the neighbor."""
+    return p.dist
+
+
 @dataclass(frozen=True, eq=False)
 class _Pursuit(NeighborRule):
     """Particles of ``self_type`` accelerate at ``strength`` relative to the nearest particle of
@@ -171,12 +176,15 @@ class _Pursuit(NeighborRule):
         check_type(self, "target_type" if self.sign > 0 else "threat_type", self._target(), scene)
 
     def pair_terms(self) -> tuple[PairTerm, ...]:
-        return (PairTerm("nearest", toward, self.radius, reduce="nearest",  # type: ignore[attr-defined]
-                         own_type=self.self_type, neighbor_type=self._target()),)  # type: ignore[attr-defined]
+        kw = dict(reduce="nearest", own_type=self.self_type, neighbor_type=self._target())  # type: ignore[attr-defined]
+        return (PairTerm("nearest", toward, self.radius, **kw),  # type: ignore[attr-defined]
+                PairTerm("distance", distance, self.radius, **kw))  # type: ignore[attr-defined]
 
     def apply(self, ctx: StepContext) -> None:
         unit, found = ctx.sums()["nearest"]
-        act = (found & (ctx.state.type == self.self_type))[..., None]  # type: ignore[attr-defined]
+        # rdpe steers only when the nearest target is farther than 1e-3 (rules.rs 6436, 6447)
+        far = ctx.sums()["distance"].value > 1e-3
+        act = (found & far & (ctx.state.type == self.self_type))[..., None]  # type: ignore[attr-defined]
         ctx.accelerate(torch.where(act, unit, 0.0) * (self.sign * ctx.scalar(self.strength)))  # type: ignore[attr-defined]
 
 
