@@ -107,14 +107,14 @@ def test_signal_averages_what_a_particle_hears(fall):
 # ----------------------------------------------------------------------------- Absorb
 def test_absorb_nearest_absorber_takes_each_particle_once():
     # absorbers (type 0) at x = 0 and 1; food (type 1) between them; a tie at x = 0.5
-    pos = torch.tensor([[0.0, 0.0], [1.0, 0.0], [0.2, 0.0], [0.5, 0.0], [0.9, 0.0], [3.0, 0.0]], dtype=F64)
-    types = [0, 0, 1, 1, 1, 1]
-    mass = torch.tensor([1.0, 1.0, 0.1, 0.2, 0.4, 0.8], dtype=F64)
+    pos = torch.tensor([[0.0, 0.0], [1.0, 0.0], [0.2, 0.0], [0.5, 0.0], [0.9, 0.0], [3.0, 0.0], [0.0, 0.3]], dtype=F64)
+    types = [0, 0, 1, 1, 1, 1, 0]  # the last, an absorber near absorber 0, is not absorbed by it
+    mass = torch.tensor([1.0, 1.0, 0.1, 0.2, 0.4, 0.8, 2.0], dtype=F64)
     sim = step([R.Absorb(target_type=1, radius=0.6, source="m", target="m")], pos, {"m": mass}, types=types, num_types=2)
     m, alive = sim.state.channels["m"][0], sim.state.alive[0]
-    assert alive.tolist() == [True, True, False, False, False, True]  # the far one survives
+    assert alive.tolist() == [True, True, False, False, False, True, True]  # the far one survives
     # 0.2 and the tie at 0.5 go to absorber 0 (nearest; ties to the smallest index), 0.9 to absorber 1
-    assert m[:2].tolist() == pytest.approx([1.0 + 0.1 + 0.2, 1.0 + 0.4])
+    assert m[:2].tolist() == pytest.approx([1.0 + 0.1 + 0.2, 1.0 + 0.4]) and m[6].item() == 2.0
     total_alive = m[alive].sum().item()
     assert total_alive == pytest.approx(mass.sum().item())  # conserved
     assert sim.diagnostics["rules[0].absorbed"].tolist() == [3.0]

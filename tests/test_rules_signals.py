@@ -175,10 +175,10 @@ def test_vector_channels_per_component_and_per_world_parameters():
     torch.testing.assert_close(out["c"], c.clamp(0.2, 0.7))
     pos = torch.zeros(2, 3, 2, dtype=F64)
     f = torch.ones(2, 3, dtype=F64)
-    rate = torch.tensor([1.0, 4.0], dtype=F64)
+    rate = torch.tensor([1.0, 40.0], dtype=F64)
     sim = channel_scene([R.Lerp("f", target=0.0, rate=rate)], pos, channels={"f": 0}, values={"f": f}, dt=DT)
     sim.step()
-    torch.testing.assert_close(sim.state.channels["f"][:, 0], torch.tensor([1 - 0.1, 1 - 0.4], dtype=F64))
+    torch.testing.assert_close(sim.state.channels["f"][:, 0], torch.tensor([1 - 0.1, 0.0], dtype=F64))  # 40 dt clamps at 1
 
 
 def test_errors_name_rule_and_parameter():
