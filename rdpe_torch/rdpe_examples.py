@@ -1150,3 +1150,139 @@ def rain(n: int = 3000, dim: int = 3, **kw: Any) -> Simulation:
     channels = {**life.channels()}
     return Simulation(n, rules, dim=dim, bounds=1.0, spawn=life.spawn(Spawn(types=[n, 0])), channels=channels,
                       num_types=2, **kw)
+
+
+# ----------------------------------------------------------------------------- more rdpe examples
+def black_hole(n: int = 25000, dim: int = 3, **kw: Any) -> Simulation:
+    """experimental/black_hole.rs: an accretion disk (type 0, 4/5 of the slots) orbiting a central
+    mass (``1.5 / d²``, kept near circular, spiralling in, flattened), falling in (type 1,
+    ``8 / d²`` plus 3 inward) within 0.06 and shot out along the poles as jets (type 2, ``±4`` up,
+    pulled to the axis) that rejoin the disk beyond |y| = 1.5; Drag 0.3, SpeedLimit 5, periodic ±2.
+    rdpe's noise-driven choices (jet side, rejoin radius) use the seeded noise here."""
+    need_3d("black_hole", dim)
+    disk = n * 4 // 5
+
+    def spawn(ctx):
+        b, dt_ = ctx.scene.num_worlds, ctx.scene.dtype
+        angle = 2 * math.pi * ctx.uniform(n, stream="a")
+        r_disk = uniform_range(ctx, 0.2, 0.9, n, stream="r")
+        height = uniform_range(ctx, -0.02, 0.02, n, stream="h") * r_disk
+        orbital = torch.sqrt(0.8 / r_disk)
+        disk_pos = torch.stack([torch.cos(angle) * r_disk, height, torch.sin(angle) * r_disk], -1)
+        disk_vel = torch.stack([-torch.sin(angle) * orbital, torch.zeros_like(angle), torch.cos(angle) * orbital], -1)
+        r_jet = uniform_range(ctx, 0.0, 0.05, n, stream="rj")
+        side = torch.where(ctx.uniform(n, stream="side") < 0.5, -1.0, 1.0).to(dt_)
+        jet_pos = torch.stack([torch.cos(angle) * r_jet, side * uniform_range(ctx, 0.05, 0.1, n, stream="y"),
+                               torch.sin(angle) * r_jet], -1)
+        jet_vel = torch.stack([torch.zeros_like(side), side * 2.0, torch.zeros_like(side)], -1)
+        is_disk = (index(ctx, n) < disk)[None, :, None]
+        types = torch.where(index(ctx, n) < disk, 0, 2).expand(b, n).clone()
+        return {"pos": torch.where(is_disk, disk_pos, jet_pos), "vel": torch.where(is_disk, disk_vel, jet_vel), "type": types}
+
+    def gravity(pos, mass):
+        dist = pos.norm(dim=-1, keepdim=True)
+        return torch.where(dist < 0.05, 0.0, -pos / dist.clamp(min=1e-12) * mass / (dist * dist).clamp(min=1e-12))
+
+    def hole(ctx):
+        pos, v, types = ctx.state.pos, ctx.vel, ctx.value("type")
+        dt = ctx.dt
+        n_ = ctx.scene.num_particles
+        # the disk
+        x, y, z = pos[..., 0], pos[..., 1], pos[..., 2]
+        r = torch.sqrt(x * x + z * z)
+        vd = v + gravity(pos, 1.5) * dt
+        orbital = torch.sqrt(1.5 / r.clamp(min=0.1))
+        tangent = torch.stack([-z, torch.zeros_like(x), x], -1) / r.clamp(min=0.01)[..., None]
+        tv = (vd * tangent).sum(-1)
+        vd = torch.where((tv < orbital * 0.9)[..., None], vd + tangent * ((orbital - tv) * 0.5 * dt)[..., None], vd)
+        inward = -torch.stack([x, torch.zeros_like(x), z], -1) / r.clamp(min=1e-12)[..., None] * 0.02
+        vd = torch.where((r > 0.15)[..., None], vd + inward * dt, vd)
+        vd = vd - torch.stack([torch.zeros_like(y), y * 3.0 * dt, torch.zeros_like(y)], -1)
+        dist = pos.norm(dim=-1)
+        falls = (types == 0) & (dist < 0.06)
+        vd = torch.where(falls[..., None], vd - pos / dist.clamp(min=1e-12)[..., None] * 3.0 * dt, vd)
+        # falling in
+        vf = v + gravity(pos, 8.0) * dt - pos / dist.clamp(min=1e-12)[..., None] * 3.0 * dt
+        out = (types == 1) & (dist < 0.02)
+        side = torch.where(ctx.uniform(n_, stream=1) < 0.5, -1.0, 1.0).to(ctx.dtype)
+        # jets
+        y_sign = torch.sign(y)
+        vj = v + torch.stack([-x * 2.0 * dt, y_sign * 4.0 * dt, -z * 2.0 * dt], -1)
+        rejoin = (types == 2) & (y.abs() > 1.5)
+        angle = 2 * math.pi * ctx.uniform(n_, stream=2)
+        rr = 0.4 + ctx.uniform(n_, stream=3) * 0.4
+        new_v = torch.where((types == 0)[..., None], vd, torch.where((types == 1)[..., None], vf, vj))
+        jet_v = torch.stack([(ctx.uniform(n_, stream=4) - 0.5) * 0.6, side * 3.0, (ctx.uniform(n_, stream=5) - 0.5) * 0.6], -1)
+        new_v = torch.where(out[..., None], jet_v, new_v)
+        orb = torch.sqrt(0.8 / rr)
+        disk_v = torch.stack([-torch.sin(angle) * orb, torch.zeros_like(rr), torch.cos(angle) * orb], -1)
+        new_v = torch.where(rejoin[..., None], disk_v, new_v)
+        ctx.vel = new_v
+        types = torch.where(falls, 1, torch.where(out, 2, torch.where(rejoin, 0, types)))
+        ctx.set("type", types)
+        ctx.set("jump", torch.where(out, 1.0, torch.where(rejoin, 2.0, 0.0)).to(ctx.dtype))
+        ctx.set("jump_x", torch.where(out, 0.0, torch.cos(angle) * rr))
+        ctx.set("jump_y", torch.where(out, side * 0.05, 0.0))
+        ctx.set("jump_z", torch.where(out, 0.0, torch.sin(angle) * rr))
+
+    def place(ctx):  # rdpe moves the jets' and rejoining particles' positions within the frame
+        jump = ctx.value("jump") > 0
+        target = torch.stack([ctx.value("jump_x"), ctx.value("jump_y"), ctx.value("jump_z")], -1)
+        ctx.pos = torch.where(jump[..., None], target, ctx.pos)
+
+    rules = [R.Custom(fn=hole, channels=("type", "jump", "jump_x", "jump_y", "jump_z")), R.Drag(k=0.3),
+             R.SpeedLimit(min=0.0, max=5.0), R.Custom(fn=place, stage="position"), R.WrapWalls()]
+    channels = {"jump": 0, "jump_x": 0, "jump_y": 0, "jump_z": 0}
+    return Simulation(n, rules, dim=3, bounds=2.0, spawn=spawn, channels=channels, num_types=3, **kw)
+
+
+def thought_storm(n: int = 18000, dim: int = 3, **kw: Any) -> Simulation:
+    """experimental/thought_storm.rs: "neurons" whose energy charges (0.25/s, more on a traveling
+    wave and on noise spikes) until they burst outward (energy above 0.75, a kick of
+    ``(e - 0.75) · 20``), cluster along noise gradients while calm, stay within r = 0.7, drift up
+    (0.3) and along noise differences; scale ``0.5 + 1.5 e``; Drag 2.5, SpeedLimit 2, periodic ±1.5."""
+    need_3d("thought_storm", dim)
+    from .rules.noise import _noise_seed, noise_values  # noqa: PLC0415
+
+    def spawn(ctx):
+        return {"pos": rdpe_sphere(ctx, 0.0, 0.7, "pos"), "energy": ctx.uniform(n, stream="e") * 0.5,
+                "phase": ctx.uniform(n, stream="phase")}
+
+    def noise(ctx, q, salt=0):
+        return noise_values(ctx, q, _noise_seed(ctx, salt))
+
+    def think(ctx):
+        dt, t = ctx.dt, t_end(ctx, 3)
+        pos = ctx.state.pos
+        phase = ctx.value("phase") + 0.5 * dt
+        ctx.set("phase", torch.where(phase > 1.0, phase - 1.0, phase))
+        e = ctx.value("energy") * (1 - 0.02 * dt) + 0.25 * dt
+        wave = torch.sin(t[..., 0] * 1.5 + pos.norm(dim=-1) * 4.0)
+        e = torch.where(wave > 0.8, e + 0.5 * dt, e)
+        spike = noise(ctx, pos * 5.0 + t * 2.0)
+        e = torch.where(spike > 0.6, e + (spike - 0.6) * 2.0 * dt, e).clamp(max=1.2)
+        eye = torch.eye(3, dtype=ctx.dtype, device=ctx.device) * 0.1
+        q = pos * 3.0 + t * 0.1
+        grad = torch.stack([noise(ctx, q + eye[k], 1) - noise(ctx, q - eye[k], 1) for k in range(3)], -1)
+        v = ctx.vel + grad * ((1.0 - e) * 2.0 * dt)[..., None]
+        burst = torch.stack([noise(ctx, pos * 3.0 + t, 2 + k) for k in range(3)], -1)
+        strength = (e - 0.75) * 20.0
+        dist = pos.norm(dim=-1, keepdim=True)
+        outward = torch.where(dist > 0.01, pos / dist.clamp(min=1e-12), 0.0)
+        bursting = e > 0.75
+        v = torch.where(bursting[..., None], v + burst * strength[..., None] + outward * (strength * 0.5)[..., None], v)
+        e = torch.where(bursting, 0.05, e)
+        jitter = torch.stack([noise(ctx, pos * 3.0 + t * 3.0, 5 + k) for k in range(3)], -1)
+        v = torch.where((e > 0.4)[..., None], v + jitter * ((e - 0.4) * 2.0 * dt)[..., None], v)
+        push = ((dist - 0.7) * 5.0).clamp(min=0)
+        v = v - outward * push * dt + torch.tensor([0.0, 0.3, 0.0], dtype=ctx.dtype, device=ctx.device) * dt
+        c = pos * 2.0 + t * 0.2
+        drift = torch.stack([noise(ctx, c + eye[(k + 1) % 3] * 1000, 8) - noise(ctx, c - eye[(k + 1) % 3] * 1000, 8)
+                             for k in range(3)], -1)
+        ctx.vel = v + drift * 0.8 * dt
+        ctx.set("energy", e)
+        ctx.set("scale", 0.5 + e * 1.5)
+
+    rules = [R.Custom(fn=think, channels=("energy", "phase", "scale")), R.Drag(k=2.5), R.SpeedLimit(min=0.0, max=2.0),
+             R.WrapWalls()]
+    return Simulation(n, rules, dim=3, bounds=1.5, spawn=spawn, channels={"energy": 0, "phase": 0, "scale": SCALE}, **kw)

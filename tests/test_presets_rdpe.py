@@ -48,12 +48,17 @@ def test_agent_demo_agents_change_state():
 
 
 def test_crystal_growth_grows():
-    sim = rt.make("crystal_growth", 600, seed=2)
+    sim = rt.make("crystal_growth", 300, seed=2)
+    pos = sim.state.pos.clone()  # move 40 free particles next to the seeds: crystals grow from there
+    pos[0, 5:45] = pos[0, torch.arange(40) % 5] + 0.01 * torch.randn(40, 3, generator=torch.Generator().manual_seed(0))
+    sim.set_state(sim.state.replace(pos=pos))
     start = int(sim.state.channels["is_crystal"].sum())
-    sim.run(120)
-    assert int(sim.state.channels["is_crystal"].sum()) > start
+    sim.run(20)
+    grown = int(sim.state.channels["is_crystal"].sum())
+    assert grown > start + 5
     frozen = sim.state.channels["is_crystal"][0] == 1
     assert sim.state.vel[0, frozen].abs().max() == 0
+    assert (sim.state.channels["crystallize_time"][0, frozen][5:] > 0).any()
 
 
 def test_inbox_spreads_energy_from_the_hot_particles():
