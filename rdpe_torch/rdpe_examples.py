@@ -25,6 +25,7 @@ from torch import Tensor
 
 from . import rules as R
 from .channels import Channel
+from .constants import constant
 from .fields import Field
 from .params import Input
 from .rules.looks import COLOR, SCALE
@@ -57,8 +58,9 @@ def set_rgb(ctx, rgb: Tensor, where: Tensor | None = None) -> None:
 
 
 def const(ctx, values) -> Tensor:
-    """A constant tensor in the scene's dtype and device (``ctx`` a step or spawn context)."""
-    return torch.tensor(values, dtype=ctx.scene.dtype, device=ctx.scene.device)
+    """A constant tensor in the scene's dtype and device (``ctx`` a step or spawn context), made
+    once (no host-to-device copy per step)."""
+    return constant(values, ctx.scene.dtype, ctx.scene.device)
 
 
 def lerp3(ctx, a, b, t: Tensor) -> Tensor:
@@ -190,7 +192,7 @@ def inbox(n: int = 5000, dim: int = 3, **kw: Any) -> Simulation:
         x = (i % 50) / 50 * 2 - 1
         z = torch.div(i, 50, rounding_mode="floor") / 100 * 2 - 1
         jitter = uniform_range(ctx, -0.01, 0.01, n, 3, stream="jitter")
-        pos = torch.stack([x, torch.zeros_like(x), z], -1) + jitter * torch.tensor([1.0, 1.0, 1.0], dtype=ctx.scene.dtype)
+        pos = torch.stack([x, torch.zeros_like(x), z], -1) + jitter
         hot = (index(ctx, n) % 500) < 10
         return {"pos": pos, "energy": hot.to(ctx.scene.dtype).expand(ctx.scene.num_worlds, n).clone()}
 
@@ -222,10 +224,10 @@ def bioluminescent_deep_sea(n: int = 15000, dim: int = 3, **kw: Any) -> Simulati
     need_3d("bioluminescent_deep_sea", dim)
 
     def spawn(ctx):
-        lo = torch.tensor([-1.5, -0.8, -1.5], dtype=ctx.scene.dtype)
+        lo = const(ctx, (-1.5, -0.8, -1.5))
         pos = lo + ctx.uniform(n, 3, stream="pos") * (-2 * lo)
-        vel = (ctx.uniform(n, 3, stream="vel") * 2 - 1) * torch.tensor([0.02, 0.01, 0.02], dtype=ctx.scene.dtype)
-        return {"pos": pos, "vel": vel, "charge": torch.ones(ctx.scene.num_worlds, n, dtype=ctx.scene.dtype),
+        vel = (ctx.uniform(n, 3, stream="vel") * 2 - 1) * const(ctx, (0.02, 0.01, 0.02))
+        return {"pos": pos, "vel": vel, "charge": torch.ones(ctx.scene.num_worlds, n, dtype=ctx.scene.dtype, device=ctx.scene.device),
                 "scale": uniform_range(ctx, 0.6, 1.4, n, stream="size")}
 
     def disturb(ctx):
@@ -277,7 +279,7 @@ def crystal_growth(n: int = 15000, dim: int = 3, seeds: int = 5, **kw: Any) -> S
         sin_phi = torch.sqrt(1 - cos_phi * cos_phi)
         pos = torch.stack([r * sin_phi * torch.cos(theta), r * sin_phi * torch.sin(theta), r * cos_phi], -1)
         k = min(seeds, n)
-        angle = torch.arange(k, dtype=ctx.scene.dtype) * 2 * math.pi / seeds
+        angle = index(ctx, k).to(ctx.scene.dtype) * 2 * math.pi / seeds
         pos[:, :k] = torch.stack([torch.cos(angle) * 0.3, torch.sin(angle) * 0.3, torch.zeros_like(angle)], -1)
         crystal = (index(ctx, n) < k).to(torch.int32).expand(b, n).clone()
         return {"pos": pos, "is_crystal": crystal}
@@ -328,7 +330,7 @@ def mycelial_network(n: int = 3010, dim: int = 2, nodes: int = 10, **kw: Any) ->
 
     def spawn(ctx):
         b, dt_ = ctx.scene.num_worlds, ctx.scene.dtype
-        angle = torch.arange(k, dtype=dt_)[None] / nodes * 2 * math.pi + uniform_range(ctx, -0.2, 0.2, k, stream="na")
+        angle = index(ctx, k).to(dt_)[None] / nodes * 2 * math.pi + uniform_range(ctx, -0.2, 0.2, k, stream="na")
         r = 0.25 + uniform_range(ctx, 0.0, 0.55, k, stream="nr")
         node_pos = torch.stack([torch.cos(angle) * r, torch.sin(angle) * r], -1)  # [B, k, 2]
         source = (ctx.uniform(n, stream="src") * k).long().clamp(max=k - 1)
@@ -433,8 +435,8 @@ def chemistry(n: int = 1500, dim: int = 3, **kw: Any) -> Simulation:
         b, dt_ = ctx.scene.num_worlds, ctx.scene.dtype
         k = index(ctx, n) % 20
         element = torch.where(k <= 9, 0, torch.where(k <= 14, 1, torch.where(k <= 17, 2, 3)))
-        mass = torch.tensor([1.0, 16.0, 14.0, 12.0], dtype=dt_)[element]
-        charge = torch.tensor([0.1, -0.2, 0.0, 0.0], dtype=dt_)[element]
+        mass = const(ctx, (1.0, 16.0, 14.0, 12.0))[element]
+        charge = const(ctx, (0.1, -0.2, 0.0, 0.0))[element]
         return {"pos": rdpe_sphere(ctx, 0.1, 0.9, "pos"), "vel": uniform_range(ctx, -0.2, 0.2, n, 3, stream="vel"),
                 "type": element.expand(b, n).clone(), "energy": uniform_range(ctx, 0.3, 0.7, n, stream="e"),
                 "charge": charge.expand(b, n).clone(), "mass": mass.expand(b, n).clone()}
@@ -556,8 +558,7 @@ def aquarium(n: int = 301, dim: int = 3, sharks: int = 1, **kw: Any) -> Simulati
         v = torch.where(dart[..., None], ctx.vel + ctx.vel / speed.clamp(min=1e-12)[..., None] * 0.1, ctx.vel)
         energy = torch.where(dart, ctx.uniform(n_, stream=1) * 0.5, energy)
         scared = fish & (panic_v > 0.5)
-        jolt = (ctx.uniform(n_, 3, stream=2) - 0.5) * (panic_v * 0.08)[..., None] * torch.tensor(
-            [1.0, 0.2, 1.0], dtype=ctx.dtype, device=ctx.device)
+        jolt = (ctx.uniform(n_, 3, stream=2) - 0.5) * (panic_v * 0.08)[..., None] * const(ctx, (1.0, 0.2, 1.0))
         v = torch.where(scared[..., None], v + jolt, v)
         y = ctx.state.pos[..., 1]
         x = ctx.state.pos[..., 0]
@@ -833,7 +834,7 @@ def erosion(n: int = 5000, dim: int = 3, **kw: Any) -> Simulation:
         v = ctx.vel + torch.stack([-gx, torch.zeros_like(gx), -gz], -1) * 2.0 * ctx.dt
         jitter = ctx.normal(n_, 3, stream=1)
         jitter = jitter / jitter.norm(dim=-1, keepdim=True).clamp(min=1e-12) * 0.1
-        v = v + jitter * torch.tensor([1.0, 0.0, 1.0], dtype=ctx.dtype, device=ctx.device) * ctx.dt
+        v = v + jitter * const(ctx, (1.0, 0.0, 1.0)) * ctx.dt
         v = v * 0.97
         speed = v.norm(dim=-1)
         sed = ctx.value("sediment")
@@ -908,9 +909,9 @@ def lorenz_attractor(n: int = 20000, dim: int = 3, **kw: Any) -> Simulation:
         i = index(ctx, n).to(ctx.scene.dtype)
         t = i / max(n, 1)
         angle = t * 2 * math.pi * 100.0
-        r = 0.5 + torch.remainder(torch.arange(n), 100).to(ctx.scene.dtype) * 0.01
+        r = 0.5 + torch.remainder(index(ctx, n), 100).to(ctx.scene.dtype) * 0.01
         x, y = 1.0 + r * torch.cos(angle) * 0.3, 1.0 + r * torch.sin(angle) * 0.3
-        z = 25.0 + torch.remainder(torch.arange(n), 50).to(ctx.scene.dtype) * 0.1
+        z = 25.0 + torch.remainder(index(ctx, n), 50).to(ctx.scene.dtype) * 0.1
         pos = torch.stack([x * scale, (z - 25.0) * scale, y * scale], -1)
         return {"pos": pos.expand(ctx.scene.num_worlds, n, 3).clone()}
 
@@ -937,13 +938,13 @@ def aurora(n: int = 150000, dim: int = 3, **kw: Any) -> Simulation:
         return {"pos": pos, "vel": vel, "charge": charge, "energy": torch.ones_like(charge)}
 
     def lorentz(ctx):
-        r = ctx.state.pos - torch.tensor([0.0, -0.8, 0.0], dtype=ctx.dtype, device=ctx.device)
+        r = ctx.state.pos - const(ctx, (0.0, -0.8, 0.0))
         r_len = r.norm(dim=-1, keepdim=True).clamp(min=0.1)
         rn = r / r_len
         field_b = torch.stack([-rn[..., 0] * rn[..., 1], 1.0 - rn[..., 1] ** 2, -rn[..., 2] * rn[..., 1]], -1) * 2.0 / r_len ** 2
         v = ctx.vel
         v = v + torch.cross(v, field_b, dim=-1) * ctx.value("charge")[..., None] * ctx.dt
-        v = v - torch.tensor([0.0, 0.1, 0.0], dtype=ctx.dtype, device=ctx.device) * ctx.dt
+        v = v - const(ctx, (0.0, 0.1, 0.0)) * ctx.dt
         ctx.set("energy", (v.norm(dim=-1) * 2.0 + (0.5 - ctx.state.pos[..., 1]).clamp(min=0)).clamp(max=2.0))
         ctx.vel = v * (1.0 - 0.3 * ctx.dt)
 
@@ -957,7 +958,7 @@ def aurora(n: int = 150000, dim: int = 3, **kw: Any) -> Simulation:
         pos = torch.where(low[..., None], new_pos, pos)
         vel = torch.where(low[..., None], new_vel, vel)
         ctx.set("energy", torch.where(low, 0.5, ctx.value("energy")))
-        wall = torch.tensor([True, False, True], device=ctx.device)
+        wall = constant((True, False, True), torch.bool, ctx.device)
         out = (pos.abs() > 1.2) & wall
         pos = torch.where(out, torch.sign(pos) * 1.2, pos)
         vel = torch.where(out, vel * -0.3, vel)
@@ -1027,7 +1028,7 @@ def rope(n: int = 40, dim: int = 2, **kw: Any) -> Simulation:
 
     def spawn(ctx):
         i = index(ctx, n).to(ctx.scene.dtype)
-        pos = torch.zeros(ctx.scene.num_worlds, n, dim, dtype=ctx.scene.dtype)
+        pos = torch.zeros(ctx.scene.num_worlds, n, dim, dtype=ctx.scene.dtype, device=ctx.scene.device)
         pos[..., 0] = -0.8 + i * rest
         pos[..., 1] = 0.8
         return {"pos": pos, "pinned": (index(ctx, n) == 0).expand(ctx.scene.num_worlds, n).clone()}
@@ -1078,13 +1079,13 @@ def soft_body(n: int = 33, dim: int = 2, **kw: Any) -> Simulation:
     ring_length = 2 * radius * math.sin(math.pi / ring)
 
     def spawn(ctx):
-        angle = torch.arange(ring, dtype=ctx.scene.dtype) * 2 * math.pi / ring
-        pts = torch.zeros(n, dim, dtype=ctx.scene.dtype)
+        angle = index(ctx, ring).to(ctx.scene.dtype) * 2 * math.pi / ring
+        pts = torch.zeros(n, dim, dtype=ctx.scene.dtype, device=ctx.scene.device)
         pts[1:, 0] = torch.cos(angle) * radius
         pts[1:, 1] = torch.sin(angle) * radius
         pts[:, 1] += 0.4
         return {"pos": pts.expand(ctx.scene.num_worlds, n, dim).clone(),
-                "vel": torch.tensor([0.5, 0.0, 0.0][:dim], dtype=ctx.scene.dtype).expand(ctx.scene.num_worlds, n, dim).clone()}
+                "vel": const(ctx, (0.5, 0.0, 0.0)[:dim]).expand(ctx.scene.num_worlds, n, dim).clone()}
 
     rules = [R.Gravity(g=2.0), R.RadialSprings(hub_stiffness=300.0, ring_stiffness=600.0, damping=0.5, hub_length=radius,
                                                ring_length=ring_length, hub_reaction=True), R.BounceWalls(restitution=0.6)]
@@ -1275,7 +1276,7 @@ def thought_storm(n: int = 18000, dim: int = 3, **kw: Any) -> Simulation:
         jitter = torch.stack([noise(ctx, pos * 3.0 + t * 3.0, 5 + k) for k in range(3)], -1)
         v = torch.where((e > 0.4)[..., None], v + jitter * ((e - 0.4) * 2.0 * dt)[..., None], v)
         push = ((dist - 0.7) * 5.0).clamp(min=0)
-        v = v - outward * push * dt + torch.tensor([0.0, 0.3, 0.0], dtype=ctx.dtype, device=ctx.device) * dt
+        v = v - outward * push * dt + const(ctx, (0.0, 0.3, 0.0)) * dt
         c = pos * 2.0 + t * 0.2
         drift = torch.stack([noise(ctx, c + eye[(k + 1) % 3] * 1000, 8) - noise(ctx, c - eye[(k + 1) % 3] * 1000, 8)
                              for k in range(3)], -1)

@@ -74,6 +74,19 @@ def test_decay_tween_remap_clamp_quantize_modulo():
     assert out["f"].min() >= -1.0 and out["f"].max() < 2.0  # [min, max): 2.0 wraps to -1.0
 
 
+def test_noise_is_rdpe_formula_on_the_seeded_noise():
+    from rdpe_torch import random as rnd
+    from rdpe_torch.rules.noise import NOISE_GAIN
+
+    f = torch.rand(30, generator=gen, dtype=F64)
+    out, sim = run(R.Noise("f", amplitude=0.5, frequency=2.0, time_scale=1.5), {"f": f})
+    pos = torch.linspace(-0.9, 0.9, 30, dtype=F64)[:, None].repeat(1, 3)
+    stream = rnd.mix32_int(0 * 0x10001 + 3 + 0x3C6EF372)  # the rule's stream 3 (rule index 0)
+    seed = rnd.mix32(sim.state.seed ^ stream)
+    q = pos[None] * 2.0 + (0.0 + DT) * 1.5  # rdpe: p.position * freq + vec3(t * time_scale), t the step's end
+    torch.testing.assert_close(out["f"], f + 0.5 * rnd.gradient_noise(q, seed)[0] * NOISE_GAIN[3])
+
+
 def test_noise_accumulates_gradient_noise_of_position_and_time():
     f = torch.zeros(40, dtype=F64)
     out1, sim = run(R.Noise("f", amplitude=0.5, frequency=2.0, time_scale=1.0), {"f": f})

@@ -28,6 +28,7 @@ from typing import TYPE_CHECKING, Any, Callable, Sequence, Union
 import torch
 from torch import Tensor
 
+from ..constants import constant
 from ..pairwise.terms import PairTerm
 from ..params import Input
 from .base import Rule
@@ -179,6 +180,14 @@ def check_channel(rule: Rule, field: str, name: Any, scene: "Scene", *, kinds: S
         raise ValueError(f"{where}: channel {name!r} has {comps} components; expected {' or '.join(map(str, components))}")
 
 
+def full_like(value: Any, like: Tensor) -> Tensor:
+    """``value`` (a number or a broadcastable tensor) as a tensor like ``like`` (a device fill for
+    numbers: no host-to-device copy inside a step)."""
+    if isinstance(value, Tensor):
+        return value.to(like.dtype).expand_as(like) if value.dim() <= like.dim() else value.to(like.dtype)
+    return torch.full_like(like, value)
+
+
 def read_float(ctx: "StepContext", name: str) -> Tensor:
     """A channel's current value in the scene's float dtype (int and bool channels converted)."""
     value = ctx.value(name)
@@ -256,9 +265,9 @@ class Set(Rule):
         elif callable(value) and not isinstance(value, (Tensor, Input)):
             value = value(ctx)
         elif isinstance(value, (list, tuple)):
-            value = torch.tensor(value, dtype=ctx.dtype, device=ctx.device)
+            value = constant(tuple(float(v) for v in value), ctx.dtype, ctx.device)
         elif isinstance(value, bool):
-            value = torch.tensor(value, device=ctx.device)
+            value = constant(value, torch.bool, ctx.device)
         else:
             value = ctx.param(value, like.dim())
         if value.dtype != like.dtype:

@@ -41,7 +41,7 @@ def _check_id(owner: str, value) -> None:
 
 def _set_state(ctx: StepContext, channel: str, mask: Tensor, to: int) -> None:
     old = ctx.value(channel)
-    ctx.set(channel, torch.where(mask, torch.tensor(to, dtype=old.dtype, device=old.device), old))
+    ctx.set(channel, torch.where(mask, torch.full_like(old, to), old))
 
 
 @dataclass(frozen=True, eq=False)
@@ -199,6 +199,6 @@ class Agent(Nested):
             target = ctx.value(self.state)
             for t in s.ordered():
                 move = here & ~taken & evaluate(self, f"{s.label} transition to {t.to}", t.condition, ctx)
-                target = torch.where(move, torch.tensor(t.to, dtype=target.dtype, device=target.device), target)
+                target = torch.where(move, torch.full_like(target, t.to), target)
                 taken = taken | move
             ctx.set(self.state, target)

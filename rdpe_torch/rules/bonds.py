@@ -225,7 +225,11 @@ class ChainSprings(_Springs):
 
     def partners(self, ctx: StepContext):
         b, n = ctx.scene.num_worlds, ctx.scene.num_particles
-        index = chain_bonds(n, self.length).to(ctx.device).long().expand(b, n, 2)
+        length = n if self.length is None else self.length
+        i = torch.arange(n, device=ctx.device)  # on the device: no host-to-device copy per step
+        first = (i % length) == 0
+        last = ((i % length) == length - 1) | (i == n - 1)
+        index = torch.stack([torch.where(first, NO_BOND, i - 1), torch.where(last, NO_BOND, i + 1)], -1).expand(b, n, 2)
         return index, index >= 0, _k(ctx, self.rest_length)
 
 

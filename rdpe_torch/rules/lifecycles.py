@@ -131,7 +131,7 @@ class SubEmitter(Rule):
             color = ctx.value("color")
             if self.child_color is not None:
                 c = self.child_color
-                c = c if isinstance(c, Tensor) else torch.tensor(c, dtype=ctx.dtype, device=ctx.device)
+                c = c if isinstance(c, Tensor) else constant(tuple(float(v) for v in c), ctx.dtype, ctx.device)
                 c = c.reshape(-1 if c.dim() == 2 else 1, 1, c.shape[-1])
                 if c.shape[-1] == 3:
                     c = torch.cat([c, torch.ones_like(c[..., :1])], -1)

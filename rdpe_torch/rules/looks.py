@@ -24,6 +24,7 @@ import torch
 from torch import Tensor
 
 from ..channels import Channel
+from ..constants import constant
 from ..scene import Scene
 from .actions import check_channel, write_alive
 from .base import Rule
@@ -70,7 +71,7 @@ def _missing_hint(name: str) -> str:
 
 def _color(ctx: StepContext, value: Color) -> Tensor:
     """A color parameter as ``[B or 1, 1, C]``."""
-    value = value if isinstance(value, Tensor) else torch.tensor(value, dtype=ctx.dtype, device=ctx.device)
+    value = value if isinstance(value, Tensor) else constant(tuple(float(v) for v in value), ctx.dtype, ctx.device)
     return value.reshape(1, 1, -1) if value.dim() == 1 else value.reshape(value.shape[0], 1, -1)
 
 

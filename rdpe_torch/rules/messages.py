@@ -75,7 +75,9 @@ def _scalar_channel(rule: Rule, field_name: str, name: str, scene: Scene, kinds=
 
 
 def _as_float(ctx: StepContext, value: Any) -> Tensor:
-    return value.to(ctx.dtype) if isinstance(value, Tensor) else torch.as_tensor(value, dtype=ctx.dtype, device=ctx.device)
+    if isinstance(value, Tensor):
+        return value.to(ctx.dtype)
+    return torch.full((ctx.scene.num_worlds, ctx.scene.num_particles), float(value), dtype=ctx.dtype, device=ctx.device)
 
 
 # ----------------------------------------------------------------------------- Diffuse
@@ -160,7 +162,7 @@ class Accumulate(NeighborRule):
     def apply(self, ctx: StepContext) -> None:
         if self.operation in ("max", "min"):
             p = ctx.pairs(self.radius)
-            values = p.gather(read_float(ctx, self.source)) * _as_float(ctx, falloff_weight(self.falloff, p.dist, p.radius))
+            values = p.gather(read_float(ctx, self.source)) * falloff_weight(self.falloff, p.dist, p.radius)
             big = torch.finfo(ctx.dtype).max
             if self.operation == "max":
                 extreme = torch.where(p.mask, values, -big).amax(2)

@@ -31,6 +31,7 @@ from .actions import (
     check_channel,
     check_operand,
     evaluate,
+    full_like,
     operand,
     read_float,
     write_alive,
@@ -171,8 +172,7 @@ class Clamp(_OneChannel):
 
     def new_value(self, ctx, value):
         lo, hi = (_like(ctx.scalar(v, 2), value) for v in (self.min, self.max))
-        return torch.minimum(torch.maximum(value, torch.as_tensor(lo, dtype=value.dtype, device=value.device)),
-                             torch.as_tensor(hi, dtype=value.dtype, device=value.device))
+        return torch.minimum(torch.maximum(value, full_like(lo, value)), full_like(hi, value))
 
 
 @dataclass(frozen=True, eq=False)
@@ -278,8 +278,8 @@ class Threshold(_InOut):
     def apply(self, ctx):
         x = read_float(ctx, self.input)
         on = x >= _like(ctx.scalar(self.threshold, 2), x)
-        above = torch.as_tensor(_like(ctx.scalar(self.above, 2), x), dtype=ctx.dtype, device=ctx.device)
-        below = torch.as_tensor(_like(ctx.scalar(self.below, 2), x), dtype=ctx.dtype, device=ctx.device)
+        above = full_like(_like(ctx.scalar(self.above, 2), x), x)
+        below = full_like(_like(ctx.scalar(self.below, 2), x), x)
         write_alive(ctx, self.output, torch.where(on, above, below))
 
 
@@ -302,8 +302,8 @@ class Hysteresis(_InOut):
         out = read_float(ctx, self.output)
         hi = x > _like(ctx.scalar(self.high, 2), x)
         lo = x < _like(ctx.scalar(self.low, 2), x)
-        on = torch.as_tensor(_like(ctx.scalar(self.on_value, 2), x), dtype=ctx.dtype, device=ctx.device)
-        off = torch.as_tensor(_like(ctx.scalar(self.off_value, 2), x), dtype=ctx.dtype, device=ctx.device)
+        on = full_like(_like(ctx.scalar(self.on_value, 2), x), x)
+        off = full_like(_like(ctx.scalar(self.off_value, 2), x), x)
         write_alive(ctx, self.output, torch.where(hi, on, torch.where(lo, off, out)))
 
 
@@ -329,8 +329,8 @@ class Latch(_InOut):
         on = evaluate(self, "set_condition", self.set_condition, ctx)
         if out.dim() == 3:
             reset, on = reset[..., None], on[..., None]
-        sv = torch.as_tensor(_like(ctx.scalar(self.set_value, 2), out), dtype=ctx.dtype, device=ctx.device)
-        rv = torch.as_tensor(_like(ctx.scalar(self.reset_value, 2), out), dtype=ctx.dtype, device=ctx.device)
+        sv = full_like(_like(ctx.scalar(self.set_value, 2), out), out)
+        rv = full_like(_like(ctx.scalar(self.reset_value, 2), out), out)
         write_alive(ctx, self.output, torch.where(reset, rv, torch.where(on, sv, out)))
 
 
