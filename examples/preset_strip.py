@@ -6,6 +6,7 @@
 from __future__ import annotations
 
 import sys
+from pathlib import Path
 
 import torch
 
@@ -36,4 +37,10 @@ def main(path: str, names: list[str], size: int = 128) -> None:
 
 if __name__ == "__main__":
     torch.set_num_threads(1)
-    main(sys.argv[1], sys.argv[2:])
+    if sys.argv[1:] == ["--smoke"]:  # the test suite's quick run: two small tiles into a temporary file
+        import tempfile  # noqa: PLC0415
+
+        SIZES.update({"agent_demo": (60, 3), "rope": (10, 3)})
+        main(str(Path(tempfile.mkdtemp()) / "strip.png"), ["agent_demo", "rope"], size=32)
+    else:
+        main(sys.argv[1], sys.argv[2:])
