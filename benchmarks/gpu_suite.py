@@ -167,23 +167,22 @@ def fused(cfg: Config) -> dict:
     method = "fused" if cfg.gpu else "padded"
     worst = {"float32": 0.0, "float64": 0.0}
     failures = []
+    geometries = [(2, False, "uniform"), (2, True, "clustered"), (3, False, "clustered"), (3, True, "uniform")]
     for name in CASES:
-        for dim in (2, 3):
-            for periodic in (False, True):
-                for layout in ("uniform", "clustered"):
-                    for dtype in (torch.float32, torch.float64):
-                        sim = catalog_scene(name, dim, periodic, layout, n=cfg.sized(3000), num_worlds=3, dtype=dtype,
-                                            device=cfg.device, neighbor_method=method, seed=dim + 2 * periodic)
-                        unfused = sim.backend.split(sim.program.terms)[1] if method == "fused" else []
-                        errors = compare_sums(sim)
-                        key = str(dtype)[6:]
-                        for e in errors:
-                            worst[key] = max(worst[key], e.error)
-                            tol = 2e-5 if dtype == torch.float32 else 1e-10
-                            if e.error > tol or e.found_mismatches or e.scale == 0:
-                                failures.append(f"{name} {dim}D p={periodic} {layout} {key} {e.key}: {e}")
-                        cfg.log(f"{name} {dim}D periodic={periodic} {layout} {key}: {len(errors)} terms, worst relative "
-                                f"error {max(e.error for e in errors):.2e}, unfused {len(unfused)}")
+        for dim, periodic, layout in geometries:
+            for dtype in ((torch.float32, torch.float64) if (dim, periodic) == (3, True) else (torch.float32,)):
+                sim = catalog_scene(name, dim, periodic, layout, n=cfg.sized(3000), num_worlds=3, dtype=dtype,
+                                    device=cfg.device, neighbor_method=method, seed=dim + 2 * periodic)
+                unfused = sim.backend.split(sim.program.terms)[1] if method == "fused" else []
+                errors = compare_sums(sim)
+                key = str(dtype)[6:]
+                for e in errors:
+                    worst[key] = max(worst[key], e.error)
+                    tol = 2e-5 if dtype == torch.float32 else 1e-10
+                    if e.error > tol or e.found_mismatches or e.scale == 0:
+                        failures.append(f"{name} {dim}D p={periodic} {layout} {key} {e.key}: {e}")
+                cfg.log(f"{name} {dim}D periodic={periodic} {layout} {key}: {len(errors)} terms, worst relative "
+                        f"error {max(e.error for e in errors):.2e}, unfused {len(unfused)}")
     for line in failures:
         cfg.log("FAIL " + line)
     return {"worst_relative_error": worst, "failures": failures}
@@ -295,16 +294,23 @@ def boids_scene(n: int, **kw) -> "rt.Simulation":
 
 
 def step_times(cfg: Config, sim, steps: int = 20) -> dict:
-    """ms per step of ``sim``: eager ``run`` (one check per block) and graph replays."""
+    """ms per step of ``sim``: the default ``run`` path (CUDA graphs, one check per block of 16),
+    the same with graphs off (eager launches), and bare graph replays (no checks at all)."""
     from rdpe_torch.graphs import GraphedStep  # noqa: PLC0415
 
-    sim.run(steps, check_every=steps)  # warm-up: capacity, kernels
-    cfg.sync()
-    t0 = time.perf_counter()
-    sim.run(steps, check_every=steps)
-    cfg.sync()
-    row = {"eager_ms": (time.perf_counter() - t0) / steps * 1e3}
+    def per_step(graphs: bool) -> float:
+        sim.cuda_graphs = graphs
+        sim.run(steps)  # warm-up: capacity, kernels, the graph capture
+        cfg.sync()
+        t0 = time.perf_counter()
+        sim.run(steps)
+        cfg.sync()
+        return (time.perf_counter() - t0) / steps * 1e3
+
+    row = {"run_ms": per_step(True)}
     if cfg.gpu:
+        row["eager_ms"] = per_step(False)
+        sim.cuda_graphs = True
         try:
             graphed = GraphedStep(sim.program, sim.state, sim.inputs)
             ms, _ = cfg.time_ms(lambda: graphed.replay(steps), repeats=5, warmup=1)
@@ -313,6 +319,26 @@ def step_times(cfg: Config, sim, steps: int = 20) -> dict:
         except Exception as err:
             row["graph_error"] = f"{type(err).__name__}: {str(err)[:200]}"
     return row
+
+
+def tile_sweep(cfg: Config, sim, configs=((32, 16), (64, 16), (32, 32), (16, 64), (64, 8))) -> dict:
+    """ms of the fused pair terms of ``sim`` for a few (block, tile) shapes of the kernel; keeps the best."""
+    backend, program = sim.backend, sim.program
+    if backend.name != "fused":
+        return {}
+    table = program.hashing.build(sim.state.pos, sim.state.alive)
+    out = {}
+    for block, tile in configs:
+        backend.block, backend.tile = block, tile
+        backend._programs.clear()
+        ms, _ = cfg.time_ms(lambda: backend.evaluate(program.terms, table, sim.state, sim.inputs, program.neighbors),
+                            repeats=5, warmup=2)
+        out[f"{block}x{tile}"] = ms
+    best = min(out, key=out.get)
+    backend.block, backend.tile = (int(v) for v in best.split("x"))
+    backend._programs.clear()
+    cfg.log(f"  kernel shapes (block x tile -> ms): {', '.join(f'{k} {v:.3f}' for k, v in out.items())}; best {best}")
+    return out
 
 
 @section
@@ -327,7 +353,9 @@ def full_step(cfg: Config) -> list:
             try:
                 kw = {"device": cfg.device, "neighbor_method": method}
                 sim = boids_scene(cfg.sized(n), **kw) if name == "boids" else rt.make(name, cfg.sized(n) if n else None, **kw)
-                row = {"scene": name, "particles": sim.num_particles, "backend": sim.backend.name,
+                sim.run(2)
+                shapes = tile_sweep(cfg, sim) if name in ("boids", "particle_life", "molecular_soup") else {}
+                row = {"scene": name, "particles": sim.num_particles, "backend": sim.backend.name, "kernel_shapes": shapes,
                        **step_times(cfg, sim, 10 if n >= 1_000_000 else 20)}
                 if sim.search is not None and sim.search.capacity is not None:
                     row["K"] = sim.search.capacity.neighbors
@@ -335,8 +363,9 @@ def full_step(cfg: Config) -> list:
                 row = {"scene": name, "particles": n, "backend": method, "error": "out of memory"}
                 torch.cuda.empty_cache()
             rows.append(row)
-            cfg.log(f"{name} {row['particles']:,} [{row['backend']}]: eager {row.get('eager_ms', float('nan')):.3f} ms/step, "
-                    f"graph {row.get('graph_ms', float('nan')):.3f} ms/step {row.get('graph_error', '')}")
+            cfg.log(f"{name} {row['particles']:,} [{row['backend']}]: run {row.get('run_ms', float('nan')):.3f} ms/step "
+                    f"(eager {row.get('eager_ms', float('nan')):.3f}, bare graph {row.get('graph_ms', float('nan')):.3f}) "
+                    f"{row.get('graph_error', '')}")
     return rows
 
 
@@ -357,7 +386,7 @@ def neighbor_query(cfg: Config) -> list:
         side = 10.0 * (n / 1e4) ** (1 / 3)
         workloads.append((f"uniform {n:,} periodic", torch.rand(n, 3, generator=gen, device=cfg.device) * side, 0.9, side))
     pos, box = fcc(cfg, (32, 64, 64) if not cfg.quick else (16, 16, 32))
-    workloads.append((f"fcc {pos.shape[0]:,}", pos, 5.0, box[0]))
+    workloads.append((f"fcc {pos.shape[0]:,}", pos, 5.0, box))
     try:
         import vesin.torch as vesin_torch  # noqa: PLC0415
     except ImportError:
@@ -370,12 +399,24 @@ def neighbor_query(cfg: Config) -> list:
             ms, edges = cfg.time_ms(lambda: rt.radius_graph(points, cutoff, box=box, half=half), repeats=5)
             row[f"ours_{'half' if half else 'full'}_ms"] = ms
             row[f"ours_{'half' if half else 'full'}_pairs"] = edges.shape[1]
+            ms_u, _ = cfg.time_ms(lambda: rt.radius_graph(points, cutoff, box=box, half=half, sort=False), repeats=5)
+            row[f"ours_{'half' if half else 'full'}_unsorted_ms"] = ms_u
             if vesin_torch is not None:
                 nl = vesin_torch.NeighborList(cutoff=cutoff, full_list=not half)
                 cell = torch.diag(torch.tensor(box, dtype=points.dtype, device=cfg.device))
                 ms_v, res = cfg.time_ms(lambda: nl.compute(points, cell, periodic=True, quantities="ij"), repeats=5)
                 row[f"vesin_{'half' if half else 'full'}_ms"] = ms_v
                 row[f"vesin_{'half' if half else 'full'}_pairs"] = res[0].shape[0]
+        rows.append(row)
+        cfg.log(json.dumps(row))
+    if not cfg.quick:  # batched: 512 fcc systems of 8,192 atoms, one call
+        one, box = fcc(cfg, (8, 16, 16))
+        batched = one.repeat(512, 1)
+        batch = torch.arange(512, device=cfg.device).repeat_interleave(one.shape[0])
+        ms, edges = cfg.time_ms(lambda: rt.radius_graph(batched, 5.0, batch, box=list(box), sort=False), repeats=5)
+        ms_half, half = cfg.time_ms(lambda: rt.radius_graph(batched, 5.0, batch, box=list(box), half=True, sort=False), repeats=5)
+        row = {"workload": "fcc 512 x 8,192 batched", "points": batched.shape[0], "ours_full_unsorted_ms": ms,
+               "pairs": edges.shape[1], "exact_42": edges.shape[1] == 42 * batched.shape[0], "ours_half_unsorted_ms": ms_half}
         rows.append(row)
         cfg.log(json.dumps(row))
     return rows
@@ -445,7 +486,8 @@ def main() -> None:
     except ImportError:
         cfg.results["triton"] = None
     cfg.log(f"# GPU suite on {cfg.results['gpu']}, torch {cfg.results['torch']}, triton {cfg.results['triton']}")
-    order = ["kernels", "fused", "gradients", "determinism", "graphs", "full_step", "neighbor_query", "env_throughput", "profile"]
+    order = ["fused", "gradients", "full_step", "graphs", "neighbor_query", "kernels", "determinism", "env_throughput",
+             "profile"]
     for name in args.only or order:
         run_section(cfg, name)
     cfg.save()

@@ -7,7 +7,7 @@ Build a :class:`Simulation` from rules (:mod:`rdpe_torch.rules`), step it, read 
 from . import fields, rules
 from .channels import Channel
 from .fields import Field
-from .module import SimModule
+from .module import NonFiniteGradientError, SimModule
 from .params import Input
 from .presets import PRESETS, make
 from .simulation import NonFiniteStateError, Simulation, StepInfo
@@ -23,6 +23,7 @@ from .spatial import (
 )
 from .spawn import Box, Disk, Gaussian, Lattice, Shell, Spawn, SpawnContext, Sphere
 from .state import ParticleState
+from .threads import get_threads, set_threads, threads
 
 __version__ = "0.1.0"
 
@@ -39,6 +40,7 @@ __all__ = [
     "NeighborCapacity",
     "NeighborSearch",
     "Neighbors",
+    "NonFiniteGradientError",
     "NonFiniteStateError",
     "ParticleState",
     "Shell",
@@ -52,7 +54,10 @@ __all__ = [
     "brute_force_pairs",
     "fields",
     "find_neighbors",
+    "get_threads",
     "make",
     "radius_graph",
     "rules",
+    "set_threads",
+    "threads",
 ]
