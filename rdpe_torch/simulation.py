@@ -74,26 +74,44 @@ def _threaded(method):
     return wrapper
 
 
+def _moved(value: Any, device: torch.device) -> Any:
+    """``value`` with every tensor inside it (rules, dataclasses, tuples, lists, dicts) on ``device``."""
+    if isinstance(value, Tensor):
+        return value.to(device)
+    if dataclasses.is_dataclass(value) and not isinstance(value, type) and not isinstance(value, Input):
+        changes = {}
+        for f in dataclasses.fields(value):
+            if not f.init:
+                continue
+            old = getattr(value, f.name)
+            new = _moved(old, device)
+            if new is not old:
+                changes[f.name] = new
+        return dataclasses.replace(value, **changes) if changes else value
+    if isinstance(value, (tuple, list)):
+        items = [_moved(v, device) for v in value]
+        return type(value)(items) if any(a is not b for a, b in zip(items, value)) else value
+    if isinstance(value, dict):
+        items = {k: _moved(v, device) for k, v in value.items()}
+        return items if any(items[k] is not value[k] for k in value) else value
+    return value
+
+
 def _move_rule(rule: Rule, device: torch.device) -> Rule:
-    changes = {}
-    for f in dataclasses.fields(rule):
-        value = getattr(rule, f.name)
-        if isinstance(value, Tensor):
-            changes[f.name] = value.to(device)
-        elif isinstance(value, Rule):
-            changes[f.name] = _move_rule(value, device)
-    return dataclasses.replace(rule, **changes) if changes else rule
+    return _moved(rule, device)
 
 
-def _inputs_of(rule: Rule) -> list[Input]:
-    found = []
-    for f in dataclasses.fields(rule):
-        value = getattr(rule, f.name)
-        if isinstance(value, Input):
-            found.append(value)
-        elif isinstance(value, Rule):
-            found += _inputs_of(value)
-    return found
+def _inputs_of(value: Any) -> list[Input]:
+    """Every ``Input`` inside a rule: its fields, nested rules, dataclasses, tuples, lists, dicts."""
+    if isinstance(value, Input):
+        return [value]
+    if dataclasses.is_dataclass(value) and not isinstance(value, type):
+        return [found for f in dataclasses.fields(value) for found in _inputs_of(getattr(value, f.name))]
+    if isinstance(value, (tuple, list)):
+        return [found for v in value for found in _inputs_of(v)]
+    if isinstance(value, dict):
+        return [found for v in value.values() for found in _inputs_of(v)]
+    return []
 
 
 def _check_arguments(num_particles, num_worlds, world_offset, dim, dt, substeps, integrator, nan_policy, dtype,
@@ -215,6 +233,7 @@ class Simulation:
         for name in channels:
             if name in BUILTIN_CHANNELS or name in ("pos", "vel") or not isinstance(name, str):
                 raise ValueError(f"channels[{name!r}]: expected a new name (not a built-in field)")
+        channels = {**self._declared_channels(rules), **channels}
         lower, upper = parse_bounds(bounds, dim)
         declared = {a for rule in rules for a in rule.periodic_axes(dim)}
         wraps = parse_periodic(periodic, dim, declared)
@@ -244,7 +263,8 @@ class Simulation:
                                                              dtype=dtype, device=device))
         self.search = self._make_search()
         dense = self.search is None or self.search.hash.uses_dense(num_worlds * num_particles)
-        self.backend, self._list_method = choose_backend(neighbor_method, device, dtype, dim, dense, max_neighbors is not None)
+        self.backend, self._list_method = choose_backend(neighbor_method, device, dtype, dim, dense, max_neighbors is not None,
+                                                         self._channel_kinds())
         self._program: StepProgram | None = None
         self._program_key: tuple = ()
         self._carry: tuple[ParticleState, Tensor] | None = None
@@ -267,6 +287,23 @@ class Simulation:
         if not callable(spawn):
             raise TypeError(f"spawn: expected a Spawn or a callable, got {type(spawn).__name__}")
         return num_types
+
+    def _channel_kinds(self) -> dict[str, str]:
+        return {name: spec.kind for name, spec in self.scene.channels.items()}
+
+    @staticmethod
+    def _declared_channels(rules: Sequence[Rule]) -> dict:
+        """The channels rules declare themselves (:meth:`Rule.declared_channels`); two different
+        declarations of one name are an error."""
+        found: dict = {}
+        for i, rule in enumerate(rules):
+            for name, spec in rule.declared_channels().items():
+                spec = channel_spec(name, spec)
+                if name in found and found[name] != spec:
+                    raise ValueError(f"rules[{i}] ({rule.label}): declares the channel {name!r} as {spec}, another "
+                                     f"rule as {found[name]}; declare it once with channels={{{name!r}: ...}}")
+                found[name] = spec
+        return found
 
     @staticmethod
     def _field_grids(fields: Sequence[Field], dim: int, lower, upper, periodic, dt: float) -> dict:
@@ -374,7 +411,7 @@ class Simulation:
             try:
                 rule.validate(self.scene)
             except (ValueError, TypeError) as err:
-                raise type(err)(f"spawn: type ids reach {self.scene.num_types - 1} (rules' included), but rules[{i}] ({rule.label}): "
+                raise type(err)(f"spawn: type ids reach {self.scene.num_types - 1}, but rules[{i}] ({rule.label}): "
                                 f"{err}") from None
 
     # ------------------------------------------------------------------ properties
@@ -802,7 +839,7 @@ class Simulation:
         self.state = self.state.to(device)
         dense = self.search is None or self.search.hash.uses_dense(self.num_worlds * self.num_particles)
         self.backend, self._list_method = choose_backend(self.neighbor_method, device, self.scene.dtype, self.scene.dim,
-                                                         dense, self.max_neighbors is not None)
+                                                         dense, self.max_neighbors is not None, self._channel_kinds())
         self.search = self._make_search()
         self._program = None
         return self

@@ -283,3 +283,31 @@ def test_agent_on_a_float_state_channel_and_batched_worlds():
     sim = channel_scene([agent], pos, channels={"s": 0, "p": 0, "energy": 0}, values={"energy": energy})
     sim.step()
     assert sim.state.channels["s"].tolist() == [[0.0, 1.0, 1.0], [1.0, 0.0, 0.0]]
+
+
+def test_nested_rules_draw_their_own_random_numbers():
+    """Two Maybe rules inside one action: independent streams (not the wrapper's, twice)."""
+    n = 4000
+    always = lambda ctx: torch.ones(ctx.scene.num_worlds, ctx.scene.num_particles, dtype=torch.bool)  # noqa: E731
+    rules = [R.OnCondition(always, [R.Maybe(0.5, R.Set("a", 1.0)), R.Maybe(0.5, R.Set("b", 1.0))])]
+    sim = rt.Simulation(n, rules, dim=2, channels={"a": rt.Channel(), "b": rt.Channel()}, seed=3)
+    sim.step()
+    a, b = sim.state.channels["a"][0] > 0, sim.state.channels["b"][0] > 0
+    assert abs(float(a.double().mean()) - 0.5) < 0.05 and abs(float(b.double().mean()) - 0.5) < 0.05
+    both = float((a & b).double().mean())
+    assert abs(both - 0.25) < 0.04, both  # independent: a quarter of the particles get both
+
+
+def test_inputs_and_tensors_inside_actions_are_found_and_moved():
+    from rdpe_torch.simulation import _inputs_of, _moved
+
+    push = rt.Input("push", default=0.0)
+    rule = R.OnCondition(lambda ctx: ctx.state.pos[..., 0] > 0, [R.Set("a", push), R.Set("b", torch.tensor([2.0]))])
+    assert [i.name for i in _inputs_of(rule)] == ["push"]
+    moved = _moved(rule, torch.device("meta"))
+    assert moved.action[1].value.device.type == "meta" and rule.action[1].value.device.type == "cpu"
+    sim = rt.Simulation(10, [rule], dim=2, channels={"a": rt.Channel(), "b": rt.Channel()}, seed=0)
+    sim.set_inputs(push=torch.tensor([3.0]))
+    sim.step()
+    right = sim.state.pos[0, :, 0] > 0
+    assert torch.all(sim.state.channels["a"][0][right] == 3.0)

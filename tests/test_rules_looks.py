@@ -4,6 +4,8 @@ a shrunk particle disappears; a scene without looks has no color or scale channe
 
 from __future__ import annotations
 
+import dataclasses
+
 import pytest
 import torch
 
@@ -65,9 +67,32 @@ def test_fade_and_shrink_do_not_compound():
     assert sim.state.channels["color"][0, :, :3].eq(1.0).all()
 
 
+def test_looks_rules_declare_their_channels_and_the_scene_may_override_them():
+    sim = rt.Simulation(4, [R.Age(), R.FadeOut(1.0), R.OnCondition(lambda ctx: ctx.state.age > 1, R.Grow())])
+    assert sim.state.channels["color"].shape == (1, 4, 4) and sim.state.channels["color"].eq(1.0).all()
+    assert sim.state.channels["scale"].shape == (1, 4)  # declared through the event's inner rule
+    own = rt.Simulation(4, [R.Age(), R.ShrinkOut(1.0)], channels={"scale": rt.Channel("float", 0, default=0.5)})
+    assert own.state.channels["scale"].eq(0.5).all()
+
+
+def test_conflicting_channel_declarations_are_an_error():
+    @dataclasses.dataclass(frozen=True, eq=False)
+    class Odd(R.Gravity):
+        def declared_channels(self):
+            return {"scale": rt.Channel("int", 0)}
+
+    with pytest.raises(ValueError, match="declares the channel 'scale'"):
+        rt.Simulation(4, [R.ShrinkOut(1.0), Odd()])
+
+
 def test_missing_channel_errors_say_how_to_declare_it():
-    with pytest.raises(ValueError, match="FadeOut: the scene has no 'color' channel; declare it"):
-        rt.Simulation(4, [R.Age(), R.FadeOut(1.0)])
+    @dataclasses.dataclass(frozen=True, eq=False)
+    class Hidden(R.FadeOut):  # a look that does not declare its channel
+        def declared_channels(self):
+            return {}
+
+    with pytest.raises(ValueError, match="Hidden: the scene has no 'color' channel; declare it"):
+        rt.Simulation(4, [R.Age(), Hidden(1.0)])
     with pytest.raises(ValueError, match="ColorOverLife.start: expected an RGB or RGBA color"):
         rt.Simulation(4, [R.ColorOverLife((1.0, 0.0), (0.0, 0.0, 0.0))], channels={"color": looks.COLOR})
 

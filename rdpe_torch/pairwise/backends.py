@@ -15,7 +15,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any, Sequence
+from typing import Any, Mapping, Sequence
 
 import torch
 from torch import Tensor
@@ -140,8 +140,10 @@ class FusedBackend:
     name = "fused"
     syncs = False
 
-    def __init__(self, dim: int, dtype: torch.dtype, block: int | None = None, tile: int | None = None) -> None:
+    def __init__(self, dim: int, dtype: torch.dtype, block: int | None = None, tile: int | None = None,
+                 channel_kinds: Mapping[str, str] | None = None) -> None:
         self.dim, self.dtype = dim, dtype
+        self.channel_kinds = dict(channel_kinds or {})
         self.block, self.tile = block, tile
         self.fallback = DenseBackend()
         self._programs: dict[int, tuple[Any, FusedProgram | None, list, list]] = {}
@@ -152,7 +154,7 @@ class FusedBackend:
         fused, rest = [], []
         for bound in terms:
             try:
-                kernel_source([bound], self.dim, "float32")  # traced and emitted: every op must have code
+                kernel_source([bound], self.dim, "float32", self.channel_kinds)  # every op must have code
             except Unsupported:
                 rest.append(bound)
             else:
@@ -165,7 +167,8 @@ class FusedBackend:
         if entry is None or entry[0] is not terms:
             fused, rest = self.split(terms)
             options = {k: v for k, v in (("block", self.block), ("tile", self.tile)) if v is not None}
-            program = FusedProgram.build(fused, self.dim, self.dtype, **options) if fused else None
+            program = (FusedProgram.build(fused, self.dim, self.dtype, self.channel_kinds, **options)
+                       if fused else None)
             entry = (terms, program, fused, rest)
             if len(self._programs) >= 32:
                 self._programs.clear()
@@ -210,9 +213,10 @@ def fused_supported(device: torch.device, dtype: torch.dtype) -> tuple[bool, str
 
 
 def choose_backend(method: str, device: torch.device, dtype: torch.dtype, dim: int, dense_table: bool,
-                   capped: bool) -> tuple[Any, str]:
+                   capped: bool, channel_kinds: Mapping[str, str] | None = None) -> tuple[Any, str]:
     """The backend for ``method`` (``"auto"``, ``"compact"``, ``"padded"``, ``"triton"``, ``"fused"``)
-    and the dense list method it uses, with why (``backend.reason``)."""
+    and the dense list method it uses, with why (``backend.reason``); ``channel_kinds``: the
+    scene's channel kinds by name (the fused kernel reads bool channels as bools)."""
     fused_ok, why = fused_supported(device, dtype)
     if not dense_table:
         fused_ok, why = False, "the cell table is sparse (a region much larger than the particles)"
@@ -221,12 +225,12 @@ def choose_backend(method: str, device: torch.device, dtype: torch.dtype, dim: i
     if method in ("triton", "fused"):
         if not fused_ok:
             raise ValueError(f"neighbor_method: {method!r} needs the fused kernel, but {why}")
-        backend = FusedBackend(dim, dtype)
+        backend = FusedBackend(dim, dtype, channel_kinds=channel_kinds)
         backend.reason = f"neighbor_method={method!r}"
         return backend, "triton" if device.type == "cuda" else "padded"
     if method == "auto":
         if device.type == "cuda" and fused_ok:
-            backend = FusedBackend(dim, dtype)
+            backend = FusedBackend(dim, dtype, channel_kinds=channel_kinds)
             backend.reason = "CUDA with Triton: one fused kernel"
             return backend, "triton" if dtype == torch.float32 else "padded"
         if device.type == "cpu":

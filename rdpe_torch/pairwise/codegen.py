@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import hashlib
 from dataclasses import dataclass, field
-from typing import Any, Sequence
+from typing import Any, Mapping, Sequence
 
 from torch import Tensor
 
@@ -92,8 +92,9 @@ class SymTable:
 class SymPair:
     """A traced pair (see :mod:`rdpe_torch.pairwise.terms` for the attributes)."""
 
-    def __init__(self, tracer: Tracer, dim: int, plan: Plan) -> None:
+    def __init__(self, tracer: Tracer, dim: int, plan: Plan, channel_kinds: Mapping[str, str] | None = None) -> None:
         self.tracer, self.dim, self.plan = tracer, dim, plan
+        self.channel_kinds = channel_kinds or {}
         self.disp = VecExpr(tuple(tracer.leaf(f"d{a}") for a in "xyz"[:dim]))
         self.dist2 = tracer.leaf("d2")
         self.dist = pair_distance(self.dist2)
@@ -121,10 +122,15 @@ class SymPair:
         return self.tracer.leaf("nb.type", "i")
 
     def own(self, name: str) -> Expr:
-        return self.tracer.leaf(f"own.c{self._channel(name)}")
+        return self._typed(name, self.tracer.leaf(f"own.c{self._channel(name)}"))
 
     def other(self, name: str) -> Expr:
-        return self.tracer.leaf(f"nb.c{self._channel(name)}")
+        return self._typed(name, self.tracer.leaf(f"nb.c{self._channel(name)}"))
+
+    def _typed(self, name: str, column: Expr) -> Expr:
+        """A channel column (loaded in the kernel's float dtype) as the channel's kind: a bool
+        channel's 0/1 values become a pair bool; int channels stay exact floats."""
+        return column > 0.5 if self.channel_kinds.get(name) == "bool" else column
 
     def _channel(self, name: str) -> int:
         if name not in self.plan.channels:
@@ -140,15 +146,17 @@ class TracedTerm:
     reduce: str
 
 
-def trace_terms(terms: Sequence[BoundTerm], dim: int) -> tuple[Tracer, Plan, list[TracedTerm]]:
-    """Trace every term (raises :class:`Unsupported` if one cannot be expressed)."""
+def trace_terms(terms: Sequence[BoundTerm], dim: int,
+                channel_kinds: Mapping[str, str] | None = None) -> tuple[Tracer, Plan, list[TracedTerm]]:
+    """Trace every term (raises :class:`Unsupported` if one cannot be expressed); ``channel_kinds``
+    names the kind (``"float"``, ``"int"``, ``"bool"``) of the channels terms read."""
     tracer = Tracer()
     plan = Plan()
     slots = _Slots(tracer, plan)
     traced = []
     for bound in terms:
         term = bound.term
-        pair = SymPair(tracer, dim, plan)
+        pair = SymPair(tracer, dim, plan, channel_kinds)
         radius = slots.value(term.radius)
         if isinstance(radius, SymTable):
             radius = radius[pair.type_i, pair.type_j]
@@ -203,9 +211,10 @@ class Source:
 _INDENT = "    "
 
 
-def kernel_source(terms: Sequence[BoundTerm], dim: int, dtype_name: str) -> Source:
+def kernel_source(terms: Sequence[BoundTerm], dim: int, dtype_name: str,
+                  channel_kinds: Mapping[str, str] | None = None) -> Source:
     """The kernel's source for ``terms`` (``dtype_name``: ``"float32"`` or ``"float64"``)."""
-    tracer, plan, traced = trace_terms(terms, dim)
+    tracer, plan, traced = trace_terms(terms, dim, channel_kinds)
     em = TritonEmitter(_leaf, _table_lookup(plan))
     acc_lines, update_lines, store_lines = [], [], []
     col = 0

@@ -10,7 +10,7 @@ and differentiates them: gradients are the torch backend's, on any device.
 from __future__ import annotations
 
 import dataclasses
-from typing import Any, Callable, Sequence
+from typing import Any, Callable, Mapping, Sequence
 
 import torch
 from torch import Tensor
@@ -53,8 +53,9 @@ class FusedProgram:
         return self.source.plan
 
     @classmethod
-    def build(cls, terms: Sequence[BoundTerm], dim: int, dtype: torch.dtype, **kw: Any) -> "FusedProgram":
-        source = kernel_source(terms, dim, "float64" if dtype == torch.float64 else "float32")
+    def build(cls, terms: Sequence[BoundTerm], dim: int, dtype: torch.dtype,
+              channel_kinds: Mapping[str, str] | None = None, **kw: Any) -> "FusedProgram":
+        source = kernel_source(terms, dim, "float64" if dtype == torch.float64 else "float32", channel_kinds)
         return cls(tuple(terms), source, compile_kernel(source), dim, **kw)
 
     def grad_inputs(self, pos: Tensor, vel: Tensor, channels: dict[str, Tensor], inputs: dict | None) -> list[Tensor]:

@@ -85,7 +85,8 @@ def run_rules(ctx: "StepContext", rules: Sequence[Rule], stage: str, group: int 
     for k, rule in enumerate(rules):
         prefix = f"{group}.{k}:"
         own = {name[len(prefix):]: v for name, v in mine.items() if name.startswith(prefix)}
-        inner = ctx.derived(sums_by_path={**ctx.sums_by_path, ctx.path: own}) if own else ctx
+        path = ctx.path + (group, k)  # its own random streams too
+        inner = ctx.derived(path=path, sums_by_path={**ctx.sums_by_path, path: own})
         if stage == "velocity":
             rule.apply(inner)
         else:
@@ -142,6 +143,12 @@ class Nested(Rule):
 
     def periodic_axes(self, dim: int) -> tuple[int, ...]:
         return tuple(sorted({a for r in self._inner() for a in r.periodic_axes(dim)}))
+
+    def declared_channels(self) -> dict:
+        return {name: spec for r in self._inner() for name, spec in r.declared_channels().items()}
+
+    def produced_types(self) -> tuple[int, ...]:
+        return tuple(t for r in self._inner() for t in r.produced_types())
 
     def requires(self) -> frozenset[str]:
         return frozenset().union(*(r.requires() for r in self._inner())) if self._inner() else frozenset()

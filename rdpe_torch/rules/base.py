@@ -74,6 +74,11 @@ class Rule:
         """Axes this rule needs to wrap (``WrapWalls``); the scene is periodic on them."""
         return ()
 
+    def declared_channels(self) -> dict[str, Any]:
+        """Channels this rule declares itself (name -> :class:`~rdpe_torch.channels.Channel`): a
+        scene allocates them unless its ``channels=`` names them (e.g. the looks' ``color``)."""
+        return {}
+
     def produced_types(self) -> tuple[int, ...]:
         """Type ids this rule gives particles (a scene that infers its number of types counts them)."""
         return ()

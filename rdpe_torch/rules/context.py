@@ -241,8 +241,11 @@ class StepContext:
         return rnd.normal(self.state.seed, self.state.step, self.stream(stream), shape, self.dtype)
 
     def stream(self, stream: int = 0) -> int:
-        """The id of this rule's random stream ``stream``."""
-        return rnd.mix32_int(self.rule_index * 0x10001 + stream + 0x3C6EF372)
+        """The id of this rule's random stream ``stream`` (a nested rule's path mixed in)."""
+        key = self.rule_index
+        for part in self.path[1:]:
+            key = rnd.mix32_int(key * 0x9E3779B1 + part + 1)
+        return rnd.mix32_int(key * 0x10001 + stream + 0x3C6EF372)
 
     # ------------------------------------------------------------------ neighbors
     def sums(self) -> dict[str, Any]:

@@ -4,9 +4,8 @@
 (``Grow`` is in :mod:`rdpe_torch.rules.signals`).
 
 rdpe injects ``scale`` into every particle and has an RGB ``#[color]`` field; here a scene has
-them only if it declares them (model only what a scene needs)::
-
-    Simulation(..., channels={**looks.channels_for(rules), ...})   # {"color": COLOR, "scale": SCALE}
+them only if a rule uses them: the looks rules declare them (:meth:`Rule.declared_channels`), and a
+scene's own ``channels=`` entry for ``color`` or ``scale`` (another default) takes precedence.
 
 :data:`COLOR` starts white and opaque, :data:`SCALE` at 1. The renderer
 (:class:`rdpe_torch.render.Renderer`) draws a scene's ``color`` channel (alpha blended over the
@@ -65,8 +64,7 @@ def check_color(rule: Rule, name: str, value: Any, scene: Scene) -> None:
 
 
 def _missing_hint(name: str) -> str:
-    return (f"declare it with Simulation(channels={{{name!r}: rdpe_torch.rules.looks.{name.upper()}}}) "
-            "or channels=looks.channels_for(rules)")
+    return f"declare it with Simulation(channels={{{name!r}: rdpe_torch.rules.looks.{name.upper()}}})"
 
 
 def _color(ctx: StepContext, value: Color) -> Tensor:
@@ -96,6 +94,9 @@ def _speed(ctx: StepContext) -> Tensor:
 
 @dataclass(frozen=True, eq=False)
 class _Look(Rule):
+    def declared_channels(self) -> dict[str, Channel]:
+        return channels_for([self])
+
     def validate(self, scene: Scene) -> None:
         super().validate(scene)
         for name in self.requires():

@@ -233,6 +233,11 @@ class Grow(Rule):
     def requires(self) -> frozenset[str]:
         return frozenset({self.channel})
 
+    def declared_channels(self) -> dict:
+        from .looks import SCALE  # noqa: PLC0415
+
+        return {"scale": SCALE} if self.channel == "scale" else {}
+
     def validate(self, scene: Scene) -> None:
         super().validate(scene)
         check_channel(self, "channel", self.channel, scene, kinds=("float",))

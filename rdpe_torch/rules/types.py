@@ -66,6 +66,12 @@ class Typed(Rule):
     def periodic_axes(self, dim: int) -> tuple[int, ...]:
         return self.rule.periodic_axes(dim)
 
+    def declared_channels(self) -> dict:
+        return self.rule.declared_channels()
+
+    def produced_types(self) -> tuple[int, ...]:
+        return self.rule.produced_types()
+
     def requires(self) -> frozenset[str]:
         return self.rule.requires() | {"type"}
 
