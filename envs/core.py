@@ -1,10 +1,19 @@
-"""The batched environment core shared by the Gymnasium and TorchRL front ends.
+"""The batched environment core shared by the Gymnasium, SB3 and TorchRL front ends.
 
-A :class:`Task` says how a scene is built, how an action ``[B, A]`` maps onto rule
-parameters (one value per world), what is observed, rewarded and terminated. The
-:class:`EnvCore` runs B worlds of one :class:`rdpe_torch.Simulation` on one device, all in
-torch: ``reset(mask)`` restarts only the masked worlds (each reproducibly, from its own seed
-chain), ``step(action)`` returns observation, reward, terminated and truncated for every world.
+A :class:`Task` says how a scene is built, how an action ``[B, A]`` reaches the simulation
+(through :class:`rdpe_torch.Input` slots, by name: never by sharing tensors, so pickling and
+``Simulation.to()`` keep the link), what is observed, rewarded and terminated, and what a render
+shows. The :class:`EnvCore` runs B worlds of one :class:`rdpe_torch.Simulation` on one device,
+all in torch:
+
+- ``reset(mask)`` restarts only the masked worlds, each reproducibly from its own seed chain;
+- ``step(action, restart=None)`` acts and advances every world; the worlds in ``restart`` are
+  then reset and *not stepped* (what Gymnasium's NEXT_STEP autoreset needs: their action is
+  ignored, their observation is the reset one, reward 0, flags False), with no host
+  synchronization on accelerators.
+
+Task state (a goal, a shepherd, a previous potential) is a dict of tensors with the world as the
+first dimension; the core merges it by world masks, so a task never handles partial resets.
 Nothing here imports gymnasium or torchrl.
 """
 
@@ -12,185 +21,351 @@ from __future__ import annotations
 
 import warnings
 from dataclasses import dataclass, field
-from typing import Sequence
+from typing import NamedTuple, Sequence
 
+import numpy as np
 import torch
 from torch import Tensor
 
-from rdpe_torch import Simulation
+from rdpe_torch import ParticleState, Simulation
+from rdpe_torch import random as rnd
+
+TaskState = dict[str, Tensor]
+
+
+class Evaluation(NamedTuple):
+    """What a task reports for every world after a step (or a reset).
+
+    Attributes:
+        obs: ``[B, O]`` float32 observations (inside the task's bounds).
+        reward: ``[B]`` rewards of the step that led here.
+        terminated: ``[B]`` bool, the episode ended (success or failure), not by time.
+        success: ``[B]`` bool, the task's success criterion holds now (``info["is_success"]``).
+        metrics: ``[B]`` tensors by name (the task's measurements, reported in ``info``).
+        state: the task state after this evaluation.
+    """
+
+    obs: Tensor
+    reward: Tensor
+    terminated: Tensor
+    success: Tensor
+    metrics: dict[str, Tensor]
+    state: TaskState
+
+
+@dataclass
+class Shape:
+    """A task object drawn over the particles in a render (2D scenes; 3D draws its center).
+
+    Attributes:
+        center: ``[B, D]`` scene coordinates.
+        radius: scene units (a number or ``[B]``).
+        color: RGB.
+        filled: a disc (True) or a ring (False).
+    """
+
+    center: Tensor
+    radius: float | Tensor
+    color: tuple[int, int, int]
+    filled: bool = False
+
+
+def _rows(mask: Tensor, like: Tensor) -> Tensor:
+    """A world mask ``[B]`` shaped to broadcast against ``like`` ``[B, ...]``."""
+    return mask.reshape(-1, *([1] * (like.dim() - 1)))
+
+
+def merge_state(mask: Tensor, new: TaskState, old: TaskState) -> TaskState:
+    """``new`` in the worlds of ``mask`` (bool ``[B]``), ``old`` elsewhere; keys of both."""
+    out = dict(old)
+    for key, value in new.items():
+        if key in old:
+            out[key] = torch.where(_rows(mask, value), value, old[key])
+        else:
+            out[key] = value
+    return out
+
+
+def world_uniform(state: ParticleState, name: str, shape: tuple[int, ...], counter: int | Tensor = -1) -> Tensor:
+    """``[B, *shape]`` uniform numbers in [0, 1) drawn from each world's own episode seed (so a
+    world's draws depend only on its seed, not on the batch); ``counter`` separates draws of one
+    episode (e.g. the k-th goal), ``name`` separates tasks' streams. Float32."""
+    if isinstance(counter, int):
+        counter = torch.full_like(state.seed, counter)
+    return rnd.uniform(state.seed, counter, rnd.stream_id(name), shape)
 
 
 @dataclass
 class Task:
-    """A steering task. Subclasses implement :meth:`build`, :meth:`apply_action`,
-    :meth:`observe`, :meth:`reward` and optionally :meth:`terminated` and :meth:`on_reset`.
+    """A task on batched particle worlds. Subclasses implement :meth:`build`,
+    :meth:`observation_bounds`, :meth:`initial`, :meth:`act` and :meth:`evaluate`, and may
+    implement :meth:`shapes` (what a render draws) and :meth:`scripted` (a hand-written policy).
+
+    Actions lie in ``[-1, 1]`` per component and are mapped affinely onto
+    ``[action_low, action_high]`` (clipped) before :meth:`act` sees them as ``params``.
 
     Attributes:
-        action_low, action_high: bounds of the rule parameters the action sets, one entry per
-            action component. The agent's action lies in ``[-1, 1]`` per component and is mapped
-            affinely onto ``[low, high]`` (so every task has a normalized action space).
-        action_names: what each component sets.
-        observation_size: the length of the observation vector.
+        num_particles: N, particles per world.
+        dim: D, 2 (or 3 where a task supports it).
         max_episode_steps: episodes are truncated after this many steps.
+        sim_steps: simulation steps per environment step.
+        neighbor_method: the simulation's pair backend (see :class:`rdpe_torch.Simulation`).
+        action_low, action_high, action_names: set by each task.
     """
 
     num_particles: int = 64
     dim: int = 2
     max_episode_steps: int = 200
     sim_steps: int = 1
-    observe_positions: bool = False
     neighbor_method: str = "auto"
     action_low: tuple[float, ...] = field(default=(), init=False)
     action_high: tuple[float, ...] = field(default=(), init=False)
     action_names: tuple[str, ...] = field(default=(), init=False)
 
+    def check(self) -> None:
+        """Validate the task's arguments (clear errors that name the argument)."""
+        for name in ("num_particles", "max_episode_steps", "sim_steps"):
+            value = getattr(self, name)
+            low = 0 if name == "num_particles" else 1
+            if isinstance(value, bool) or not isinstance(value, int) or value < low:
+                raise ValueError(f"{name}: expected an int >= {low}, got {value!r}")
+        if self.dim not in self.dims:
+            raise ValueError(f"dim: {type(self).__name__} supports dim in {self.dims}, got {self.dim!r}")
+
+    dims: tuple[int, ...] = field(default=(2,), init=False, repr=False)
+
+    # ------------------------------------------------------------------ to implement
     def build(self, num_worlds: int, device: torch.device, seed: int, world_offset: int = 0) -> Simulation:
-        """The batched scene of ``num_worlds`` worlds; pass ``seed`` and ``world_offset`` on to
-        :class:`Simulation` so that a shard of worlds reproduces the same worlds of one batch."""
+        """The batched scene; pass ``seed`` and ``world_offset`` on to :class:`Simulation` so that
+        a shard of worlds reproduces the same worlds of one batch."""
         raise NotImplementedError
-
-    def bind(self, sim: Simulation, extra: dict[str, Tensor]) -> None:
-        """Once, after :meth:`build`: give the steered rule parameters tensors (in ``extra``)
-        that :meth:`apply_action` then updates in place, so a step rebuilds no rules."""
-
-    def apply_action(self, sim: Simulation, action: Tensor, extra: dict[str, Tensor]) -> None:
-        """Write the action's rule parameters ``[B, A]`` into the bound tensors (in place)."""
-        raise NotImplementedError
-
-    def summary(self, sim: Simulation, extra: dict[str, Tensor]) -> Tensor:
-        raise NotImplementedError
-
-    def summary_bounds(self) -> list[tuple[float, float, int]]:
-        """(low, high, count) runs that bound the summary vector, in order."""
-        raise NotImplementedError
-
-    bounds: float = 1.0
-    max_speed: float = 1.0
 
     def observation_bounds(self) -> tuple[list[float], list[float]]:
         """Per-entry lower and upper bounds of the observation (every observation lies within)."""
-        runs = list(self.summary_bounds())
-        if self.observe_positions:
-            runs += [(-self.bounds, self.bounds, self.num_particles * self.dim),
-                     (-self.max_speed, self.max_speed, self.num_particles * self.dim)]
-        low = [lo for lo, _, n in runs for _ in range(n)]
-        high = [hi for _, hi, n in runs for _ in range(n)]
-        return low, high
-
-    def reward(self, sim: Simulation, action: Tensor, extra: dict[str, Tensor]) -> Tensor:
         raise NotImplementedError
 
-    def terminated(self, sim: Simulation, extra: dict[str, Tensor]) -> Tensor:
-        return torch.zeros(sim.num_worlds, dtype=torch.bool, device=sim.device)
+    def initial(self, sim: Simulation) -> tuple[TaskState, ParticleState | None]:
+        """The task state of a fresh episode in *every* world (drawn from each world's seed with
+        :func:`world_uniform`), and optionally a changed particle state (e.g. a flock moved to
+        its start); the core keeps both only for the worlds being reset."""
+        return {}, None
 
-    def on_reset(self, sim: Simulation, mask: Tensor, extra: dict[str, Tensor]) -> None:
-        """Reset task state of the masked worlds (e.g. a shepherd's position)."""
+    def act(self, sim: Simulation, ts: TaskState, params: Tensor) -> TaskState:
+        """Apply the rule parameters ``params`` ``[B, A]`` (already mapped and clipped): set the
+        simulation's inputs (``sim.set_inputs(check=False, ...)``) and return the task state."""
+        raise NotImplementedError
 
+    def evaluate(self, sim: Simulation, ts: TaskState, params: Tensor) -> Evaluation:
+        """Observe, reward and judge every world after a step (``params``: the step's action)."""
+        raise NotImplementedError
+
+    def shapes(self, sim: Simulation, ts: TaskState) -> list[Shape]:
+        """Task objects to draw over the particles (goals, shepherds, landmarks)."""
+        return []
+
+    def scripted(self, sim: Simulation, ts: TaskState) -> Tensor:
+        """A hand-written policy's actions ``[B, A]`` in ``[-1, 1]`` (for baselines); it may read
+        the full state."""
+        raise NotImplementedError(f"{type(self).__name__} has no scripted policy")
+
+    # ------------------------------------------------------------------ derived
     @property
     def observation_size(self) -> int:
         return len(self.observation_bounds()[0])
 
-    def observe(self, sim: Simulation, extra: dict[str, Tensor]) -> Tensor:
-        obs = self.summary(sim, extra)
-        if self.observe_positions:
-            s = sim.state
-            obs = torch.cat([obs, s.pos.reshape(s.num_worlds, -1), s.vel.reshape(s.num_worlds, -1)], 1)
-        return obs.to(torch.float32)
+    @property
+    def action_size(self) -> int:
+        return len(self.action_low)
+
+    @property
+    def action_shape(self) -> tuple[int, ...]:
+        """The action of one world: ``(A,)``; ``(M, A)`` for M agents (see :mod:`rdpe_envs.agent_tasks`)."""
+        return (self.action_size,)
+
+    def to_params(self, action: Tensor) -> Tensor:
+        """The rule parameters ``[B, A]`` an action in ``[-1, 1]`` stands for (clipped into range)."""
+        low = torch.tensor(self.action_low, dtype=action.dtype, device=action.device)
+        high = torch.tensor(self.action_high, dtype=action.dtype, device=action.device)
+        return low + (action.clamp(-1, 1) + 1) * 0.5 * (high - low)
+
+
+def fresh_seed() -> int:
+    """A seed from the operating system's entropy (what an unseeded environment uses), 64 bits."""
+    return int(np.random.SeedSequence().entropy) & ((1 << 64) - 1)
 
 
 class EnvCore:
-    """B worlds of one task on one device (all tensors; no host synchronization in ``step``).
+    """B worlds of one task on one device (all tensors; no host synchronization in ``step`` on
+    accelerators).
 
     Args:
         task: the :class:`Task`.
         num_worlds: B.
         device: where the worlds live.
-        seed: the base seed (world w's first episode derives from it).
+        seed: the base seed (world w's first episode derives from it); None draws one from the
+            operating system's entropy (so unseeded environments differ).
         world_offset: the global index of the first world, when these worlds are one shard of
             a larger batch (:mod:`rdpe_envs.sharded`).
         sync_every: env steps between host synchronizations (default 1 on the CPU, 32 on
-            GPUs). In between, steps run with deferred checks: a neighbor-list overflow is
+            accelerators). In between, steps run with deferred checks: a neighbor-list overflow is
             detected at the next synchronization, the capacity grows, and the overflow is
             reported (a warning and ``overflowed_steps``) since the steps before cannot be
-            redone; a non-finite state raises :class:`rdpe_torch.NonFiniteStateError`. Neighbor
-            capacity gets 2x headroom in this mode so that overflows stay rare.
+            redone; a non-finite state raises :class:`rdpe_torch.NonFiniteStateError`, a
+            non-finite action a ``ValueError`` (such actions are replaced by 0 until then).
+            Neighbor capacity gets 2x headroom in this mode so that overflows stay rare.
+
+    Attributes:
+        task_state: the task's tensors by name (``[B, ...]``).
+        episode_step: ``[B]`` int64 steps taken in the current episode.
+        obs, info: the latest observation ``[B, O]`` and info (metrics ``[B]`` by name, and
+            ``"is_success"``).
     """
 
-    def __init__(self, task: Task, num_worlds: int, device: torch.device | str = "cpu", seed: int = 0,
+    def __init__(self, task: Task, num_worlds: int, device: torch.device | str = "cpu", seed: int | None = 0,
                  sync_every: int | None = None, world_offset: int = 0) -> None:
-        if not (isinstance(num_worlds, int) and num_worlds >= 1):
+        if isinstance(num_worlds, bool) or not (isinstance(num_worlds, int) and num_worlds >= 1):
             raise ValueError(f"num_envs: expected a positive int, got {num_worlds!r}")
+        if not isinstance(task, Task):
+            raise TypeError(f"task: expected a Task, got {type(task).__name__}")
+        task.check()
         self.task = task
-        self.sim = task.build(num_worlds, torch.device(device), seed, world_offset)
+        self.seed = fresh_seed() if seed is None else seed
+        rnd.check_seed(self.seed)
+        self.sim = task.build(num_worlds, torch.device(device), self.seed, world_offset)
         self.device = self.sim.device  # normalized ("cuda" -> "cuda:0"), as tensors report it
         self.num_worlds = num_worlds
+        self.world_offset = world_offset
         self.sync_every = sync_every or (1 if self.device.type == "cpu" else 32)
-        if not (isinstance(self.sync_every, int) and self.sync_every >= 1):
+        if isinstance(self.sync_every, bool) or not (isinstance(self.sync_every, int) and self.sync_every >= 1):
             raise ValueError(f"sync_every: expected a positive int, got {sync_every!r}")
         self.deferred = self.sync_every > 1
         if self.deferred and self.sim.search is not None:
             self.sim.search.slack = 2.0
         self.overflowed_steps = 0
         self._unchecked = 0
-        self.low = torch.tensor(task.action_low, dtype=torch.float32, device=self.device)
-        self.high = torch.tensor(task.action_high, dtype=torch.float32, device=self.device)
-        self.extra: dict[str, Tensor] = {}
+        self._bad_action = torch.zeros((), dtype=torch.bool, device=self.device)
         self.episode_step = torch.zeros(num_worlds, dtype=torch.int64, device=self.device)
-        task.bind(self.sim, self.extra)
-        task.on_reset(self.sim, torch.ones(num_worlds, dtype=torch.bool, device=self.device), self.extra)
+        self.task_state: TaskState = {}
+        everything = torch.ones(num_worlds, dtype=torch.bool, device=self.device)
+        self._start(everything)
+        ev = task.evaluate(self.sim, self.task_state, self._neutral())
+        self.task_state = ev.state
+        self.obs, self.info = ev.obs, self._info(ev)
 
+    # ------------------------------------------------------------------ helpers
     @property
     def action_size(self) -> int:
-        return len(self.task.action_low)
+        return self.task.action_size
+
+    def _neutral(self) -> Tensor:
+        return self.task.to_params(torch.zeros(self.num_worlds, *self.task.action_shape, device=self.device))
+
+    def _info(self, ev: Evaluation) -> dict[str, Tensor]:
+        return {**ev.metrics, "is_success": ev.success}
 
     def check_action(self, action: Tensor) -> Tensor:
-        """Validate an action batch ``[B, A]`` (shape, dtype, device, bounds) with clear errors."""
-        b, a = self.num_worlds, self.action_size
+        """Validate an action batch ``[B, A]`` (``[B, M, A]`` for agents): type, shape, dtype, device, finiteness."""
+        shape = (self.num_worlds, *self.task.action_shape)
         if not isinstance(action, Tensor):
-            raise TypeError(f"action: expected a tensor or array of shape ({b}, {a}), got {type(action).__name__}")
-        if action.shape != (b, a):
-            raise ValueError(f"action: expected shape ({b}, {a}), got {tuple(action.shape)}")
+            raise TypeError(f"action: expected a tensor or array of shape {shape}, got {type(action).__name__}")
+        if tuple(action.shape) != shape:
+            raise ValueError(f"action: expected shape {shape}, got {tuple(action.shape)}")
         if not action.is_floating_point():
             raise TypeError(f"action: expected a float tensor, got {action.dtype}")
         if action.device != self.device:
             raise ValueError(f"action: on {action.device}, but the environment runs on {self.device}")
-        return action.to(torch.float32)
+        action = action.to(torch.float32)
+        finite = torch.isfinite(action)
+        if self.deferred:  # no host sync: remember, and keep the simulation finite until the check
+            self._bad_action = self._bad_action | ~finite.all()
+            return torch.where(finite, action, 0.0)
+        if not bool(finite.all()):
+            worlds = (~finite).reshape(self.num_worlds, -1).any(1).nonzero().flatten().tolist()
+            raise ValueError(f"action: expected finite values in [-1, 1], got NaN or inf in worlds {worlds[:8]}")
+        return action
 
-    def observe(self) -> Tensor:
-        return self.task.observe(self.sim, self.extra)
-
-    def reset(self, mask: Tensor | None = None, seed: int | None = None) -> Tensor:
-        """Restart the worlds in ``mask`` (all if None); returns the observation of every world."""
-        mask = torch.ones(self.num_worlds, dtype=torch.bool, device=self.device) if mask is None else mask.to(self.device)
-        self.sim.reset(mask, seed=seed)
+    def _start(self, mask: Tensor) -> None:
+        """New episodes' task state (and particle placement) in the worlds of ``mask``."""
+        fresh, state = self.task.initial(self.sim)
+        self.task_state = merge_state(mask, fresh, self.task_state) if self.task_state else fresh
+        if state is not None:
+            self.sim.set_state(self.sim.state.where(mask, state))
         self.episode_step = torch.where(mask, 0, self.episode_step)
-        self.task.on_reset(self.sim, mask, self.extra)
-        return self.observe()
 
-    def parameters_of(self, action: Tensor) -> Tensor:
-        """The rule parameters ``[B, A]`` an action in ``[-1, 1]`` stands for (clipped into range)."""
-        return self.low + (action.clamp(-1, 1) + 1) * 0.5 * (self.high - self.low)
+    # ------------------------------------------------------------------ api
+    def reset(self, mask: Tensor | None = None, seed: int | Sequence[int | None] | None = None) -> Tensor:
+        """Restart the worlds in ``mask`` (all if None); returns the observation of every world.
 
-    def step(self, action: Tensor) -> tuple[Tensor, Tensor, Tensor, Tensor]:
-        """Act and advance; returns (obs, reward, terminated, truncated), each ``[B]`` or ``[B, O]``."""
-        params = self.parameters_of(self.check_action(action))
-        self.task.apply_action(self.sim, params.to(self.sim.scene.dtype), self.extra)
-        for _ in range(self.task.sim_steps):
+        ``seed``: None (each reset world moves on to the next seed of its own chain), an int (the
+        reset worlds start as in a new environment with that seed), or one entry per world (an
+        int: world w starts as world w of an environment with that seed; None: its own chain).
+        """
+        b = self.num_worlds
+        mask = torch.ones(b, dtype=torch.bool, device=self.device) if mask is None else mask.to(self.device)
+        if seed is None or isinstance(seed, (int, np.integer)) and not isinstance(seed, bool):
+            self.sim.reset(mask, seed=None if seed is None else int(seed))
+        else:
+            seeds = list(seed)
+            if len(seeds) != b:
+                raise ValueError(f"seed: expected an int, None or {b} seeds (one per world), got {len(seeds)}")
+            for w, s in enumerate(seeds):
+                if s is not None:
+                    rnd.check_seed(s, f"seed[{w}]")
+            own = mask.clone()
+            for w, s in enumerate(seeds):
+                if s is not None:
+                    one = torch.zeros(b, dtype=torch.bool, device=self.device)
+                    one[w] = True
+                    own[w] = False
+                    self.sim.reset(one & mask, seed=int(s))
+            self.sim.reset(own)
+        self._start(mask)
+        ev = self.task.evaluate(self.sim, self.task_state, self._neutral())
+        self.task_state = merge_state(mask, ev.state, self.task_state)
+        self.obs = torch.where(_rows(mask, ev.obs), ev.obs, self.obs)
+        self.info = {k: torch.where(_rows(mask, v), v, self.info[k]) for k, v in self._info(ev).items()}
+        return self.obs
+
+    def step(self, action: Tensor, restart: Tensor | None = None) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+        """Act and advance every world; returns (obs, reward, terminated, truncated), ``[B, O]`` / ``[B]``.
+
+        ``restart`` (bool ``[B]``): worlds that ended on the previous step. They are reset after
+        the simulation step instead of stepped (their action is ignored): their observation is
+        the reset one, their reward 0 and their flags False. The others step normally. No host
+        synchronization on accelerators (on the CPU, a restart with no world in it is skipped).
+        """
+        task = self.task
+        params = task.to_params(self.check_action(action))
+        self.task_state = task.act(self.sim, self.task_state, params.to(self.sim.scene.dtype))
+        for _ in range(task.sim_steps):
             self.sim.step(check=not self.deferred)
         self._unchecked += 1
         if self.deferred and self._unchecked >= self.sync_every:
             self.synchronize()
         self.episode_step = self.episode_step + 1
-        obs = self.observe()
-        reward = self.task.reward(self.sim, params, self.extra).to(torch.float32)
-        terminated = self.task.terminated(self.sim, self.extra)
-        truncated = (self.episode_step >= self.task.max_episode_steps) & ~terminated
-        return obs, reward, terminated, truncated
+        if restart is not None and (self.device.type != "cpu" or bool(restart.any())):
+            self.sim.reset(restart)
+            self._start(restart)
+        else:
+            restart = None
+        ev = task.evaluate(self.sim, self.task_state, params)
+        self.task_state = ev.state
+        reward, terminated = ev.reward.to(torch.float32), ev.terminated
+        truncated = (self.episode_step >= task.max_episode_steps) & ~terminated
+        if restart is not None:
+            reward = torch.where(_rows(restart, reward), 0.0, reward)
+            terminated, truncated = terminated & ~restart, truncated & ~restart
+        self.obs, self.info = ev.obs, self._info(ev)
+        return ev.obs, reward, terminated, truncated
 
     def synchronize(self) -> None:
         """Resolve the deferred checks of the steps since the last synchronization."""
         overflowed, nonfinite = self.sim.resolve_deferred()
         steps, self._unchecked = self._unchecked, 0
+        if bool(self._bad_action):
+            self._bad_action = torch.zeros((), dtype=torch.bool, device=self.device)
+            raise ValueError(f"action: expected finite values in [-1, 1], got NaN or inf within the last {steps} "
+                             "environment steps (replaced by 0 in those steps)")
         if nonfinite:
             from rdpe_torch import NonFiniteStateError  # noqa: PLC0415
 
@@ -203,9 +378,22 @@ class EnvCore:
                 RuntimeWarning, stacklevel=3)
 
     def render(self, worlds: Sequence[int] | None = None, size: int = 256) -> Tensor:
-        """``[B', H, W, 3]`` uint8 frames of the chosen worlds (all if None)."""
+        """``[B', H, W, 3]`` uint8 frames of the chosen worlds (all if None), task objects drawn."""
         from rdpe_torch.render import Renderer  # noqa: PLC0415
+
+        from .drawing import draw_shapes  # noqa: PLC0415
 
         if getattr(self, "_renderer", None) is None or self._renderer.size != (size, size):
             self._renderer = Renderer.for_scene(self.sim, size=(size, size))
-        return self._renderer(self.sim.state, worlds)
+        frames = self._renderer(self.sim.state, worlds)
+        shapes = self.task.shapes(self.sim, self.task_state)
+        if worlds is not None:
+            index = torch.as_tensor(list(worlds), device=self.device)
+            shapes = [Shape(s.center[index], s.radius[index] if isinstance(s.radius, Tensor) and s.radius.dim() else s.radius,
+                            s.color, s.filled) for s in shapes]
+        return draw_shapes(frames, self._renderer, shapes)
+
+    def __getstate__(self):
+        state = dict(self.__dict__)
+        state.pop("_renderer", None)
+        return state

@@ -1,15 +1,30 @@
 """Gymnasium front ends: a native batched ``VectorEnv`` (B worlds = one batched simulation) and a
 single-world ``Env`` view.
 
-Arrays: by default observations, rewards and flags are numpy arrays and actions may be numpy
-or torch. With ``array_backend="torch"`` everything stays a torch tensor on the environment's
-device, end to end (no copies to the host); the spaces are still numpy-typed Gymnasium
-spaces describing shapes, dtypes and bounds.
+Arrays: by default observations, rewards, flags and ``info`` values are numpy arrays and actions
+may be numpy or torch. With ``array_backend="torch"`` everything stays a torch tensor on the
+environment's device, end to end (SAME_STEP's ``info["final_obs"]`` too: a ``[B, O]`` tensor
+whose rows are valid where ``info["_final_obs"]``); the spaces are still numpy-typed Gymnasium
+spaces describing shapes, dtypes and bounds. Use :mod:`rdpe_envs.wrappers` for statistics and
+normalization on the torch backend.
+
+Autoreset (``autoreset_mode``, Gymnasium 1.x semantics):
+
+- ``NEXT_STEP`` (default): a step that ends an episode returns its last observation; the next
+  ``step`` resets that world and steps it *not at all* (its action is ignored): it returns the
+  reset observation, reward 0 and False flags, while the other worlds step normally.
+- ``SAME_STEP``: the world is reset inside the step that ended it; the step returns the reset
+  observation and puts the last one in ``info["final_obs"]`` (``info["final_info"]`` holds the
+  last step's info).
+- ``DISABLED``: nothing resets by itself; call ``reset(options={"reset_mask": mask})``.
+
+``info`` holds the task's metrics and ``"is_success"`` for every world, each with its
+``"_<key>"`` mask (all True), as Gymnasium's vector envs do.
 """
 
 from __future__ import annotations
 
-from typing import Any, Literal
+from typing import Any, Literal, Sequence
 
 import gymnasium as gym
 import numpy as np
@@ -21,37 +36,52 @@ from .core import EnvCore, Task
 from .tasks import TASKS
 
 
-def _spaces(task: Task) -> tuple[gym.spaces.Box, gym.spaces.Box]:
+def make_spaces(task: Task) -> tuple[gym.spaces.Box, gym.spaces.Box]:
+    """The single-world observation and action spaces of a task (bounded boxes, float32)."""
     low, high = task.observation_bounds()
     obs = gym.spaces.Box(np.array(low, np.float32), np.array(high, np.float32), dtype=np.float32)
-    act = gym.spaces.Box(-1.0, 1.0, (len(task.action_low),), np.float32)
+    act = gym.spaces.Box(-1.0, 1.0, (task.action_size,), np.float32)
     return obs, act
 
 
-def _make_task(task: str | Task, kwargs: dict) -> Task:
+def make_task(task: str | Task, kwargs: dict) -> Task:
+    """A task from a name (with its arguments) or a :class:`Task` instance (without)."""
+    from .agent_tasks import AGENT_TASKS, Centralized  # noqa: PLC0415
+
     if isinstance(task, Task):
         if kwargs:
             raise ValueError("task: pass task arguments to the Task itself when giving a Task instance")
         return task
-    if task not in TASKS:
-        raise ValueError(f"task: unknown {task!r}; choose from {', '.join(TASKS)}")
-    return TASKS[task](**kwargs)
+    if task in TASKS:
+        return TASKS[task](**kwargs)
+    if task in AGENT_TASKS:  # a multi-agent task under one centralized controller
+        return Centralized(AGENT_TASKS[task](**kwargs))
+    raise ValueError(f"task: unknown {task!r}; choose from {', '.join([*TASKS, *AGENT_TASKS])}")
+
+
+def _is_seed_list(seed: Any) -> bool:
+    return isinstance(seed, (list, tuple, np.ndarray))
 
 
 class ParticleVectorEnv(VectorEnv):
     """B worlds of a particle task as one Gymnasium vector environment.
 
     Args:
-        task: a task name (``"FlockSteer"``, ``"Herding"``, ``"EpidemicContainment"``) or a :class:`Task`.
+        task: a task name (see ``rdpe_envs.TASKS``; a multi-agent task name gives its centralized
+            view) or a :class:`Task`.
         num_envs: B, worlds stepped together on ``device``.
         device: ``"cpu"`` or ``"cuda"``.
-        seed: base seed (``reset(seed=...)`` reseeds).
-        autoreset_mode: ``AutoresetMode.NEXT_STEP`` (default), ``SAME_STEP`` or ``DISABLED``.
+        seed: base seed; None (default) draws one from the operating system's entropy, so two
+            unseeded environments differ (``reset(seed=...)`` reseeds).
+        autoreset_mode: ``AutoresetMode.NEXT_STEP`` (default), ``SAME_STEP`` or ``DISABLED`` (or
+            their string values); see the module docstring.
         array_backend: ``"numpy"`` (default) or ``"torch"`` (tensors on ``device``).
-        render_mode: None or ``"rgb_array"`` (``render()`` returns a tuple of frames, one per world).
+        render_mode: None or ``"rgb_array"`` (``render()`` returns a tuple of frames, one per
+            world, with the task's objects drawn).
         max_episode_steps: overrides the task's truncation horizon.
         world_offset: the global index of the first world when this env is one shard of a
             larger batch (one process per GPU; see :mod:`rdpe_envs.sharded`).
+        sync_every: see :class:`~rdpe_envs.core.EnvCore`.
         **task_kwargs: the task's arguments (see its docstring).
     """
 
@@ -63,37 +93,48 @@ class ParticleVectorEnv(VectorEnv):
         num_envs: int = 1,
         *,
         device: str | torch.device = "cpu",
-        seed: int = 0,
+        seed: int | None = None,
         autoreset_mode: AutoresetMode | str = AutoresetMode.NEXT_STEP,
         array_backend: Literal["numpy", "torch"] = "numpy",
         render_mode: str | None = None,
         max_episode_steps: int | None = None,
         world_offset: int = 0,
+        sync_every: int | None = None,
         **task_kwargs: Any,
     ) -> None:
         if max_episode_steps is not None:
             task_kwargs["max_episode_steps"] = max_episode_steps
-        self.task = _make_task(task, task_kwargs)
-        self.core = EnvCore(self.task, num_envs, device, seed, world_offset=world_offset)
-        self.num_envs = num_envs
-        self.device = self.core.device
         if array_backend not in ("numpy", "torch"):
             raise ValueError(f"array_backend: expected 'numpy' or 'torch', got {array_backend!r}")
         if render_mode not in (None, "rgb_array"):
             raise ValueError(f"render_mode: expected None or 'rgb_array', got {render_mode!r}")
+        try:
+            self.autoreset_mode = AutoresetMode(autoreset_mode)
+        except ValueError:
+            raise ValueError(f"autoreset_mode: expected one of {[m.value for m in AutoresetMode]}, "
+                             f"got {autoreset_mode!r}") from None
+        self.task = make_task(task, task_kwargs)
+        self.core = EnvCore(self.task, num_envs, device, seed, sync_every=sync_every, world_offset=world_offset)
+        self.num_envs = num_envs
+        self.device = self.core.device
         self.array_backend = array_backend
         self.render_mode = render_mode
-        self.autoreset_mode = AutoresetMode(autoreset_mode)
         self.metadata = {**self.metadata, "autoreset_mode": self.autoreset_mode}
-        self.single_observation_space, self.single_action_space = _spaces(self.task)
+        self.single_observation_space, self.single_action_space = make_spaces(self.task)
         self.observation_space = batch_space(self.single_observation_space, num_envs)
         self.action_space = batch_space(self.single_action_space, num_envs)
         self._done = torch.zeros(num_envs, dtype=torch.bool, device=self.device)
-        self._returns = torch.zeros(num_envs, dtype=torch.float32, device=self.device)
 
     # ------------------------------------------------------------------ arrays
     def _out(self, value: torch.Tensor):
         return value if self.array_backend == "torch" else value.detach().cpu().numpy()
+
+    def _info(self, info: dict[str, torch.Tensor]) -> dict[str, Any]:
+        out: dict[str, Any] = {}
+        every = torch.ones(self.num_envs, dtype=torch.bool, device=self.device)
+        for key, value in info.items():
+            out[key], out[f"_{key}"] = self._out(value), self._out(every)
+        return out
 
     def _action(self, action) -> torch.Tensor:
         if isinstance(action, np.ndarray):
@@ -111,44 +152,45 @@ class ParticleVectorEnv(VectorEnv):
         return mask
 
     # ------------------------------------------------------------------ api
-    def reset(self, *, seed: int | None = None, options: dict | None = None):
-        super().reset(seed=seed)
+    def reset(self, *, seed: int | Sequence[int | None] | None = None, options: dict | None = None):
+        """Reset every world, or those of ``options["reset_mask"]``.
+
+        ``seed``: an int (world w starts as world w of an env built with that seed), a list of
+        one int or None per world (world w starts as world w of an env built with ``seed[w]``;
+        None: its own chain), or None (each reset world takes the next seed of its own chain).
+        """
+        if _is_seed_list(seed):
+            seed = [None if s is None else int(s) for s in seed]
+            super().reset(seed=None)
+        else:
+            super().reset(seed=seed)
         mask = None
         if options is not None and options.get("reset_mask") is not None:
             mask = self._mask(options["reset_mask"])  # read, not popped: wrappers inspect it after us
         obs = self.core.reset(mask, seed=seed)
-        if mask is None:
-            self._done[:] = False
-            self._returns[:] = 0
-        else:
-            self._done = self._done & ~mask
-            self._returns = torch.where(mask, 0.0, self._returns)
-        return self._out(obs), {}
+        self._done = torch.zeros_like(self._done) if mask is None else self._done & ~mask
+        return self._out(obs), self._info(self.core.info)
 
     def step(self, actions):
         action = self._action(actions)
         core = self.core
-        if self.autoreset_mode == AutoresetMode.NEXT_STEP and bool(self._done.any()):
-            # worlds that ended last step start over now; their action is ignored
-            restart = self._done
-            before = core.reset(restart)
-            obs, reward, terminated, truncated = core.step(action)
-            obs = torch.where(restart[:, None], before, obs)
-            reward = torch.where(restart, 0.0, reward)
-            terminated, truncated = terminated & ~restart, truncated & ~restart
-            core.episode_step = torch.where(restart, 0, core.episode_step)
+        if self.autoreset_mode == AutoresetMode.NEXT_STEP:
+            obs, reward, terminated, truncated = core.step(action, restart=self._done)
         else:
             obs, reward, terminated, truncated = core.step(action)
         done = terminated | truncated
-        info: dict[str, Any] = {}
-        if self.autoreset_mode == AutoresetMode.SAME_STEP and bool(done.any()):
-            final = obs.detach().cpu().numpy()
-            final_obs = np.empty(self.num_envs, dtype=object)
-            done_np = done.cpu().numpy()
-            for i in np.flatnonzero(done_np):
-                final_obs[i] = final[i]
-            info["final_obs"], info["_final_obs"] = final_obs, done_np
-            info["final_info"], info["_final_info"] = {}, done_np
+        info = self._info(core.info)
+        if self.autoreset_mode == AutoresetMode.SAME_STEP and (self.device.type != "cpu" or bool(done.any())):
+            if self.array_backend == "torch":
+                info["final_obs"] = obs
+            else:
+                final = obs.detach().cpu().numpy()
+                final_obs = np.empty(self.num_envs, dtype=object)
+                for i in np.flatnonzero(done.cpu().numpy()):
+                    final_obs[i] = final[i]
+                info["final_obs"] = final_obs
+            info["_final_obs"] = self._out(done)
+            info["final_info"], info["_final_info"] = {k: v for k, v in info.items() if not k.startswith(("final", "_final"))}, self._out(done)
             obs = core.reset(done)
         self._done = done
         return self._out(obs), self._out(reward), self._out(terminated), self._out(truncated), info
@@ -163,15 +205,17 @@ class ParticleVectorEnv(VectorEnv):
 class ParticleEnv(gym.Env):
     """One world of a particle task as a Gymnasium ``Env`` (numpy in, numpy out).
 
-    Same arguments as :class:`ParticleVectorEnv`, without ``num_envs`` and autoreset.
+    Same arguments as :class:`ParticleVectorEnv`, without ``num_envs`` and autoreset; ``seed``
+    None (default) draws fresh entropy, like ``reset()`` without a seed on a new Gymnasium env.
     """
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 20}
 
-    def __init__(self, task: str | Task = "FlockSteer", *, device: str | torch.device = "cpu", seed: int = 0,
+    def __init__(self, task: str | Task = "FlockSteer", *, device: str | torch.device = "cpu", seed: int | None = None,
                  render_mode: str | None = None, max_episode_steps: int | None = None, **task_kwargs: Any) -> None:
         self.vector = ParticleVectorEnv(task, 1, device=device, seed=seed, autoreset_mode=AutoresetMode.DISABLED,
                                         render_mode=render_mode, max_episode_steps=max_episode_steps, **task_kwargs)
+        self.task = self.vector.task
         self.observation_space = self.vector.single_observation_space
         self.action_space = self.vector.single_action_space
         self.render_mode = render_mode
@@ -179,14 +223,18 @@ class ParticleEnv(gym.Env):
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed)
         obs, info = self.vector.reset(seed=seed)
-        return obs[0].copy(), info
+        return obs[0].copy(), self._one(info)
+
+    @staticmethod
+    def _one(info: dict) -> dict:
+        return {k: (v[0].item() if hasattr(v[0], "item") else v[0]) for k, v in info.items() if not k.startswith("_")}
 
     def step(self, action):
         action = np.asarray(action, dtype=np.float32)
         if action.shape != self.action_space.shape:
             raise ValueError(f"action: expected shape {self.action_space.shape}, got {action.shape}")
         obs, reward, terminated, truncated, info = self.vector.step(action[None])
-        return obs[0].copy(), float(reward[0]), bool(terminated[0]), bool(truncated[0]), info
+        return obs[0].copy(), float(reward[0]), bool(terminated[0]), bool(truncated[0]), self._one(info)
 
     def render(self):
         frames = self.vector.render()

@@ -46,3 +46,27 @@ def type_fractions(state: ParticleState, num_types: int) -> Tensor:
     onehot = torch.nn.functional.one_hot(state.type, num_types).to(state.dtype)
     alive = state.alive_mask()[..., None].to(state.dtype)
     return (onehot * alive).sum(1) / max(state.num_particles, 1)
+
+
+def masked_mean(values: Tensor, weight: Tensor) -> Tensor:
+    """``[B, C]`` mean of ``values`` ``[B, N, C]`` over particles weighted by ``weight`` ``[B, N]``
+    (0 where the weights sum to 0: empty worlds give 0, not NaN)."""
+    w = weight.to(values.dtype)[..., None]
+    return (values * w).sum(1) / w.sum(1).clamp(min=1e-12)
+
+
+def mean_velocity(state: ParticleState) -> Tensor:
+    """``[B, D]`` mean velocity over alive particles (0 in empty worlds)."""
+    return masked_mean(state.vel, state.alive_mask())
+
+
+def temperature(state: ParticleState) -> Tensor:
+    """``[B]`` mean squared speed over alive particles, ``<|v|^2>`` (unit masses, (units/s)^2)."""
+    return masked_mean((state.vel * state.vel).sum(-1, keepdim=True), state.alive_mask())[:, 0]
+
+
+def fraction_within(state: ParticleState, center: Tensor, radius: float | Tensor) -> Tensor:
+    """``[B]`` fraction of all N particles (alive ones count) within ``radius`` of ``center`` ``[B, D]``
+    (0 in empty worlds)."""
+    inside = ((state.pos - center[:, None]) ** 2).sum(-1) < torch.as_tensor(radius) ** 2
+    return (inside & state.alive_mask()).to(state.dtype).sum(1) / max(state.num_particles, 1)

@@ -1,0 +1,122 @@
+"""EpidemicContainment: recurring outbreaks (SIRS with imported cases), contained by costly
+distancing and speed restrictions."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+from torch import Tensor
+
+import rdpe_torch as rt
+from rdpe_torch import Input, Simulation
+from rdpe_torch import rules as R
+
+from .core import Evaluation, Task, TaskState
+from .observations import type_fractions
+
+CONTROLS = ("distancing.strength", "speed.max")
+
+
+@dataclass
+class EpidemicContainment(Task):
+    """## Description
+    An SIRS epidemic among `num_particles` wandering people in `[-1, 1]^2`: susceptible
+    particles (type 0) catch the infection on contact (within 0.06) with infected ones (type 1),
+    who recover (type 2) at `recovery_rate`/s and lose immunity at `waning_rate`/s. Cases are
+    also imported: any susceptible person falls ill spontaneously at `import_rate`/s, so
+    outbreaks start at random times. The agent sets social distancing (the strength of Separate)
+    and a speed limit; both cost every step. Restricting all the time is expensive and never
+    restricting lets outbreaks run: the policy must react to the infection.
+
+    ## Action Space
+    `Box(-1, 1, (2,), float32)`: the Separate strength (radius 0.06), mapped onto [0, 3], and the
+    top speed, mapped onto [0.05, 0.5] units/s.
+
+    ## Observation Space
+    `Box(0, 1, (5,), float32)`: the S, I, R fractions, the infected fraction one env step
+    earlier, and the current restriction (the cost term below, in [0, 1]).
+
+    ## Rewards
+    Per step: `-infection_weight * infected_fraction - action_cost * restriction`, with
+    `restriction = (separation / 3 + (0.5 - speed) / 0.45) / 2` in [0, 1]. The best return is
+    0; nothing cuts it off.
+
+    ## Starting State
+    Uniform positions, speeds in [0.05, 0.2]; `initial_infected` particles (4) infected.
+
+    ## Episode End
+    No termination (imports keep the epidemic going); truncation after `max_episode_steps` (200,
+    2 simulation steps of 0.1 s each). `info["is_success"]`: the infected fraction is below 5 %.
+
+    ## Arguments
+    `num_particles` (100), `max_episode_steps` (200), `action_cost` (0.5), `infection_weight` (3.0),
+    `import_rate` (0.0003), `recovery_rate` (0.3), `waning_rate` (0.05), `initial_infected` (4), `sim_steps` (2).
+
+    `info`: `susceptible`, `infected`, `recovered` (fractions), `restriction`, `is_success`.
+    """
+
+    num_particles: int = 100
+    max_episode_steps: int = 200
+    sim_steps: int = 2
+    action_cost: float = 0.5
+    infection_weight: float = 3.0
+    import_rate: float = 0.0003
+    recovery_rate: float = 0.3
+    waning_rate: float = 0.05
+    initial_infected: int = 4
+
+    def __post_init__(self) -> None:
+        self.action_low, self.action_high = (0.0, 0.05), (3.0, 0.5)
+        self.action_names = CONTROLS
+
+    def build(self, num_worlds: int, device: torch.device, seed: int, world_offset: int = 0) -> Simulation:
+        infected = min(self.initial_infected, self.num_particles)
+        rules = [
+            R.Convert(from_type=0, to_type=1, trigger_type=1, radius=0.06, rate=3.0),
+            R.Convert(from_type=0, to_type=1, rate=self.import_rate),
+            R.Convert(from_type=1, to_type=2, rate=self.recovery_rate),
+            R.Convert(from_type=2, to_type=0, rate=self.waning_rate),
+            R.Separate(radius=0.06, strength=Input(CONTROLS[0], 0.0), name="distancing"),
+            R.Wander(strength=1.0, frequency=2.0),
+            R.Drag(k=0.5),
+            R.SpeedLimit(max=Input(CONTROLS[1], 0.5), name="speed"),
+            R.BounceWalls(),
+        ]
+        spawn = rt.Spawn(rt.Box(), speed=(0.05, 0.2), types=[self.num_particles - infected, infected, 0])
+        return Simulation(self.num_particles, rules, num_worlds=num_worlds, dim=self.dim, bounds=1.0,
+                          spawn=spawn, dt=0.1, seed=seed, world_offset=world_offset, device=device,
+                          neighbor_method=self.neighbor_method, num_types=3)
+
+    def observation_bounds(self):
+        return [0.0] * 5, [1.0] * 5
+
+    def initial(self, sim: Simulation):
+        b = sim.num_worlds
+        return {"infected": torch.zeros(b, dtype=sim.scene.dtype, device=sim.device)}, None
+
+    def act(self, sim: Simulation, ts: TaskState, params: Tensor) -> TaskState:
+        sim.set_inputs(check=False, **{name: params[:, k] for k, name in enumerate(CONTROLS)})
+        return ts
+
+    def restriction(self, params: Tensor) -> Tensor:
+        """``[B]`` in [0, 1]: 0 = no distancing and the top speed, 1 = full distancing at 0.05."""
+        return ((params[:, 0] / 3.0 + (0.5 - params[:, 1]) / 0.45) / 2).clamp(0, 1)
+
+    def evaluate(self, sim: Simulation, ts: TaskState, params: Tensor) -> Evaluation:
+        fractions = type_fractions(sim.state, 3)
+        infected = fractions[:, 1]
+        restriction = self.restriction(params).to(fractions.dtype)
+        reward = -self.infection_weight * infected - self.action_cost * restriction
+        obs = torch.cat([fractions, ts["infected"][:, None], restriction[:, None]], 1).clamp(0, 1).to(torch.float32)
+        metrics = {"susceptible": fractions[:, 0].float(), "infected": infected.float(),
+                   "recovered": fractions[:, 2].float(), "restriction": restriction.float()}
+        never = torch.zeros(sim.num_worlds, dtype=torch.bool, device=sim.device)
+        return Evaluation(obs, reward.to(torch.float32), never, infected < 0.05, metrics, {"infected": infected})
+
+    def scripted(self, sim: Simulation, ts: TaskState) -> Tensor:
+        """The slowest speed (no distancing) while anyone is infected, no restriction otherwise."""
+        infected = type_fractions(sim.state, 3)[:, 1]
+        lock = (infected > 0.0)[:, None]
+        return torch.where(lock, torch.tensor([-1.0, -1.0], device=sim.device),
+                           torch.tensor([-1.0, 1.0], device=sim.device)).to(torch.float32)

@@ -1,0 +1,91 @@
+"""A PettingZoo ``ParallelEnv`` view of one world of a multi-agent task (agents ``agent_0`` ...).
+
+PettingZoo environments hold one world; for batched training use
+:class:`rdpe_envs.torchrl_agents.AgentTorchRLEnv`. Observations, rewards and flags are numpy /
+Python values keyed by agent; all agents stay in ``agents`` until the episode ends, then
+``agents`` is empty until ``reset``.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+import torch
+from pettingzoo import ParallelEnv
+
+from .agent_tasks import AgentTask
+from .core import EnvCore
+from .torchrl_agents import make_agent_task
+
+
+class ParticleParallelEnv(ParallelEnv):
+    """One world of a multi-agent particle task as a PettingZoo ``ParallelEnv``.
+
+    Args:
+        task: a name from ``rdpe_envs.AGENT_TASKS`` or an :class:`AgentTask`.
+        seed: the base seed (None: fresh entropy); ``reset(seed=...)`` reseeds.
+        render_mode: None or ``"rgb_array"``.
+        **task_kwargs: the task's arguments.
+    """
+
+    metadata = {"render_modes": ["rgb_array"], "name": "rdpe_particles_v0", "render_fps": 20}
+
+    def __init__(self, task: str | AgentTask = "Flocking", *, seed: int | None = None, render_mode: str | None = None,
+                 device: str = "cpu", **task_kwargs: Any) -> None:
+        if render_mode not in (None, "rgb_array"):
+            raise ValueError(f"render_mode: expected None or 'rgb_array', got {render_mode!r}")
+        self.task = make_agent_task(task, task_kwargs)
+        self.core = EnvCore(self.task, 1, device, seed)
+        self.render_mode = render_mode
+        self.possible_agents = [f"agent_{i}" for i in range(self.task.num_agents)]
+        self.agents = list(self.possible_agents)
+        low, high = (np.array(v, np.float32) for v in self.task.observation_bounds())
+        self._obs_space = gym.spaces.Box(low, high, dtype=np.float32)
+        self._act_space = gym.spaces.Box(-1.0, 1.0, (self.task.action_size,), np.float32)
+
+    def observation_space(self, agent: str) -> gym.spaces.Box:
+        return self._obs_space
+
+    def action_space(self, agent: str) -> gym.spaces.Box:
+        return self._act_space
+
+    def _infos(self) -> dict:
+        info = {k: v[0].item() for k, v in self.core.info.items()}
+        return {a: dict(info) for a in self.agents}
+
+    def reset(self, seed: int | None = None, options: dict | None = None):
+        obs = self.core.reset(seed=seed)[0].cpu().numpy()
+        self.agents = list(self.possible_agents)
+        return {a: obs[i] for i, a in enumerate(self.agents)}, self._infos()
+
+    def step(self, actions: dict):
+        if not self.agents:
+            raise RuntimeError("step: the episode has ended; call reset() first")
+        missing = [a for a in self.agents if a not in actions]
+        if missing:
+            raise ValueError(f"actions: expected an action for every agent, missing {missing}")
+        action = torch.as_tensor(np.stack([np.asarray(actions[a], np.float32) for a in self.possible_agents]))
+        obs, reward, terminated, truncated = self.core.step(action[None].to(self.core.device))
+        obs, reward = obs[0].cpu().numpy(), reward[0].cpu().numpy()
+        term, trunc = bool(terminated[0]), bool(truncated[0])
+        agents = self.agents
+        infos = self._infos()
+        out = ({a: obs[i] for i, a in enumerate(agents)}, {a: float(reward[i]) for i, a in enumerate(agents)},
+               {a: term for a in agents}, {a: trunc for a in agents}, infos)
+        if term or trunc:
+            self.agents = []
+        return out
+
+    def render(self):
+        if self.render_mode != "rgb_array":
+            return None
+        return self.core.render([0])[0].cpu().numpy()
+
+    def state(self) -> np.ndarray:
+        """Every agent's observation, concatenated (for centralized critics)."""
+        return self.core.obs[0].reshape(-1).cpu().numpy()
+
+    def close(self) -> None:
+        pass
