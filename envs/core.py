@@ -239,6 +239,8 @@ class EnvCore:
         if isinstance(self.sync_every, bool) or not (isinstance(self.sync_every, int) and self.sync_every >= 1):
             raise ValueError(f"sync_every: expected a positive int, got {sync_every!r}")
         self.deferred = self.sync_every > 1
+        # accelerators: never read a tensor on the host inside step (the CPU may, to skip work)
+        self.sync_free = self.device.type != "cpu"
         if self.deferred and self.sim.search is not None:
             self.sim.search.slack = 2.0
         self.overflowed_steps = 0
@@ -289,7 +291,11 @@ class EnvCore:
         fresh, state = self.task.initial(self.sim)
         self.task_state = merge_state(mask, fresh, self.task_state) if self.task_state else fresh
         if state is not None:
-            self.sim.set_state(self.sim.state.where(mask, state))
+            merged = self.sim.state.where(mask, state)
+            if self.sync_free:  # set_state checks finiteness on the host; the task's placement is finite by design
+                self.sim.state = merged
+            else:
+                self.sim.set_state(merged)
         self.episode_step = torch.where(mask, 0, self.episode_step)
 
     # ------------------------------------------------------------------ api
@@ -332,20 +338,23 @@ class EnvCore:
         ``restart`` (bool ``[B]``): worlds that ended on the previous step. They are reset after
         the simulation step instead of stepped (their action is ignored): their observation is
         the reset one, their reward 0 and their flags False. The others step normally. No host
-        synchronization on accelerators (on the CPU, a restart with no world in it is skipped).
+        synchronization on accelerators (``sync_free``; on the CPU a restart with no world in it is
+        skipped).
         """
         task = self.task
         params = task.to_params(self.check_action(action))
-        self.task_state = task.act(self.sim, self.task_state, params.to(self.sim.scene.dtype))
+        self.task_state = {**self.task_state, **task.act(self.sim, self.task_state, params.to(self.sim.scene.dtype))}
         for _ in range(task.sim_steps):
             self.sim.step(check=not self.deferred)
         self._unchecked += 1
         if self.deferred and self._unchecked >= self.sync_every:
             self.synchronize()
         self.episode_step = self.episode_step + 1
-        if restart is not None and (self.device.type != "cpu" or bool(restart.any())):
+        if restart is not None and (self.sync_free or bool(restart.any())):
             self.sim.reset(restart)
             self._start(restart)
+            # the reset worlds are observed as after a manual reset: with the neutral action
+            params = torch.where(_rows(restart, params), self._neutral().to(params.dtype), params)
         else:
             restart = None
         ev = task.evaluate(self.sim, self.task_state, params)
@@ -384,7 +393,8 @@ class EnvCore:
         from .drawing import draw_shapes  # noqa: PLC0415
 
         if getattr(self, "_renderer", None) is None or self._renderer.size != (size, size):
-            self._renderer = Renderer.for_scene(self.sim, size=(size, size))
+            # a fixed speed scale (top speeds are ~1 unit/s): colors do not change with the other worlds or frames
+            self._renderer = Renderer.for_scene(self.sim, size=(size, size), value_range=(0.0, 1.0))
         frames = self._renderer(self.sim.state, worlds)
         shapes = self.task.shapes(self.sim, self.task_state)
         if worlds is not None:

@@ -59,6 +59,20 @@ def make_task(task: str | Task, kwargs: dict) -> Task:
     raise ValueError(f"task: unknown {task!r}; choose from {', '.join([*TASKS, *AGENT_TASKS])}")
 
 
+def parse_autoreset_mode(mode: AutoresetMode | str) -> AutoresetMode:
+    """An :class:`AutoresetMode` from itself, its value (``"NextStep"``) or its name in any case
+    (``"next_step"``, ``"DISABLED"``)."""
+    if isinstance(mode, AutoresetMode):
+        return mode
+    if isinstance(mode, str):
+        key = mode.replace("_", "").replace("-", "").lower()
+        for m in AutoresetMode:
+            if key in (m.value.lower(), m.name.replace("_", "").lower()):
+                return m
+    raise ValueError(f"autoreset_mode: expected one of {[m.name for m in AutoresetMode]} (or their values "
+                     f"{[m.value for m in AutoresetMode]}), got {mode!r}")
+
+
 def _is_seed_list(seed: Any) -> bool:
     return isinstance(seed, (list, tuple, np.ndarray))
 
@@ -108,11 +122,7 @@ class ParticleVectorEnv(VectorEnv):
             raise ValueError(f"array_backend: expected 'numpy' or 'torch', got {array_backend!r}")
         if render_mode not in (None, "rgb_array"):
             raise ValueError(f"render_mode: expected None or 'rgb_array', got {render_mode!r}")
-        try:
-            self.autoreset_mode = AutoresetMode(autoreset_mode)
-        except ValueError:
-            raise ValueError(f"autoreset_mode: expected one of {[m.value for m in AutoresetMode]}, "
-                             f"got {autoreset_mode!r}") from None
+        self.autoreset_mode = parse_autoreset_mode(autoreset_mode)
         self.task = make_task(task, task_kwargs)
         self.core = EnvCore(self.task, num_envs, device, seed, sync_every=sync_every, world_offset=world_offset)
         self.num_envs = num_envs
@@ -180,7 +190,7 @@ class ParticleVectorEnv(VectorEnv):
             obs, reward, terminated, truncated = core.step(action)
         done = terminated | truncated
         info = self._info(core.info)
-        if self.autoreset_mode == AutoresetMode.SAME_STEP and (self.device.type != "cpu" or bool(done.any())):
+        if self.autoreset_mode == AutoresetMode.SAME_STEP and (self.core.sync_free or bool(done.any())):
             if self.array_backend == "torch":
                 info["final_obs"] = obs
             else:

@@ -29,15 +29,18 @@ class Herding(Task):
     (`shepherd_speed`, 1.5 units/s); the shepherd stays inside the box `[-1, 1]^2`.
 
     ## Observation Space
-    `Box(low, high, (11,), float32)`, bounded: the shepherd's position (2), the goal relative to
-    the flock's centroid (2), the centroid relative to the shepherd (2), the centroid (2), the
-    flock's spread (2) and the fraction of the flock inside the goal.
+    `Box(low, high, (13,), float32)`, bounded: the shepherd's position (2), the goal relative to
+    the flock's centroid (2), the centroid relative to the shepherd (2), the driving point
+    relative to the shepherd (2; the point `drive_offset` behind the centroid, on the far side
+    from the goal), the centroid (2), the flock's spread (2) and the fraction of the flock
+    inside the goal.
 
     ## Rewards
     Potential-based progress plus a success bonus: with `phi = in_goal_fraction - |centroid -
-    goal|`, each step pays `5 * (phi_after - phi_before) - 0.01`, and reaching success (at least
-    `success_fraction` of the flock inside the goal) pays `success_bonus` (10) and ends the
-    episode. So finishing sooner is always better, and a failed episode cannot beat a success.
+    goal| - 0.3 * |shepherd - driving point|`, each step pays `5 * (phi_after - phi_before) -
+    0.01`, and reaching success (at least `success_fraction` of the flock inside the goal) pays
+    `success_bonus` (10) and ends the episode. The return is the potential gained, minus the
+    time taken, plus the bonus: finishing sooner is better, and no failed episode beats a success.
 
     ## Starting State
     The flock in a disk of radius 0.25 around a random point of one half of the box, the goal
@@ -59,6 +62,7 @@ class Herding(Task):
     shepherd_speed: float = 1.5
     success_fraction: float = 0.9
     success_bonus: float = 10.0
+    drive_offset: float = 0.3
 
     def __post_init__(self) -> None:
         self.action_low, self.action_high = (-1.0,) * self.dim, (1.0,) * self.dim
@@ -81,7 +85,8 @@ class Herding(Task):
 
     def observation_bounds(self):
         d = self.dim
-        runs = [(-1.0, 1.0, d), (-2.0, 2.0, d), (-2.0, 2.0, d), (-1.0, 1.0, d), (0.0, 1.0, d), (0.0, 1.0, 1)]
+        runs = [(-1.0, 1.0, d), (-2.0, 2.0, d), (-2.0, 2.0, d), (-3.0, 3.0, d), (-1.0, 1.0, d), (0.0, 1.0, d),
+                (0.0, 1.0, 1)]
         return [lo for lo, _, n in runs for _ in range(n)], [hi for _, hi, n in runs for _ in range(n)]
 
     def initial(self, sim: Simulation):
@@ -107,13 +112,19 @@ class Herding(Task):
         goal, shepherd = ts["goal"], ts["shepherd"]
         in_goal = fraction_within(state, goal, self.goal_radius)
         distance = (centroid - goal).norm(dim=-1)
-        potential = in_goal - distance
+        drive = self.driving_point(centroid, goal)
+        potential = in_goal - distance - 0.3 * (drive - shepherd).norm(dim=-1)
         success = in_goal >= self.success_fraction
         reward = 5.0 * (potential - ts["potential"]) - 0.01 + self.success_bonus * success.to(state.dtype)
-        obs = torch.cat([shepherd, goal - centroid, centroid - shepherd, centroid, spread.clamp(max=1.0),
-                         in_goal[:, None]], 1).to(torch.float32)
+        obs = torch.cat([shepherd, goal - centroid, centroid - shepherd, drive - shepherd, centroid,
+                         spread.clamp(max=1.0), in_goal[:, None]], 1).to(torch.float32)
         metrics = {"in_goal": in_goal.to(torch.float32), "distance": distance.to(torch.float32)}
         return Evaluation(obs, reward.to(torch.float32), success, success, metrics, {**ts, "potential": potential})
+
+    def driving_point(self, centroid: Tensor, goal: Tensor) -> Tensor:
+        """``[B, D]``: ``drive_offset`` behind the centroid on the goal-to-centroid line."""
+        away = centroid - goal
+        return centroid + away / away.norm(dim=-1, keepdim=True).clamp(min=1e-6) * self.drive_offset
 
     def shapes(self, sim: Simulation, ts: TaskState) -> list[Shape]:
         return [Shape(ts["goal"], self.goal_radius, (80, 220, 120)),

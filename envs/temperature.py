@@ -104,6 +104,16 @@ class TemperatureControl(Task):
         never = torch.zeros(sim.num_worlds, dtype=torch.bool, device=sim.device)
         return Evaluation(obs, reward.float(), never, error < 0.15 * (T_HIGH - T_LOW), metrics, ts)
 
+    def shapes(self, sim: Simulation, ts: TaskState) -> list:
+        """A gauge in the top-right corner: the ring's radius is the set-point, the disc's the temperature
+        (0.4 units for T = 0.3)."""
+        from .core import Shape  # noqa: PLC0415
+
+        corner = torch.tensor([0.55, 0.55], dtype=sim.scene.dtype, device=sim.device).expand(sim.num_worlds, 2)
+        scale = 0.4 / T_HIGH
+        return [Shape(corner, (temperature(sim.state) * scale).clamp(0.01, 0.45), (255, 170, 60), filled=True),
+                Shape(corner, ts["setpoint"] * scale, (80, 220, 120))]
+
     def scripted(self, sim: Simulation, ts: TaskState) -> Tensor:
         """A proportional controller: heat when too cold, cool when too hot, around a neutral setting."""
         t = temperature(sim.state)

@@ -123,6 +123,7 @@ class AgentTorchRLEnv(EnvBase):
                            "terminated": terminated[:, None], "truncated": truncated[:, None]},
                           batch_size=self.batch_size, device=self.device)
 
-    def render(self, world: int = 0):
-        """An ``[H, W, 3]`` uint8 frame of one world (numpy), task objects drawn."""
-        return self.core.render([world], self.render_size)[0].cpu().numpy()
+    def render(self, worlds=None):
+        """``[B, H, W, 3]`` uint8 frames (numpy) of every world, or of the indices ``worlds``, task
+        objects drawn; ``PixelRenderTransform`` and ``VideoRecorder`` store them per world."""
+        return self.core.render(worlds, self.render_size).cpu().numpy()
