@@ -1,8 +1,12 @@
 """Environment throughput: env-steps/s of FlockSteer against worlds and particles per world, with
 VMAS's flocking scenario on the same device at equal entity count (zero actions for both; above 64
-agents VMAS's spawn spacing is scaled so that they fit its arena).
+agents VMAS's spawn spacing is scaled so that they fit its arena); and, with ``--agents``, the
+multi-agent tasks against their VMAS counterparts (Flocking/flocking, MultiNavigation/navigation,
+Dispersion/dispersion) at equal agents: env-steps/s and agent-steps/s (:func:`time_agents`,
+:func:`time_vmas_agents`, :func:`compare_agents`).
 
-Run: ``python -m rdpe_envs.bench [--device cpu|cuda] [--quick] [--out DIR]``.
+Run: ``python -m rdpe_envs.bench [--device cpu|cuda] [--quick] [--agents] [--out DIR]``. CPU rows
+state the torch thread count.
 """
 
 from __future__ import annotations
@@ -36,7 +40,7 @@ def time_flocksteer(worlds: int, particles: int, device: str, steps: int, warmup
 
     core = EnvCore(FlockSteer(num_particles=particles), worlds, device=device)
     core.reset(seed=0)
-    action = torch.zeros(worlds, 3, device=device)
+    action = torch.zeros(worlds, core.action_size, device=device)
     for _ in range(warmup):
         core.step(action)
     rate, ms = _rate(lambda: core.step(action), worlds, steps, device)
@@ -61,6 +65,78 @@ def time_vmas(worlds: int, particles: int, device: str, steps: int, warmup: int 
         env.step(actions)
     rate, ms = _rate(lambda: env.step(actions), worlds, steps, device)
     return {"env": "VMAS flocking", "num_envs": worlds, "particles": particles, "env_steps_per_s": rate, "ms_per_step": ms}
+
+
+VMAS_COUNTERPART = {"Flocking": "flocking", "MultiNavigation": "navigation", "Dispersion": "dispersion"}
+AGENT_GRID = [(1, 8), (64, 8), (1024, 8), (4096, 8), (256, 32), (64, 128)]
+AGENT_QUICK = [(1, 8), (32, 8)]
+
+
+def time_agents(task: str, worlds: int, agents: int, device: str, steps: int, warmup: int = 5) -> dict:
+    """One row: env-steps/s and agent-steps/s of a multi-agent task (``EnvCore``, zero actions,
+    local observations and rewards computed every step as in training) after ``warmup`` steps."""
+    from .agent_tasks import AGENT_TASKS  # noqa: PLC0415
+    from .core import EnvCore  # noqa: PLC0415
+
+    core = EnvCore(AGENT_TASKS[task](num_particles=agents, max_episode_steps=10**9), worlds, device=device, seed=0)
+    action = torch.zeros(worlds, agents, core.action_size, device=device)
+    for _ in range(warmup):
+        core.step(action)
+    rate, ms = _rate(lambda: core.step(action), worlds, steps, device)
+    return {"env": f"rdpe {task}", "task": task, "num_envs": worlds, "agents": agents, "env_steps_per_s": rate,
+            "agent_steps_per_s": rate * agents, "ms_per_step": ms, "threads": torch.get_num_threads()}
+
+
+def time_vmas_agents(task: str, worlds: int, agents: int, device: str, steps: int, warmup: int = 2) -> dict:
+    """One row: VMAS's counterpart scenario of ``task`` with ``agents`` agents (zero actions).
+    Raises ImportError without vmas (the bench extra)."""
+    import vmas  # noqa: PLC0415
+
+    scenario = VMAS_COUNTERPART[task]
+    kwargs = {"n_agents": agents}
+    if scenario == "flocking":  # as time_vmas: scale the spawn spacing so that many agents fit
+        kwargs["min_dist_between_entities"] = 0.15 * min(1.0, (64 / agents) ** 0.5)
+    env = vmas.make_env(scenario, num_envs=worlds, device=device, continuous_actions=True, seed=0, **kwargs)
+    actions = [torch.zeros(worlds, 2, device=device)] * agents
+    for _ in range(warmup):
+        env.step(actions)
+    rate, ms = _rate(lambda: env.step(actions), worlds, steps, device)
+    return {"env": f"VMAS {scenario}", "task": task, "num_envs": worlds, "agents": agents, "env_steps_per_s": rate,
+            "agent_steps_per_s": rate * agents, "ms_per_step": ms, "threads": torch.get_num_threads()}
+
+
+def compare_agents(grid, device: str, steps: int, tasks=tuple(VMAS_COUNTERPART)) -> list[dict]:
+    """Rows of :func:`time_agents` and :func:`time_vmas_agents` for every task and (worlds, agents)."""
+    rows = []
+    for task in tasks:
+        for worlds, agents in grid:
+            for timer, n in ((time_agents, steps), (time_vmas_agents, max(2, steps // 4))):
+                try:
+                    row = timer(task, worlds, agents, device, n)
+                except ImportError:
+                    print("VMAS: not installed (pip install vmas)", flush=True)
+                    continue
+                rows.append(row)
+                print(f"{row['env']} {worlds} x {agents} agents: {row['env_steps_per_s']:,.0f} env-steps/s, "
+                      f"{row['agent_steps_per_s']:,.0f} agent-steps/s ({row['ms_per_step']:.1f} ms/step)", flush=True)
+    return rows
+
+
+def _agents_markdown(machine, rows) -> str:
+    by_key: dict = {}
+    for r in rows:
+        by_key.setdefault((r["task"], r["num_envs"], r["agents"]), {})[r["env"].split()[0]] = r["agent_steps_per_s"]
+    table = []
+    for (task, worlds, agents), rates in by_key.items():
+        ours, theirs = rates.get("rdpe"), rates.get("VMAS")
+        table.append([f"{task} / {VMAS_COUNTERPART[task]}", f"{worlds:,}", agents, f"{ours:,.0f}" if ours else "–",
+                      f"{theirs:,.0f}" if theirs else "–", f"{ours / theirs:.1f}×" if ours and theirs else "–"])
+    where = machine.get("gpu", machine["cpu"])
+    threads = rows[0]["threads"] if rows else "?"
+    return (f"Agent-steps per second (env-steps/s × agents), zero actions, {where}, torch {machine['torch']}, "
+            f"{threads} thread(s); rdpe steps include every agent's local observation and reward.\n\n"
+            + markdown_table(["task / VMAS scenario", "num_envs", "agents", "rdpe agent-steps/s", "VMAS agent-steps/s",
+                              "ratio"], table))
 
 
 def run(grid, device: str, steps: int):
@@ -92,7 +168,8 @@ def _markdown(machine, rows) -> str:
         table.append([f"{worlds:,}", particles, f"{ours:,.0f}" if ours else "–", f"{theirs:,.0f}" if theirs else "–",
                       f"{ours / theirs:.1f}×" if ours and theirs else "–"])
     where = machine.get("gpu", machine["cpu"])
-    return (f"Environment steps per second, zero actions, {where}, torch {machine['torch']} "
+    return (f"Environment steps per second, zero actions, {where}, torch {machine['torch']}, "
+            f"{torch.get_num_threads()} thread(s) "
             f"(FlockSteer: boids with Separate/Cohere/Align steered per world; VMAS: its flocking scenario).\n\n"
             + markdown_table(header, table))
 
@@ -103,9 +180,20 @@ def main(argv=None) -> None:
     parser.add_argument("--quick", action="store_true")
     parser.add_argument("--steps", type=int, default=20)
     parser.add_argument("--out", default="benchmarks/results")
+    parser.add_argument("--agents", action="store_true", help="the multi-agent tasks against VMAS instead")
+    parser.add_argument("--threads", type=int, default=None, help="torch threads on the CPU (default: torch's)")
     args = parser.parse_args(argv)
-    rows = run(QUICK if args.quick else GRID, args.device, 4 if args.quick else args.steps)
+    if args.threads:
+        torch.set_num_threads(args.threads)
     machine = machine_description(args.device)
+    if args.agents:
+        rows = compare_agents(AGENT_QUICK if args.quick else AGENT_GRID, args.device, 4 if args.quick else args.steps)
+        md = _agents_markdown(machine, rows)
+        path = write_report(args.out, f"agents_{args.device}", machine, rows, md)
+        print(md)
+        print(f"wrote {path}")
+        return
+    rows = run(QUICK if args.quick else GRID, args.device, 4 if args.quick else args.steps)
     md = _markdown(machine, rows)
     path = write_report(args.out, f"envs_{args.device}", machine, rows, md)
     print(md)
