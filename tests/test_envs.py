@@ -127,17 +127,17 @@ def test_actions_still_reach_the_simulation_after_a_pickle_round_trip(name):
 
 
 def test_async_vector_env_with_spawn_passes_actions_to_envs_built_in_the_parent():
+    """Two spawned workers hold copies of one env built here; -1 to one and +1 to the other must
+    give different observations (before the fix both copies ignored their actions)."""
     base = gym.make("rdpe/FlockSteer-v1", num_particles=12)
-    base.reset(seed=0)
-    outs = []
-    for value in (-1.0, 1.0):
-        venv = gym.vector.AsyncVectorEnv([lambda: base] * 2, context="spawn")
-        venv.reset(seed=0)
-        for _ in range(5):
-            obs = venv.step(np.full((2, 5), value, np.float32))[0]
-        venv.close()
-        outs.append(obs)
-    assert not np.array_equal(outs[0], outs[1])
+    venv = gym.vector.AsyncVectorEnv([lambda: base] * 2, context="spawn")
+    obs, _ = venv.reset(seed=[0, 0])
+    assert np.array_equal(obs[0], obs[1])
+    action = np.stack([np.full(5, -1.0, np.float32), np.full(5, 1.0, np.float32)])
+    for _ in range(5):
+        obs = venv.step(action)[0]
+    venv.close()
+    assert not np.array_equal(obs[0], obs[1])
 
 
 @pytest.mark.parametrize("name", TASKS + AGENTS)
