@@ -37,8 +37,8 @@ class Evaluation(NamedTuple):
     """What a task reports for every world after a step (or a reset).
 
     Attributes:
-        obs: ``[B, O]`` float32 observations (inside the task's bounds).
-        reward: ``[B]`` rewards of the step that led here.
+        obs: ``[B, O]`` float32 observations (inside the task's bounds); ``[B, M, O]`` for M agents.
+        reward: ``[B]`` rewards of the step that led here; ``[B, M]`` for M agents.
         terminated: ``[B]`` bool, the episode ended (success or failure), not by time.
         success: ``[B]`` bool, the task's success criterion holds now (``info["is_success"]``).
         metrics: ``[B]`` tensors by name (the task's measurements, reported in ``info``).
