@@ -42,13 +42,13 @@ class TemperatureControl(Task):
     Particles uniform in the box with speeds in [0, 0.5]; the first set-point uniform in the range.
 
     ## Episode End
-    No termination; truncation after `max_episode_steps` (200). `info["is_success"]`: `|T - T*|`
-    within 15 % of the set-point range.
+    No termination; truncation after `max_episode_steps` (200). `info["is_success"]`: the episode's
+    mean `|T - T*|` so far is within 10 % of the set-point range.
 
     ## Arguments
     `num_particles` (48), `max_episode_steps` (200), `hold_steps` (50), `sim_steps` (2).
 
-    `info`: `temperature`, `setpoint`, `error` (`|T - T*|`), `is_success`.
+    `info`: `temperature`, `setpoint`, `error` (`|T - T*|`), `mean_error` (over the episode), `is_success`.
     """
 
     num_particles: int = 48
@@ -81,7 +81,9 @@ class TemperatureControl(Task):
     def initial(self, sim: Simulation):
         b = sim.num_worlds
         zero = torch.zeros(b, dtype=torch.int64, device=sim.device)
-        return {"setpoint": self._setpoint(sim, 0).to(sim.scene.dtype), "hold": zero, "changes": zero.clone()}, None
+        none = torch.zeros(b, dtype=sim.scene.dtype, device=sim.device)
+        return {"setpoint": self._setpoint(sim, 0).to(sim.scene.dtype), "hold": zero, "changes": zero.clone(),
+                "error_sum": none, "evaluations": none.clone()}, None
 
     def act(self, sim: Simulation, ts: TaskState, params: Tensor) -> TaskState:
         sim.set_inputs(check=False, **{name: params[:, k] for k, name in enumerate(CONTROLS)})
@@ -90,7 +92,7 @@ class TemperatureControl(Task):
         change = step >= self.hold_steps
         changes = ts["changes"] + change.to(torch.int64)
         setpoint = torch.where(change, self._setpoint(sim, changes).to(ts["setpoint"].dtype), ts["setpoint"])
-        return {"setpoint": setpoint, "hold": torch.where(change, 0, step), "changes": changes}
+        return {**ts, "setpoint": setpoint, "hold": torch.where(change, 0, step), "changes": changes}
 
     def evaluate(self, sim: Simulation, ts: TaskState, params: Tensor) -> Evaluation:
         t = temperature(sim.state)
@@ -100,9 +102,13 @@ class TemperatureControl(Task):
         obs = torch.stack([t, target, t - target, ts["hold"].to(t.dtype) / self.hold_steps], 1)
         obs = obs.clamp(torch.tensor([0.0, 0.0, -4.0, 0.0], dtype=t.dtype, device=sim.device),
                         torch.tensor([4.0, 4.0, 4.0, 1.0], dtype=t.dtype, device=sim.device)).to(torch.float32)
-        metrics = {"temperature": t.float(), "setpoint": target.float(), "error": error.float()}
+        error_sum, count = ts["error_sum"] + error.to(ts["error_sum"].dtype), ts["evaluations"] + 1
+        mean_error = error_sum / count
+        metrics = {"temperature": t.float(), "setpoint": target.float(), "error": error.float(),
+                   "mean_error": mean_error.float()}
         never = torch.zeros(sim.num_worlds, dtype=torch.bool, device=sim.device)
-        return Evaluation(obs, reward.float(), never, error < 0.15 * (T_HIGH - T_LOW), metrics, ts)
+        return Evaluation(obs, reward.float(), never, mean_error < 0.1 * (T_HIGH - T_LOW), metrics,
+                          {**ts, "error_sum": error_sum, "evaluations": count})
 
     def shapes(self, sim: Simulation, ts: TaskState) -> list:
         """A gauge in the top-right corner: the ring's radius is the set-point, the disc's the temperature
