@@ -34,8 +34,9 @@ class EpidemicContainment(Task):
     top speed, mapped onto [0.05, 0.5] units/s.
 
     ## Observation Space
-    `Box(0, 1, (5,), float32)`: the S, I, R fractions, the infected fraction one env step
-    earlier, and the current restriction (the cost term below, in [0, 1]).
+    `Box(0, 1, (6,), float32)`: the S, I, R fractions, an alarm level `min(1, 20 * infected
+    fraction)` now and one env step earlier (it resolves small outbreaks: one case in 100 reads
+    0.2), and the current restriction (the cost term below, in [0, 1]).
 
     ## Rewards
     Per step: `-infection_weight * infected_fraction - action_cost * restriction`, with
@@ -89,7 +90,7 @@ class EpidemicContainment(Task):
                           neighbor_method=self.neighbor_method, num_types=3)
 
     def observation_bounds(self):
-        return [0.0] * 5, [1.0] * 5
+        return [0.0] * 6, [1.0] * 6
 
     def initial(self, sim: Simulation):
         b = sim.num_worlds
@@ -108,7 +109,9 @@ class EpidemicContainment(Task):
         infected = fractions[:, 1]
         restriction = self.restriction(params).to(fractions.dtype)
         reward = -self.infection_weight * infected - self.action_cost * restriction
-        obs = torch.cat([fractions, ts["infected"][:, None], restriction[:, None]], 1).clamp(0, 1).to(torch.float32)
+        alarm = (20.0 * infected).clamp(max=1.0)
+        obs = torch.cat([fractions, alarm[:, None], (20.0 * ts["infected"]).clamp(max=1.0)[:, None],
+                         restriction[:, None]], 1).clamp(0, 1).to(torch.float32)
         metrics = {"susceptible": fractions[:, 0].float(), "infected": infected.float(),
                    "recovered": fractions[:, 2].float(), "restriction": restriction.float()}
         never = torch.zeros(sim.num_worlds, dtype=torch.bool, device=sim.device)
