@@ -293,10 +293,11 @@ class Dispersion(AgentTask):
     position, relative velocity, mask flag).
 
     ## Rewards
-    Shared, per step: `5 * (phi_after - phi_before)` with `phi = covered_fraction - mean over
-    landmarks of the distance to the nearest agent`, `- contact_penalty` for an agent's own
-    collision, and `cover_bonus` (10) to every agent when all landmarks are covered, which ends
-    the episode.
+    Per agent and step: the team's `5 * (phi_after - phi_before)` with `phi = covered_fraction -
+    mean over landmarks of the distance to the nearest agent`, plus its own `5 * (psi_after -
+    psi_before)` with `psi = -distance to the nearest landmark that no other agent covers` (0 when
+    none is left), `- contact_penalty` for its own collision, and `cover_bonus` (10) to every agent
+    when all landmarks are covered, which ends the episode.
 
     ## Starting State
     Agents in a disk of radius 0.1 at the center, landmarks uniform in `[-0.9, 0.9]^2`.
@@ -330,7 +331,8 @@ class Dispersion(AgentTask):
     def initial(self, sim):
         marks = (world_uniform(sim.state, "Dispersion.landmarks", (self.num_agents, self.dim)) * 2 - 1) * 0.9
         zero = torch.zeros(sim.num_worlds, dtype=sim.scene.dtype, device=sim.device)
-        return {"landmarks": marks.to(sim.scene.dtype), "potential": zero}, None
+        own = torch.zeros(sim.num_worlds, self.num_agents, dtype=sim.scene.dtype, device=sim.device)
+        return {"landmarks": marks.to(sim.scene.dtype), "potential": zero, "own": own}, None
 
     def evaluate(self, sim, ts, params):
         state = sim.state
@@ -346,11 +348,13 @@ class Dispersion(AgentTask):
         done = covered.all(1)
         touching = self.contacts(near)
         dt = state.dtype
-        team = 5.0 * (potential - ts["potential"]) + self.cover_bonus * done.to(dt)
-        reward = team[:, None] - self.contact_penalty * touching.to(dt)
         # landmarks nearest first, flagged 1 when no *other* agent covers them
         order = dist.argsort(-1)
         others = (covered_by.sum(1, keepdim=True) - covered_by.to(torch.int64)) > 0  # [B, M, L]
+        free_dist = torch.where(others, torch.full_like(dist, float("inf")), dist).min(-1).values
+        own = torch.where(torch.isfinite(free_dist), -free_dist, 0.0)  # [B, M]
+        team = 5.0 * (potential - ts["potential"]) + self.cover_bonus * done.to(dt)
+        reward = team[:, None] + 5.0 * (own - ts["own"]) - self.contact_penalty * touching.to(dt)
         rel_sorted = torch.gather(rel, 2, order[..., None].expand_as(rel))
         free = torch.gather((~others).to(dt), 2, order)
         b, m = dist.shape[:2]
@@ -358,7 +362,8 @@ class Dispersion(AgentTask):
         obs = torch.cat([state.pos, state.vel, marks_obs, self.neighbor_features(sim, near)], -1)
         metrics = {"covered": fraction.float(), "distance": nearest_agent.mean(1).float(),
                    "contacts": touching.float().mean(1)}
-        return Evaluation(self.clip_obs(obs), reward.float(), done, done, metrics, {**ts, "potential": potential})
+        return Evaluation(self.clip_obs(obs), reward.float(), done, done, metrics,
+                          {**ts, "potential": potential, "own": own})
 
     def shapes(self, sim, ts):
         return [Shape(ts["landmarks"][:, a], self.cover_radius, (80, 220, 120)) for a in range(self.num_agents)]

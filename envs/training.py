@@ -72,9 +72,9 @@ def _ppo_loop(env, actor, value, loss_fn, frames_per_batch: int, total_frames: i
 
 
 def train_torchrl_ppo(task: str, frames: int = 150_000, num_envs: int = 32, seed: int = 0, lr: float = 3e-4,
-                      log: Log = print, **task_kwargs) -> Policy:
-    """PPO (clip 0.2, GAE 0.99/0.95, 10 epochs, minibatch 256, tanh-Normal actor) with TorchRL on
-    :class:`rdpe_envs.ParticleTorchRLEnv`."""
+                      minibatch: int = 256, log: Log = print, **task_kwargs) -> Policy:
+    """PPO (clip 0.2, GAE 0.99/0.95, 10 epochs, minibatches of ``minibatch``, tanh-Normal actor)
+    with TorchRL on :class:`rdpe_envs.ParticleTorchRLEnv`."""
     from .torchrl_env import ParticleTorchRLEnv  # noqa: PLC0415
 
     torch.manual_seed(seed)
@@ -88,7 +88,7 @@ def train_torchrl_ppo(task: str, frames: int = 150_000, num_envs: int = 32, seed
     loss_fn = ClipPPOLoss(actor_network=actor, critic_network=value, clip_epsilon=0.2, entropy_bonus=True,
                           entropy_coeff=1e-3, critic_coeff=0.5, loss_critic_type="smooth_l1")
     loss_fn.make_value_estimator(gamma=0.99, lmbda=0.95)
-    _ppo_loop(env, actor, value, loss_fn, num_envs * 64, frames, 10, 256, lr, log)
+    _ppo_loop(env, actor, value, loss_fn, num_envs * 64, frames, 10, minibatch, lr, log)
 
     def policy(core: EnvCore, observation: torch.Tensor) -> torch.Tensor:
         with set_exploration_type(ExplorationType.DETERMINISTIC):
