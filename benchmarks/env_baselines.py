@@ -6,6 +6,9 @@ centralized view for the multi-agent tasks), each evaluated on the fixed seed se
 Run (one thread; minutes per task on a CPU core)::
 
     OMP_NUM_THREADS=1 python benchmarks/env_baselines.py --task Herding [--frames 150000] [--skip sb3]
+        [--minibatch 64]
+
+A run that skips a trained column keeps that column's stored result.
 
 Each task writes ``benchmarks/results/env_baselines/<task>.json``; ``--table`` prints the
 markdown table of every result found (what ``benchmarks/ENV_BASELINES.md`` records).
@@ -25,7 +28,7 @@ OUT = Path(__file__).resolve().parent / "results" / "env_baselines"
 COLUMNS = ["random", "zero", "best constant", "scripted", "TorchRL PPO", "SB3 PPO"]
 
 
-def run(task: str, frames: int, skip: set[str], seed: int) -> dict:
+def run(task: str, frames: int, skip: set[str], seed: int, minibatch: int | None = None) -> dict:
     import rdpe_envs  # noqa: PLC0415
     from rdpe_envs import evaluation as E  # noqa: PLC0415
     from rdpe_envs import training as T  # noqa: PLC0415
@@ -50,9 +53,10 @@ def run(task: str, frames: int, skip: set[str], seed: int) -> dict:
         if multi:
             policy = T.train_torchrl_mappo(task, frames, seed=seed)
         else:
-            policy = T.train_torchrl_ppo(task, frames, seed=seed)
+            policy = T.train_torchrl_ppo(task, frames, seed=seed, minibatch=minibatch or 256)
         record("TorchRL PPO", E.run_episodes(make(), policy), time.perf_counter() - t0, frames=frames,
-               algorithm="MAPPO (shared parameters, centralized critic)" if multi else "PPO")
+               algorithm="MAPPO (shared parameters, centralized critic)" if multi else "PPO",
+               minibatch=512 if multi else (minibatch or 256))
     if "sb3" not in skip:
         t0 = time.perf_counter()
         policy = T.train_sb3_ppo(task, frames, seed=seed)
@@ -83,6 +87,7 @@ def main(argv=None) -> None:
     parser.add_argument("--frames", type=int, default=150_000, help="training frames (env steps) per PPO run")
     parser.add_argument("--skip", action="append", default=[], choices=["torchrl", "sb3"])
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--minibatch", type=int, default=None, help="TorchRL PPO minibatch (default 256)")
     parser.add_argument("--table", action="store_true", help="print the table of the stored results and stop")
     args = parser.parse_args(argv)
     torch.set_num_threads(1)
@@ -95,8 +100,12 @@ def main(argv=None) -> None:
     tasks = args.task or [*rdpe_envs.TASKS, *rdpe_envs.AGENT_TASKS]
     OUT.mkdir(parents=True, exist_ok=True)
     for task in tasks:
-        result = run(task, args.frames, set(args.skip), args.seed)
-        (OUT / f"{task}.json").write_text(json.dumps(result, indent=1))
+        result = run(task, args.frames, set(args.skip), args.seed, args.minibatch)
+        path = OUT / f"{task}.json"
+        if path.exists():  # keep the trained columns this run skipped
+            old = json.loads(path.read_text())["rows"]
+            result["rows"] = {**{k: v for k, v in old.items() if k in ("TorchRL PPO", "SB3 PPO")}, **result["rows"]}
+        path.write_text(json.dumps(result, indent=1))
         print(table([result]), flush=True)
 
 
