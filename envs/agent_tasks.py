@@ -279,28 +279,30 @@ class MultiNavigation(AgentTask):
 @dataclass
 class Dispersion(AgentTask):
     """## Description
-    Agents start packed at the center and must spread out to cover `num_particles` landmarks
-    (one agent within `cover_radius` covers a landmark); the team shares the reward. VMAS
-    counterpart: `dispersion`.
+    Agents must spread out to cover `num_particles` landmarks (one agent within `cover_radius`
+    covers a landmark) without two of them going for the same one; the team shares the coverage
+    reward. VMAS counterpart: `dispersion` (where agents start at the center; here they start
+    spread, which a short training run can learn from).
 
     ## Action Space
     Per agent `Box(-1, 1, (2,), float32)`: its acceleration, mapped onto [-3, 3] units/s^2 per axis.
 
     ## Observation Space
-    Per agent `Box(low, high, (4 + 3L + 5k,), float32)` (31 for 4 agents, L = 4 landmarks,
-    k = 3): its position (2), velocity (2), every landmark relative to it, nearest first (2 each)
-    with a flag (1: not yet covered by another agent), and its k nearest agents (relative
-    position, relative velocity, mask flag).
+    Per agent `Box(low, high, (7 + 3L + 5k,), float32)` (34 for 4 agents, L = 4 landmarks,
+    k = 3): its position (2), velocity (2), the nearest landmark no other agent covers, relative
+    to it (2, zeros if none) with a flag (1: there is one), every landmark relative to it, nearest
+    first (2 each) with a flag (1: not covered by another agent), and its k nearest agents
+    (relative position, relative velocity, mask flag).
 
     ## Rewards
     Per agent and step: the team's `5 * (phi_after - phi_before)` with `phi = covered_fraction -
     mean over landmarks of the distance to the nearest agent`, plus its own `5 * (psi_after -
     psi_before)` with `psi = -distance to the nearest landmark that no other agent covers` (0 when
-    none is left), `- contact_penalty` for its own collision, and `cover_bonus` (10) to every agent
+    none is left), `- contact_penalty` for its own collision (another agent within 0.06), and `cover_bonus` (10) to every agent
     when all landmarks are covered, which ends the episode.
 
     ## Starting State
-    Agents in a disk of radius 0.1 at the center, landmarks uniform in `[-0.9, 0.9]^2`.
+    Agents uniform in the box, at rest; landmarks uniform in `[-0.9, 0.9]^2`.
 
     ## Episode End
     Terminated when every landmark is covered (success); truncated after `max_episode_steps` (100).
@@ -320,13 +322,13 @@ class Dispersion(AgentTask):
 
     def build(self, num_worlds, device, seed, world_offset=0):
         return self.simulation(self.agent_rules(), num_worlds, device, seed, world_offset,
-                               spawn=rt.Spawn(rt.Sphere(radius=0.1), speed=0.0))
+                               spawn=rt.Spawn(rt.Box(), speed=0.0))
 
     def observation_bounds(self):
         d, n = self.dim, self.num_agents
         low, high = self.neighbor_bounds()
-        return ([-1.0] * d + [-1.0] * d + ([-2.0] * d + [0.0]) * n + low,
-                [1.0] * d + [1.0] * d + ([2.0] * d + [1.0]) * n + high)
+        return ([-1.0] * d + [-1.0] * d + ([-2.0] * d + [0.0]) * (n + 1) + low,
+                [1.0] * d + [1.0] * d + ([2.0] * d + [1.0]) * (n + 1) + high)
 
     def initial(self, sim):
         marks = (world_uniform(sim.state, "Dispersion.landmarks", (self.num_agents, self.dim)) * 2 - 1) * 0.9
@@ -351,15 +353,19 @@ class Dispersion(AgentTask):
         # landmarks nearest first, flagged 1 when no *other* agent covers them
         order = dist.argsort(-1)
         others = (covered_by.sum(1, keepdim=True) - covered_by.to(torch.int64)) > 0  # [B, M, L]
-        free_dist = torch.where(others, torch.full_like(dist, float("inf")), dist).min(-1).values
-        own = torch.where(torch.isfinite(free_dist), -free_dist, 0.0)  # [B, M]
+        free_dist, target = torch.where(others, torch.full_like(dist, float("inf")), dist).min(-1)
+        has_target = torch.isfinite(free_dist)
+        own = torch.where(has_target, -free_dist, 0.0)  # [B, M]
+        target_rel = torch.gather(rel, 2, target[..., None, None].expand(*target.shape, 1, rel.shape[-1]))[:, :, 0]
+        target_rel = torch.where(has_target[..., None], target_rel, 0.0)
         team = 5.0 * (potential - ts["potential"]) + self.cover_bonus * done.to(dt)
         reward = team[:, None] + 5.0 * (own - ts["own"]) - self.contact_penalty * touching.to(dt)
         rel_sorted = torch.gather(rel, 2, order[..., None].expand_as(rel))
         free = torch.gather((~others).to(dt), 2, order)
         b, m = dist.shape[:2]
         marks_obs = torch.cat([rel_sorted, free[..., None]], -1).reshape(b, m, -1)
-        obs = torch.cat([state.pos, state.vel, marks_obs, self.neighbor_features(sim, near)], -1)
+        obs = torch.cat([state.pos, state.vel, target_rel, has_target[..., None].to(dt), marks_obs,
+                         self.neighbor_features(sim, near)], -1)
         metrics = {"covered": fraction.float(), "distance": nearest_agent.mean(1).float(),
                    "contacts": touching.float().mean(1)}
         return Evaluation(self.clip_obs(obs), reward.float(), done, done, metrics,
