@@ -39,29 +39,32 @@ class EpidemicContainment(Task):
     0.2), and the current restriction (the cost term below, in [0, 1]).
 
     ## Rewards
-    Per step: `-infection_weight * infected_fraction - action_cost * restriction`, with
-    `restriction = (separation / 3 + (0.5 - speed) / 0.45) / 2` in [0, 1]. The best return is
-    0; nothing cuts it off.
+    Per step: `-infection_weight * infected_fraction - new_case_weight * new_cases -
+    action_cost * restriction`, with `new_cases` the drop of the susceptible fraction in the step
+    (the step's infections, net of lost immunity; at least 0) and `restriction = (separation / 3 +
+    (0.5 - speed) / 0.45) / 2` in [0, 1]. The best return is 0; nothing cuts it off.
 
     ## Starting State
     Uniform positions, speeds in [0.05, 0.2]; `initial_infected` particles (4) infected.
 
     ## Episode End
-    No termination (imports keep the epidemic going); truncation after `max_episode_steps` (200,
-    2 simulation steps of 0.1 s each). `info["is_success"]`: the infected fraction is below 5 %.
+    No termination (imports keep the epidemic going); truncation after `max_episode_steps` (100,
+    4 simulation steps of 0.1 s each: 40 s). `info["is_success"]`: the infected fraction is below 5 %.
 
     ## Arguments
-    `num_particles` (100), `max_episode_steps` (200), `action_cost` (0.5), `infection_weight` (3.0),
-    `import_rate` (0.0003), `recovery_rate` (0.3), `waning_rate` (0.05), `initial_infected` (4), `sim_steps` (2).
+    `num_particles` (100), `max_episode_steps` (100), `action_cost` (1.0), `infection_weight` (6.0),
+    `new_case_weight` (20.0), `import_rate` (0.0003), `recovery_rate` (0.3), `waning_rate` (0.05),
+    `initial_infected` (4), `sim_steps` (4).
 
     `info`: `susceptible`, `infected`, `recovered` (fractions), `restriction`, `is_success`.
     """
 
     num_particles: int = 100
-    max_episode_steps: int = 200
-    sim_steps: int = 2
-    action_cost: float = 0.5
-    infection_weight: float = 3.0
+    max_episode_steps: int = 100
+    sim_steps: int = 4
+    action_cost: float = 1.0
+    infection_weight: float = 6.0
+    new_case_weight: float = 20.0
     import_rate: float = 0.0003
     recovery_rate: float = 0.3
     waning_rate: float = 0.05
@@ -94,7 +97,8 @@ class EpidemicContainment(Task):
 
     def initial(self, sim: Simulation):
         b = sim.num_worlds
-        return {"infected": torch.zeros(b, dtype=sim.scene.dtype, device=sim.device)}, None
+        zero = torch.zeros(b, dtype=sim.scene.dtype, device=sim.device)
+        return {"infected": zero, "susceptible": type_fractions(sim.state, 3)[:, 0]}, None
 
     def act(self, sim: Simulation, ts: TaskState, params: Tensor) -> TaskState:
         sim.set_inputs(check=False, **{name: params[:, k] for k, name in enumerate(CONTROLS)})
@@ -108,14 +112,16 @@ class EpidemicContainment(Task):
         fractions = type_fractions(sim.state, 3)
         infected = fractions[:, 1]
         restriction = self.restriction(params).to(fractions.dtype)
-        reward = -self.infection_weight * infected - self.action_cost * restriction
+        new_cases = (ts["susceptible"] - fractions[:, 0]).clamp(min=0)
+        reward = -self.infection_weight * infected - self.new_case_weight * new_cases - self.action_cost * restriction
         alarm = (20.0 * infected).clamp(max=1.0)
         obs = torch.cat([fractions, alarm[:, None], (20.0 * ts["infected"]).clamp(max=1.0)[:, None],
                          restriction[:, None]], 1).clamp(0, 1).to(torch.float32)
         metrics = {"susceptible": fractions[:, 0].float(), "infected": infected.float(),
                    "recovered": fractions[:, 2].float(), "restriction": restriction.float()}
         never = torch.zeros(sim.num_worlds, dtype=torch.bool, device=sim.device)
-        return Evaluation(obs, reward.to(torch.float32), never, infected < 0.05, metrics, {"infected": infected})
+        return Evaluation(obs, reward.to(torch.float32), never, infected < 0.05, metrics,
+                          {"infected": infected, "susceptible": fractions[:, 0]})
 
     def scripted(self, sim: Simulation, ts: TaskState) -> Tensor:
         """The slowest speed (no distancing) while anyone is infected, no restriction otherwise."""
