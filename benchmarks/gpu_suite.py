@@ -460,24 +460,63 @@ def neighbor_query(cfg: Config) -> list:
     return rows
 
 
-@section
-def env_throughput(cfg: Config) -> list:
-    from rdpe_envs.bench import time_flocksteer, time_vmas  # noqa: PLC0415
+def _graphed_env_check(cfg: Config, name: str, worlds: int = 64, steps: int = 40) -> dict:
+    """The captured env step against the eager one on the same device: bitwise, resets inside."""
+    import rdpe_envs  # noqa: PLC0415
+    from rdpe_envs.core import EnvCore  # noqa: PLC0415
 
-    rows = []
+    cls = {**rdpe_envs.TASKS, **rdpe_envs.AGENT_TASKS}[name]
+    task = cls(max_episode_steps=7)
+    cores = [EnvCore(task, worlds, device=cfg.device, seed=3, cuda_graph=g, sync_every=8) for g in (False, True)]
+    gen = torch.Generator(device=cfg.device).manual_seed(0)
+    dones = [torch.zeros(worlds, dtype=torch.bool, device=cfg.device)] * 2
+    worst, ended = 0.0, 0
+    for t in range(steps):
+        action = torch.rand(worlds, *task.action_shape, generator=gen, device=cfg.device) * 2 - 1
+        outs = [core.step(action, restart=d) for core, d in zip(cores, dones)]
+        for x, y in zip(*outs):
+            worst = max(worst, float((x.float() - y.float()).abs().max()))
+        dones = [o[2] | o[3] for o in outs]
+        ended += int(dones[0].sum())
+    pos = float((cores[0].sim.state.pos - cores[1].sim.state.pos).abs().max())
+    row = {"task": name, "captured": cores[1].graphed is not None and cores[1].graphed.graph is not None,
+           "max_output_diff": worst, "max_pos_diff": pos, "episodes_ended": ended}
+    cfg.log(f"graphed env step {name}: captured {row['captured']}, max |diff| outputs {worst:.1e}, positions {pos:.1e}, "
+            f"{ended} episodes ended")
+    return row
+
+
+@section
+def env_throughput(cfg: Config) -> dict:
+    """Correctness of the captured env step first, then FlockSteer env-steps/s (eager and captured,
+    random actions, resets inside) beside VMAS's flocking, then the multi-agent tasks beside VMAS."""
+    from rdpe_envs.bench import AGENT_GRID, compare_agents, time_flocksteer, time_vmas  # noqa: PLC0415
+
+    out: dict = {"graphed_check": [], "flocksteer": [], "agents": []}
+    for name in ("FlockSteer", "Herding", "EpidemicContainment", "Flocking"):
+        try:
+            out["graphed_check"].append(_graphed_env_check(cfg, name))
+        except Exception as err:
+            cfg.log(f"graphed env step {name}: {type(err).__name__}: {str(err)[:300]}")
     grid = [(64, 64), (4096, 64)] if cfg.quick else [(1, 64), (64, 64), (1024, 64), (4096, 64), (16384, 64), (256, 1024)]
     for worlds, particles in grid:
-        row = time_flocksteer(worlds, particles, cfg.device, steps=64, warmup=40)
-        rows.append(row)
-        cfg.log(f"FlockSteer {worlds} x {particles}: {row['env_steps_per_s']:,.0f} env-steps/s ({row['ms_per_step']:.2f} ms/step)")
+        for graph in (False, True):
+            row = time_flocksteer(worlds, particles, cfg.device, steps=64, warmup=40, cuda_graph=graph, sync_every=32)
+            out["flocksteer"].append(row)
+            cfg.log(f"FlockSteer {worlds} x {particles} ({'graphed' if row['cuda_graph'] else 'eager'}): "
+                    f"{row['env_steps_per_s']:,.0f} env-steps/s ({row['ms_per_step']:.2f} ms/step)")
     try:
         for worlds, particles in [(g, p) for g, p in grid if p <= 64 and 64 <= g <= 4096]:
             row = time_vmas(worlds, particles, cfg.device, steps=20, warmup=3)
-            rows.append(row)
+            out["flocksteer"].append(row)
             cfg.log(f"VMAS flocking {worlds} x {particles}: {row['env_steps_per_s']:,.0f} env-steps/s")
     except Exception as err:
         cfg.log(f"VMAS: {type(err).__name__}: {err}")
-    return rows
+    agent_grid = [(64, 8), (4096, 8)] if cfg.quick else [(g, a) for g, a in AGENT_GRID if g > 1]
+    out["agents"] = compare_agents(agent_grid, cfg.device, steps=32, tasks=("Flocking", "MultiNavigation"))
+    for row in out["agents"]:
+        cfg.log(f"{row['env']} {row['num_envs']} x {row['agents']}: {row['agent_steps_per_s']:,.0f} agent-steps/s")
+    return out
 
 
 @section

@@ -33,19 +33,33 @@ def _rate(step, worlds: int, steps: int, device: str) -> tuple[float, float]:
     return worlds * steps / dt, dt / steps * 1e3
 
 
-def time_flocksteer(worlds: int, particles: int, device: str, steps: int, warmup: int = 5) -> dict:
-    """One row: env-steps/s of FlockSteer (``EnvCore``, zero actions) after ``warmup`` steps."""
+def time_flocksteer(worlds: int, particles: int, device: str, steps: int, warmup: int = 5,
+                    cuda_graph: bool | None = None, episode_steps: int = 50, sync_every: int | None = None) -> dict:
+    """One row: env-steps/s of FlockSteer (``EnvCore``) after ``warmup`` steps, as a training loop
+    drives it: uniform random actions drawn on the device each step, and NEXT_STEP restarts of the
+    worlds that ended (episodes of ``episode_steps``, so resets happen inside the timed steps).
+    ``cuda_graph``, ``sync_every``: the core's (None: its defaults, captured on CUDA)."""
     from . import FlockSteer  # noqa: PLC0415
     from .core import EnvCore  # noqa: PLC0415
 
-    core = EnvCore(FlockSteer(num_particles=particles), worlds, device=device)
+    core = EnvCore(FlockSteer(num_particles=particles, max_episode_steps=episode_steps), worlds, device=device,
+                   cuda_graph=cuda_graph, sync_every=sync_every)
     core.reset(seed=0)
-    action = torch.zeros(worlds, core.action_size, device=device)
+    gen = torch.Generator(device=device).manual_seed(0)
+    done = torch.zeros(worlds, dtype=torch.bool, device=device)
+
+    def step() -> None:
+        nonlocal done
+        action = torch.rand(worlds, core.action_size, generator=gen, device=device) * 2 - 1
+        _, _, terminated, truncated = core.step(action, restart=done)
+        done = terminated | truncated
+
     for _ in range(warmup):
-        core.step(action)
-    rate, ms = _rate(lambda: core.step(action), worlds, steps, device)
+        step()
+    rate, ms = _rate(step, worlds, steps, device)
     return {"env": "rdpe FlockSteer", "num_envs": worlds, "particles": particles, "env_steps_per_s": rate,
-            "ms_per_step": ms, "overflowed_steps": core.overflowed_steps}
+            "ms_per_step": ms, "overflowed_steps": core.overflowed_steps, "cuda_graph": core.graphed is not None,
+            "actions": "uniform random", "episode_steps": episode_steps}
 
 
 def time_vmas(worlds: int, particles: int, device: str, steps: int, warmup: int = 2) -> dict:

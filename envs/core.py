@@ -206,6 +206,8 @@ class EnvCore:
             operating system's entropy (so unseeded environments differ).
         world_offset: the global index of the first world, when these worlds are one shard of
             a larger batch (:mod:`rdpe_envs.sharded`).
+        cuda_graph: capture the step in a CUDA graph (one launch per env step; default: on CUDA
+            with deferred checks). A step that cannot be captured warns once and runs eagerly.
         sync_every: env steps between host synchronizations (default 1 on the CPU, 32 on
             accelerators). In between, steps run with deferred checks: a neighbor-list overflow is
             detected at the next synchronization, the capacity grows, and the overflow is
@@ -222,7 +224,7 @@ class EnvCore:
     """
 
     def __init__(self, task: Task, num_worlds: int, device: torch.device | str = "cpu", seed: int | None = 0,
-                 sync_every: int | None = None, world_offset: int = 0) -> None:
+                 sync_every: int | None = None, world_offset: int = 0, cuda_graph: bool | None = None) -> None:
         if isinstance(num_worlds, bool) or not (isinstance(num_worlds, int) and num_worlds >= 1):
             raise ValueError(f"num_envs: expected a positive int, got {num_worlds!r}")
         if not isinstance(task, Task):
@@ -243,6 +245,10 @@ class EnvCore:
         self.sync_free = self.device.type != "cpu"
         if self.deferred and self.sim.search is not None:
             self.sim.search.slack = 2.0
+        self.cuda_graph = (self.device.type == "cuda" and self.deferred) if cuda_graph is None else bool(cuda_graph)
+        if self.cuda_graph and not self.deferred:
+            raise ValueError("cuda_graph: a captured step cannot check on the host; use sync_every > 1")
+        self.graphed = None
         self.overflowed_steps = 0
         self._unchecked = 0
         self._bad_action = torch.zeros((), dtype=torch.bool, device=self.device)
@@ -341,14 +347,26 @@ class EnvCore:
         synchronization on accelerators (``sync_free``; on the CPU a restart with no world in it is
         skipped).
         """
-        task = self.task
-        params = task.to_params(self.check_action(action))
-        self.task_state = {**self.task_state, **task.act(self.sim, self.task_state, params.to(self.sim.scene.dtype))}
-        for _ in range(task.sim_steps):
-            self.sim.step(check=not self.deferred)
+        action = self.check_action(action)
+        if self.cuda_graph and self.graphed is None:
+            self.graphed = self._capture()
+        if self.graphed is not None:
+            out = self.graphed.step(action, restart)
+        else:
+            out = self._advance(action, restart)
         self._unchecked += 1
         if self.deferred and self._unchecked >= self.sync_every:
             self.synchronize()
+        return out
+
+    def _advance(self, action: Tensor, restart: Tensor | None) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+        """The device part of :meth:`step` (a checked action; no counters, no synchronization):
+        what :class:`~rdpe_envs.graphed.GraphedEnvStep` captures."""
+        task = self.task
+        params = task.to_params(action)
+        self.task_state = {**self.task_state, **task.act(self.sim, self.task_state, params.to(self.sim.scene.dtype))}
+        for _ in range(task.sim_steps):
+            self.sim.step(check=not self.deferred)
         self.episode_step = self.episode_step + 1
         if restart is not None and (self.sync_free or bool(restart.any())):
             self.sim.reset(restart)
@@ -367,9 +385,26 @@ class EnvCore:
         self.obs, self.info = ev.obs, self._info(ev)
         return ev.obs, reward, terminated, truncated
 
+    def _capture(self):
+        """The step as a CUDA graph, or None (with a warning, once) where it cannot be captured."""
+        from .graphed import GraphedEnvStep  # noqa: PLC0415
+
+        try:
+            return GraphedEnvStep(self)
+        except Exception as err:  # a host synchronization or an uncapturable op inside the step
+            self.cuda_graph = False
+            warnings.warn(f"the environment step could not be captured in a CUDA graph ({type(err).__name__}: "
+                          f"{str(err)[:200]}); stepping eagerly", RuntimeWarning, stacklevel=3)
+            return None
+
     def synchronize(self) -> None:
         """Resolve the deferred checks of the steps since the last synchronization."""
+        if self.graphed is not None:
+            self.graphed.hand_over_flags()
+        capacity = self.sim.search.capacity if self.sim.search is not None else None
         overflowed, nonfinite = self.sim.resolve_deferred()
+        if self.graphed is not None and self.sim.search is not None and self.sim.search.capacity != capacity:
+            self.graphed = None  # the lists grew: the next step captures a new graph
         steps, self._unchecked = self._unchecked, 0
         if bool(self._bad_action):
             self._bad_action = torch.zeros((), dtype=torch.bool, device=self.device)
@@ -406,4 +441,5 @@ class EnvCore:
     def __getstate__(self):
         state = dict(self.__dict__)
         state.pop("_renderer", None)
+        state["graphed"] = None  # captured again after unpickling
         return state

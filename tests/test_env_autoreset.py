@@ -149,3 +149,33 @@ def test_disabled_autoreset_and_reset_mask_touch_only_masked_worlds():
         env.reset(options={"reset_mask": np.array([1, 0, 1])})
     with pytest.raises(ValueError, match="autoreset_mode"):
         rdpe_envs.ParticleVectorEnv("FlockSteer", 1, autoreset_mode="sometimes")
+
+
+@pytest.mark.parametrize("name", ALL)
+def test_graphed_step_passes_equal_the_plain_step_bitwise(name):
+    """The passes a CUDA graph replays (static buffers, copy-back, flags accumulated), run eagerly
+    on the CPU, against the plain step: the same observations, rewards, flags and state; resets
+    inside, a manual reset and new episodes between."""
+    task = with_termination(_make(name, max_episode_steps=4))
+    b, steps = 3, 11
+    gen = torch.Generator().manual_seed(1)
+    actions = [torch.rand(b, *task.action_shape, generator=gen) * 2 - 1 for _ in range(steps)]
+    plain = EnvCore(task, b, seed=5, sync_every=4, cuda_graph=False)
+    graphed = EnvCore(task, b, seed=5, sync_every=4, cuda_graph=True)
+    dones = [torch.zeros(b, dtype=torch.bool)] * 2
+    ended = 0
+    for t, a in enumerate(actions):
+        if t == 6:  # a reset outside the step: the statics must take it up
+            for core in (plain, graphed):
+                core.reset(mask=torch.tensor([True, False, True]))
+        outs = [core.step(a, restart=d) for core, d in zip((plain, graphed), dones)]
+        for x, y in zip(*outs):
+            assert torch.equal(x, y), (name, t)
+        dones = [o[2] | o[3] for o in outs]
+        ended += int(dones[0].sum())
+        assert torch.equal(plain.sim.state.pos, graphed.sim.state.pos) and torch.equal(plain.sim.state.vel,
+                                                                                        graphed.sim.state.vel)
+        assert plain.info.keys() == graphed.info.keys()
+        assert all(torch.equal(plain.info[k], graphed.info[k]) for k in plain.info)
+    assert graphed.graphed is not None and graphed.graphed.graph is None  # the CPU twin ran, uncaptured
+    assert ended >= 3  # episodes ended (and restarted inside the step)

@@ -1,0 +1,192 @@
+"""An environment step captured in a CUDA graph: one launch per env step instead of hundreds.
+
+:class:`GraphedEnvStep` runs :meth:`EnvCore._advance <rdpe_envs.core.EnvCore._advance>` (act,
+simulate, restart the ended worlds, observe, reward) on static buffers. Every tensor the step
+reads and replaces (the particle state, the simulation's inputs and diagnostics, Verlet's carried
+acceleration, the task state, the episode counters) has a static copy; after each pass the new values are copied into them and the core's references point at
+them again, so a replay reads what the previous one wrote. The simulation's deferred flags
+(overflow, capacity needed, non-finite state, radius) are accumulated in place and handed to the
+simulation at the core's next synchronization.
+
+On the CPU (no graphs) the same passes run eagerly: the tests check them against the plain step,
+bitwise. A step that cannot be captured raises at construction; the core then steps eagerly.
+"""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING
+
+import torch
+from torch import Tensor
+
+from rdpe_torch.program import StepInfo
+from rdpe_torch.state import flatten_state, unflatten_state
+
+if TYPE_CHECKING:
+    from .core import EnvCore
+
+
+class GraphedEnvStep:
+    """``core``'s step on static buffers, captured in a CUDA graph where the core lives on CUDA.
+
+    Attributes:
+        action, restart: the static inputs (``[B, ...]`` float32, ``[B]`` bool).
+        overflow, needed, nonfinite, radius: the simulation's flags since the last hand-over.
+    """
+
+    def __init__(self, core: "EnvCore", warmup: int = 2) -> None:
+        self.core = core
+        device = core.device
+        b = core.num_worlds
+        self.action = torch.zeros(b, *core.task.action_shape, dtype=torch.float32, device=device)
+        self.restart = torch.zeros(b, dtype=torch.bool, device=device)
+        self.overflow = torch.zeros((), dtype=torch.bool, device=device)
+        self.needed = torch.zeros(2, dtype=torch.int64, device=device)
+        self.nonfinite = torch.zeros((), dtype=torch.bool, device=device)
+        self.radius = torch.zeros((), dtype=core.sim.scene.dtype, device=device)
+        self._saw = {"overflow": False, "radius": False}
+        self._static: dict[str, Tensor] = {}
+        self._adopt()
+        self.graph = None
+        saved = self._snapshot()
+        if device.type == "cuda":
+            side = torch.cuda.Stream()
+            side.wait_stream(torch.cuda.current_stream())
+            with torch.cuda.stream(side):  # kernel compilation, cached constants, allocator pools
+                for k in range(warmup):
+                    self._pass(grow=k == 0)
+            torch.cuda.current_stream().wait_stream(side)
+            self._restore(saved)
+            graph = torch.cuda.CUDAGraph()
+            with torch.cuda.graph(graph):
+                self.outputs = self._pass()
+            self.graph = graph
+        else:  # the eager twin: one pass to settle the structure (a first step's diagnostics)
+            self._pass(grow=True)
+        self._restore(saved)  # warm-up and capture leave the data as the core had it
+        self._clear_flags()
+
+    # ------------------------------------------------------------------ the mutable tensors
+    def _current(self) -> dict[str, Tensor]:
+        """Every tensor a step reads and replaces, by a flat name (what the statics mirror)."""
+        core, sim = self.core, self.core.sim
+        out = {f"state.{k}": v for k, v in sim.state.tensors().items()}
+        out.update({f"inputs.{k}": v for k, v in sim.inputs.items()})
+        out.update({f"diagnostics.{k}": v for k, v in sim.diagnostics.items()})
+        out.update({f"task.{k}": v for k, v in core.task_state.items()})
+        out["episode_step"] = core.episode_step
+        if sim._carry is not None and sim._carry[1] is not None:
+            out["carry.accel"] = sim._carry[1]
+        return out
+
+    def _adopt(self) -> None:
+        """Statics that mirror the core's current tensors (copies of them), and the core pointed at them."""
+        leaves, spec = flatten_state(self.core.sim.state)
+        self._state = unflatten_state([t.clone() for t in leaves], spec)  # built once: no validation per step
+        self._static = {f"state.{k}": v for k, v in self._state.tensors().items()}
+        self._static.update({name: value.clone() for name, value in self._current().items()
+                             if not name.startswith("state.")})
+        self._point_core_at_statics()
+
+    def _point_core_at_statics(self) -> None:
+        core, sim, st = self.core, self.core.sim, self._static
+        sim.state = self._state
+        sim.inputs = {k[7:]: v for k, v in st.items() if k.startswith("inputs.")}
+        sim.diagnostics = {k[12:]: v for k, v in st.items() if k.startswith("diagnostics.")}
+        core.task_state = {k[5:]: v for k, v in st.items() if k.startswith("task.")}
+        core.episode_step = st["episode_step"]
+        if "carry.accel" in st:
+            sim._carry = (sim.state, st["carry.accel"])
+
+    def _copy_in(self, new: dict[str, Tensor], grow: bool = False) -> None:
+        """``new`` tensors into the statics (``grow``: keys the statics lack are added, as a
+        first step adds a rule's diagnostics); the core pointed at the statics again."""
+        if new.keys() != self._static.keys():
+            added, lost = set(new) - set(self._static), set(self._static) - set(new)
+            if lost or not grow or any(not k.startswith("diagnostics.") for k in added):
+                raise RuntimeError(f"the step changed which tensors it keeps ({sorted(added | lost)}); it cannot be "
+                                   "replayed from static buffers")
+            self._static.update({k: torch.zeros_like(new[k]) for k in added})
+        for name, value in new.items():
+            static = self._static[name]
+            if value is not static:
+                static.copy_(value)
+        self._point_core_at_statics()
+
+    def _load(self) -> None:
+        """Bring the statics up to date where the core replaced a tensor outside the graph (a
+        reset, new inputs)."""
+        current = self._current()
+        if any(current.get(k) is not v for k, v in self._static.items()) or current.keys() != self._static.keys():
+            self._copy_in(current)
+
+    def _snapshot(self) -> dict[str, Tensor]:
+        return {name: value.clone() for name, value in self._static.items()}
+
+    def _restore(self, saved: dict[str, Tensor]) -> None:
+        for name, value in self._static.items():
+            if name in saved:
+                value.copy_(saved[name])
+            else:  # a diagnostic the first step added: it starts at zero
+                value.zero_()
+        self._point_core_at_statics()
+        self.core.sim._pending.clear()
+
+    # ------------------------------------------------------------------ one pass
+    def _pass(self, grow: bool = False) -> tuple[tuple[Tensor, ...], dict[str, Tensor]]:
+        core, sim = self.core, self.core.sim
+        before = len(sim._pending)
+        outputs = core._advance(self.action, self.restart)
+        infos = sim._pending[before:]
+        del sim._pending[before:]
+        for info in infos:
+            if info.overflow is not None:
+                self._saw["overflow"] = True
+                self.overflow.logical_or_(info.overflow)
+                torch.maximum(self.needed, info.needed, out=self.needed)
+            self.nonfinite.logical_or_(info.nonfinite)
+            if info.radius is not None:
+                self._saw["radius"] = True
+                torch.maximum(self.radius, info.radius.to(self.radius.dtype), out=self.radius)
+        info = dict(core.info)
+        self._copy_in(self._current(), grow)
+        return outputs, info
+
+    def step(self, action: Tensor, restart: Tensor | None) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+        """One env step from the core's current tensors; the outputs (and ``core.obs``,
+        ``core.info``) are copies, since the next replay overwrites the graph's."""
+        self._load()
+        self.action.copy_(action)
+        if restart is None:
+            self.restart.zero_()
+        else:
+            self.restart.copy_(restart)
+        if self.graph is None:  # as a replay would: from the statics, whatever the core points at
+            self._point_core_at_statics()
+            outputs, info = self._pass()
+        else:
+            self.graph.replay()
+            outputs, info = self.outputs
+        outputs = tuple(t.clone() for t in outputs)
+        core = self.core
+        core.obs, core.info = outputs[0], {k: v.clone() for k, v in info.items()}
+        return outputs  # type: ignore[return-value]
+
+    # ------------------------------------------------------------------ flags
+    def _clear_flags(self) -> None:
+        self.overflow.zero_()
+        self.needed.zero_()
+        self.nonfinite.zero_()
+        self.radius.zero_()
+
+    def hand_over_flags(self) -> None:
+        """Give the simulation the accumulated flags (as one deferred step) and clear them."""
+        sim = self.core.sim
+        sim._pending.append(StepInfo(
+            reports={},
+            overflow=self.overflow.clone() if self._saw["overflow"] else None,
+            needed=self.needed.clone() if self._saw["overflow"] else None,
+            nonfinite=self.nonfinite.clone(),
+            radius=self.radius.clone() if self._saw["radius"] else None,
+        ))
+        self._clear_flags()
