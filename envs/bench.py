@@ -34,11 +34,11 @@ def _rate(step, worlds: int, steps: int, device: str) -> tuple[float, float]:
 
 
 def time_flocksteer(worlds: int, particles: int, device: str, steps: int, warmup: int = 5,
-                    cuda_graph: bool | None = None, episode_steps: int = 50, sync_every: int | None = None) -> dict:
+                    cuda_graph: bool = False, episode_steps: int = 50, sync_every: int | None = None) -> dict:
     """One row: env-steps/s of FlockSteer (``EnvCore``) after ``warmup`` steps, as a training loop
     drives it: uniform random actions drawn on the device each step, and NEXT_STEP restarts of the
     worlds that ended (episodes of ``episode_steps``, so resets happen inside the timed steps).
-    ``cuda_graph``, ``sync_every``: the core's (None: its defaults, captured on CUDA)."""
+    ``cuda_graph``, ``sync_every``: the core's options (None: its default)."""
     from . import FlockSteer  # noqa: PLC0415
     from .core import EnvCore  # noqa: PLC0415
 
