@@ -31,6 +31,7 @@ import statistics
 import sys
 import time
 import traceback
+from functools import partial
 
 import torch
 
@@ -342,11 +343,13 @@ def step_times(cfg: Config, sim, steps: int = 20) -> dict:
 
 
 def tile_sweep(cfg: Config, sim, configs=((64, 8), (32, 16), (128, 4), (64, 4), (32, 8), (128, 8))) -> dict:
-    """ms of the fused pair terms of ``sim`` for a few (block, tile) shapes of the kernel; keeps the best."""
+    """ms of the fused pair terms of ``sim`` for a few (block, tile) shapes of the kernel; the
+    backend's own shape is put back afterwards (the step timings are of the default path)."""
     backend, program = sim.backend, sim.program
     if backend.name != "fused":
         return {}
     table = program.hashing.build(sim.state.pos, sim.state.alive)
+    default = backend.block, backend.tile
     out = {}
     for block, tile in configs:
         backend.block, backend.tile = block, tile
@@ -355,7 +358,7 @@ def tile_sweep(cfg: Config, sim, configs=((64, 8), (32, 16), (128, 4), (64, 4), 
                             repeats=5, warmup=2)
         out[f"{block}x{tile}"] = ms
     best = min(out, key=out.get)
-    backend.block, backend.tile = (int(v) for v in best.split("x"))
+    backend.block, backend.tile = default
     backend._programs.clear()
     cfg.log(f"  kernel shapes (block x tile -> ms): {', '.join(f'{k} {v:.3f}' for k, v in out.items())}; best {best}")
     return out
@@ -374,9 +377,9 @@ def full_step(cfg: Config) -> list:
                 kw = {"device": cfg.device, "neighbor_method": method}
                 sim = boids_scene(cfg.sized(n), **kw) if name == "boids" else rt.make(name, cfg.sized(n) if n else None, **kw)
                 sim.run(2)
-                shapes = tile_sweep(cfg, sim) if name in ("boids", "particle_life", "molecular_soup") else {}
-                row = {"scene": name, "particles": sim.num_particles, "backend": sim.backend.name, "kernel_shapes": shapes,
+                row = {"scene": name, "particles": sim.num_particles, "backend": sim.backend.name,
                        **step_times(cfg, sim, 10 if n >= 1_000_000 else 20)}
+                row["kernel_shapes"] = tile_sweep(cfg, sim) if name in ("boids", "particle_life", "molecular_soup") else {}
                 if sim.search is not None and sim.search.capacity is not None:
                     row["K"] = sim.search.capacity.neighbors
             except torch.cuda.OutOfMemoryError:
@@ -521,26 +524,31 @@ def env_throughput(cfg: Config) -> dict:
 
 @section
 def profile(cfg: Config) -> dict:
-    """Where a boids 50k and a particle life 100k step spend their time."""
+    """Where boids 50k and 1M and particle life 100k steps spend their time (the run path, then eager)."""
     from torch.profiler import ProfilerActivity  # noqa: PLC0415
     from torch.profiler import profile as torch_profile  # noqa: PLC0415
 
     out = {}
     activities = [ProfilerActivity.CPU] + ([ProfilerActivity.CUDA] if cfg.gpu else [])
-    for name, n in (("boids", 50_000), ("particle_life", 100_000)):
-        sim = rt.make(name, cfg.sized(n), device=cfg.device)
+    for name, n in (("boids", 50_000), ("boids", 1_000_000), ("particle_life", 100_000)):
+        sim = (boids_scene if name == "boids" else partial(rt.make, name))(cfg.sized(n), device=cfg.device)
         sim.run(10, check_every=10)
+        name = f"{name}_{n // 1000}k"
         program = sim.program
         table = program.hashing.build(sim.state.pos, sim.state.alive)
         out[f"{name}_hash_ms"], _ = cfg.time_ms(lambda: program.hashing.build(sim.state.pos, sim.state.alive))
         out[f"{name}_pairs_ms"], _ = cfg.time_ms(
             lambda: sim.backend.evaluate(program.terms, table, sim.state, sim.inputs, program.neighbors))
         cfg.log(f"{name} {n:,}: hash {out[f'{name}_hash_ms']:.3f} ms, pair terms ({sim.backend.name}) {out[f'{name}_pairs_ms']:.3f} ms")
-        with torch_profile(activities=activities) as prof:
+        for graphs in (True, False):
+            sim.cuda_graphs = graphs
             sim.run(5, check_every=5)
-            cfg.sync()
-        key = "cuda_time_total" if cfg.gpu else "cpu_time_total"
-        cfg.log(prof.key_averages().table(sort_by=key, row_limit=15))
+            with torch_profile(activities=activities) as prof:
+                sim.run(5, check_every=5)
+                cfg.sync()
+            key = "cuda_time_total" if cfg.gpu else "cpu_time_total"
+            cfg.log(f"{name}, 5 steps, {'CUDA graphs' if graphs else 'eager'}:")
+            cfg.log(prof.key_averages().table(sort_by=key, row_limit=15))
     return out
 
 

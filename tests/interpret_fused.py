@@ -27,6 +27,8 @@ for name in CASES:
     for dim, periodic, layout, dtype in ((2, True, "clustered", torch.float32), (3, False, "uniform", torch.float64)):
         sim = catalog_scene(name, dim, periodic, layout, n=60, dtype=dtype, neighbor_method="fused")
         assert sim.backend.name == "fused" and not sim.backend.split(sim.program.terms)[1], "every term must fuse"
+        if name != CASES[0]:  # the interpreter's time grows with the tiles per query: the default shape once
+            sim.backend.tile = 16
         tol = 2e-5 if dtype == torch.float32 else 1e-11
         for e in compare_sums(sim):
             ok = e.error < tol and e.found_mismatches == 0 and e.scale > 0
@@ -46,9 +48,13 @@ def gradients(method):
 
 
 from rdpe_torch.spatial import Grid, SpatialHash, estimate_capacity, find_neighbors  # noqa: E402
+from rdpe_torch.spatial import triton_neighbors as lists_module  # noqa: E402
 
+DEFAULT_LIST_BLOCK = lists_module.LIST_BLOCK
 for dim in (2, 3):
     for periodic in (False, True):
+        # the interpreter's time grows with the programs launched: one at the default shape, then wide blocks
+        lists_module.LIST_BLOCK = DEFAULT_LIST_BLOCK if (dim, periodic) == (2, False) else 512
         gen = torch.Generator().manual_seed(dim + periodic)
         pos = torch.rand(2, 150, dim, generator=gen) * 0.6
         alive = torch.rand(2, 150, generator=gen) > 0.1
@@ -58,7 +64,7 @@ for dim in (2, 3):
         ref = find_neighbors(table, pos, 0.1, cap, method="padded")
         got = find_neighbors(table, pos, 0.1, cap, method="triton")
         same = torch.equal(ref.index, got.index) and torch.equal(ref.mask, got.mask) and int(ref.count.sum()) > 0
-        print(f"list kernel {dim}D periodic={periodic}: identical to the padded lists {same}")
+        print(f"list kernel {dim}D periodic={periodic}: identical to the padded lists {same} ({time.time() - start:.0f} s)")
         if not same:
             failures.append(("lists", dim, periodic))
 
@@ -73,7 +79,7 @@ for method in ("fused", "compact"):
                         spawn=lambda ctx: {"pos": lattice, "type": checker}, dtype=torch.float64, neighbor_method=method)
     tied[method] = sim.step().vel
 tie_error = float((tied["fused"] - tied["compact"]).abs().max())
-print(f"nearest with ties on a lattice: fused vs edges max |dv| {tie_error:.1e}")
+print(f"nearest with ties on a lattice: fused vs edges max |dv| {tie_error:.1e} ({time.time() - start:.0f} s)")
 if tie_error > 1e-12:
     failures.append(("ties", tie_error))
 
@@ -84,7 +90,6 @@ rg_module = importlib.import_module("rdpe_torch.spatial.radius_graph")
 
 points = torch.rand(400, 3, generator=torch.Generator().manual_seed(5))
 batch = torch.randint(0, 3, (400,), generator=torch.Generator().manual_seed(6))
-lists_module = importlib.import_module("rdpe_torch.spatial.triton_neighbors")
 
 
 def in_order(edges):
@@ -94,6 +99,7 @@ def in_order(edges):
 cases = ({}, {"half": True}, {"box": [1.0, 1.0, 1.0]}, {"half": True, "box": [1.0, 1.0, 1.0]}, {"loop": True},
          {"sort": False}, {"row_limit": 8})
 for kwargs in cases:
+    lists_module.LIST_BLOCK = DEFAULT_LIST_BLOCK if not kwargs else 512
     kwargs = dict(kwargs)
     row_limit = kwargs.pop("row_limit", lists_module.SORT_ROWS_LIMIT)
     saved_limit, lists_module.SORT_ROWS_LIMIT = lists_module.SORT_ROWS_LIMIT, row_limit  # 8: the global-sort path
@@ -112,10 +118,11 @@ for kwargs in cases:
     finally:
         rg_module._kernel_applies = saved
     same = torch.equal(through_kernel, reference) and reference.shape[1] > 0
-    print(f"radius_graph through the list kernel {kwargs} row limit {row_limit}: identical {same} ({reference.shape[1]} edges)")
+    print(f"radius_graph through the list kernel {kwargs} row limit {row_limit}: identical {same} ({reference.shape[1]} edges, {time.time() - start:.0f} s)")
     if not same:
         failures.append(("radius_graph", kwargs))
 
+lists_module.LIST_BLOCK = DEFAULT_LIST_BLOCK
 fused, edges = gradients("fused"), gradients("compact")
 for key in edges:
     rel = float(((fused[key] - edges[key]).abs() / edges[key].abs().clamp(min=1e-30)).max())

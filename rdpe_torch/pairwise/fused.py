@@ -20,8 +20,10 @@ from ..params import resolve
 from .codegen import Plan, Source, kernel_source
 from .terms import BoundTerm, Nearest, PairTerm, Table, resolve_terms
 
+# Kernel shape: queries per program x candidates per tile. 64 x 4 was fastest or within 12 % of
+# the fastest of six shapes on boids 50k and 1M, particle life 100k and LJ 100k (H200, run 2).
 DEFAULT_BLOCK = 64
-DEFAULT_TILE = 8
+DEFAULT_TILE = 4
 
 
 def triton_available() -> bool:
