@@ -120,6 +120,23 @@ def test_cell_table_runs_are_contiguous_and_sorted():
         assert torch.all(table.order[1:][same] > table.order[:-1][same])
 
 
+@pytest.mark.parametrize("dim", [2, 3])
+@pytest.mark.parametrize("periodic", [False, True])
+@pytest.mark.parametrize("num_worlds", [1, 3])
+def test_dense_table_counted_on_the_cpu_equals_searchsorted(dim, periodic, num_worlds):
+    """The CPU builds the dense table by counting; every cell's run must be where searchsorted
+    finds it (dead particles, particles outside an open box, several worlds)."""
+    gen = torch.Generator().manual_seed(dim * 10 + num_worlds + periodic)
+    pos = torch.rand(num_worlds, 500, dim, generator=gen) * 1.3 - 0.15
+    alive = torch.rand(num_worlds, 500, generator=gen) > 0.2
+    hashing = SpatialHash(Grid.covering(0.1, 0.0, 1.0, periodic=periodic, dim=dim), num_worlds, table="dense")
+    table = hashing.build(pos, alive)
+    cell_keys = hashing._cell_keys(pos.device)
+    assert torch.equal(table.start, torch.searchsorted(table.keys, cell_keys))
+    assert torch.equal(table.end, torch.searchsorted(table.keys, cell_keys, right=True))
+    assert int((table.end - table.start).sum()) == int(alive.sum())
+
+
 # ----------------------------------------------------------------------------- radius_graph
 cloud = st.fixed_dictionaries(
     {

@@ -7,7 +7,8 @@ found with ``torch.searchsorted`` on the sorted keys. Two table layouts answer "
 of cell c":
 
 * **dense**: the start and end of every cell of every world, ``2 * B * prod(shape)`` int64,
-  built by one ``searchsorted`` of all cell keys; a lookup is an index computation and a gather.
+  built by one ``searchsorted`` of all cell keys (on the CPU by a count per cell and a prefix
+  sum, the same table); a lookup is an index computation and a gather.
 * **sparse**: nothing is stored beyond the sorted keys; each lookup is a ``searchsorted``.
 
 ``table="auto"`` takes dense while the table holds at most ``max(2**16, 8 * M)`` cells
@@ -132,6 +133,7 @@ class SpatialHash:
         self.num_worlds = num_worlds
         self.table = table
         self._all_keys: dict[torch.device, Tensor] = {}
+        self._ranks: dict[torch.device, Tensor] = {}
 
     def uses_dense(self, num_particles: int) -> bool:
         """Whether :meth:`build` takes the dense layout for ``num_particles`` particles."""
@@ -151,6 +153,38 @@ class SpatialHash:
             keys = ((worlds[:, None] << (grid.dim * grid.morton_bits)) | morton[None, :]).reshape(-1)
             self._all_keys[device] = keys
         return keys
+
+    def _dense_runs(self, keys: Tensor, cells: Tensor, world: Tensor, alive: Tensor | None) -> tuple[Tensor, Tensor]:
+        """The dense table: ``(start, end)`` of every cell of every world in the sorted ``keys``.
+
+        On the CPU a count per cell and a prefix sum in key order (linear in cells + particles);
+        elsewhere one ``searchsorted`` of all cell keys (no atomics, no host synchronization).
+        Both give the same table."""
+        all_keys = self._cell_keys(keys.device)
+        if keys.device.type != "cpu":
+            return torch.searchsorted(keys, all_keys), torch.searchsorted(keys, all_keys, right=True)
+        grid = self.grid
+        linear = torch.zeros_like(world)
+        for axis in reversed(range(grid.dim)):
+            linear = linear * grid.shape[axis] + cells[:, axis]
+        linear = world * grid.num_cells + linear
+        num = all_keys.shape[0]
+        if alive is not None:
+            linear = torch.where(alive.reshape(-1), linear, torch.full_like(linear, num))  # one bucket past the end
+        counts = torch.bincount(linear, minlength=num + 1)[:num]
+        rank = self._key_rank(keys.device)  # cells in key order
+        in_key_order = counts.index_select(0, rank)
+        ends = torch.cumsum(in_key_order, 0)
+        start, end = torch.empty_like(ends), torch.empty_like(ends)
+        start[rank], end[rank] = ends - in_key_order, ends
+        return start, end
+
+    def _key_rank(self, device: torch.device) -> Tensor:
+        """The cells (indices into :meth:`_cell_keys`) in ascending key order."""
+        rank = self._ranks.get(device)
+        if rank is None:
+            rank = self._ranks[device] = torch.argsort(self._cell_keys(device))
+        return rank
 
     def build(self, pos: Tensor, alive: Tensor | None = None, world: Tensor | None = None) -> CellTable:
         """Sort particles into cells.
@@ -194,7 +228,5 @@ class SpatialHash:
         keys, order = torch.sort(keys, stable=True)
         start = end = None
         if self.uses_dense(flat.shape[0]):
-            all_keys = self._cell_keys(flat.device)
-            start = torch.searchsorted(keys, all_keys)
-            end = torch.searchsorted(keys, all_keys, right=True)
+            start, end = self._dense_runs(keys, cells, world, alive)
         return CellTable(grid, self.num_worlds, order, keys, cells[order], world[order], start, end)

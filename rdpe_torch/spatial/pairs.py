@@ -56,6 +56,19 @@ def _row_offsets(grid: Grid) -> list[tuple[int, ...]]:
     return [tuple(reversed(c)) for c in itertools.product(*reversed(per_axis))]
 
 
+def _dense_runs(keys: Tensor, num_keys: int) -> tuple[Tensor, Tensor]:
+    """``(first, last)`` int32 ``[num_keys]``: where each key's run starts and ends in the sorted
+    ``keys`` (all in ``[0, num_keys)``); equal to ``searchsorted`` of every key, left and right.
+    On the CPU a count and a prefix sum (linear); elsewhere ``searchsorted`` (no atomics)."""
+    if keys.device.type == "cpu":
+        counts = torch.bincount(keys, minlength=num_keys).to(torch.int32)
+        last = torch.cumsum(counts, 0, dtype=torch.int32)
+        return last - counts, last
+    all_keys = torch.arange(num_keys, device=keys.device)
+    return (torch.searchsorted(keys, all_keys, out_int32=True),
+            torch.searchsorted(keys, all_keys, right=True, out_int32=True))
+
+
 def pair_list(
     pos: Tensor,
     radius: float,
@@ -114,9 +127,7 @@ def pair_list(
     if num_keys >= 2**62:
         raise ValueError(f"pos: the points span {grid.shape} cells in {num_worlds} worlds, too many for int64 keys; use a larger radius or split the points")
     if num_keys <= max(1 << 16, 8 * num):
-        all_keys = torch.arange(num_keys, device=device)
-        first_at = torch.searchsorted(keys, all_keys, out_int32=True)
-        last_at = torch.searchsorted(keys, all_keys, right=True, out_int32=True)
+        first_at, last_at = _dense_runs(keys, num_keys)
 
         def run(key_lo: Tensor, key_hi: Tensor) -> tuple[Tensor, Tensor]:
             return first_at[key_lo], last_at[key_hi]
