@@ -83,6 +83,18 @@ print(f"nearest with ties on a lattice: fused vs edges max |dv| {tie_error:.1e} 
 if tie_error > 1e-12:
     failures.append(("ties", tie_error))
 
+# a term outside the step that the kernel cannot express (galaxy's gravitational energy) runs on
+# exact edge lists: the step allocated no padded lists
+energies = {}
+for method in ("fused", "compact"):
+    sim = rt.make("galaxy", 150, seed=5, neighbor_method=method, dtype=torch.float64)
+    sim.run(2)
+    energies[method] = sim.energy()["potential"]
+energy_error = float((energies["fused"] - energies["compact"]).abs().max())
+print(f"galaxy energy with an unfused term: fused vs edges max |dE| {energy_error:.1e} ({time.time() - start:.0f} s)")
+if not (energy_error < 1e-12 and float(energies["compact"].abs().min()) > 0):
+    failures.append(("unfused energy", energy_error))
+
 # radius_graph through the list kernel (two passes, CSR) against the run-based pair lists
 import importlib  # noqa: E402
 

@@ -195,7 +195,10 @@ class FusedBackend:
             columns = fused_columns(program, reference, table, pos, state.vel, state.type, channels, inputs)
             sums.update(program.split(columns, tuple(pos.shape[:2])))
         if rest:
-            other = self.fallback.evaluate(rest, table, state, inputs, plan)
+            # padded lists where the step allocated them (its own unfused terms); exact edge lists
+            # for terms outside the step (energy, diagnostics), which run uncaptured
+            fallback = self.fallback if plan.capacity is not None else EdgeBackend()
+            other = fallback.evaluate(rest, table, state, inputs, plan)
             sums.update(other.sums)
             result.overflow, result.needed = other.overflow, other.needed
         return result
