@@ -140,7 +140,7 @@ def bouncing(n: int = 500, dim: int = 3, **kw: Any) -> Simulation:
     return Simulation(n, rules, dim=dim, bounds=1.0, spawn=spawn, **kw)
 
 
-def slime_mold(n: int = 8000, dim: int = 2, **kw: Any) -> Simulation:
+def slime_mold(n: int = 4000, dim: int = 2, **kw: Any) -> Simulation:
     """Physarum (Jones 2010): agents sense a trail ahead, turn toward it and lay more of it;
     one-cell steps, sensors 9 cells ahead at 22.5 degrees, the trail decaying at 6/s."""
     if dim != 2:

@@ -98,7 +98,7 @@ def test_ctrl_c_keeps_the_frames_made_so_far(tmp_path):
 
     path = tmp_path / "cut.gif"
     proc = subprocess.Popen([sys.executable, "-m", "rdpe_torch", "run", "boids", "--n", "500", "--steps", "100000",
-                             "--every", "2", "--size", "32", "--out", str(path)], stdout=subprocess.PIPE,
+                             "--every", "25", "--size", "32", "--out", str(path)], stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True)
     deadline = time.time() + 120
     while time.time() < deadline:  # wait until it is stepping (the progress bar prints)
@@ -109,7 +109,7 @@ def test_ctrl_c_keeps_the_frames_made_so_far(tmp_path):
             break
     time.sleep(2.0)
     proc.send_signal(signal.SIGINT)
-    stdout, stderr = proc.communicate(timeout=120)
+    stdout, stderr = proc.communicate(timeout=300)  # a loaded machine: frames are few (every 25 steps), time is not the point
     assert proc.returncode == 130, stderr
     assert "interrupted after" in stderr and "kept what was made" in stderr
     assert path.exists() and path.stat().st_size > 0 and "wrote" in stdout

@@ -182,6 +182,17 @@ def test_presets_build_and_run():
         rt.make("nope")
 
 
+def test_preset_builders_default_to_the_sizes_the_registry_lists():
+    """``rdpe-torch list`` prints the registry's size; calling the builder directly must agree."""
+    import inspect  # noqa: PLC0415
+
+    for name, preset in rt.PRESETS.items():
+        params = inspect.signature(preset.build).parameters
+        assert next(iter(params.values())).default == preset.num_particles, name
+        if "dim" in params:
+            assert params["dim"].default == preset.dim, name
+
+
 def test_substeps_match_smaller_dt():
     a = rt.Simulation(30, [R.Gravity(), R.Drag(k=2.0)], dt=0.02, substeps=4, dtype=torch.float64, seed=1,
                       spawn=rt.Spawn(speed=1.0))

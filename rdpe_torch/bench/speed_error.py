@@ -185,6 +185,8 @@ def _markdown(machine, rows, n_boids, n_lj) -> str:
 
 
 def _plot(rows, path) -> None:
+    """One row of panels per scene: configurations down the side (sorted by error), their error
+    (log scale; exact results marked "exact" at the left edge) and their time per step."""
     try:
         import matplotlib  # noqa: PLC0415
 
@@ -193,19 +195,36 @@ def _plot(rows, path) -> None:
     except ImportError:
         print("plot: matplotlib is not installed (pip install 'rdpe-torch[bench]')")
         return
-    fig, axes = plt.subplots(1, 2, figsize=(11, 4.2))
-    for ax, scene in zip(axes, ("boids", "lennard_jones")):
-        for r in (r for r in rows if r["scene"] == scene):
-            err = max(r["accel_error"], 1e-17)
-            ax.scatter(r["ms_per_step"], err, s=18)
-            ax.annotate(r["config"], (r["ms_per_step"], err), fontsize=6, xytext=(3, 2), textcoords="offset points")
-        ax.set_xscale("log")
-        ax.set_yscale("log")
-        ax.set_xlabel("ms per step")
-        ax.set_ylabel("relative acceleration error")
-        ax.set_title(scene.replace("_", "-"))
+    scenes = [s for s in ("boids", "lennard_jones") if any(r["scene"] == s for r in rows)]
+    groups = [sorted((r for r in rows if r["scene"] == s), key=lambda r: -r["accel_error"]) for s in scenes]
+    nonzero = [r["accel_error"] for r in rows if r["accel_error"] > 0]
+    exact_at = (min(nonzero) if nonzero else 1e-6) / 30  # where an error of exactly 0 is drawn
+    fig, axes = plt.subplots(len(scenes), 2, squeeze=False, sharex="col",
+                             figsize=(10, 1.2 + 0.3 * sum(len(g) for g in groups)),
+                             gridspec_kw={"height_ratios": [len(g) for g in groups], "width_ratios": (3, 2)})
+    for (err_ax, ms_ax), scene, group in zip(axes, scenes, groups):
+        y = list(range(len(group)))
+        errors = [r["accel_error"] for r in group]
+        drawn = [e if e > 0 else exact_at for e in errors]
+        err_ax.scatter(drawn, y, s=28, c=["tab:green" if e == 0 else "tab:blue" for e in errors], zorder=3)
+        for yi, e in zip(y, errors):
+            if e == 0:
+                err_ax.annotate("exact", (exact_at, yi), xytext=(6, -3), textcoords="offset points", fontsize=8)
+        err_ax.set_xscale("log")
+        err_ax.set_yticks(y, [r["config"] for r in group], fontsize=8)
+        err_ax.grid(axis="x", alpha=0.3)
+        err_ax.set_ylabel(scene.replace("_", "-"))
+        ms_ax.barh(y, [r["ms_per_step"] for r in group], color="tab:gray")
+        for yi, r in zip(y, group):
+            ms_ax.annotate(f"{r['ms_per_step']:.1f}", (r["ms_per_step"], yi), xytext=(3, -3), textcoords="offset points",
+                           fontsize=7)
+        ms_ax.set_yticks(y, [""] * len(y))
+        ms_ax.grid(axis="x", alpha=0.3)
+    axes[-1][0].set_xlabel("relative acceleration error against the float64 exact reference")
+    axes[-1][1].set_xlabel("ms per step")
     fig.tight_layout()
     fig.savefig(path, dpi=130)
+    plt.close(fig)
 
 
 def main(argv=None) -> None:
