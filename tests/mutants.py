@@ -95,8 +95,9 @@ def _copy_tree(dest: str) -> None:
     shutil.copytree(ROOT, dest, ignore=ignore, dirs_exist_ok=True)
 
 
-def run_mutant(index: int, mutant: Mutant, timeout: int) -> tuple[bool, str, float]:
-    """(killed, the first failing test or why it survived, seconds)."""
+def run_mutant(index: int, mutant: Mutant, timeout: int, logs: str | None = None) -> tuple[bool, str, float]:
+    """(killed, the first failing test or why it survived, seconds); the suite's output goes to
+    ``logs/mutant<index>.log`` when ``logs`` is given."""
     with tempfile.TemporaryDirectory(prefix=f"mutant{index}_") as tree:
         _copy_tree(tree)
         path = os.path.join(tree, mutant.path)
@@ -113,6 +114,10 @@ def run_mutant(index: int, mutant: Mutant, timeout: int) -> tuple[bool, str, flo
         except subprocess.TimeoutExpired:
             return False, f"the suite ran past {timeout} s", time.time() - start
         seconds = time.time() - start
+        if logs:
+            os.makedirs(logs, exist_ok=True)
+            with open(os.path.join(logs, f"mutant{index}.log"), "w") as handle:
+                handle.write(f"{mutant.what}\n{mutant.path}: {mutant.old!r} -> {mutant.new!r}\n\n{done.stdout}\n{done.stderr}")
         failed = [line for line in done.stdout.splitlines() if line.startswith("FAILED") or line.startswith("ERROR")]
         if done.returncode == 0:
             return False, "every test passed", seconds
@@ -124,6 +129,8 @@ def main() -> int:
     parser.add_argument("--only", type=int, nargs="*", default=None, help="mutant numbers (see --list)")
     parser.add_argument("--list", action="store_true")
     parser.add_argument("--timeout", type=int, default=1800)
+    parser.add_argument("--logs", default=os.path.join(ROOT, "benchmarks", "results", "mutants"),
+                        help="where each mutant's test output is written")
     args = parser.parse_args()
     if args.list:
         for i, m in enumerate(MUTANTS):
@@ -132,7 +139,7 @@ def main() -> int:
     chosen = args.only if args.only is not None else range(len(MUTANTS))
     killed = 0
     for i in chosen:
-        ok, why, seconds = run_mutant(i, MUTANTS[i], args.timeout)
+        ok, why, seconds = run_mutant(i, MUTANTS[i], args.timeout, args.logs)
         killed += ok
         print(f"{i:2d} {'killed  ' if ok else 'SURVIVED'} {MUTANTS[i].what}: {why} ({seconds:.0f} s)", flush=True)
     total = len(list(chosen))

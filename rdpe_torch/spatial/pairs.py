@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import itertools
 from dataclasses import dataclass
+from typing import Callable
 
 import torch
 from torch import Tensor
@@ -69,46 +70,22 @@ def _dense_runs(keys: Tensor, num_keys: int) -> tuple[Tensor, Tensor]:
             torch.searchsorted(keys, all_keys, right=True, out_int32=True))
 
 
-def pair_list(
-    pos: Tensor,
-    radius: float,
-    grid: Grid,
-    world: Tensor | None = None,
-    num_worlds: int = 1,
-    *,
-    half: bool = True,
-    by_first: bool = False,
-    subdivisions: int = DEFAULT_SUBDIVISIONS,
-    chunk_size: int = 1 << 18,
-) -> PairList:
-    """All pairs closer than ``radius`` (squared distance in the dtype of ``pos`` below ``radius**2``).
+@dataclass(frozen=True)
+class _Rows:
+    """Particles sorted by ``(world, row, fine x cell)`` and the lookup of a key range's run."""
 
-    Args:
-        pos: ``[M, D]`` positions.
-        radius: at most ``grid.max_radius``.
-        grid: cells at least ``radius`` wide (its x cells are subdivided here).
-        world: ``[M]`` int64 world ids in ``[0, num_worlds)`` (any order); pairs never cross worlds.
-        half: each unordered pair once (needs :attr:`Grid.half_shell_ok`), else each ordered pair.
-        by_first: pairs grouped by ``first`` ascending (centers visited in index order, not in
-            cell order: a little less locality, no sort needed to group them).
-        subdivisions: fine x cells per coarse cell.
-        chunk_size: candidates processed at a time (bounds temporaries; about 20 bytes each).
-    """
-    grid.check_radius(radius)
-    if half and not grid.half_shell_ok:
-        raise ValueError("half: this grid has a periodic axis of two cells; use the full list")
+    order: Tensor  # [M] the sort permutation
+    cells: Tensor  # [M, D] sorted cell coordinates (fine along x)
+    row: Tensor  # [M] sorted row ids (world included)
+    row_stride: Tensor  # [D - 1] row id of a unit step along axes 1..
+    fine_x: int  # fine cells along x
+    subdivisions: int  # fine x cells per coarse cell
+    lookup: Callable[[Tensor, Tensor], tuple[Tensor, Tensor]]  # (first key, last key) -> int32 (start, end)
+
+
+def _sort_rows(pos: Tensor, grid: Grid, world: Tensor | None, num_worlds: int, sub: int) -> _Rows:
     device = pos.device
-    num, dim = pos.shape
-    if num >= 2**31:
-        raise ValueError(f"pos: {num} points exceed the 2**31 - 1 that int32 candidate indices hold")
-    sub = int(subdivisions)
-    if sub < 1:
-        raise ValueError(f"subdivisions: expected a positive int, got {subdivisions!r}")
     fine_x = grid.shape[0] * sub
-    wrap_x = grid.periodic[0]
-    whole_row = wrap_x and grid.shape[0] <= 2  # the window covers the whole ring
-
-    # cell coordinates: fine along x, coarse along the rest; then the row-major key
     fine = Grid(grid.origin, (grid.cell_size[0] / sub,) + grid.cell_size[1:], (fine_x,) + grid.shape[1:], grid.periodic)
     cells = fine.cell_coords(pos)
     rows_per_world = 1
@@ -122,42 +99,52 @@ def pair_list(
     if world is not None:
         row = row + world.to(torch.int64) * rows_per_world
     keys, order = torch.sort(row * fine_x + cells[:, 0], stable=True)
-    cells, row = cells[order], row[order]
     num_keys = num_worlds * rows_per_world * fine_x
     if num_keys >= 2**62:
         raise ValueError(f"pos: the points span {grid.shape} cells in {num_worlds} worlds, too many for int64 keys; use a larger radius or split the points")
-    if num_keys <= max(1 << 16, 8 * num):
+    if num_keys <= max(1 << 16, 8 * pos.shape[0]):
         first_at, last_at = _dense_runs(keys, num_keys)
 
-        def run(key_lo: Tensor, key_hi: Tensor) -> tuple[Tensor, Tensor]:
+        def lookup(key_lo: Tensor, key_hi: Tensor) -> tuple[Tensor, Tensor]:
             return first_at[key_lo], last_at[key_hi]
     else:
 
-        def run(key_lo: Tensor, key_hi: Tensor) -> tuple[Tensor, Tensor]:
+        def lookup(key_lo: Tensor, key_hi: Tensor) -> tuple[Tensor, Tensor]:
             return (
                 torch.searchsorted(keys, key_lo, out_int32=True),
                 torch.searchsorted(keys, key_hi, right=True, out_int32=True),
             )
 
-    # Runs [start, end) of every particle: one (or two, at a periodic seam) per row. A row is
-    # visited only along the chord the sphere cuts through it: with g the distance from the
-    # particle to the row across axes 1.., the x-window is x +- sqrt(r'^2 - g^2), r' = r (1 + margin).
+    return _Rows(order, cells[order], row[order], row_stride_t, fine_x, sub, lookup)
+
+
+def _candidate_runs(pos: Tensor, radius: float, grid: Grid, rows: _Rows, half: bool) -> tuple[Tensor, Tensor]:
+    """``(start, count)`` int32 ``[M, R]``: the runs of sorted positions each sorted particle
+    tests, one (or two, at a periodic seam) per row it reaches.
+
+    A row is visited only along the chord the sphere cuts through it: with g the distance from
+    the particle to the row across axes 1.., the x-window is x +- sqrt(r'^2 - g^2), r' = r (1 + margin)."""
+    device = pos.device
+    num = pos.shape[0]
+    cells, fine_x, row_stride_t = rows.cells, rows.fine_x, rows.row_stride
+    wrap_x = grid.periodic[0]
+    whole_row = wrap_x and grid.shape[0] <= 2  # the window covers the whole ring
     shape_t = torch.tensor(grid.shape, dtype=torch.int64, device=device)
     periodic_t = torch.tensor(grid.periodic, device=device)
-    x64 = pos.index_select(0, order).to(torch.float64)
+    x64 = pos.index_select(0, rows.order).to(torch.float64)
     origin = torch.tensor(grid.origin, dtype=torch.float64, device=device)
     coarse = torch.tensor(grid.cell_size, dtype=torch.float64, device=device)
     u = (x64 - origin) / coarse  # position in coarse-cell units
     frac = torch.where(periodic_t, u - torch.floor(u), u - cells.to(torch.float64))[:, 1:]
     reach2 = (radius * (1.0 + CELL_MARGIN)) ** 2
-    fine_size = grid.cell_size[0] / sub
+    fine_size = grid.cell_size[0] / rows.subdivisions
     fx = cells[:, 0]
     fx_unwrapped = torch.floor((x64[:, 0] - grid.origin[0]) / fine_size).to(torch.int64)
-    world_row0 = row - (cells[:, 1:] * row_stride_t).sum(-1)
+    world_row0 = rows.row - (cells[:, 1:] * row_stride_t).sum(-1)
     starts, ends = [], []
     arange_next = torch.arange(1, num + 1, dtype=torch.int32, device=device)
     for offset in _row_offsets(grid):
-        if half and offset < (0,) * (dim - 1):
+        if half and offset < (0,) * (grid.dim - 1):
             continue
         own_row = not any(offset)
         gap2 = torch.zeros(num, dtype=torch.float64, device=device)
@@ -191,7 +178,7 @@ def pair_list(
             pieces = [(lo.clamp(min=0), hi.clamp(max=fine_x - 1)), (seam_lo, seam_hi)]
         for piece, (a, b) in enumerate(pieces):
             nonempty = inside & (b >= a)
-            s, e = run(row_key + a.clamp(min=0), row_key + b.clamp(min=0))
+            s, e = rows.lookup(row_key + a.clamp(min=0), row_key + b.clamp(min=0))
             if half and own_row:
                 if piece == 0:
                     s = arange_next
@@ -202,7 +189,14 @@ def pair_list(
             starts.append(s)
             ends.append(e)
     start = torch.stack(starts, 1)
-    seg_count = (torch.stack(ends, 1) - start).clamp(min=0)
+    return start, (torch.stack(ends, 1) - start).clamp(min=0)
+
+
+def _test_candidates(pos: Tensor, radius: float, grid: Grid, order: Tensor, start: Tensor, seg_count: Tensor,
+                     half: bool, by_first: bool, chunk_size: int) -> PairList:
+    """The candidates of the runs tested against the radius, in chunks of about ``chunk_size``."""
+    device = pos.device
+    num, dim = pos.shape
     visit = None  # the sorted position of the k-th center visited (k itself in cell order)
     if by_first:
         visit = torch.empty_like(order)
@@ -258,3 +252,41 @@ def pair_list(
     first = order.index_select(0, torch.cat(firsts))
     second = order.index_select(0, torch.cat(seconds))
     return PairList(first, second, torch.cat(dist2s))
+
+
+def pair_list(
+    pos: Tensor,
+    radius: float,
+    grid: Grid,
+    world: Tensor | None = None,
+    num_worlds: int = 1,
+    *,
+    half: bool = True,
+    by_first: bool = False,
+    subdivisions: int = DEFAULT_SUBDIVISIONS,
+    chunk_size: int = 1 << 18,
+) -> PairList:
+    """All pairs closer than ``radius`` (squared distance in the dtype of ``pos`` below ``radius**2``).
+
+    Args:
+        pos: ``[M, D]`` positions.
+        radius: at most ``grid.max_radius``.
+        grid: cells at least ``radius`` wide (its x cells are subdivided here).
+        world: ``[M]`` int64 world ids in ``[0, num_worlds)`` (any order); pairs never cross worlds.
+        half: each unordered pair once (needs :attr:`Grid.half_shell_ok`), else each ordered pair.
+        by_first: pairs grouped by ``first`` ascending (centers visited in index order, not in
+            cell order: a little less locality, no sort needed to group them).
+        subdivisions: fine x cells per coarse cell.
+        chunk_size: candidates processed at a time (bounds temporaries; about 20 bytes each).
+    """
+    grid.check_radius(radius)
+    if half and not grid.half_shell_ok:
+        raise ValueError("half: this grid has a periodic axis of two cells; use the full list")
+    if pos.shape[0] >= 2**31:
+        raise ValueError(f"pos: {pos.shape[0]} points exceed the 2**31 - 1 that int32 candidate indices hold")
+    sub = int(subdivisions)
+    if sub < 1:
+        raise ValueError(f"subdivisions: expected a positive int, got {subdivisions!r}")
+    rows = _sort_rows(pos, grid, world, num_worlds, sub)
+    start, count = _candidate_runs(pos, radius, grid, rows, half)
+    return _test_candidates(pos, radius, grid, rows.order, start, count, half, by_first, chunk_size)
