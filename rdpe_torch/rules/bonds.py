@@ -122,6 +122,17 @@ def spring_terms(ctx: StepContext, state_pos: Tensor, state_vel: Tensor, index: 
     return spring, damp, energy
 
 
+def check_bond_channels(rule: Rule, scene: Scene) -> None:
+    """``rule.bonds`` must be an int channel of K > 0 components (partner indices, -1 for none)
+    and ``rule.rest``, if given, a float channel of the same width."""
+    check_channel(rule, "bonds", rule.bonds, scene, kinds=("int",))
+    width = scene.channels[rule.bonds].components
+    if width == 0:
+        raise ValueError(f"{type(rule).__name__}.bonds: {rule.bonds!r} must have K components (Channel('int', K, default=-1))")
+    if rule.rest is not None:
+        check_channel(rule, "rest", rule.rest, scene, kinds=("float",), components=(width,))
+
+
 def _k(ctx: StepContext, value, k_dims: int = 3):
     """A per-world scalar shaped ``[B, 1, 1]`` (to broadcast over ``[B, N, K]``)."""
     return ctx.scalar(value, k_dims)
@@ -182,12 +193,7 @@ class BondSprings(_Springs):
 
     def validate(self, scene: Scene) -> None:
         super().validate(scene)
-        check_channel(self, "bonds", self.bonds, scene, kinds=("int",))
-        width = scene.channels[self.bonds].components
-        if width == 0:
-            raise ValueError(f"BondSprings.bonds: {self.bonds!r} must have K components (Channel('int', K, default=-1))")
-        if self.rest is not None:
-            check_channel(self, "rest", self.rest, scene, kinds=("float",), components=(width,))
+        check_bond_channels(self, scene)
 
     def partners(self, ctx: StepContext):
         index = ctx.value(self.bonds).long()
@@ -305,12 +311,7 @@ class Bond(Rule):
 
     def validate(self, scene: Scene) -> None:
         super().validate(scene)
-        check_channel(self, "bonds", self.bonds, scene, kinds=("int",))
-        width = scene.channels[self.bonds].components
-        if width == 0:
-            raise ValueError(f"Bond.bonds: {self.bonds!r} must have K components (Channel('int', K, default=-1))")
-        if self.rest is not None:
-            check_channel(self, "rest", self.rest, scene, kinds=("float",), components=(width,))
+        check_bond_channels(self, scene)
 
     def apply(self, ctx: StepContext) -> None:
         p = ctx.pairs(self.radius)

@@ -12,6 +12,21 @@ from .checks import scalar
 from .context import PairContext, StepContext
 
 
+def accelerate_returned(ctx: StepContext, out, pair_shape: tuple, pair_sum: Callable[[Tensor], Tensor], who: str,
+                        per: str) -> None:
+    """Apply what a user's pair function returned: None (nothing), per-pair accelerations of
+    ``pair_shape`` (summed over each particle's pairs by ``pair_sum``) or per-particle ones."""
+    if out is None:
+        return
+    if isinstance(out, Tensor) and out.shape == pair_shape:
+        ctx.accelerate(pair_sum(out))
+    elif isinstance(out, Tensor) and out.shape == ctx.vel.shape:
+        ctx.accelerate(out)
+    else:
+        raise ValueError(f"{who}: returned {type(out).__name__} {getattr(out, 'shape', '')}; expected None, "
+                         f"{per} {tuple(pair_shape)} or per-particle {tuple(ctx.vel.shape)} accelerations")
+
+
 @dataclass(frozen=True, eq=False)
 class Custom(Rule):
     """A rule from a function of the :class:`StepContext`.
@@ -89,13 +104,4 @@ class NeighborCustom(Rule):
 
     def apply(self, ctx: StepContext) -> None:
         p = ctx.pairs(self.radius)
-        out = self.fn(p)
-        if out is None:
-            return
-        if isinstance(out, Tensor) and out.shape == p.disp.shape:
-            ctx.accelerate(p.sum(out))
-        elif isinstance(out, Tensor) and out.shape == ctx.vel.shape:
-            ctx.accelerate(out)
-        else:
-            raise ValueError(f"NeighborCustom.fn: returned {type(out).__name__} {getattr(out, 'shape', '')}; "
-                             f"expected None, per-pair {tuple(p.disp.shape)} or per-particle {tuple(ctx.vel.shape)} accelerations")
+        accelerate_returned(ctx, self.fn(p), p.disp.shape, p.sum, "NeighborCustom.fn", "per-pair")

@@ -32,6 +32,7 @@ from .actions import Action, Nested, as_rules, check_channel, read_float, run_ma
 from .base import NeighborRule, Rule
 from .checks import scalar
 from .context import PairContext, StepContext
+from .custom import accelerate_returned
 from .flocking import beyond_contact
 from .types import check_type
 
@@ -368,17 +369,8 @@ class OnCollision(Nested):
     def apply(self, ctx: StepContext) -> None:
         if self.response is not None:
             contacts = Contacts(ctx.pairs(self.radius), {k: resolve(v, ctx.inputs) for k, v in self.params.items()})
-            out = self.response(contacts)
-            if out is None:
-                return
-            if isinstance(out, Tensor) and out.shape == contacts.normal.shape:
-                ctx.accelerate(contacts.sum(out))
-            elif isinstance(out, Tensor) and out.shape == ctx.vel.shape:
-                ctx.accelerate(out)
-            else:
-                raise ValueError(f"{type(self).__name__}.response: returned {type(out).__name__} "
-                                 f"{getattr(out, 'shape', '')}; expected None, per-contact {tuple(contacts.normal.shape)} "
-                                 f"or per-particle {tuple(ctx.vel.shape)} accelerations")
+            accelerate_returned(ctx, self.response(contacts), contacts.normal.shape, contacts.sum,
+                                f"{type(self).__name__}.response", "per-contact")
             return
         hits = ctx.sums()["contacts"]
         run_masked(ctx, self.groups()[0], (hits > 0) & ctx.alive(), "velocity")
