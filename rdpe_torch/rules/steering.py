@@ -25,6 +25,13 @@ def clamp_norm(v: Tensor, max_norm) -> Tensor:
     return v * scale[..., None]
 
 
+def steer(ctx: StepContext, desired: Tensor, max_force, ok: Tensor) -> None:
+    """Reynolds steering: accelerate by ``desired - v`` with its norm clamped to ``max_force``,
+    where ``ok`` (``[B, N]``); ``desired`` is the wanted velocity ``[B, N, D]``."""
+    force = clamp_norm(desired - ctx.vel, ctx.scalar(max_force, 2))
+    ctx.accelerate(torch.where(ok[..., None], force, 0.0))
+
+
 @dataclass(frozen=True, eq=False)
 class Seek(Rule):
     """Steer toward ``target``: ``s = dir(T - x) * max_speed - v``, ``|s| <= max_force``, ``v += s dt``."""
@@ -35,8 +42,7 @@ class Seek(Rule):
 
     def apply(self, ctx: StepContext) -> None:
         unit, _, ok = safe_unit(ctx.vector(self.target) - ctx.state.pos, 1e-3)
-        steer = clamp_norm(unit * ctx.scalar(self.max_speed) - ctx.vel, ctx.scalar(self.max_force, 2))
-        ctx.accelerate(torch.where(ok[..., None], steer, 0.0))
+        steer(ctx, unit * ctx.scalar(self.max_speed), self.max_force, ok)
 
 
 @dataclass(frozen=True, eq=False)
@@ -52,8 +58,7 @@ class Flee(Rule):
         unit, d, ok = safe_unit(ctx.state.pos - ctx.vector(self.target), 1e-3)
         panic = ctx.param(self.panic_radius, 2)
         ok = ok & ((panic <= 0) | (d < panic))
-        steer = clamp_norm(unit * ctx.scalar(self.max_speed) - ctx.vel, ctx.scalar(self.max_force, 2))
-        ctx.accelerate(torch.where(ok[..., None], steer, 0.0))
+        steer(ctx, unit * ctx.scalar(self.max_speed), self.max_force, ok)
 
 
 @dataclass(frozen=True, eq=False)
@@ -68,8 +73,7 @@ class Arrive(Rule):
     def apply(self, ctx: StepContext) -> None:
         unit, d, ok = safe_unit(ctx.vector(self.target) - ctx.state.pos, 1e-3)
         speed = ctx.scalar(self.max_speed, 2) * (d / ctx.scalar(self.slowing_radius, 2)).clamp(max=1.0)
-        steer = clamp_norm(unit * speed[..., None] - ctx.vel, ctx.scalar(self.max_force, 2))
-        ctx.accelerate(torch.where(ok[..., None], steer, 0.0))
+        steer(ctx, unit * speed[..., None], self.max_force, ok)
 
 
 @dataclass(frozen=True, eq=False)
