@@ -99,7 +99,9 @@ def test_ctrl_c_keeps_the_frames_made_so_far(tmp_path):
     path = tmp_path / "cut.gif"
     proc = subprocess.Popen([sys.executable, "-m", "rdpe_torch", "run", "boids", "--n", "500", "--steps", "100000",
                              "--every", "25", "--size", "32", "--out", str(path)], stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True)
+                            stderr=subprocess.PIPE, text=True,
+                            # where the suite runs with SIGINT ignored (a background job without job control), undo it
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     deadline = time.time() + 120
     while time.time() < deadline:  # wait until it is stepping (the progress bar prints)
         time.sleep(1.0)
