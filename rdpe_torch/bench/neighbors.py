@@ -144,7 +144,7 @@ def _markdown(machine: dict, rows: list[dict]) -> str:
             f"{_ms(r['ours_full_unsorted'])} ({r['ours_full_unsorted'].median / r['vesin_full'].median:.2f}×)",
         ])
     title = (f"Half neighbor list (then the full list), uniform points, cutoff {CUTOFF} (~30 neighbors/point). "
-             f"{machine['cpu']}, {machine['torch_threads']} threads, torch {machine['torch']}. "
+             f"{machine['cpu']}, torch threads {machine['torch_threads']}, torch {machine['torch']}. "
              f"Median of repeats after warm-up.\n\n")
     return title + markdown_table(header, table)
 

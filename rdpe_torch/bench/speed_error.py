@@ -180,7 +180,7 @@ def _markdown(machine, rows, n_boids, n_lj) -> str:
     note = (f"Boids: {n_boids} particles at rdpe's bench_neighbors settings; Lennard-Jones: {n_lj} particles, "
             f"density 0.3, shifted-force cutoff 2.5 sigma. Reference: float64, exact neighbors (LJ: Verlet, dt = 0.001; "
             f"acceleration errors against float64 at the same dt and integrator). {machine['cpu']}, "
-            f"{machine['torch_threads']} threads, torch {machine['torch']}.\n\n")
+            f"torch threads {machine['torch_threads']}, torch {machine['torch']}.\n\n")
     return note + markdown_table(header, table)
 
 

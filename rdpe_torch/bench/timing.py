@@ -13,6 +13,8 @@ from typing import Any, Callable
 
 import torch
 
+from ..threads import get_threads
+
 
 @dataclass(frozen=True)
 class Timing:
@@ -83,7 +85,8 @@ def machine_description(device: torch.device | str = "cpu") -> dict[str, Any]:
     info = {
         "cpu": cpu,
         "cores": os.cpu_count(),
-        "torch_threads": torch.get_num_threads(),
+        # the engine's policy ("auto": one thread per 250k particles, set per call) if it sets one
+        "torch_threads": torch.get_num_threads() if get_threads() is None else get_threads(),
         "torch": torch.__version__,
         "python": platform.python_version(),
         "device": str(device),
