@@ -20,6 +20,7 @@ import numpy as np
 import torch
 
 from ..spatial import radius_graph
+from ..threads import set_threads
 from .timing import machine_description, markdown_table, time_call, time_interleaved, write_report
 
 CUTOFF = 0.9
@@ -157,7 +158,8 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--threads", type=int, default=None,
                         help="torch intra-op threads (default: as set; vesin's CPU list is serial, so 1 compares like with like)")
     args = parser.parse_args(argv)
-    if args.threads is not None:
+    if args.threads is not None:  # the engine's policy (it sets torch's count per call) and torch's
+        set_threads(args.threads)
         torch.set_num_threads(args.threads)
     machine, rows, markdown = run(args.sizes, args.repeats)
     path = write_report(args.out, "neighbor_query_cpu", machine, rows, markdown)
