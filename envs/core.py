@@ -207,10 +207,10 @@ class EnvCore:
         world_offset: the global index of the first world, when these worlds are one shard of
             a larger batch (:mod:`rdpe_envs.sharded`).
         cuda_graph: capture the step in a CUDA graph (one launch per env step; needs deferred
-            checks; on the CPU the same passes run uncaptured). Opt-in for now: its passes are checked against the plain step on the
-            CPU (bitwise), but the captured graph has not yet run on a GPU (the GPU suite's
-            ``env_throughput`` section checks it against the eager step). A step that cannot be
-            captured warns once and runs eagerly.
+            checks; on the CPU the same passes run uncaptured). Opt-in for now: its passes are
+            checked against the plain step on the CPU (bitwise), but the captured graph has not
+            yet run on a GPU (the GPU suite's ``env_throughput`` section checks it against the
+            eager step). A step that cannot be captured warns once and runs eagerly.
         sync_every: env steps between host synchronizations (default 1 on the CPU, 32 on
             accelerators). In between, steps run with deferred checks: a neighbor-list overflow is
             detected at the next synchronization, the capacity grows, and the overflow is
