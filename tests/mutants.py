@@ -90,9 +90,29 @@ MUTANTS = [
 
 
 def _copy_tree(dest: str) -> None:
-    ignore = shutil.ignore_patterns(".venv", ".git", "__pycache__", "*.egg-info", ".pytest_cache", ".hypothesis",
-                                    ".whl", "results", "*.gif", "*.mp4", "*.npz")
+    """The tree without environments, caches and outputs; the committed media (docs/media) stay:
+    a test compares the README's GIF with what the main job makes."""
+    skip = shutil.ignore_patterns(".venv", ".git", "__pycache__", "*.egg-info", ".pytest_cache", ".hypothesis",
+                                  ".whl", "results")
+    outputs = shutil.ignore_patterns("*.gif", "*.mp4", "*.npz")
+
+    def ignore(folder: str, names: list[str]) -> set[str]:
+        media = os.path.relpath(folder, ROOT) == os.path.join("docs", "media")
+        return set(skip(folder, names)) | (set() if media else set(outputs(folder, names)))
+
     shutil.copytree(ROOT, dest, ignore=ignore, dirs_exist_ok=True)
+
+
+# The default suite, the files that check physics and backends first (the same tests; with -x a
+# mutant is killed sooner). Any file not named here runs after them.
+FIRST = ["test_backends.py", "test_rules.py", "test_rules_events.py", "test_rules_signals.py",
+         "test_rules_messages.py", "test_rules_bonds.py", "test_rules_looks.py", "test_rules_lifecycles.py",
+         "test_rules_divergences.py", "test_module.py", "test_hard_cases.py", "test_simulation.py", "test_spatial.py"]
+
+
+def _suite_order(tree: str) -> list[str]:
+    names = sorted(n for n in os.listdir(os.path.join(tree, "tests")) if n.startswith("test_") and n.endswith(".py"))
+    return [os.path.join("tests", n) for n in [n for n in FIRST if n in names] + [n for n in names if n not in FIRST]]
 
 
 def run_mutant(index: int, mutant: Mutant, timeout: int, logs: str | None = None) -> tuple[bool, str, float]:
@@ -109,7 +129,7 @@ def run_mutant(index: int, mutant: Mutant, timeout: int, logs: str | None = None
         env = {**os.environ, "PYTHONPATH": tree + os.pathsep + os.path.join(tree, "tests"), "OMP_NUM_THREADS": "1"}
         start = time.time()
         try:
-            done = subprocess.run([sys.executable, "-m", "pytest", "-x", "-q", "-p", "no:cacheprovider", "tests"],
+            done = subprocess.run([sys.executable, "-m", "pytest", "-x", "-q", "-p", "no:cacheprovider", *_suite_order(tree)],
                                   cwd=tree, env=env, capture_output=True, text=True, timeout=timeout)
         except subprocess.TimeoutExpired:
             return False, f"the suite ran past {timeout} s", time.time() - start
