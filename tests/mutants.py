@@ -82,7 +82,7 @@ MUTANTS = [
     Mutant("nearest ties go to the largest index", "rdpe_torch/pairwise/torch_pairs.py",
            "torch.where(at_best, col, none), \"amin\"", "torch.where(at_best, -col, none), \"amin\""),
     Mutant("bounces ignore the restitution", "rdpe_torch/rules/boundaries.py",
-           "factor = sign * torch.pow(ctx.scalar(self.restitution), reflections)",
+           "factor = sign * torch.pow(restitution, reflections)",
            "factor = sign * torch.pow(torch.ones_like(reflections), reflections)"),
     Mutant("dense lists keep slots beyond the radius", "rdpe_torch/pairwise/torch_pairs.py",
            "keep = valid & term_mask(term, raw, params)", "keep = valid | term_mask(term, raw, params)"),
