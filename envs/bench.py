@@ -17,6 +17,7 @@ import time
 import torch
 
 from rdpe_torch.bench.timing import machine_description, markdown_table, write_report
+from rdpe_torch.threads import set_threads
 
 GRID = [(1, 64), (64, 64), (1024, 64), (4096, 64), (16384, 64), (256, 256), (64, 1024)]
 QUICK = [(1, 64), (64, 64), (256, 64)]
@@ -197,7 +198,8 @@ def main(argv=None) -> None:
     parser.add_argument("--agents", action="store_true", help="the multi-agent tasks against VMAS instead")
     parser.add_argument("--threads", type=int, default=None, help="torch threads on the CPU (default: torch's)")
     args = parser.parse_args(argv)
-    if args.threads:
+    if args.threads:  # the engine's policy (it sets torch's count per call) and torch's
+        set_threads(args.threads)
         torch.set_num_threads(args.threads)
     machine = machine_description(args.device)
     if args.agents:

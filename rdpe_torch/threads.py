@@ -91,6 +91,14 @@ def count_for(num_particles: int, policy: Policy | None = "current") -> int | No
     return policy
 
 
+def describe() -> int | str:
+    """What the current policy does, for reports: a thread count, or ``"auto"`` where the count
+    depends on the size of the work."""
+    if _policy == "auto" and torch.get_num_threads() == _TORCH_DEFAULT:
+        return "auto"
+    return _policy if isinstance(_policy, int) else torch.get_num_threads()
+
+
 @contextlib.contextmanager
 def applied(num_particles: int, device: torch.device | str = "cpu") -> Iterator[None]:
     """Run the block with the thread count the policy gives ``num_particles`` (CPU work only)."""

@@ -13,7 +13,7 @@ from typing import Any, Callable
 
 import torch
 
-from ..threads import get_threads
+from ..threads import describe as describe_threads
 
 
 @dataclass(frozen=True)
@@ -85,8 +85,7 @@ def machine_description(device: torch.device | str = "cpu") -> dict[str, Any]:
     info = {
         "cpu": cpu,
         "cores": os.cpu_count(),
-        # the engine's policy ("auto": one thread per 250k particles, set per call) if it sets one
-        "torch_threads": torch.get_num_threads() if get_threads() is None else get_threads(),
+        "torch_threads": describe_threads(),  # "auto": one per 250k particles, chosen per call
         "torch": torch.__version__,
         "python": platform.python_version(),
         "device": str(device),

@@ -146,6 +146,7 @@ class FusedBackend:
         self.channel_kinds = dict(channel_kinds or {})
         self.block, self.tile = block, tile
         self.fallback = DenseBackend()
+        self.exact = EdgeBackend()  # for terms outside the step, where no padded lists are allocated
         self._programs: dict[int, tuple[Any, FusedProgram | None, list, list]] = {}
         self.unfused: tuple = ()
 
@@ -197,7 +198,7 @@ class FusedBackend:
         if rest:
             # padded lists where the step allocated them (its own unfused terms); exact edge lists
             # for terms outside the step (energy, diagnostics), which run uncaptured
-            fallback = self.fallback if plan.capacity is not None else EdgeBackend()
+            fallback = self.fallback if plan.capacity is not None else self.exact
             other = fallback.evaluate(rest, table, state, inputs, plan)
             sums.update(other.sums)
             result.overflow, result.needed = other.overflow, other.needed
