@@ -247,6 +247,50 @@ def gradients(cfg: Config) -> dict:
     return out
 
 
+def _timed_module(cfg: Config, name: str, n: int, learn: list[str], steps: int = 20) -> dict:
+    """ms of a SimModule forward (``steps`` steps) and of forward + backward, and the peak memory of each."""
+    kw = {"device": cfg.device}
+    sim = boids_scene(n, **kw) if name == "boids" else rt.make(name, n, **kw)
+    module = rt.SimModule(sim, learn, per_world=True)
+
+    def forward():
+        with torch.no_grad():
+            return module(steps=steps).pos.sum()
+
+    def forward_backward():
+        module.zero_grad(set_to_none=True)
+        loss = (module(steps=steps).pos ** 2).mean()
+        loss.backward()
+        return loss
+
+    row = {"scene": name, "particles": n, "steps": steps, "learn": learn}
+    for key, fn in (("forward", forward), ("forward_backward", forward_backward)):
+        if cfg.gpu:
+            torch.cuda.reset_peak_memory_stats()
+        ms, _ = cfg.time_ms(fn, repeats=3, warmup=1)
+        row[f"{key}_ms"] = ms
+        row[f"{key}_peak_mib"] = torch.cuda.max_memory_allocated() / 2**20 if cfg.gpu else None
+    row["ratio"] = row["forward_backward_ms"] / row["forward_ms"]
+    cfg.log(f"SimModule {name} {n:,} x {steps} steps ({sim.backend.name}): forward {row['forward_ms']:.1f} ms, "
+            f"forward+backward {row['forward_backward_ms']:.1f} ms ({row['ratio']:.1f}x); peak "
+            f"{row['forward_peak_mib']} / {row['forward_backward_peak_mib']} MiB")
+    return row
+
+
+@section
+def gradient_timing(cfg: Config) -> list:
+    """SimModule forward against forward + backward on the device (issue 29: the backward's cost)."""
+    rows = []
+    for name, n, learn in (("boids", 50_000, ["Separate.strength", "Cohere.strength", "Align.strength"]),
+                           ("molecular_soup", 100_000, ["LennardJones.epsilon", "LennardJones.sigma"]),
+                           ("particle_life", 100_000, ["InteractionMatrix.core_strength", "Drag.k"])):
+        try:
+            rows.append(_timed_module(cfg, name, cfg.sized(n), learn))
+        except Exception as err:
+            cfg.log(f"SimModule {name}: {type(err).__name__}: {str(err)[:300]}")
+    return rows
+
+
 @section
 def determinism(cfg: Config) -> dict:
     out = {}
