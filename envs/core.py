@@ -29,6 +29,7 @@ from torch import Tensor
 
 from rdpe_torch import ParticleState, Simulation
 from rdpe_torch import random as rnd
+from rdpe_torch.constants import constant
 
 TaskState = dict[str, Tensor]
 
@@ -184,8 +185,8 @@ class Task:
 
     def to_params(self, action: Tensor) -> Tensor:
         """The rule parameters ``[B, A]`` an action in ``[-1, 1]`` stands for (clipped into range)."""
-        low = torch.tensor(self.action_low, dtype=action.dtype, device=action.device)
-        high = torch.tensor(self.action_high, dtype=action.dtype, device=action.device)
+        low = constant(tuple(self.action_low), action.dtype, action.device)  # cached: no copy inside a graph
+        high = constant(tuple(self.action_high), action.dtype, action.device)
         return low + (action.clamp(-1, 1) + 1) * 0.5 * (high - low)
 
 

@@ -49,21 +49,23 @@ class GraphedEnvStep:
         self._adopt()
         self.graph = None
         saved = self._snapshot()
-        if device.type == "cuda":
-            side = torch.cuda.Stream()
-            side.wait_stream(torch.cuda.current_stream())
-            with torch.cuda.stream(side):  # kernel compilation, cached constants, allocator pools
-                for k in range(warmup):
-                    self._pass(grow=k == 0)
-            torch.cuda.current_stream().wait_stream(side)
+        try:
+            if device.type == "cuda":
+                side = torch.cuda.Stream()
+                side.wait_stream(torch.cuda.current_stream())
+                with torch.cuda.stream(side):  # kernel compilation, cached constants, allocator pools
+                    for k in range(warmup):
+                        self._pass(grow=k == 0)
+                torch.cuda.current_stream().wait_stream(side)
+                self._restore(saved)
+                graph = torch.cuda.CUDAGraph()
+                with torch.cuda.graph(graph):
+                    self.outputs = self._pass()
+                self.graph = graph
+            else:  # the eager twin: one pass to settle the structure (a first step's diagnostics)
+                self._pass(grow=True)
+        finally:  # warm-up and capture (also a failed one) leave the data as the core had it
             self._restore(saved)
-            graph = torch.cuda.CUDAGraph()
-            with torch.cuda.graph(graph):
-                self.outputs = self._pass()
-            self.graph = graph
-        else:  # the eager twin: one pass to settle the structure (a first step's diagnostics)
-            self._pass(grow=True)
-        self._restore(saved)  # warm-up and capture leave the data as the core had it
         self._clear_flags()
 
     # ------------------------------------------------------------------ the mutable tensors

@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, ClassVar
 
 import torch
 from torch import Tensor
@@ -703,6 +703,8 @@ def particle_inspector(n: int = 5000, dim: int = 3, **kw: Any) -> Simulation:
 class DeclareInputs(R.Rule):
     """A rule that does nothing but hold Inputs that a scene's Custom functions read (a simulation
     makes a slot for every Input it finds in its rules' fields)."""
+
+    registered: ClassVar[bool] = False
 
     a: Any = None
     b: Any = None

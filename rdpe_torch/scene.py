@@ -40,6 +40,11 @@ class Scene:
     fields: dict[str, Any] = field(default_factory=dict)
 
     @property
+    def channel_kinds(self) -> dict[str, str]:
+        """The user channels' kinds by name (``"float"``, ``"int"``, ``"bool"``)."""
+        return {name: spec.kind for name, spec in self.channels.items()}
+
+    @property
     def lengths(self) -> tuple[float, ...]:
         return tuple(h - l for l, h in zip(self.lower, self.upper))
 

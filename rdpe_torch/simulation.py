@@ -264,7 +264,7 @@ class Simulation:
         self.search = self._make_search()
         dense = self.search is None or self.search.hash.uses_dense(num_worlds * num_particles)
         self.backend, self._list_method = choose_backend(neighbor_method, device, dtype, dim, dense, max_neighbors is not None,
-                                                         self._channel_kinds())
+                                                         self.scene.channel_kinds)
         self._program: StepProgram | None = None
         self._program_key: tuple = ()
         self._carry: tuple[ParticleState, Tensor] | None = None
@@ -287,9 +287,6 @@ class Simulation:
         if not callable(spawn):
             raise TypeError(f"spawn: expected a Spawn or a callable, got {type(spawn).__name__}")
         return num_types
-
-    def _channel_kinds(self) -> dict[str, str]:
-        return {name: spec.kind for name, spec in self.scene.channels.items()}
 
     @staticmethod
     def _declared_channels(rules: Sequence[Rule]) -> dict:
@@ -327,6 +324,12 @@ class Simulation:
     @staticmethod
     def radius_of(rules: Sequence[Rule]) -> float | None:
         """The largest neighbor radius of ``rules`` (None if none reads neighbors; syncs for tensors)."""
+        for rule in rules:
+            for radius in [t.radius for t in rule.pair_terms()] + [rule.neighbor_radius()]:
+                if isinstance(radius, Input):
+                    raise ValueError(f"{rule.label}: a neighbor radius cannot be an Input (the search radius is fixed "
+                                     f"when the scene is built); give a number or a [B] tensor and change it with "
+                                     f"set_params")
         radii = [radius_bound(t.radius) for r in rules for t in r.pair_terms()]
         radii += [radius_bound(r.neighbor_radius()) for r in rules if r.neighbor_radius() is not None]
         return max(radii) if radii else None
@@ -839,7 +842,7 @@ class Simulation:
         self.state = self.state.to(device)
         dense = self.search is None or self.search.hash.uses_dense(self.num_worlds * self.num_particles)
         self.backend, self._list_method = choose_backend(self.neighbor_method, device, self.scene.dtype, self.scene.dim,
-                                                         dense, self.max_neighbors is not None, self._channel_kinds())
+                                                         dense, self.max_neighbors is not None, self.scene.channel_kinds)
         self.search = self._make_search()
         self._program = None
         return self

@@ -14,6 +14,7 @@ from typing import Callable, Mapping, Sequence, Union
 import torch
 from torch import Tensor
 
+from .constants import constant
 from . import random as rnd
 from .scene import Scene
 
@@ -42,7 +43,9 @@ class SpawnContext:
 
     def vector(self, value, default: Sequence[float]) -> Tensor:
         value = default if value is None else value
-        return torch.as_tensor(value, dtype=self.scene.dtype, device=self.scene.device).reshape(1, 1, -1)
+        if isinstance(value, Tensor):
+            return value.to(self.scene.dtype).reshape(1, 1, -1)
+        return constant(tuple(value), self.scene.dtype, self.scene.device).reshape(1, 1, -1)  # no copy in a graph
 
 
 def _center(scene: Scene) -> list[float]:

@@ -19,3 +19,25 @@ settings.register_profile(
 )
 settings.register_profile("thorough", max_examples=400, deadline=None)
 settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "ci"))
+
+
+# ----------------------------------------------------------------------------- test tiers
+# fast: the quick tier (python -m pytest -m fast, under a minute on 2 cores); files listed here are
+# fast as a whole, other files mark single tests with @pytest.mark.fast. cuda: skipped without a
+# CUDA device (run on the GPU machine: python -m pytest -m cuda). None of the default suite's
+# assertions depends on the CPU model (Intel and AMD pick different vector kernels; floats are
+# bitwise reproducible on one machine and build only).
+FAST_FILES = {"test_state.py", "test_threads.py", "test_rules_looks.py", "test_rules_signals.py",
+              "test_rules_events.py", "test_rules_divergences.py", "test_rules_lifecycles.py"}
+
+
+def pytest_collection_modifyitems(config, items):
+    import pytest
+
+    cuda = torch.cuda.is_available()
+    for item in items:
+        if item.get_closest_marker("cuda") and not cuda:
+            item.add_marker(pytest.mark.skip(reason="needs a CUDA device (run on the GPU machine: pytest -m cuda)"))
+        heavy = any(item.get_closest_marker(m) for m in ("slow", "interpreter", "cuda"))
+        if item.path.name in FAST_FILES and not heavy:
+            item.add_marker(pytest.mark.fast)

@@ -43,17 +43,29 @@ def _main_job() -> list[str]:
 
 
 def test_the_readme_gif_is_what_the_main_job_makes(tmp_path):
+    """The README's command makes a valid GIF of the committed one's size and frame count, and the
+    same command run twice on this machine makes the same bytes. Floats are bitwise reproducible
+    on one machine and build only (Intel and AMD pick different vector kernels, and a chaotic flock
+    amplifies the last bit), so no pixel of it is compared with the committed file."""
     imageio = pytest.importorskip("imageio.v2")
     args = _main_job()
     out = args.index("--out")
     committed = ROOT / "docs" / "media" / Path(args[out + 1]).name
-    args[out + 1] = str(tmp_path / "made.gif")
-    done = subprocess.run([sys.executable, "-m", "rdpe_torch", *args, "--no-progress"], capture_output=True, text=True,
-                          timeout=600, env={**os.environ, "RDPE_TORCH_THREADS": "auto"})
-    assert done.returncode == 0, done.stderr
-    made = np.stack(imageio.mimread(tmp_path / "made.gif"))
+    made = []
+    for run in range(2):
+        args[out + 1] = str(tmp_path / f"made{run}.gif")
+        if run == 1:  # the repeat at a smaller size: same seed, same machine, same bytes
+            args[args.index("--n") + 1], args[args.index("--steps") + 1] = "300", "24"
+        done = subprocess.run([sys.executable, "-m", "rdpe_torch", *args, "--no-progress"], capture_output=True,
+                              text=True, timeout=600, env={**os.environ, "RDPE_TORCH_THREADS": "auto"})
+        assert done.returncode == 0, done.stderr
+        made.append(Path(args[out + 1]))
+    frames = np.stack(imageio.mimread(made[0]))
     theirs = np.stack(imageio.mimread(committed))
-    assert made.shape == theirs.shape, (made.shape, theirs.shape)
-    differing = int((made != theirs).any(axis=(1, 2, 3)).sum())
-    assert differing == 0, (f"{differing} of {len(made)} frames of {committed.name} differ from what the README's command "
-                            f"makes now: regenerate it with docs/media/make_media.sh")
+    assert frames.shape == theirs.shape, (frames.shape, theirs.shape)
+    assert frames.std() > 0 and (frames[0] != frames[-1]).any(), "the GIF shows nothing moving"
+    args[out + 1] = str(tmp_path / "again.gif")
+    again = subprocess.run([sys.executable, "-m", "rdpe_torch", *args, "--no-progress"], capture_output=True, text=True,
+                           timeout=600, env={**os.environ, "RDPE_TORCH_THREADS": "auto"})
+    assert again.returncode == 0, again.stderr
+    assert (tmp_path / "again.gif").read_bytes() == made[1].read_bytes(), "the same command made different GIFs"

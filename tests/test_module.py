@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import pytest
 import torch
-from torch import nn
 
 import rdpe_torch as rt
 from rdpe_torch import rules as R
@@ -19,69 +18,8 @@ def tiny(n=6, dim=2):
     return pos, vel
 
 
-class PairMLP(nn.Module):
-    def __init__(self, width):
-        super().__init__()
-        self.net = nn.Sequential(nn.Linear(width, 8), nn.Tanh(), nn.Linear(8, 1))
-
-    def forward(self, x):
-        return self.net(x)
-
-
-P = (0.2, 0.25)
-DIFFERENTIABLE = [
-    ("Gravity.g", lambda: R.Gravity(g=1.0)),
-    ("Drag.k", lambda: R.Drag(k=1.0)),
-    ("Acceleration.a", lambda: R.Acceleration(a=(0.5, -0.2))),
-    ("SpeedLimit.max", lambda: R.SpeedLimit(min=0.0, max=10.0)),
-    ("AttractTo.strength", lambda: R.AttractTo(point=P, strength=1.0)),
-    ("RepelFrom.strength", lambda: R.RepelFrom(point=P, strength=1.0, radius=2.0)),
-    ("PointGravity.strength", lambda: R.PointGravity(point=P, strength=0.1, softening=0.1)),
-    ("Spring.stiffness", lambda: R.Spring(anchor=P, stiffness=2.0, damping=0.3)),
-    ("Radial.strength", lambda: R.Radial(point=P, strength=0.5, radius=2.0, falloff="smooth")),
-    ("Vortex.strength", lambda: R.Vortex(center=P, strength=0.5)),
-    ("Orbit.strength", lambda: R.Orbit(center=P, strength=0.5)),
-    ("Pulse.strength", lambda: R.Pulse(point=P, strength=0.5, frequency=1.0)),
-    ("Oscillate.amplitude", lambda: R.Oscillate(axis=(1.0, 0.0), amplitude=0.5, frequency=1.0, spatial_scale=1.0)),
-    ("Seek.max_speed", lambda: R.Seek(target=P, max_speed=0.5, max_force=100.0)),
-    ("Arrive.max_speed", lambda: R.Arrive(target=P, max_speed=0.5, max_force=100.0, slowing_radius=2.0)),
-    ("Wander.strength", lambda: R.Wander(strength=0.5, frequency=1.0)),
-    ("Turbulence.strength", lambda: R.Turbulence(scale=2.0, strength=0.5)),
-    ("Curl.strength", lambda: R.Curl(scale=2.0, strength=0.5)),
-    ("Separate.strength", lambda: R.Separate(radius=0.3, strength=1.0)),
-    ("Cohere.strength", lambda: R.Cohere(radius=0.3, strength=1.0, smooth=True)),
-    ("Align.strength", lambda: R.Align(radius=0.3, strength=1.0, smooth=True)),
-    ("Flock.cohesion", lambda: R.Flock(radius=0.3, separation=1.0, cohesion=1.0, alignment=1.0, smooth=True)),
-    ("Avoid.strength", lambda: R.Avoid(radius=0.3, strength=1.0)),
-    ("Collide.stiffness", lambda: R.Collide(radius=0.1, restitution=0.5, stiffness=10.0)),
-    ("NBodyGravity.strength", lambda: R.NBodyGravity(strength=0.01, softening=0.05, radius=0.3, smooth=True)),
-    ("LennardJones.epsilon", lambda: R.LennardJones(epsilon=0.01, sigma=0.02, cutoff=0.3, smooth=True)),
-    ("Viscosity.strength", lambda: R.Viscosity(radius=0.3, strength=1.0)),
-    ("Pressure.strength", lambda: R.Pressure(radius=0.3, strength=1.0, target_density=0.5)),
-    ("Magnetism.strength", lambda: R.Magnetism(radius=0.3, strength=1.0)),
-    ("InteractionMatrix.strength", lambda: R.InteractionMatrix(strength=[[0.5, -0.3], [0.2, 0.1]], radius=0.3)),
-    ("LearnedPairForce", lambda: R.LearnedPairForce(PairMLP(R.pair_feature_size(2, 2)).double(), radius=0.3, num_types=2)),
-]
-
-
-@pytest.mark.parametrize("key,make", DIFFERENTIABLE, ids=[k for k, _ in DIFFERENTIABLE])
-@pytest.mark.parametrize("integrator", ["euler", "verlet"])
-def test_gradcheck_every_differentiable_rule(key, make, integrator):
-    pos, vel = tiny()
-    rule = make()
-    learn = [] if "." not in key else [key]
-    sim = scene([rule, R.BounceWalls()], pos, vel, types=[[0, 1, 0, 1, 1, 0]], bounds=1.0, dt=0.05, integrator=integrator)
-    module = rt.SimModule(sim, learn)
-    names = [name for name, _ in module.named_parameters()]
-
-    def flat(p0, v0, *theta):
-        start = sim.state.replace(pos=p0, vel=v0)
-        out = torch.func.functional_call(module, dict(zip(names, theta)), (start,), {"steps": 2})
-        return torch.cat([out.pos.reshape(-1), out.vel.reshape(-1)])
-
-    inputs = (pos.clone().requires_grad_(True), vel.clone().requires_grad_(True))
-    theta = tuple(p.detach().clone().requires_grad_(True) for p in module.parameters())
-    assert torch.autograd.gradcheck(flat, inputs + theta, eps=1e-6, atol=1e-6, rtol=1e-4)
+# Gradcheck of every differentiable rule lives in the rule contract (tests/test_rule_contract.py):
+# each rule's example names its learnable parameters.
 
 
 def test_gradients_finite_on_hard_cases():

@@ -231,7 +231,7 @@ def test_catalog_messages_on_padded_lists_and_the_kernel_tracer(dim, periodic, l
     errors = compare_sums(sim)
     assert errors and all(e.scale > 0 for e in errors)
     assert all(e.error < 1e-12 and e.found_mismatches == 0 for e in errors), errors
-    _, unfused = FusedBackend(dim, torch.float32, channel_kinds=sim._channel_kinds()).split(sim.program.terms)
+    _, unfused = FusedBackend(dim, torch.float32, channel_kinds=sim.scene.channel_kinds).split(sim.program.terms)
     assert not unfused  # every term of these rules traces into the generated kernel
 
 

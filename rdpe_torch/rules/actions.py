@@ -23,7 +23,7 @@ from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any, Callable, Sequence, Union
+from typing import TYPE_CHECKING, Any, Callable, ClassVar, Sequence, Union
 
 import torch
 from torch import Tensor
@@ -107,6 +107,8 @@ class Nested(Rule):
     """A rule that holds rules (its actions). Subclasses say which with :meth:`groups`: a tuple of
     rule tuples (e.g. ``then`` and ``else``); group ``g``'s ``k``-th rule runs with
     ``run_masked(..., group=g)``."""
+
+    registered: ClassVar[bool] = False
 
     def groups(self) -> tuple[tuple[Rule, ...], ...]:
         return ()

@@ -37,6 +37,11 @@ if TYPE_CHECKING:
     from .context import StepContext
 
 
+REGISTRY: dict[str, type["Rule"]] = {}
+"""Every concrete ``Rule`` subclass defined so far, by ``module.QualifiedName`` (filled by
+``Rule.__init_subclass__``; read it through :mod:`rdpe_torch.rules.registry`)."""
+
+
 @dataclass(frozen=True, eq=False)
 class Rule:
     """Base class of every rule. Subclasses are frozen dataclasses of their parameters.
@@ -50,6 +55,10 @@ class Rule:
 
     name: str | None = field(default=None, kw_only=True)
 
+    registered: ClassVar[bool] = True
+    """False for bases and helpers that are no rule of their own (``NeighborRule``, ``Nested``):
+    the registry (:mod:`rdpe_torch.rules.registry`) leaves them out, and so it does classes whose
+    name starts with ``_``."""
     conservative: ClassVar[bool] = False
     dissipative: ClassVar[bool] = False
     """True for rules that never add energy (drag, speed limits, inelastic contacts, walls): a
@@ -57,6 +66,11 @@ class Rule:
     velocity_constraint: ClassVar[bool] = False
     """True for rules that bound the velocity (SpeedLimit): the Verlet integrator applies them
     again after its final half kick, so that they hold at the end of every step."""
+
+    def __init_subclass__(cls, **kwargs: Any) -> None:
+        super().__init_subclass__(**kwargs)
+        if cls.__dict__.get("registered", True) and not cls.__name__.startswith("_"):
+            REGISTRY[f"{cls.__module__}.{cls.__qualname__}"] = cls
 
     def pair_terms(self) -> tuple[PairTerm, ...]:
         """The rule's pair terms (evaluated at the snapshot, read with ``ctx.sums()``)."""
@@ -129,6 +143,8 @@ class Rule:
 class NeighborRule(Rule):
     """A rule that interacts with the neighbors within ``self.radius`` (scene units; a number or
     a ``[B]`` tensor). Subclasses declare the ``radius`` field where it reads best in their signature."""
+
+    registered: ClassVar[bool] = False
 
     def neighbor_radius(self) -> float | Tensor | None:
         return None if self.pair_terms() else self.radius  # type: ignore[attr-defined]

@@ -253,6 +253,13 @@ class RadialSprings(_Springs):
     ring_length: float | Tensor = scalar(0.1, "positive")
     hub_reaction: bool = False
 
+    @property
+    def conservative(self) -> bool:  # type: ignore[override]
+        """Only with ``hub_reaction``: without it the hub feels no reaction, so the force on the
+        ring is minus the gradient of the spring energy but the hub's is not (found by the rule
+        contract's F = -grad U check)."""
+        return self.hub_reaction and super().conservative
+
     def validate(self, scene: Scene) -> None:
         super().validate(scene)
         if scene.num_particles < 4:

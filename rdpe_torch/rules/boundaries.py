@@ -47,7 +47,7 @@ class BounceWalls(Rule):
 
     dissipative = True
 
-    restitution: float | Tensor = scalar(1.0, "nonnegative")
+    restitution: float | Tensor = scalar(1.0, "fraction")
     axes: tuple[int, ...] | None = None
 
     def validate(self, scene: Scene) -> None:

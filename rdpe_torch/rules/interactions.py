@@ -118,9 +118,10 @@ class NBodyGravity(NeighborRule):
 
 
 # ----------------------------------------------------------------------------- Lennard-Jones
-def _lj_at(p, epsilon, sigma, floor):
-    """``(d, (s/d)^6)`` with the distance floored at ``floor``."""
-    d = maximum(p.dist, floor)
+def _lj_at(p, epsilon, sigma, min_distance):
+    """``(d, (s/d)^6)`` with the distance floored at ``min_distance * sigma`` (a guard that breaks
+    conservation for pairs closer than the floor: the force is held, the energy is not its integral)."""
+    d = maximum(p.dist, sigma * min_distance)
     ratio = sigma / d
     return d, ratio ** 6
 
@@ -132,10 +133,10 @@ def _lj_cutoff(p, epsilon, sigma):
     return 24 * epsilon / rc * (2 * sc6 * sc6 - sc6), 4 * epsilon * (sc6 * sc6 - sc6)
 
 
-def lj_push(p, epsilon, sigma, floor, max_force, smooth):
+def lj_push(p, epsilon, sigma, min_distance, max_force, smooth):
     """``unit * F(d)`` with ``F = 24 eps / d (2 (s/d)^12 - (s/d)^6)`` (positive repels, so the
     rule negates it); shifted by ``F(rc)`` when ``smooth``, capped at ``max_force`` if given."""
-    d, s6 = _lj_at(p, epsilon, sigma, floor)
+    d, s6 = _lj_at(p, epsilon, sigma, min_distance)
     force = 24 * epsilon / d * (2 * s6 * s6 - s6)
     if smooth:
         force = force - _lj_cutoff(p, epsilon, sigma)[0]
@@ -144,9 +145,9 @@ def lj_push(p, epsilon, sigma, floor, max_force, smooth):
     return p.unit * force
 
 
-def lj_energy(p, epsilon, sigma, floor, max_force, smooth):
+def lj_energy(p, epsilon, sigma, min_distance, max_force, smooth):
     """``4 eps ((s/d)^12 - (s/d)^6) - U(rc)`` (``+ (d - rc) F(rc)`` when ``smooth``)."""
-    d, s6 = _lj_at(p, epsilon, sigma, floor)
+    d, s6 = _lj_at(p, epsilon, sigma, min_distance)
     force_rc, energy_rc = _lj_cutoff(p, epsilon, sigma)
     pair = 4 * epsilon * (s6 * s6 - s6) - energy_rc
     if smooth:
@@ -185,8 +186,7 @@ class LennardJones(NeighborRule):
         return None
 
     def _params(self) -> dict:
-        floor = self.sigma * self.min_distance
-        return {"epsilon": self.epsilon, "sigma": self.sigma, "floor": floor, "max_force": self.max_force,
+        return {"epsilon": self.epsilon, "sigma": self.sigma, "min_distance": self.min_distance, "max_force": self.max_force,
                 "smooth": self.smooth}
 
     def pair_terms(self) -> tuple[PairTerm, ...]:

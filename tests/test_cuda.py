@@ -1,0 +1,126 @@
+"""The GPU suite's correctness checks as tests (``pytest -m cuda`` on the GPU machine; skipped elsewhere).
+
+Their CPU twins run in the default suite: the backends against the float64 reference
+(``test_backends.py``, ``test_rule_contract.py``), the generated kernel under Triton's
+interpreter (``test_backends.py``), the graph-capture passes on the CPU (``test_env_autoreset.py``).
+"""
+
+from __future__ import annotations
+
+import pytest
+import torch
+
+import rdpe_torch as rt
+from rdpe_torch import rules as R
+from rdpe_torch.pairwise.check import compare_sums
+from rule_catalog import CASES, catalog_scene
+
+pytestmark = pytest.mark.cuda
+DEVICE = "cuda"
+
+
+@pytest.mark.parametrize("name", CASES)
+@pytest.mark.parametrize("dim,periodic,layout", [(2, True, "clustered"), (3, False, "uniform"), (3, True, "clustered")])
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64], ids=["f32", "f64"])
+def test_fused_kernel_matches_the_float64_reference(name, dim, periodic, layout, dtype):
+    sim = catalog_scene(name, dim, periodic, layout, n=3000, num_worlds=3, dtype=dtype, device=DEVICE,
+                        neighbor_method="fused", seed=dim + 2 * periodic)
+    assert sim.backend.name == "fused" and not sim.backend.split(sim.program.terms)[1]
+    for e in compare_sums(sim):
+        if dtype == torch.float64:
+            assert e.error < 1e-10 and e.found_mismatches == 0, e
+        else:  # float32 may flip a pair within rounding of a radius: a few particles of 9,000
+            few = max(2, e.particles // 1000)
+            assert e.error < 2e-5 or (e.outliers <= few and e.found_mismatches <= few), e
+        assert e.scale > 0, e
+
+
+def _training(scene: str, device: str, dtype: torch.dtype):
+    if scene == "boids":
+        sim = rt.Simulation(400, [R.Separate(radius=0.05, strength=3.0), R.Cohere(radius=0.15),
+                                  R.Align(radius=0.1, strength=2.0), R.Drag(k=1.0), R.SpeedLimit(min=0.2, max=1.5),
+                                  R.BounceWalls()],
+                            num_worlds=2, bounds=0.35, spawn=rt.Spawn(rt.Box(), speed=(0.2, 0.6)), seed=0,
+                            device=device, dtype=dtype)
+        learn = ["Separate.strength", "Cohere.strength", "Align.strength"]
+    elif scene == "lennard_jones":
+        sim = rt.make("molecular_soup", 500, num_worlds=2, seed=1, device=device, dtype=dtype, dt=0.002)
+        learn = ["LennardJones.epsilon", "LennardJones.sigma"]
+    else:
+        sim = rt.make("particle_life", 600, num_worlds=2, seed=2, device=device, dtype=dtype)
+        learn = ["InteractionMatrix.core_strength", "Drag.k"]
+    module = rt.SimModule(sim, learn, per_world=True)
+    loss = (module(steps=20).pos ** 2).mean()
+    loss.backward()
+    return {k: p.grad.detach().cpu().double() for k, p in module.params.items()}
+
+
+@pytest.mark.parametrize("scene", ["boids", "lennard_jones", "particle_life"])
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64], ids=["f32", "f64"])
+def test_module_gradients_on_cuda_equal_the_cpus(scene, dtype):
+    cpu, gpu = _training(scene, "cpu", dtype), _training(scene, DEVICE, dtype)
+    tol = 1e-4 if dtype == torch.float32 else 1e-10
+    for key in cpu:
+        rel = ((gpu[key] - cpu[key]).abs() / cpu[key].abs().clamp(min=1e-30)).max()
+        assert float(rel) < tol, (key, float(rel))
+
+
+def test_repeated_cuda_runs_are_bitwise_equal():
+    torch.use_deterministic_algorithms(True)
+    try:
+        runs = []
+        for _ in range(2):
+            sim = rt.make("boids", 20000, device=DEVICE, seed=3)
+            sim.run(30)
+            runs.append(sim.state.pos.clone())
+        assert torch.equal(runs[0], runs[1])
+    finally:
+        torch.use_deterministic_algorithms(False)
+
+
+@pytest.mark.parametrize("name", ["boids", "particle_life", "molecular_soup", "galaxy", "infection", "slime_mold"])
+def test_a_captured_step_replays_the_eager_steps(name):
+    from rdpe_torch.graphs import GraphedStep
+
+    sim = rt.make(name, 5000, device=DEVICE, seed=5)
+    sim.run(3)
+    start = sim.state.clone()
+    eager = rt.make(name, 5000, device=DEVICE, seed=5)
+    eager.run(3)
+    graphed = GraphedStep(eager.program, start, eager.inputs)
+    graphed.replay(10)
+    sim.cuda_graphs = False
+    sim.run(10)
+    torch.testing.assert_close(graphed.state.pos, sim.state.pos, rtol=0, atol=0)
+
+
+def test_to_moves_a_simulation_to_cuda_and_back():
+    sim = rt.make("boids", 500, seed=1)
+    sim.run(3)
+    ref = rt.make("boids", 500, seed=1)
+    ref.run(8)
+    sim.to(DEVICE)
+    sim.run(5, check_every=1)
+    sim.energy()
+    sim.to("cpu")
+    assert sim.state.pos.device.type == "cpu"
+    torch.testing.assert_close(sim.state.pos, ref.state.pos, rtol=1e-4, atol=1e-4)
+
+
+@pytest.mark.parametrize("task", ["FlockSteer", "Herding", "EpidemicContainment", "Flocking"])
+def test_the_captured_env_step_equals_the_eager_one_bitwise(task):
+    rdpe_envs = pytest.importorskip("rdpe_envs")
+    from rdpe_envs.core import EnvCore
+
+    cls = {**rdpe_envs.TASKS, **rdpe_envs.AGENT_TASKS}[task]
+    spec = cls(max_episode_steps=7)
+    cores = [EnvCore(spec, 64, device=DEVICE, seed=3, cuda_graph=g, sync_every=8) for g in (False, True)]
+    gen = torch.Generator(device=DEVICE).manual_seed(0)
+    dones = [torch.zeros(64, dtype=torch.bool, device=DEVICE)] * 2
+    for _ in range(40):
+        action = torch.rand(64, *spec.action_shape, generator=gen, device=DEVICE) * 2 - 1
+        outs = [core.step(action, restart=d) for core, d in zip(cores, dones)]
+        for x, y in zip(*outs):
+            assert torch.equal(x, y)
+        dones = [o[2] | o[3] for o in outs]
+    assert cores[1].graphed is not None and cores[1].graphed.graph is not None, "the env step was not captured"
