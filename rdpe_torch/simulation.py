@@ -141,6 +141,11 @@ def _check_arguments(num_particles, num_worlds, world_offset, dim, dt, substeps,
     rnd.check_seed(seed)
 
 
+_CONSTRUCTOR = ("num_particles", "num_worlds", "dim", "bounds", "periodic", "spawn", "dt", "substeps", "integrator",
+                "seed", "world_offset", "dtype", "channels", "num_types", "cell_size", "max_neighbors",
+                "neighbor_strategy", "neighbor_method", "check_finite", "nan_policy", "fields", "cuda_graphs")
+
+
 class Simulation:
     """Particles of B worlds stepped by a list of rules.
 
@@ -225,6 +230,7 @@ class Simulation:
         _check_arguments(num_particles, num_worlds, world_offset, dim, dt, substeps, integrator, nan_policy, dtype, seed)
         device = resolve_device(device)
         rules = list(rules)
+        self.rules_given = tuple(rules)
         for i, rule in enumerate(rules):
             if not isinstance(rule, Rule):
                 raise TypeError(f"rules[{i}]: expected a Rule, got {type(rule).__name__}")
@@ -247,8 +253,10 @@ class Simulation:
             if name not in channels:
                 raise ValueError(f"channels: a rule needs the channel {name!r}; declare it, e.g. channels={{{name!r}: 0}}")
         self.spawn = spawn
-        self.dt, self.substeps, self.integrator = float(dt), substeps, integrator
-        self.check_finite, self.nan_policy = check_finite, nan_policy
+        self._config = {"dt": float(dt), "substeps": substeps, "integrator": integrator, "nan_policy": nan_policy}
+        self._arguments = {k: v for k, v in locals().items() if k in _CONSTRUCTOR}
+        self._arguments.update(rules=list(self.rules_given), device=device)
+        self.check_finite = check_finite
         self.diagnostics: dict[str, Tensor] = {}
         self.cell_size, self.max_neighbors, self.neighbor_strategy = cell_size, max_neighbors, neighbor_strategy
         self.neighbor_method = neighbor_method
@@ -274,6 +282,7 @@ class Simulation:
         self._energy: Any = None  # the energy watch: None (not started), False (off), or [start, scale, steps]
         self.world_offset = world_offset
         self.state = self._spawn(rnd.derive_seeds(seed, num_worlds, device, world_offset))
+        self._check_fusion()
         self._infer_types()
         if check_finite:
             ensure_finite(self.state, "in the initial state")
@@ -846,6 +855,67 @@ class Simulation:
         self.search = self._make_search()
         self._program = None
         return self
+
+    # ------------------------------------------------------------------ configuration
+    @property
+    def dt(self) -> float:
+        """The time step (s); read-only: ``sim.replace(dt=...)`` gives a simulation with another."""
+        return self._config["dt"]
+
+    @property
+    def substeps(self) -> int:
+        return self._config["substeps"]
+
+    @property
+    def integrator(self) -> str:
+        return self._config["integrator"]
+
+    @property
+    def nan_policy(self) -> str:
+        return self._config["nan_policy"]
+
+    def __setattr__(self, name: str, value: Any) -> None:
+        if name in ("dt", "substeps", "integrator", "nan_policy"):
+            raise AttributeError(f"Simulation.{name} is fixed when the step program is built (setting it would be "
+                                 f"ignored); use sim = sim.replace({name}=...)")
+        super().__setattr__(name, value)
+
+    def replace(self, **changes: Any) -> "Simulation":
+        """A new simulation with some constructor arguments changed (``dt``, ``integrator``,
+        ``nan_policy``, ...), continuing from this one's state, inputs and diagnostics."""
+        unknown = sorted(set(changes) - set(_CONSTRUCTOR) - {"rules", "device"})
+        if unknown:
+            raise TypeError(f"replace: unknown arguments {unknown} (known: {sorted(_CONSTRUCTOR)})")
+        new = Simulation(**{**self._arguments, **changes})
+        if new.num_worlds == self.num_worlds and new.num_particles == self.num_particles:
+            state = self.state.to(new.device)
+            try:
+                new.set_state(state)
+            except ValueError:  # the change allocates other channels (nan_policy="quarantine": alive)
+                kept = {k: getattr(state, k) for k in ("pos", "vel", "time", "step") if k != "pos" or
+                        state.pos.dtype == new.state.pos.dtype}
+                new.set_state(new.state.replace(**kept))
+            new.inputs.update({k: v.to(new.device) for k, v in self.inputs.items() if k in new.inputs})
+        return new
+
+    def _check_fusion(self) -> None:
+        """``neighbor_method="fused"`` (or ``"triton"``) raises if a pair term cannot be fused; ``"auto"``
+        warns once when a term falls back to lists on a fused backend."""
+        if not isinstance(self.backend, FusedBackend) or not self.program.terms:
+            return
+        _, rest = self.backend.split(self.program.terms)
+        if not rest:
+            return
+        why = "; ".join(f"{self.rules[b.key[0][0]].label} term {b.key[1]!r}: {self.backend.reasons.get(b.key, '?')}"
+                        for b in rest)
+        if self.neighbor_method in ("fused", "triton"):
+            raise ValueError(f"neighbor_method: {self.neighbor_method!r}, but these pair terms cannot be fused: {why} "
+                             f"(use neighbor_method='auto' to run them on lists beside the kernel)")
+        warnings.warn(f"pair terms run on padded lists beside the fused kernel: {why}", RuntimeWarning, stacklevel=3)
+
+    def explain(self) -> str:
+        """Which backend computes each pair term of the step, and why; the generated kernel's source."""
+        return self.backend.explain(self.program.terms, [r.label for r in self.rules])
 
     # ------------------------------------------------------------------ read-back
     def numpy(self) -> dict[str, np.ndarray]:

@@ -106,6 +106,11 @@ class EdgeBackend:
     syncs = True
     unfused: tuple = ()
 
+    def explain(self, terms: Sequence[BoundTerm], labels: Sequence[str] = ()) -> str:
+        """Per term, the backend that computes it (every term here: exact edge lists (torch))."""
+        head = f"backend: {self.name} ({getattr(self, 'reason', '')})"
+        return "\n".join([head] + [f"  {_label(b, labels)}: exact edge lists (torch)" for b in terms])
+
     def evaluate(self, terms: Sequence[BoundTerm], table: CellTable, state, inputs, plan: NeighborPlan) -> PairResult:
         if not terms:
             return PairResult({})
@@ -120,6 +125,11 @@ class DenseBackend:
     name = "torch-dense"
     syncs = False
     unfused: tuple = ()
+
+    def explain(self, terms: Sequence[BoundTerm], labels: Sequence[str] = ()) -> str:
+        """Per term, the backend that computes it (every term here: padded neighbor lists (torch))."""
+        head = f"backend: {self.name} ({getattr(self, 'reason', '')})"
+        return "\n".join([head] + [f"  {_label(b, labels)}: padded neighbor lists (torch)" for b in terms])
 
     def evaluate(self, terms: Sequence[BoundTerm], table: CellTable, state, inputs, plan: NeighborPlan) -> PairResult:
         if not terms:
@@ -149,18 +159,33 @@ class FusedBackend:
         self.exact = EdgeBackend()  # for terms outside the step, where no padded lists are allocated
         self._programs: dict[int, tuple[Any, FusedProgram | None, list, list]] = {}
         self.unfused: tuple = ()
+        self.reasons: dict[tuple, str] = {}
 
     def split(self, terms: Sequence[BoundTerm]) -> tuple[list[BoundTerm], list[BoundTerm]]:
-        """(terms the kernel computes, terms it cannot express)."""
+        """(terms the kernel computes, terms it cannot express); why, per term, in ``self.reasons``."""
         fused, rest = [], []
         for bound in terms:
             try:
                 kernel_source([bound], self.dim, "float32", self.channel_kinds)  # every op must have code
-            except Unsupported:
+            except Unsupported as err:
+                self.reasons[bound.key] = str(err) or type(err).__name__
                 rest.append(bound)
             else:
                 fused.append(bound)
         return fused, rest
+
+    def explain(self, terms: Sequence[BoundTerm], labels: Sequence[str] = ()) -> str:
+        """Per term: fused or on lists, and why not fused; then the generated kernel's source."""
+        fused, rest = self.split(terms)
+        lines = [f"backend: fused ({getattr(self, 'reason', '')})"]
+        lines += [f"  {_label(b, labels)}: fused" for b in fused]
+        lines += [f"  {_label(b, labels)}: on padded lists beside the kernel, because "
+                  f"{self.reasons.get(b.key, '?')}" for b in rest]
+        if fused:
+            lines.append("kernel source:")
+            lines.append(kernel_source(fused, self.dim, "float32" if self.dtype == torch.float32 else "float64",
+                                       self.channel_kinds).text)
+        return "\n".join(lines)
 
     def _program(self, terms: Sequence[BoundTerm]):
         """The kernel for ``terms`` (one per distinct terms tuple: the step's, Verlet's, counts)."""
@@ -203,6 +228,13 @@ class FusedBackend:
             sums.update(other.sums)
             result.overflow, result.needed = other.overflow, other.needed
         return result
+
+
+def _label(bound: BoundTerm, labels: Sequence[str]) -> str:
+    """``rules[i] (Label) term 'name'`` of a bound term."""
+    i = bound.key[0][0]
+    rule = f"rules[{i}] ({labels[i]})" if 0 <= i < len(labels) else f"rules{list(bound.key[0])}"
+    return f"{rule} term {bound.key[1]!r}"
 
 
 def fused_supported(device: torch.device, dtype: torch.dtype) -> tuple[bool, str]:
