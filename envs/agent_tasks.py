@@ -26,6 +26,7 @@ from torch import Tensor
 import rdpe_torch as rt
 from rdpe_torch import Input, Simulation
 from rdpe_torch import rules as R
+from rdpe_torch.constants import constant
 
 from .core import Evaluation, Shape, Task, TaskState, world_uniform
 from .neighborhoods import Neighborhood, nearest
@@ -101,7 +102,7 @@ class AgentTask(Task):
         return (near.mask[..., 0] & (near.dist[..., 0] < self.contact_radius))
 
     def clip_obs(self, obs: Tensor) -> Tensor:
-        low, high = (torch.tensor(v, dtype=obs.dtype, device=obs.device) for v in self.observation_bounds())
+        low, high = (constant(tuple(v), obs.dtype, obs.device) for v in self.observation_bounds())
         return torch.maximum(torch.minimum(obs, high), low).to(torch.float32)
 
 

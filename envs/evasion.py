@@ -10,6 +10,7 @@ from torch import Tensor
 import rdpe_torch as rt
 from rdpe_torch import Input, Simulation
 from rdpe_torch import rules as R
+from rdpe_torch.constants import constant
 
 from .core import Evaluation, Shape, Task, TaskState
 from .neighborhoods import nearest
@@ -129,7 +130,7 @@ class Evasion(Task):
         reward = 0.1 - (0.1 + self.catch_penalty) * caught.to(dtype)
         per = torch.cat([near.disp[:, 0], rel_vel, near.mask[:, 0, :, None].to(dtype)], -1)
         obs = torch.cat([state.pos[:, 0], vel, per.reshape(sim.num_worlds, -1)], 1)
-        low, high = (torch.tensor(v, dtype=dtype, device=sim.device) for v in self.observation_bounds())
+        low, high = (constant(tuple(v), dtype, sim.device) for v in self.observation_bounds())
         obs = torch.maximum(torch.minimum(obs, high), low).to(torch.float32)
         alive_steps = ts["alive_steps"] + (~caught).to(dtype)
         metrics = {"nearest_chaser": closest.clamp(max=9.0).float(), "caught": caught.float()}

@@ -77,8 +77,8 @@ class GraphedEnvStep:
         out.update({f"diagnostics.{k}": v for k, v in sim.diagnostics.items()})
         out.update({f"task.{k}": v for k, v in core.task_state.items()})
         out["episode_step"] = core.episode_step
-        if sim._carry is not None and sim._carry[1] is not None:
-            out["carry.accel"] = sim._carry[1]
+        if sim.carried_acceleration is not None:
+            out["carry.accel"] = sim.carried_acceleration
         return out
 
     def _adopt(self) -> None:
@@ -98,7 +98,7 @@ class GraphedEnvStep:
         core.task_state = {k[5:]: v for k, v in st.items() if k.startswith("task.")}
         core.episode_step = st["episode_step"]
         if "carry.accel" in st:
-            sim._carry = (sim.state, st["carry.accel"])
+            sim.carried_acceleration = st["carry.accel"]
 
     def _copy_in(self, new: dict[str, Tensor], grow: bool = False) -> None:
         """``new`` tensors into the statics (``grow``: keys the statics lack are added, as a
@@ -132,15 +132,15 @@ class GraphedEnvStep:
             else:  # a diagnostic the first step added: it starts at zero
                 value.zero_()
         self._point_core_at_statics()
-        self.core.sim._pending.clear()
+        self.core.sim.deferred.clear()
 
     # ------------------------------------------------------------------ one pass
     def _pass(self, grow: bool = False) -> tuple[tuple[Tensor, ...], dict[str, Tensor]]:
         core, sim = self.core, self.core.sim
-        before = len(sim._pending)
+        before = len(sim.deferred)
         outputs = core._advance(self.action, self.restart)
-        infos = sim._pending[before:]
-        del sim._pending[before:]
+        infos = sim.deferred[before:]
+        del sim.deferred[before:]
         for info in infos:
             if info.overflow is not None:
                 self._saw["overflow"] = True
@@ -184,7 +184,7 @@ class GraphedEnvStep:
     def hand_over_flags(self) -> None:
         """Give the simulation the accumulated flags (as one deferred step) and clear them."""
         sim = self.core.sim
-        sim._pending.append(StepInfo(
+        sim.deferred.append(StepInfo(
             reports={},
             overflow=self.overflow.clone() if self._saw["overflow"] else None,
             needed=self.needed.clone() if self._saw["overflow"] else None,

@@ -10,6 +10,7 @@ from torch import Tensor
 import rdpe_torch as rt
 from rdpe_torch import Input, Simulation
 from rdpe_torch import rules as R
+from rdpe_torch.constants import constant
 
 from .core import Evaluation, Shape, Task, TaskState, world_uniform
 from .neighborhoods import nearest
@@ -129,7 +130,7 @@ class Navigation(Task):
                   + self.goal_bonus * arrived.to(dtype))
         per = torch.cat([near.disp[:, 0], rel_vel[:, 0], near.mask[:, 0, :, None].to(dtype)], -1)  # [B, k, 2D+1]
         obs = torch.cat([vel[:, 0], goal - agent[:, 0], per.reshape(sim.num_worlds, -1)], 1)
-        low, high = (torch.tensor(v, dtype=dtype, device=sim.device) for v in self.observation_bounds())
+        low, high = (constant(tuple(v), dtype, sim.device) for v in self.observation_bounds())
         obs = torch.maximum(torch.minimum(obs, high), low).to(torch.float32)
         contacts = ts["contacts"] + touching.to(dtype)
         metrics = {"distance": distance.float(), "contacts": contacts.float()}

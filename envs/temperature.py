@@ -10,6 +10,7 @@ from torch import Tensor
 import rdpe_torch as rt
 from rdpe_torch import Input, Simulation
 from rdpe_torch import rules as R
+from rdpe_torch.constants import constant
 
 from .core import Evaluation, Task, TaskState, world_uniform
 from .observations import temperature
@@ -100,8 +101,8 @@ class TemperatureControl(Task):
         error = (t - target).abs()
         reward = -error / (T_HIGH - T_LOW)
         obs = torch.stack([t, target, t - target, ts["hold"].to(t.dtype) / self.hold_steps], 1)
-        obs = obs.clamp(torch.tensor([0.0, 0.0, -4.0, 0.0], dtype=t.dtype, device=sim.device),
-                        torch.tensor([4.0, 4.0, 4.0, 1.0], dtype=t.dtype, device=sim.device)).to(torch.float32)
+        obs = obs.clamp(constant((0.0, 0.0, -4.0, 0.0), t.dtype, sim.device),
+                        constant((4.0, 4.0, 4.0, 1.0), t.dtype, sim.device)).to(torch.float32)
         error_sum, count = ts["error_sum"] + error.to(ts["error_sum"].dtype), ts["evaluations"] + 1
         mean_error = error_sum / count
         metrics = {"temperature": t.float(), "setpoint": target.float(), "error": error.float(),

@@ -162,7 +162,7 @@ class SimModule(nn.Module):
             rules[index] = dataclasses.replace(rules[index], **{field: self.params[safe]})
             changed.add(index)
         for index in changed:
-            rules[index] = self.sim._bind(rules[index], f"rules[{index}]")
+            rules[index] = self.sim.bind_rule(rules[index], f"rules[{index}]")
         return rules
 
     def _step_function(self):

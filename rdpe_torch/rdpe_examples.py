@@ -1245,14 +1245,14 @@ def thought_storm(n: int = 18000, dim: int = 3, **kw: Any) -> Simulation:
     ``(e - 0.75) · 20``), cluster along noise gradients while calm, stay within r = 0.7, drift up
     (0.3) and along noise differences; scale ``0.5 + 1.5 e``; Drag 2.5, SpeedLimit 2, periodic ±1.5."""
     need_3d("thought_storm", dim)
-    from .rules.noise import _noise_seed, noise_values  # noqa: PLC0415
+    from .rules.noise import noise_seed, noise_values  # noqa: PLC0415
 
     def spawn(ctx):
         return {"pos": rdpe_sphere(ctx, 0.0, 0.7, "pos"), "energy": ctx.uniform(n, stream="e") * 0.5,
                 "phase": ctx.uniform(n, stream="phase")}
 
     def noise(ctx, q, salt=0):
-        return noise_values(ctx, q, _noise_seed(ctx, salt))
+        return noise_values(ctx, q, noise_seed(ctx, salt))
 
     def think(ctx):
         dt, t = ctx.dt, t_end(ctx, 3)

@@ -245,7 +245,7 @@ class Simulation:
         wraps = parse_periodic(periodic, dim, declared)
         grids = self._field_grids(fields, dim, lower, upper, wraps, float(dt) / substeps)
         self.scene = Scene(dim, num_worlds, num_particles, lower, upper, wraps, device, dtype, channels, num_types, grids)
-        self.rules = [self._bind(rule, f"rules[{i}]") for i, rule in enumerate(rules)]
+        self.rules = [self.bind_rule(rule, f"rules[{i}]") for i, rule in enumerate(rules)]
         self.needs = frozenset().union(*(r.requires() for r in self.rules)) if self.rules else frozenset()
         if nan_policy == "quarantine":
             self.needs = self.needs | {"alive"}
@@ -276,7 +276,9 @@ class Simulation:
         self._program: StepProgram | None = None
         self._program_key: tuple = ()
         self._carry: tuple[ParticleState, Tensor] | None = None
-        self._pending: list[StepInfo] = []
+        self.deferred: list[StepInfo] = []
+        """Step flags not yet checked (deferred checks, graph replays); :meth:`resolve_deferred` checks
+        them. A front end that runs steps itself (the env's graphed step) appends its flags here."""
         self.cuda_graphs = cuda_graphs
         self._graph = None
         self._energy: Any = None  # the energy watch: None (not started), False (off), or [start, scale, steps]
@@ -322,7 +324,8 @@ class Simulation:
             grids[spec.name] = grid
         return grids
 
-    def _bind(self, rule: Rule, where: str) -> Rule:
+    def bind_rule(self, rule: Rule, where: str) -> Rule:
+        """``rule`` prepared for this scene and validated; errors name it as ``where`` (e.g. ``rules[2]``)."""
         rule = rule.prepare(self.scene)
         try:
             rule.validate(self.scene)
@@ -541,7 +544,7 @@ class Simulation:
         while True:
             new, info = self._attempt(self.state)
             if not check:
-                self._pending.append(info)
+                self.deferred.append(info)
                 break
             if self._problem(info) is None:
                 break
@@ -598,7 +601,7 @@ class Simulation:
         search) and whether a position or velocity became non-finite since the last call (one
         host synchronization). On overflow the capacity has been grown; the steps in between
         used incomplete lists, so callers that cannot redo them must report it."""
-        infos, self._pending = self._pending, []
+        infos, self.deferred = self.deferred, []
         overflowed = False
         for info in infos:
             overflowed = (self._problem(info) is not None) or overflowed
@@ -818,7 +821,7 @@ class Simulation:
         for slot in _inputs_of(new):
             if slot.name not in self.inputs:
                 raise ValueError(f"set_params: {slot!r} is a new input; inputs are fixed at construction")
-        self.rules[i] = self._bind(new, f"rules[{i}]")
+        self.rules[i] = self.bind_rule(new, f"rules[{i}]")
         self.cover()
         return self.rules[i]
 
@@ -855,6 +858,16 @@ class Simulation:
         self.search = self._make_search()
         self._program = None
         return self
+
+    @property
+    def carried_acceleration(self) -> Tensor | None:
+        """Velocity Verlet's acceleration at the current positions (None: recomputed at the next step)."""
+        carry = self._carry
+        return carry[1] if carry is not None and carry[0] is self.state else None
+
+    @carried_acceleration.setter
+    def carried_acceleration(self, accel: Tensor | None) -> None:
+        self._carry = None if accel is None else (self.state, accel)
 
     # ------------------------------------------------------------------ configuration
     @property

@@ -193,7 +193,7 @@ class Spawn:
         out = {"pos": pos, "vel": vel}
         if self.types is not None:
             ids = torch.repeat_interleave(torch.arange(len(self.types), device=scene.device),
-                                          torch.tensor(list(self.types), device=scene.device))
+                                          constant(tuple(self.types), torch.int64, scene.device))
             out["type"] = ids.expand(scene.num_worlds, n).clone()
         if self.alive is not None:
             out["alive"] = (torch.arange(n, device=scene.device) < self.alive).expand(scene.num_worlds, n).clone()

@@ -39,7 +39,7 @@ def noise_values(ctx: StepContext, q: Tensor, seed: Tensor) -> Tensor:
     return rnd.gradient_noise(q, seed) * NOISE_GAIN[ctx.scene.dim]
 
 
-def _noise_seed(ctx: StepContext, salt: int = 0) -> Tensor:
+def noise_seed(ctx: StepContext, salt: int = 0) -> Tensor:
     return rnd.mix32(ctx.state.seed ^ ctx.stream(salt))
 
 
@@ -51,7 +51,7 @@ def _offsets(dim: int, amount: float, ctx: StepContext) -> Tensor:
 
 def noise_vector(ctx: StepContext, q: Tensor, amount: float = 100.0) -> Tensor:
     """``[B, N, D]``: D decorrelated noise values at ``q [B, N, D]``."""
-    seed = _noise_seed(ctx)
+    seed = noise_seed(ctx)
     off = _offsets(ctx.scene.dim, amount, ctx)
     return torch.stack([noise_values(ctx, q + off[k], seed) for k in range(ctx.scene.dim)], -1)
 
@@ -85,7 +85,7 @@ class Curl(Rule):
     def apply(self, ctx: StepContext) -> None:
         scale = ctx.scalar(self.scale)
         q = ctx.state.pos * scale
-        seed = _noise_seed(ctx)
+        seed = noise_seed(ctx)
         if ctx.scene.dim == 2:
             _, g = rnd.gradient_noise(q, seed, with_gradient=True)
             flow = torch.stack([g[..., 1], -g[..., 0]], -1)
@@ -113,7 +113,7 @@ class Wind(Rule):
             ctx.accelerate(unit * strength)
             return
         q = 3.0 * ctx.state.pos + 2.0 * ctx.world_time(3)
-        gust = noise_values(ctx, q, _noise_seed(ctx, 1))[..., None]
+        gust = noise_values(ctx, q, noise_seed(ctx, 1))[..., None]
         wobble = noise_vector(ctx, q)
         ctx.accelerate((unit + wobble * turb * 0.5) * strength * (1 + gust * turb))
 

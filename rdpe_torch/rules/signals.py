@@ -39,7 +39,7 @@ from .actions import (
 from .base import Rule
 from .checks import scalar
 from .context import StepContext
-from .noise import _noise_seed, noise_values
+from .noise import noise_seed, noise_values
 
 
 def mix(a, b, t):
@@ -216,7 +216,7 @@ class Noise(_OneChannel):
     def new_value(self, ctx, value):
         t = ctx.state.time.to(ctx.dtype) + ctx.dt  # rdpe's uniforms.time: the step's end
         q = ctx.state.pos * ctx.scalar(self.frequency) + (t.reshape(-1, 1, 1) * ctx.scalar(self.time_scale))
-        n = noise_values(ctx, q, _noise_seed(ctx, 3))
+        n = noise_values(ctx, q, noise_seed(ctx, 3))
         return value + _like(n * ctx.scalar(self.amplitude, 2), value)
 
 
