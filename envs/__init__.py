@@ -41,12 +41,20 @@ _LAZY = {"ParticleTorchRLEnv": ("torchrl_env", "ParticleTorchRLEnv"),
          "ParticleVecEnv": ("sb3", "ParticleVecEnv")}
 
 
-def __getattr__(name: str):
-    if name in _LAZY:  # torchrl, pettingzoo and SB3 are slow or optional imports: only when asked for
-        import importlib  # noqa: PLC0415
+# submodules reachable as attributes (``rdpe_envs.wrappers.RecordEpisodeStatistics``) after ``import rdpe_envs``
+_SUBMODULES = ("agent_tasks", "bench", "core", "evaluation", "gym_env", "neighborhoods",
+               "observations", "pettingzoo_env", "scaling", "sb3", "sharded", "tasks", "torchrl_agents",
+               "torchrl_env", "training", "wrappers")
 
+
+def __getattr__(name: str):
+    import importlib  # noqa: PLC0415
+
+    if name in _LAZY:  # torchrl, pettingzoo and SB3 are slow or optional imports: only when asked for
         module, attr = _LAZY[name]
         return getattr(importlib.import_module(f".{module}", __name__), attr)
+    if name in _SUBMODULES:
+        return importlib.import_module(f".{name}", __name__)
     raise AttributeError(f"module 'rdpe_envs' has no attribute {name!r}")
 
 

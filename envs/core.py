@@ -189,6 +189,19 @@ class Task:
         return low + (action.clamp(-1, 1) + 1) * 0.5 * (high - low)
 
 
+def own_seeds(seeds: Sequence[int | None], current: Tensor) -> Tensor:
+    """World seeds ``[B]`` (int64, as ``ParticleState.seed``) for per-world episode seeds: an int
+    ``s`` gives the seed world 0 of an environment built with ``s`` has (so the episode depends on
+    ``s`` alone, not on the slot); None gives the next seed of that world's chain (``current``)."""
+    chain = rnd.next_seeds(current)
+    given = [(w, s) for w, s in enumerate(seeds) if s is not None]
+    if not given:
+        return chain
+    index = torch.tensor([w for w, _ in given], dtype=torch.int64, device=current.device)
+    values = torch.cat([rnd.derive_seeds(int(s), 1, current.device) for _, s in given])
+    return chain.index_copy(0, index, values)
+
+
 def fresh_seed() -> int:
     """A seed from the operating system's entropy (what an unseeded environment uses), 64 bits."""
     return int(np.random.SeedSequence().entropy) & ((1 << 64) - 1)
@@ -222,6 +235,9 @@ class EnvCore:
     Attributes:
         task_state: the task's tensors by name (``[B, ...]``).
         episode_step: ``[B]`` int64 steps taken in the current episode.
+        truncate: True (default): a step reports ``truncated`` once ``episode_step`` reaches the
+            task's ``max_episode_steps``; False: never (the horizon belongs to a wrapper, as
+            Gymnasium's ``TimeLimit`` for :class:`~rdpe_envs.gym_env.ParticleEnv`).
         obs, info: the latest observation ``[B, O]`` and info (metrics ``[B]`` by name, and
             ``"is_success"``).
     """
@@ -256,6 +272,7 @@ class EnvCore:
         self._unchecked = 0
         self._bad_action = torch.zeros((), dtype=torch.bool, device=self.device)
         self.episode_step = torch.zeros(num_worlds, dtype=torch.int64, device=self.device)
+        self.truncate = True
         self.task_state: TaskState = {}
         everything = torch.ones(num_worlds, dtype=torch.bool, device=self.device)
         self._start(everything)
@@ -312,8 +329,10 @@ class EnvCore:
         """Restart the worlds in ``mask`` (all if None); returns the observation of every world.
 
         ``seed``: None (each reset world moves on to the next seed of its own chain), an int (the
-        reset worlds start as in a new environment with that seed), or one entry per world (an
-        int: world w starts as world w of an environment with that seed; None: its own chain).
+        reset worlds start as in a new environment with that seed: world w as its world w), or
+        one entry per world: an int ``s`` (world w starts the episode of ``s`` alone, the one
+        ``gym.make(id).reset(seed=s)`` gives, whatever w and the other entries are; so
+        ``seed=[7, 7, 7]`` gives three identical worlds), or None (its own chain).
         """
         b = self.num_worlds
         mask = torch.ones(b, dtype=torch.bool, device=self.device) if mask is None else mask.to(self.device)
@@ -326,14 +345,7 @@ class EnvCore:
             for w, s in enumerate(seeds):
                 if s is not None:
                     rnd.check_seed(s, f"seed[{w}]")
-            own = mask.clone()
-            for w, s in enumerate(seeds):
-                if s is not None:
-                    one = torch.zeros(b, dtype=torch.bool, device=self.device)
-                    one[w] = True
-                    own[w] = False
-                    self.sim.reset(one & mask, seed=int(s))
-            self.sim.reset(own)
+            self.sim.reset(mask, world_seeds=own_seeds(seeds, self.sim.state.seed))
         self._start(mask)
         ev = self.task.evaluate(self.sim, self.task_state, self._neutral())
         self.task_state = merge_state(mask, ev.state, self.task_state)
@@ -382,6 +394,8 @@ class EnvCore:
         self.task_state = ev.state
         reward, terminated = ev.reward.to(torch.float32), ev.terminated
         truncated = (self.episode_step >= task.max_episode_steps) & ~terminated
+        if not self.truncate:
+            truncated = torch.zeros_like(truncated)
         if restart is not None:
             reward = torch.where(_rows(restart, reward), 0.0, reward)
             terminated, truncated = terminated & ~restart, truncated & ~restart

@@ -1,8 +1,9 @@
 """Policy evaluation on a fixed seed set, and the baselines a trained policy is compared with:
 random, zero, the best constant action (grid search) and the task's scripted policy.
 
-One episode per world: world w of ``EnvCore(task, len(seeds))`` starts from ``seeds[w]`` (as world
-0 of an environment built with that seed would), runs until it terminates or is truncated, and
+One episode per world: world w of ``EnvCore(task, len(seeds))`` plays the episode of ``seeds[w]``
+alone (the one ``gym.make(id).reset(seed=seeds[w])`` plays, whatever w; the order of the seeds
+changes no score), runs until it terminates or is truncated, and
 its return is the sum of its rewards (for multi-agent tasks: the mean over agents of each agent's
 sum). Worlds that have finished keep stepping (their rewards are not counted), so a batch always
 steps together.

@@ -16,7 +16,15 @@ Autoreset (``autoreset_mode``, Gymnasium 1.x semantics):
 - ``SAME_STEP``: the world is reset inside the step that ended it; the step returns the reset
   observation and puts the last one in ``info["final_obs"]`` (``info["final_info"]`` holds the
   last step's info).
-- ``DISABLED``: nothing resets by itself; call ``reset(options={"reset_mask": mask})``.
+- ``DISABLED``: nothing resets by itself; call ``reset(options={"reset_mask": mask})``. Stepping
+  a world that ended and was not reset raises a ``RuntimeError`` (Gymnasium's ``SyncVectorEnv``
+  refuses it too); on accelerators the check is deferred to the next synchronization.
+
+``info`` at the top level describes the returned observation: for the worlds SAME_STEP reset, the
+reset info (their last step's info is in ``info["final_info"]``, whose ``"_<key>"`` masks are
+those worlds), as Gymnasium's vector envs do. Actions may be numpy arrays, torch tensors or
+(nested) Python lists of numbers. ``step`` or ``reset`` after ``close()`` raises
+``gymnasium.error.ClosedEnvironmentError``.
 
 ``info`` holds the task's metrics and ``"is_success"`` for every world, each with its
 ``"_<key>"`` mask (all True), as Gymnasium's vector envs do.
@@ -28,6 +36,7 @@ from typing import Any, Literal, Sequence
 
 import gymnasium as gym
 import numpy as np
+from gymnasium.error import ClosedEnvironmentError
 import torch
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
@@ -134,25 +143,57 @@ class ParticleVectorEnv(VectorEnv):
         self.observation_space = batch_space(self.single_observation_space, num_envs)
         self.action_space = batch_space(self.single_action_space, num_envs)
         self._done = torch.zeros(num_envs, dtype=torch.bool, device=self.device)
+        self._stepped_finished = torch.zeros((), dtype=torch.bool, device=self.device)  # DISABLED misuse, deferred
+        self._refuse_finished = True  # DISABLED: a finished world must be reset before it steps again
 
     # ------------------------------------------------------------------ arrays
     def _out(self, value: torch.Tensor):
         return value if self.array_backend == "torch" else value.detach().cpu().numpy()
 
-    def _info(self, info: dict[str, torch.Tensor]) -> dict[str, Any]:
+    def _info(self, info: dict[str, torch.Tensor], mask: torch.Tensor | None = None) -> dict[str, Any]:
         out: dict[str, Any] = {}
-        every = torch.ones(self.num_envs, dtype=torch.bool, device=self.device)
+        every = torch.ones(self.num_envs, dtype=torch.bool, device=self.device) if mask is None else mask
         for key, value in info.items():
+            if mask is not None:  # zero outside the mask, as Gymnasium's vector envs fill it
+                value = torch.where(mask.reshape(-1, *([1] * (value.dim() - 1))), value, torch.zeros_like(value))
             out[key], out[f"_{key}"] = self._out(value), self._out(every)
         return out
 
+    def _check_open(self, method: str) -> None:
+        if self.closed:
+            raise ClosedEnvironmentError(f"{method}: the environment was closed (close() was called)")
+
+    def _check_not_finished(self) -> None:
+        """DISABLED autoreset: refuse to step worlds that ended and were not reset (deferred on accelerators)."""
+        if self.autoreset_mode != AutoresetMode.DISABLED or not self._refuse_finished:
+            return
+        if self.core.sync_free:
+            self._stepped_finished = self._stepped_finished | self._done.any()
+            if self.core._unchecked + 1 < self.core.sync_every:
+                return
+            bad, self._stepped_finished = bool(self._stepped_finished), torch.zeros_like(self._stepped_finished)
+            if bad:
+                raise RuntimeError("step: a world that ended (terminated or truncated) was stepped again without a "
+                                   "reset within the last steps; with autoreset_mode DISABLED call "
+                                   "reset(options={'reset_mask': mask}) first")
+        elif bool(self._done.any()):
+            worlds = self._done.nonzero().flatten().tolist()
+            raise RuntimeError(f"step: worlds {worlds[:8]} ended (terminated or truncated) and were not reset; with "
+                               "autoreset_mode DISABLED call reset(options={'reset_mask': mask}) first")
+
     def _action(self, action) -> torch.Tensor:
+        if isinstance(action, (list, tuple)):
+            try:
+                action = np.asarray(action, dtype=np.float32)
+            except (TypeError, ValueError) as err:
+                raise TypeError(f"action: expected a (nested) list of numbers of shape {self.action_space.shape}, "
+                                f"got a list that numpy cannot read as one ({err})") from None
         if isinstance(action, np.ndarray):
             if action.dtype.kind != "f":
                 raise TypeError(f"action: expected a float array, got {action.dtype}")
             action = torch.as_tensor(action, dtype=torch.float32, device=self.device)
         elif not isinstance(action, torch.Tensor):
-            raise TypeError(f"action: expected a numpy array or torch tensor, got {type(action).__name__}")
+            raise TypeError(f"action: expected a numpy array, torch tensor or list, got {type(action).__name__}")
         return self.core.check_action(action)
 
     def _mask(self, mask) -> torch.Tensor:
@@ -166,9 +207,11 @@ class ParticleVectorEnv(VectorEnv):
         """Reset every world, or those of ``options["reset_mask"]``.
 
         ``seed``: an int (world w starts as world w of an env built with that seed), a list of
-        one int or None per world (world w starts as world w of an env built with ``seed[w]``;
-        None: its own chain), or None (each reset world takes the next seed of its own chain).
+        one int or None per world (world w starts the episode ``gym.make(id).reset(seed=seed[w])``
+        starts, whatever its slot; None: its own chain), or None (each reset world takes the next
+        seed of its own chain).
         """
+        self._check_open("reset")
         if _is_seed_list(seed):
             seed = [None if s is None else int(s) for s in seed]
             super().reset(seed=None)
@@ -182,7 +225,9 @@ class ParticleVectorEnv(VectorEnv):
         return self._out(obs), self._info(self.core.info)
 
     def step(self, actions):
+        self._check_open("step")
         action = self._action(actions)
+        self._check_not_finished()
         core = self.core
         if self.autoreset_mode == AutoresetMode.NEXT_STEP:
             obs, reward, terminated, truncated = core.step(action, restart=self._done)
@@ -191,6 +236,7 @@ class ParticleVectorEnv(VectorEnv):
         done = terminated | truncated
         info = self._info(core.info)
         if self.autoreset_mode == AutoresetMode.SAME_STEP and (self.core.sync_free or bool(done.any())):
+            last_info = core.info
             if self.array_backend == "torch":
                 info["final_obs"] = obs
             else:
@@ -199,15 +245,17 @@ class ParticleVectorEnv(VectorEnv):
                 for i in np.flatnonzero(done.cpu().numpy()):
                     final_obs[i] = final[i]
                 info["final_obs"] = final_obs
-            info["_final_obs"] = self._out(done)
-            info["final_info"], info["_final_info"] = {k: v for k, v in info.items() if not k.startswith(("final", "_final"))}, self._out(done)
             obs = core.reset(done)
+            info = {**self._info(core.info),  # the returned (reset) observation's info, as Gymnasium's
+                    "final_obs": info["final_obs"], "_final_obs": self._out(done),
+                    "final_info": self._info(last_info, done), "_final_info": self._out(done)}
         self._done = done
         return self._out(obs), self._out(reward), self._out(terminated), self._out(truncated), info
 
     def render(self):
         if self.render_mode != "rgb_array":
             return None
+        self._check_open("render")
         frames = self.core.render()
         return tuple(frame.cpu().numpy() for frame in frames)
 
@@ -217,6 +265,16 @@ class ParticleEnv(gym.Env):
 
     Same arguments as :class:`ParticleVectorEnv`, without ``num_envs`` and autoreset; ``seed``
     None (default) draws fresh entropy, like ``reset()`` without a seed on a new Gymnasium env.
+
+    The horizon is Gymnasium's: with ``max_episode_steps=None`` (default) the env never truncates
+    by itself, and the ``TimeLimit`` that ``gym.make`` adds ends the episode (after the task's
+    ``max_episode_steps``, the registered ``spec.max_episode_steps``, or
+    ``gym.make(id, max_episode_steps=N)``'s N; ``TimeLimit(env.unwrapped, N)`` works as well).
+    An int ``max_episode_steps`` makes the env truncate by itself after that many steps.
+    Stepping after the episode ended continues the world (with a warning, once), as
+    Gymnasium's classic-control envs do; call ``reset()``. ``close()`` releases nothing and
+    stops nothing (a Gymnasium env may be closed and still copied into workers, as
+    ``AsyncVectorEnv`` does with its probe env); the vector env refuses steps after ``close()``.
     """
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 20}
@@ -225,6 +283,9 @@ class ParticleEnv(gym.Env):
                  render_mode: str | None = None, max_episode_steps: int | None = None, **task_kwargs: Any) -> None:
         self.vector = ParticleVectorEnv(task, 1, device=device, seed=seed, autoreset_mode=AutoresetMode.DISABLED,
                                         render_mode=render_mode, max_episode_steps=max_episode_steps, **task_kwargs)
+        self.vector.core.truncate = max_episode_steps is not None
+        self.vector._refuse_finished = False  # a single env warns instead (see the class docstring)
+        self._warned_finished = False
         self.task = self.vector.task
         self.observation_space = self.vector.single_observation_space
         self.action_space = self.vector.single_action_space
@@ -243,6 +304,10 @@ class ParticleEnv(gym.Env):
         action = np.asarray(action, dtype=np.float32)
         if action.shape != self.action_space.shape:
             raise ValueError(f"action: expected shape {self.action_space.shape}, got {action.shape}")
+        if bool(self.vector._done[0]) and not self._warned_finished:
+            self._warned_finished = True
+            gym.logger.warn("step() called after this episode ended (terminated or truncated); the world goes on, "
+                            "but call reset() to start a new episode")
         obs, reward, terminated, truncated, info = self.vector.step(action[None])
         return obs[0].copy(), float(reward[0]), bool(terminated[0]), bool(truncated[0]), self._one(info)
 

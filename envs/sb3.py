@@ -4,8 +4,9 @@
 kept: ``step_wait`` resets finished worlds in the same step (SAME_STEP) and puts the last
 observation in ``infos[i]["terminal_observation"]``, with ``"TimeLimit.truncated"`` for time
 limits and ``"is_success"`` (read by SB3's ``Monitor``/``EvalCallback`` logic); every info also
-holds the task's metrics. ``seed(s)`` seeds the next ``reset`` (world w from ``s + w``, as SB3's
-``DummyVecEnv``).
+holds the task's metrics. ``seed(s)`` seeds the next ``reset``: world w plays the episode a standalone env
+seeded ``s + w`` plays (``gym.make(id).reset(seed=s + w)``), whatever the batch, as under SB3's
+``DummyVecEnv``.
 """
 
 from __future__ import annotations
@@ -44,6 +45,7 @@ class ParticleVecEnv(VecEnv):
                 for i in range(self.num_envs)]
 
     def reset(self) -> np.ndarray:
+        self._check_open("reset")
         seeds = [s for s in self._seeds] if any(s is not None for s in self._seeds) else None
         obs = self.core.reset(seed=seeds)
         self._reset_seeds()
@@ -51,6 +53,7 @@ class ParticleVecEnv(VecEnv):
         return obs.cpu().numpy()
 
     def step_async(self, actions: np.ndarray) -> None:
+        self._check_open("step")
         actions = np.asarray(actions, dtype=np.float32).reshape(self.num_envs, -1)
         self._actions = torch.as_tensor(actions, device=self.core.device)
 
@@ -72,7 +75,11 @@ class ParticleVecEnv(VecEnv):
         return obs.cpu().numpy(), reward.cpu().numpy(), done_np, infos
 
     def close(self) -> None:
-        pass
+        self.closed = True
+
+    def _check_open(self, method: str) -> None:
+        if getattr(self, "closed", False):
+            raise RuntimeError(f"{method}: the environment was closed (close() was called)")
 
     def get_images(self) -> Sequence[np.ndarray | None]:
         return [frame for frame in self.core.render().cpu().numpy()]

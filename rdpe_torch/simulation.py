@@ -748,18 +748,29 @@ class Simulation:
             raise ValueError(f"mask: expected a bool mask of shape ({b},), got {mask.dtype} {tuple(mask.shape)}")
         return mask
 
-    def reset(self, mask: Any = None, seed: int | None = None) -> ParticleState:
+    def reset(self, mask: Any = None, seed: int | None = None, world_seeds: Tensor | None = None) -> ParticleState:
         """Start the worlds in ``mask`` (bool ``[B]``; all if None) afresh; the others are untouched.
 
         Without ``seed`` each reset world moves on to the next seed of its own chain, so its new
         episode depends only on its own history; with ``seed`` the reset worlds take the seeds a
-        new simulation with that seed would give them.
+        new simulation with that seed would give them. ``world_seeds`` (int64 ``[B]``, as
+        ``state.seed`` holds them, e.g. from :func:`rdpe_torch.random.derive_seeds`) gives each
+        reset world its own seed instead, whatever its slot; not with ``seed``.
         """
         mask = self._world_mask(mask)
         old = self.state.seed
         if seed is not None:
             rnd.check_seed(seed)
-        fresh = rnd.next_seeds(old) if seed is None else rnd.derive_seeds(seed, self.num_worlds, self.device, self.world_offset)
+        if world_seeds is not None:
+            if seed is not None:
+                raise ValueError("world_seeds: pass either seed or world_seeds, not both")
+            if not isinstance(world_seeds, Tensor) or world_seeds.dtype != torch.int64 or world_seeds.shape != old.shape:
+                raise ValueError(f"world_seeds: expected an int64 tensor of shape {tuple(old.shape)}, got "
+                                 f"{getattr(world_seeds, 'dtype', type(world_seeds).__name__)} "
+                                 f"{tuple(getattr(world_seeds, 'shape', ()))}")
+            fresh = world_seeds.to(old.device)
+        else:
+            fresh = rnd.next_seeds(old) if seed is None else rnd.derive_seeds(seed, self.num_worlds, self.device, self.world_offset)
         seeds = torch.where(mask, fresh, old)
         self.state = self.state.where(mask, self._spawn(seeds))
         return self.state

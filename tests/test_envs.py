@@ -86,11 +86,11 @@ def test_reset_accepts_a_list_of_seeds():
     env = rdpe_envs.ParticleVectorEnv("Navigation", 3, num_particles=6)
     by_int, _ = env.reset(seed=5)
     by_list, _ = env.reset(seed=[5, 5, 5])
-    assert np.array_equal(by_int, by_list)  # world w of seed s, whichever way it is asked for
+    assert (by_list == by_int[0]).all()  # each listed world plays seed 5's episode alone (world 0 of seed 5)
     mixed, _ = env.reset(seed=[5, 9, None])
     assert np.array_equal(mixed[0], by_int[0]) and not np.array_equal(mixed[1], by_int[1])
     other, _ = rdpe_envs.ParticleVectorEnv("Navigation", 3, num_particles=6).reset(seed=9)
-    assert np.array_equal(mixed[1], other[1])
+    assert np.array_equal(mixed[1], other[0])
     with pytest.raises(ValueError, match="seed: expected an int, None or 3 seeds"):
         env.reset(seed=[1, 2])
 
@@ -234,8 +234,8 @@ def test_action_validation_errors():
         env.step(np.zeros((2, 3), np.float32))
     with pytest.raises(TypeError, match="action: expected a float"):
         env.step(np.zeros((2, 2), np.int64))
-    with pytest.raises(TypeError, match="action: expected a numpy array or torch tensor"):
-        env.step([[0.0, 0.0], [0.0, 0.0]])
+    with pytest.raises(TypeError, match="action: expected a numpy array, torch tensor or list"):
+        env.step("0 0")  # lists are accepted (tests/test_env_contracts.py)
     single = rdpe_envs.ParticleEnv("FlockSteer", num_particles=10)
     single.reset(seed=0)
     with pytest.raises(ValueError, match="action: expected shape"):

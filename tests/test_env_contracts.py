@@ -1,0 +1,157 @@
+"""Gymnasium / SB3 contracts the environments keep (issue 28, defects 1, 2 and 5): horizons set by
+``gym.make`` and ``TimeLimit``, a world's episode a function of its seed alone, SAME_STEP's info
+as Gymnasium's ``SyncVectorEnv`` gives it, and the vector env's input and lifecycle checks."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+gym = pytest.importorskip("gymnasium")
+rdpe_envs = pytest.importorskip("rdpe_envs")
+
+from gymnasium.error import ClosedEnvironmentError  # noqa: E402
+from gymnasium.vector import AutoresetMode  # noqa: E402
+
+from rdpe_envs import EnvCore, Herding  # noqa: E402
+from rdpe_envs.evaluation import run_episodes, zero_policy  # noqa: E402
+
+
+def _episode_length(env, action, limit=1000):
+    env.reset(seed=0)
+    for n in range(1, limit + 1):
+        *_, terminated, truncated, _ = env.step(action)
+        if terminated or truncated:
+            return n, bool(truncated)
+    return limit, False
+
+
+# ---------------------------------------------------------------- defect 1: horizons
+def test_gym_make_max_episode_steps_and_time_limit_set_the_horizon():
+    """Longer and shorter than the task's 150 steps (the zero action never arrives, so only time
+    ends these episodes); the spec says what the episode does."""
+    zero = np.zeros(2, np.float32)
+    longer = gym.make("rdpe/Navigation-v0", max_episode_steps=156, num_particles=2)
+    assert longer.spec.max_episode_steps == 156 and longer.unwrapped.task.max_episode_steps == 150
+    assert _episode_length(longer, zero) == (156, True)
+    shorter = gym.make("rdpe/Navigation-v0", max_episode_steps=7, num_particles=2)
+    assert _episode_length(shorter, zero) == (7, True)
+    wrapped = gym.wrappers.TimeLimit(shorter.unwrapped, 153)
+    assert _episode_length(wrapped, zero) == (153, True)
+    own = rdpe_envs.ParticleEnv("Navigation", num_particles=2, max_episode_steps=9)  # an explicit horizon
+    assert _episode_length(own, zero) == (9, True)
+
+
+# ---------------------------------------------------------------- defect 2: seeds
+def _trajectory(env, steps=12):
+    actions = np.random.default_rng(0).uniform(-1, 1, (steps, *env.single_action_space.shape)).astype(np.float32)
+    out = [env.reset(seed=[7, 7, 7])[0]] if env.num_envs == 3 else []
+    for a in actions:
+        out.append(env.step(np.broadcast_to(a, env.action_space.shape).copy())[0])
+    return np.stack(out)
+
+
+def test_a_list_of_equal_seeds_gives_identical_worlds_equal_to_gym_make():
+    env = rdpe_envs.ParticleVectorEnv("Herding", 3, seed=0, num_particles=12)
+    traj = _trajectory(env)  # [T, 3, O]
+    assert np.array_equal(traj[:, 0], traj[:, 1]) and np.array_equal(traj[:, 0], traj[:, 2])
+    single = gym.make("rdpe/Herding-v1", num_particles=12)
+    first, _ = single.reset(seed=7)
+    assert np.array_equal(first, traj[0, 0])
+    actions = np.random.default_rng(0).uniform(-1, 1, (12, 2)).astype(np.float32)
+    alone = np.stack([single.step(a)[0] for a in actions])
+    assert np.array_equal(alone, traj[1:, 0])
+    # a seed's episode does not depend on its slot or on its neighbours
+    a = EnvCore(Herding(num_particles=12), 2, seed=0).reset(seed=[1000, 1001])
+    b = EnvCore(Herding(num_particles=12), 1, seed=0).reset(seed=[1001])
+    assert torch.equal(a[1], b[0])
+
+
+def test_evaluation_scores_do_not_depend_on_the_order_of_the_seeds():
+    task = Herding(num_particles=12, max_episode_steps=25)
+    seeds = list(range(1000, 1006))
+    forward = run_episodes(task, zero_policy, seeds)
+    backward = run_episodes(task, zero_policy, seeds[::-1])
+    assert np.array_equal(forward.returns, backward.returns[::-1])
+    assert len(set(forward.returns.tolist())) > 1  # the seeds differ (the test is not vacuous)
+
+
+def test_sb3_vec_env_world_w_plays_the_episode_of_seed_s_plus_w():
+    pytest.importorskip("stable_baselines3")
+    venv = rdpe_envs.ParticleVecEnv("Navigation", 3, num_particles=6)
+    venv.seed(40)
+    obs = venv.reset()
+    for w in range(3):
+        alone, _ = gym.make("rdpe/Navigation-v0", num_particles=6).reset(seed=40 + w)
+        assert np.array_equal(obs[w], alone)
+
+
+# ---------------------------------------------------------------- defect 5: SAME_STEP info, lists, close, DISABLED
+def _assert_same(ours, theirs, where):
+    assert sorted(ours) == sorted(theirs), where
+    for key, value in theirs.items():
+        if isinstance(value, dict):
+            _assert_same(ours[key], value, f"{where}/{key}")
+        elif value.dtype == object:
+            assert all((x is None) == (y is None) and (x is None or np.array_equal(x, y))
+                       for x, y in zip(ours[key], value)), f"{where}/{key}"
+        else:
+            assert np.array_equal(ours[key], value), f"{where}/{key}: {ours[key]} vs {value}"
+
+
+@pytest.mark.parametrize("env_id, kwargs, steps", [("rdpe/Evasion-v0", {}, 40),  # terminations (a catch)
+                                                   ("rdpe/Herding-v1", {"num_particles": 12}, 8)])  # truncations
+def test_same_step_info_matches_gymnasiums_sync_vector_env(env_id, kwargs, steps):
+    """Top-level info of a reset world: its reset info; final_info: the last step's, masked."""
+    horizon = {"max_episode_steps": 3} if "Herding" in env_id else {}
+    ours = gym.make_vec(env_id, 2, vectorization_mode="vector_entry_point", autoreset_mode="SameStep",
+                        **kwargs, **horizon)
+    sync = gym.make_vec(env_id, 2, vectorization_mode="sync", vector_kwargs={"autoreset_mode": AutoresetMode.SAME_STEP},
+                        **kwargs, **horizon)
+    o1, i1 = ours.reset(seed=[3, 4])
+    o2, i2 = sync.reset(seed=[3, 4])
+    assert np.array_equal(o1, o2)
+    _assert_same(i1, i2, "reset")
+    ends = 0
+    for k in range(steps):
+        a = np.zeros((2, 2), np.float32)
+        r1, r2 = ours.step(a), sync.step(a)
+        for x, y in zip(r1[:4], r2[:4]):
+            assert np.array_equal(x, y), k
+        _assert_same(r1[4], r2[4], f"step {k}")
+        ends += int((r1[2] | r1[3]).sum())
+    assert ends >= 1
+
+
+def test_vector_env_accepts_python_lists_refuses_steps_after_close_and_finished_worlds_when_disabled():
+    env = rdpe_envs.ParticleVectorEnv("Herding", 2, seed=0, num_particles=12, max_episode_steps=2,
+                                      autoreset_mode="Disabled")
+    env.reset(seed=1)
+    by_list = env.step([[0.5, -0.5], [0, 1]])[0]
+    env.reset(seed=1)
+    by_array = env.step(np.array([[0.5, -0.5], [0, 1]], np.float32))[0]
+    assert np.array_equal(by_list, by_array)
+    with pytest.raises(ValueError, match="action: expected shape"):
+        env.step([[0.0, 0.0]])
+    *_, truncated, _ = env.step(np.zeros((2, 2), np.float32))
+    assert truncated.all()
+    with pytest.raises(RuntimeError, match=r"worlds \[0, 1\] ended"):
+        env.step(np.zeros((2, 2), np.float32))
+    env.reset(options={"reset_mask": np.array([True, False])})
+    with pytest.raises(RuntimeError, match=r"worlds \[1\] ended"):
+        env.step(np.zeros((2, 2), np.float32))
+    env.reset(options={"reset_mask": np.array([False, True])})
+    env.step(np.zeros((2, 2), np.float32))  # both reset: steps again
+    env.close()
+    with pytest.raises(ClosedEnvironmentError, match="step"):
+        env.step(np.zeros((2, 2), np.float32))
+    with pytest.raises(ClosedEnvironmentError, match="reset"):
+        env.reset()
+
+
+def test_wrappers_submodule_is_reachable_after_importing_the_package(monkeypatch):
+    monkeypatch.delattr(rdpe_envs, "wrappers", raising=False)  # as in a fresh interpreter
+    assert rdpe_envs.wrappers.RecordEpisodeStatistics.__name__ == "RecordEpisodeStatistics"
+    with pytest.raises(AttributeError, match="no attribute 'nonexistent'"):
+        rdpe_envs.nonexistent  # noqa: B018
