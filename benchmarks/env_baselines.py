@@ -45,9 +45,10 @@ def run(task: str, frames: int, skip: set[str], seed: int, minibatch: int | None
         t0 = time.perf_counter()
         record(name, E.run_episodes(make(), policy), time.perf_counter() - t0)
     t0 = time.perf_counter()
-    best, on_grid = E.best_constant(make())
-    record("best constant", E.run_episodes(make(), E.constant_policy(best)), time.perf_counter() - t0,
-           action=list(best), grid_return=on_grid)
+    found = E.best_constant(make())
+    record("best constant", found.result, time.perf_counter() - t0, action=list(found.action),
+           grid_return=found.grid_return, grid_points=found.points,
+           finalists=[{"action": list(c), "mean": m} for c, m in found.finalists])
     if "torchrl" not in skip:
         t0 = time.perf_counter()
         if multi:
@@ -85,7 +86,8 @@ def main(argv=None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--task", action="append", help="task name (repeatable); default: every task")
     parser.add_argument("--frames", type=int, default=150_000, help="training frames (env steps) per PPO run")
-    parser.add_argument("--skip", action="append", default=[], choices=["torchrl", "sb3"])
+    parser.add_argument("--skip", action="append", default=[], choices=["torchrl", "sb3"],
+                        help="leave a trained column out (repeatable; --skip torchrl --skip sb3: the baselines only)")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--minibatch", type=int, default=None, help="TorchRL PPO minibatch (default 256)")
     parser.add_argument("--table", action="store_true", help="print the table of the stored results and stop")

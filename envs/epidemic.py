@@ -49,14 +49,19 @@ class EpidemicContainment(Task):
 
     ## Episode End
     No termination (imports keep the epidemic going); truncation after `max_episode_steps` (100,
-    4 simulation steps of 0.1 s each: 40 s). `info["is_success"]`: the infected fraction is below 5 %.
+    4 simulation steps of 0.1 s each: 40 s). `info["is_success"]`: the episode's mean cost per
+    step so far (the negated reward, averaged over the steps taken) is at most `success_cost`
+    (0.35: a return of at least -35 over the 100 steps), which needs both few infections and
+    little restriction (the random, zero and best constant policies rarely meet it, the scripted
+    one mostly does; see benchmarks/ENV_BASELINES.md).
 
     ## Arguments
     `num_particles` (100), `max_episode_steps` (100), `action_cost` (1.0), `infection_weight` (6.0),
     `new_case_weight` (20.0), `import_rate` (0.0003), `recovery_rate` (0.3), `waning_rate` (0.05),
-    `initial_infected` (4), `sim_steps` (4).
+    `initial_infected` (4), `success_cost` (0.35), `sim_steps` (4).
 
-    `info`: `susceptible`, `infected`, `recovered` (fractions), `restriction`, `is_success`.
+    `info`: `susceptible`, `infected`, `recovered` (fractions), `restriction`, `mean_cost` (the
+    episode's mean cost per step so far), `is_success`.
     """
 
     num_particles: int = 100
@@ -69,6 +74,7 @@ class EpidemicContainment(Task):
     recovery_rate: float = 0.3
     waning_rate: float = 0.05
     initial_infected: int = 4
+    success_cost: float = 0.35
 
     def __post_init__(self) -> None:
         self.action_low, self.action_high = (0.0, 0.05), (3.0, 0.5)
@@ -98,7 +104,9 @@ class EpidemicContainment(Task):
     def initial(self, sim: Simulation):
         b = sim.num_worlds
         zero = torch.zeros(b, dtype=sim.scene.dtype, device=sim.device)
-        return {"infected": zero, "susceptible": type_fractions(sim.state, 3)[:, 0]}, None
+        # steps = -1: the evaluation that follows a reset is not a step (its cost is not counted)
+        return {"infected": zero, "susceptible": type_fractions(sim.state, 3)[:, 0], "cost_sum": zero.clone(),
+                "steps": torch.full((b,), -1, dtype=torch.int64, device=sim.device)}, None
 
     def act(self, sim: Simulation, ts: TaskState, params: Tensor) -> TaskState:
         sim.set_inputs(check=False, **{name: params[:, k] for k, name in enumerate(CONTROLS)})
@@ -117,11 +125,17 @@ class EpidemicContainment(Task):
         alarm = (20.0 * infected).clamp(max=1.0)
         obs = torch.cat([fractions, alarm[:, None], (20.0 * ts["infected"]).clamp(max=1.0)[:, None],
                          restriction[:, None]], 1).clamp(0, 1).to(torch.float32)
+        counted = ts["steps"] >= 0
+        cost_sum = ts["cost_sum"] + torch.where(counted, -reward, 0.0).to(ts["cost_sum"].dtype)
+        steps = ts["steps"] + 1
+        mean_cost = cost_sum / steps.clamp(min=1).to(cost_sum.dtype)
         metrics = {"susceptible": fractions[:, 0].float(), "infected": infected.float(),
-                   "recovered": fractions[:, 2].float(), "restriction": restriction.float()}
+                   "recovered": fractions[:, 2].float(), "restriction": restriction.float(),
+                   "mean_cost": mean_cost.float()}
         never = torch.zeros(sim.num_worlds, dtype=torch.bool, device=sim.device)
-        return Evaluation(obs, reward.to(torch.float32), never, infected < 0.05, metrics,
-                          {"infected": infected, "susceptible": fractions[:, 0]})
+        return Evaluation(obs, reward.to(torch.float32), never, mean_cost <= self.success_cost, metrics,
+                          {"infected": infected, "susceptible": fractions[:, 0], "cost_sum": cost_sum,
+                           "steps": steps})
 
     def scripted(self, sim: Simulation, ts: TaskState) -> Tensor:
         """The slowest speed (no distancing) while anyone is infected, no restriction otherwise."""

@@ -1,5 +1,6 @@
 """Policy evaluation on a fixed seed set, and the baselines a trained policy is compared with:
-random, zero, the best constant action (grid search) and the task's scripted policy.
+random, zero, the best constant action (grid search on common worlds, the zero action among the
+finalists) and the task's scripted policy.
 
 One episode per world: world w of ``EnvCore(task, len(seeds))`` plays the episode of ``seeds[w]``
 alone (the one ``gym.make(id).reset(seed=seeds[w])`` plays, whatever w; the order of the seeds
@@ -100,17 +101,38 @@ def scripted_policy(core: EnvCore, obs: Tensor) -> Tensor:
     return core.task.scripted(core.sim, core.task_state)
 
 
-def best_constant(task: Task, levels: Sequence[float] = (-1.0, -0.5, 0.0, 0.5, 1.0), worlds_per_point: int = 8,
-                  seed: int = 7, max_points: int = 729) -> tuple[tuple[float, ...], float]:
-    """Grid search over constant actions (``levels`` per component; for agents, one action for
-    all): every point runs on its own ``worlds_per_point`` worlds, all points in one batch.
-    Returns the best point and its mean return on its grid worlds (re-evaluate it on the common
-    seeds with :func:`run_episodes`). With more than ``max_points`` points the levels are cut
-    to (-1, 0, 1)."""
+LEVELS = (-1.0, -0.75, -0.5, -0.25, 0.0, 0.25, 0.5, 0.75, 1.0)  # the grid of :func:`best_constant`
+
+
+@dataclass
+class BestConstant:
+    """What :func:`best_constant` found. Attributes: ``action`` (the winner), ``result`` (its
+    episodes on the evaluation seeds), ``grid_return`` (its mean on the grid's common worlds),
+    ``finalists`` (every re-evaluated action, the zero action included, with its mean on the
+    evaluation seeds), ``points`` (grid points searched)."""
+
+    action: tuple[float, ...]
+    result: Result
+    grid_return: float
+    finalists: list[tuple[tuple[float, ...], float]]
+    points: int
+
+
+def best_constant(task: Task, levels: Sequence[float] = LEVELS, worlds_per_point: int = 8, seed: int = 7,
+                  max_points: int = 729, finalists: int = 4, seeds: Sequence[int] = SEEDS) -> BestConstant:
+    """The best constant action (the same in every world; for agents, one action for all).
+
+    Grid search over ``levels`` per component (cut to (-1, -0.5, 0, 0.5, 1), then to (-1, 0, 1),
+    while the grid would exceed ``max_points``) on *common* worlds: every point plays the same
+    ``worlds_per_point`` episodes (seeds ``seed * 100_000 + i``, disjoint from the evaluation
+    seeds), so points differ only by their action. The ``finalists`` best points and the zero
+    action are then re-evaluated on ``seeds`` (the evaluation set), and the best of them there is
+    returned: never worse than the zero action on the evaluation seeds."""
     a = task.action_size
-    grid = list(itertools.product(levels, repeat=a))
-    if len(grid) > max_points:
-        grid = list(itertools.product((-1.0, 0.0, 1.0), repeat=a))
+    for grid_levels in (tuple(levels), (-1.0, -0.5, 0.0, 0.5, 1.0), (-1.0, 0.0, 1.0)):
+        grid = list(itertools.product(grid_levels, repeat=a))
+        if len(grid) <= max_points:
+            break
     points = torch.tensor(grid, dtype=torch.float32)  # [P, A]
     per_world = points.repeat_interleave(worlds_per_point, 0)  # [P * W, A]
 
@@ -118,8 +140,16 @@ def best_constant(task: Task, levels: Sequence[float] = (-1.0, -0.5, 0.0, 0.5, 1
         shape = core.task.action_shape
         return per_world.reshape(per_world.shape[0], *([1] * (len(shape) - 1)), a).expand(per_world.shape[0], *shape)
 
-    seeds = [seed * 100_000 + i for i in range(per_world.shape[0])]
-    result = run_episodes(task, policy, seeds)
+    common = [seed * 100_000 + i for i in range(worlds_per_point)]
+    result = run_episodes(task, policy, common * len(grid))  # a world's episode depends on its seed alone
     means = result.returns.reshape(len(grid), worlds_per_point).mean(1)
-    best = int(np.argmax(means))
-    return tuple(float(v) for v in grid[best]), float(means[best])
+    order = [int(i) for i in np.argsort(-means, kind="stable")[:finalists]]
+    candidates = [tuple(float(v) for v in grid[i]) for i in order]
+    zero = (0.0,) * a
+    if zero not in candidates:
+        candidates.append(zero)
+    evaluated = [(c, run_episodes(task, constant_policy(c), seeds)) for c in candidates]
+    best, best_result = max(evaluated, key=lambda cr: cr[1].mean)
+    on_grid = {tuple(float(v) for v in g): float(m) for g, m in zip(grid, means)}
+    return BestConstant(best, best_result, on_grid.get(best, float("nan")),
+                        [(c, r.mean) for c, r in evaluated], len(grid))

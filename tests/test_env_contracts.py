@@ -155,3 +155,53 @@ def test_wrappers_submodule_is_reachable_after_importing_the_package(monkeypatch
     assert rdpe_envs.wrappers.RecordEpisodeStatistics.__name__ == "RecordEpisodeStatistics"
     with pytest.raises(AttributeError, match="no attribute 'nonexistent'"):
         rdpe_envs.nonexistent  # noqa: B018
+
+
+# ---------------------------------------------------------------- defect 4: baselines that mean something
+def test_best_constant_compares_points_on_common_worlds_and_never_loses_to_zero():
+    from rdpe_envs import TemperatureControl
+    from rdpe_envs.evaluation import best_constant, constant_policy
+
+    task = TemperatureControl(num_particles=8, max_episode_steps=6)
+    seeds = [1000, 1001, 1002]
+    found = best_constant(task, levels=(-1.0, 0.0, 1.0), worlds_per_point=2, seeds=seeds, finalists=2)
+    assert found.points == 9 and len(found.finalists) in (2, 3)
+    assert (0.0, 0.0) in [c for c, _ in found.finalists]  # zero is always a finalist
+    zero = run_episodes(task, zero_policy, seeds).mean
+    assert found.result.mean >= zero and found.result.mean == max(m for _, m in found.finalists)
+    # the grid's worlds are common: a point's grid return is its return on the grid seeds 700000, 700001
+    again = run_episodes(task, constant_policy(found.action), [700_000, 700_001]).mean
+    assert found.grid_return == pytest.approx(again, abs=1e-9)
+
+
+def test_epidemic_success_is_the_mean_cost_of_the_steps_taken():
+    """``info["mean_cost"]`` is minus the mean reward of the episode's steps (the evaluation after a
+    reset is not a step), and ``is_success`` is ``mean_cost <= success_cost``."""
+    from rdpe_envs import EpidemicContainment
+
+    task = EpidemicContainment(num_particles=30, success_cost=0.6)
+    core = EnvCore(task, 2, seed=0)
+    core.reset(seed=[3, 4])
+    total = torch.zeros(2, dtype=torch.float64)
+    action = torch.tensor([[-1.0, 1.0], [0.0, 0.0]])  # no restriction (cost: infections only), and cost >= 0.5
+    for t in range(1, 5):
+        _, reward, _, _ = core.step(action)
+        total += reward.double()
+        torch.testing.assert_close(core.info["mean_cost"].double(), -total / t, rtol=0, atol=1e-5)
+        assert torch.equal(core.info["is_success"], core.info["mean_cost"] <= 0.6)
+    core.step(action, restart=torch.tensor([True, False]))  # a restarted world starts counting afresh
+    assert core.info["mean_cost"][0] == 0 and core.info["is_success"][0]
+
+
+@pytest.mark.slow
+def test_epidemic_success_separates_the_scripted_policy_from_zero():
+    from rdpe_envs import EpidemicContainment
+    from rdpe_envs.evaluation import scripted_policy
+
+    def mixed(core, obs):  # worlds 0-5: zero; 6-11: scripted
+        action = scripted_policy(core, obs)
+        action[:6] = 0
+        return action
+
+    result = run_episodes(EpidemicContainment(), mixed, list(range(1000, 1006)) * 2)
+    assert result.success[:6].mean() == 0.0 and result.success[6:].mean() >= 0.5
