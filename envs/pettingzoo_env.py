@@ -28,6 +28,9 @@ class ParticleParallelEnv(ParallelEnv):
         seed: the base seed (None: fresh entropy); ``reset(seed=...)`` reseeds.
         render_mode: None or ``"rgb_array"``.
         **task_kwargs: the task's arguments.
+
+    Attributes:
+        state_space: the ``Box`` of :meth:`state` (PettingZoo's convention for centralized critics).
     """
 
     metadata = {"render_modes": ["rgb_array"], "name": "rdpe_particles_v0", "render_fps": 20}
@@ -44,6 +47,8 @@ class ParticleParallelEnv(ParallelEnv):
         low, high = (np.array(v, np.float32) for v in self.task.observation_bounds())
         self._obs_space = gym.spaces.Box(low, high, dtype=np.float32)
         self._act_space = gym.spaces.Box(-1.0, 1.0, (self.task.action_size,), np.float32)
+        m = self.task.num_agents
+        self.state_space = gym.spaces.Box(np.tile(low, m), np.tile(high, m), dtype=np.float32)
 
     def observation_space(self, agent: str) -> gym.spaces.Box:
         return self._obs_space
@@ -84,7 +89,8 @@ class ParticleParallelEnv(ParallelEnv):
         return self.core.render([0])[0].cpu().numpy()
 
     def state(self) -> np.ndarray:
-        """Every agent's observation, concatenated (for centralized critics)."""
+        """Every agent's observation, concatenated in agent order (for centralized critics);
+        ``[M * O]`` float32, inside :attr:`state_space`."""
         return self.core.obs[0].reshape(-1).cpu().numpy()
 
     def close(self) -> None:

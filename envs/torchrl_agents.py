@@ -6,6 +6,9 @@ one group ``"agents"``: keys ``("agents", "observation")`` ``[B, M, O]``, ``("ag
 ``"agent_0"`` ... with ``[B, O]``, ``[B, A]``, ``[B, 1]``). ``done``, ``terminated`` and
 ``truncated`` ``[B, 1]`` are at the root (the team's episode ends together), as in TorchRL's VMAS
 env; the task's metrics are under ``"info"``. ``group_map`` holds the agent names per group.
+``n_agents``, ``agent_names`` and the ``unbatched_*_spec`` names are ``VmasEnv``'s, so TorchRL's
+MAPPO tutorial (``multiagent_ppo``) runs with this env in place of ``VmasEnv`` by changing the
+constructor only (``tests/test_env_marl.py`` runs it).
 """
 
 from __future__ import annotations
@@ -82,6 +85,33 @@ class AgentTorchRLEnv(EnvBase):
         self.reward_spec = Composite(**rew, shape=(b,), device=device)
         flag = lambda: Categorical(2, shape=(b, 1), dtype=torch.bool, device=device)  # noqa: E731
         self.done_spec = Composite(done=flag(), terminated=flag(), truncated=flag(), shape=(b,), device=device)
+
+    @property
+    def n_agents(self) -> int:
+        """M, the number of agents (``VmasEnv.n_agents``, read by TorchRL's multi-agent tutorials)."""
+        return self.task.num_agents
+
+    @property
+    def agent_names(self) -> list[str]:
+        """``["agent_0", ...]`` (``VmasEnv.agent_names``)."""
+        return [name for names in self.group_map.values() for name in names]
+
+    # the names older TorchRL tutorials read from VmasEnv (the full specs without the batch dimension)
+    @property
+    def unbatched_action_spec(self) -> Composite:
+        return self.full_action_spec_unbatched
+
+    @property
+    def unbatched_observation_spec(self) -> Composite:
+        return self.full_observation_spec_unbatched
+
+    @property
+    def unbatched_reward_spec(self) -> Composite:
+        return self.full_reward_spec_unbatched
+
+    @property
+    def unbatched_done_spec(self) -> Composite:
+        return self.full_done_spec_unbatched
 
     def _set_seed(self, seed: int | None) -> None:
         self._seed = seed
