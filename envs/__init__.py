@@ -12,7 +12,8 @@ Single-agent tasks (``TASKS``; Gymnasium ids from :func:`gym_id`): ``rdpe/FlockS
 
 Front ends: :class:`ParticleVectorEnv` / :class:`ParticleEnv` (Gymnasium), :mod:`rdpe_envs.sb3`
 (a Stable-Baselines3 ``VecEnv``), :class:`ParticleTorchRLEnv` (TorchRL), :mod:`rdpe_envs.wrappers`
-(torch-native statistics and normalization wrappers). See ``docs/environments.md``.
+(torch-native statistics and normalization wrappers), :mod:`rdpe_envs.functional` (a pure,
+differentiable ``step(state, action)``; ``EnvCore.functional()``). See ``docs/environments.md``.
 """
 
 from __future__ import annotations
@@ -42,7 +43,7 @@ _LAZY = {"ParticleTorchRLEnv": ("torchrl_env", "ParticleTorchRLEnv"),
 
 
 # submodules reachable as attributes (``rdpe_envs.wrappers.RecordEpisodeStatistics``) after ``import rdpe_envs``
-_SUBMODULES = ("agent_tasks", "bench", "core", "evaluation", "gym_env", "neighborhoods",
+_SUBMODULES = ("agent_tasks", "bench", "core", "evaluation", "functional", "gym_env", "neighborhoods",
                "observations", "pettingzoo_env", "scaling", "sb3", "sharded", "tasks", "torchrl_agents",
                "torchrl_env", "training", "wrappers")
 

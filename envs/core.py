@@ -402,6 +402,14 @@ class EnvCore:
         self.obs, self.info = ev.obs, self._info(ev)
         return ev.obs, reward, terminated, truncated
 
+    def functional(self):
+        """The pure, differentiable step of these worlds' task:
+        :class:`~rdpe_envs.functional.FunctionalEnv` (``step(state, action) -> (state, obs,
+        reward, done)``, gradients through the dynamics; this core is read, never changed)."""
+        from .functional import FunctionalEnv  # noqa: PLC0415
+
+        return FunctionalEnv(self)
+
     def _capture(self):
         """The step as a CUDA graph, or None (with a warning, once) where it cannot be captured."""
         from .graphed import GraphedEnvStep  # noqa: PLC0415

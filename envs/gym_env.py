@@ -252,6 +252,10 @@ class ParticleVectorEnv(VectorEnv):
         self._done = done
         return self._out(obs), self._out(reward), self._out(terminated), self._out(truncated), info
 
+    def functional(self):
+        """The pure, differentiable step of these worlds (see :mod:`rdpe_envs.functional`)."""
+        return self.core.functional()
+
     def render(self):
         if self.render_mode != "rgb_array":
             return None
