@@ -205,3 +205,18 @@ def test_epidemic_success_separates_the_scripted_policy_from_zero():
 
     result = run_episodes(EpidemicContainment(), mixed, list(range(1000, 1006)) * 2)
     assert result.success[:6].mean() == 0.0 and result.success[6:].mean() >= 0.5
+
+
+def test_simulation_reset_world_seeds_gives_each_world_its_seed_and_checks_the_argument():
+    from rdpe_torch import random as rnd
+
+    core = EnvCore(Herding(num_particles=6), 3, seed=0)
+    sim = core.sim
+    seeds = torch.cat([rnd.derive_seeds(9, 1), rnd.derive_seeds(9, 1), rnd.derive_seeds(4, 1)])
+    sim.reset(torch.tensor([True, True, False]), world_seeds=seeds)
+    assert torch.equal(sim.state.seed[:2], seeds[:2]) and not torch.equal(sim.state.seed[2], seeds[2])
+    assert torch.equal(sim.state.pos[0], sim.state.pos[1])
+    with pytest.raises(ValueError, match="world_seeds: expected an int64 tensor of shape"):
+        sim.reset(world_seeds=seeds[:2])
+    with pytest.raises(ValueError, match="world_seeds: pass either seed or world_seeds"):
+        sim.reset(seed=1, world_seeds=seeds)
