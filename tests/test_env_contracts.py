@@ -85,6 +85,9 @@ def test_sb3_vec_env_world_w_plays_the_episode_of_seed_s_plus_w():
     for w in range(3):
         alone, _ = gym.make("rdpe/Navigation-v0", num_particles=6).reset(seed=40 + w)
         assert np.array_equal(obs[w], alone)
+    venv.close()
+    with pytest.raises(RuntimeError, match="step: the environment was closed"):
+        venv.step(np.zeros((3, 2), np.float32))
 
 
 # ---------------------------------------------------------------- defect 5: SAME_STEP info, lists, close, DISABLED

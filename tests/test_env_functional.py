@@ -61,6 +61,10 @@ def test_functional_step_equals_the_env_step_and_its_gradient_matches_finite_dif
 
 def test_functional_step_checks_its_arguments():
     core, fenv, actions, _ = _setup(MultiNavigation(num_particles=3))
+    import rdpe_envs
+
+    vector = rdpe_envs.ParticleVectorEnv("MultiNavigation", 2, seed=0, num_particles=3)
+    assert vector.functional().core is vector.core
     with pytest.raises(ValueError, match="action: expected a tensor of shape"):
         fenv.step(fenv.initial(), actions[0, :1])
     with pytest.raises(TypeError, match="state: expected an EnvState"):
