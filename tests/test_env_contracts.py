@@ -223,3 +223,18 @@ def test_simulation_reset_world_seeds_gives_each_world_its_seed_and_checks_the_a
         sim.reset(world_seeds=seeds[:2])
     with pytest.raises(ValueError, match="world_seeds: pass either seed or world_seeds"):
         sim.reset(seed=1, world_seeds=seeds)
+
+
+def test_disabled_mode_check_is_deferred_to_the_next_synchronization_on_accelerators():
+    """Sync-free (as on a GPU; forced here on the CPU): no host read per step, the error comes
+    at the step that synchronizes."""
+    env = rdpe_envs.ParticleVectorEnv("Herding", 2, seed=0, num_particles=12, max_episode_steps=2,
+                                      autoreset_mode="Disabled", sync_every=4)
+    env.core.sync_free = True
+    env.reset(seed=1)
+    zero = np.zeros((2, 2), np.float32)
+    env.step(zero)
+    assert env.step(zero)[3].all()  # truncated: both worlds ended
+    env.step(zero)  # a finished world stepped: noted, not yet raised (no host read)
+    with pytest.raises(RuntimeError, match="stepped again without a reset"):
+        env.step(zero)  # the 4th step synchronizes
