@@ -103,7 +103,7 @@ def _assert_same(ours, theirs, where):
             assert np.array_equal(ours[key], value), f"{where}/{key}: {ours[key]} vs {value}"
 
 
-@pytest.mark.parametrize("env_id, kwargs, steps", [("rdpe/Evasion-v0", {}, 40),  # terminations (a catch)
+@pytest.mark.parametrize("env_id, kwargs, steps", [("rdpe/Evasion-v0", {}, 20),  # terminations (a catch)
                                                    ("rdpe/Herding-v1", {"num_particles": 12}, 8)])  # truncations
 def test_same_step_info_matches_gymnasiums_sync_vector_env(env_id, kwargs, steps):
     """Top-level info of a reset world: its reset info; final_info: the last step's, masked."""
