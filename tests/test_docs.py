@@ -69,3 +69,14 @@ def test_the_readme_gif_is_what_the_main_job_makes(tmp_path):
                            timeout=600, env={**os.environ, "RDPE_TORCH_THREADS": "auto"})
     assert again.returncode == 0, again.stderr
     assert (tmp_path / "again.gif").read_bytes() == made[1].read_bytes(), "the same command made different GIFs"
+
+@pytest.mark.fast
+def test_the_rule_index_in_docs_is_the_registrys_and_every_rule_is_documented():
+    from rdpe_torch.rules.registry import END, START, library_rules, markdown_index
+
+    text = (ROOT / "docs" / "rules.md").read_text()
+    block = START + text.split(START, 1)[1].split(END, 1)[0] + END
+    assert block == markdown_index(), "docs/rules.md's rule index is stale: python -m rdpe_torch.rules.registry"
+    prose = text.replace(block, "")
+    undocumented = [name for name in library_rules() if f"`{name}`" not in prose]
+    assert not undocumented, f"rules the registry has and docs/rules.md does not describe: {undocumented}"
