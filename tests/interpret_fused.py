@@ -22,6 +22,11 @@ from rule_catalog import CASES, catalog_scene  # noqa: E402
 assert os.environ.get("TRITON_INTERPRET") == "1", "run with TRITON_INTERPRET=1"
 torch.set_num_threads(1)
 failures = []
+results: dict[str, bool] = {}  # check name -> passed (written to $INTERPRET_RESULTS as JSON)
+
+
+def record(check: str, ok: bool) -> None:
+    results[check] = results.get(check, True) and bool(ok)
 start = time.time()
 for name in CASES:
     for dim, periodic, layout, dtype in ((2, True, "clustered", torch.float32), (3, False, "uniform", torch.float64)):
@@ -34,6 +39,7 @@ for name in CASES:
             ok = e.error < tol and e.found_mismatches == 0 and e.scale > 0
             print(f"{name} {dim}D periodic={periodic} {layout} {str(dtype)[6:]} {e.key}: error {e.error:.2e} "
                   f"(scale {e.scale:.2e}, found mismatches {e.found_mismatches}) {'ok' if ok else 'FAIL'}")
+            record(f"forward {name}", ok)
             if not ok:
                 failures.append((name, dim, e))
 
@@ -65,6 +71,7 @@ for dim in (2, 3):
         got = find_neighbors(table, pos, 0.1, cap, method="triton")
         same = torch.equal(ref.index, got.index) and torch.equal(ref.mask, got.mask) and int(ref.count.sum()) > 0
         print(f"list kernel {dim}D periodic={periodic}: identical to the padded lists {same} ({time.time() - start:.0f} s)")
+        record(f"lists {dim}D periodic={periodic}", same)
         if not same:
             failures.append(("lists", dim, periodic))
 
@@ -80,6 +87,7 @@ for method in ("fused", "compact"):
     tied[method] = sim.step().vel
 tie_error = float((tied["fused"] - tied["compact"]).abs().max())
 print(f"nearest with ties on a lattice: fused vs edges max |dv| {tie_error:.1e} ({time.time() - start:.0f} s)")
+record("nearest ties", tie_error <= 1e-12)
 if tie_error > 1e-12:
     failures.append(("ties", tie_error))
 
@@ -92,6 +100,7 @@ for method in ("fused", "compact"):
     energies[method] = sim.energy()["potential"]
 energy_error = float((energies["fused"] - energies["compact"]).abs().max())
 print(f"galaxy energy with an unfused term: fused vs edges max |dE| {energy_error:.1e} ({time.time() - start:.0f} s)")
+record("unfused energy", energy_error < 1e-12 and float(energies["compact"].abs().min()) > 0)
 if not (energy_error < 1e-12 and float(energies["compact"].abs().min()) > 0):
     failures.append(("unfused energy", energy_error))
 
@@ -131,6 +140,7 @@ for kwargs in cases:
         rg_module._kernel_applies = saved
     same = torch.equal(through_kernel, reference) and reference.shape[1] > 0
     print(f"radius_graph through the list kernel {kwargs} row limit {row_limit}: identical {same} ({reference.shape[1]} edges, {time.time() - start:.0f} s)")
+    record(f"radius_graph {sorted(kwargs)} limit={row_limit}", same)
     if not same:
         failures.append(("radius_graph", kwargs))
 
@@ -140,9 +150,15 @@ for key in edges:
     rel = float(((fused[key] - edges[key]).abs() / edges[key].abs().clamp(min=1e-30)).max())
     ok = rel < 1e-8 and bool(edges[key].abs().min() > 0)
     print(f"gradient {key}: fused {fused[key].tolist()} edges {edges[key].tolist()} relative {rel:.1e} {'ok' if ok else 'FAIL'}")
+    record(f"gradient {key}", ok)
     if not ok:
         failures.append(("gradient", key, rel))
 print(f"{time.time() - start:.0f} s")
+if os.environ.get("INTERPRET_RESULTS"):
+    import json  # noqa: E402
+
+    with open(os.environ["INTERPRET_RESULTS"], "w") as f:
+        json.dump(results, f)
 if failures:
     print("FAILURES:", failures)
     sys.exit(1)

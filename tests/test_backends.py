@@ -8,6 +8,7 @@ checks compiled on a GPU.
 from __future__ import annotations
 
 import importlib.util
+import json
 import os
 import subprocess
 import sys
@@ -79,15 +80,37 @@ def test_gradients_of_the_dense_lists_equal_the_edge_lists(name):
     torch.testing.assert_close(pos_d, pos_e, rtol=1e-9, atol=1e-14)
 
 
-@pytest.mark.skipif(importlib.util.find_spec("triton") is None, reason="Triton is not installed (the dev extra has it)")
-def test_generated_kernel_in_the_triton_interpreter():
-    """The fused kernel, generated from the same declarations, run by Triton's CPU interpreter:
-    forward against the float64 reference on the catalog, gradients against the edge lists."""
-    env = {**os.environ, "TRITON_INTERPRET": "1", "PYTHONPATH": HERE + os.pathsep + os.environ.get("PYTHONPATH", "")}
+INTERPRETED = ([f"forward {name}" for name in CASES] + [f"lists {d}D periodic={p}" for d in (2, 3) for p in (False, True)]
+               + ["nearest ties", "unfused energy"]
+               + [f"radius_graph {k} limit={n}" for k, n in (([], 1024), (["half"], 1024), (["box"], 1024),
+                                                             (["box", "half"], 1024), (["loop"], 1024), (["sort"], 1024),
+                                                             ([], 8))]
+               + [f"gradient {k}" for k in ("Separate.strength", "Cohere.strength", "Collide.radius")])
+
+
+@pytest.fixture(scope="module")
+def interpreted(tmp_path_factory):
+    """One run of tests/interpret_fused.py under TRITON_INTERPRET=1: each check's result by name."""
+    if importlib.util.find_spec("triton") is None:
+        pytest.skip("Triton is not installed (the dev extra has it)")
+    out = tmp_path_factory.mktemp("interpreter") / "results.json"
+    env = {**os.environ, "TRITON_INTERPRET": "1", "INTERPRET_RESULTS": str(out),
+           "PYTHONPATH": HERE + os.pathsep + os.environ.get("PYTHONPATH", "")}
     done = subprocess.run([sys.executable, os.path.join(HERE, "interpret_fused.py")], env=env, capture_output=True,
                           text=True, timeout=900)
-    assert done.returncode == 0, done.stdout[-4000:] + done.stderr[-4000:]
-    assert "all checks passed" in done.stdout
+    assert out.exists(), done.stdout[-4000:] + done.stderr[-4000:]
+    return json.loads(out.read_text()), done.stdout
+
+
+@pytest.mark.interpreter
+@pytest.mark.parametrize("check", INTERPRETED)
+def test_generated_kernel_in_the_triton_interpreter(interpreted, check):
+    """The fused kernel, generated from the same declarations, run by Triton's CPU interpreter:
+    forward against the float64 reference on the catalog, the list kernel, ties, an unfused
+    energy term, radius_graph through the kernel, gradients against the edge lists."""
+    results, log = interpreted
+    assert check in results, f"the interpreter run made no check {check!r}; it made {sorted(results)}"
+    assert results[check], "\n".join(line for line in log.splitlines() if check.split()[0] in line)[-4000:]
 
 
 def test_nearest_ties_go_to_the_smallest_index_on_every_backend():
