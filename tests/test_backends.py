@@ -85,7 +85,7 @@ INTERPRETED = ([f"forward {name}" for name in CASES] + [f"lists {d}D periodic={p
                + [f"radius_graph {k} limit={n}" for k, n in (([], 1024), (["half"], 1024), (["box"], 1024),
                                                              (["box", "half"], 1024), (["loop"], 1024), (["sort"], 1024),
                                                              ([], 8))]
-               + [f"gradient {k}" for k in ("Separate.strength", "Cohere.strength", "Collide.radius")])
+               + [f"gradient {k}" for k in ("Separate__strength", "Cohere__strength", "Collide__radius")])
 
 
 @pytest.fixture(scope="module")

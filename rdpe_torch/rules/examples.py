@@ -114,6 +114,68 @@ POINT = "a point emitter has no radius"
 RANDOM_EVENT = "Maybe's probability is covered by its boundary checks (0 and 1)"
 
 
+def _exact_scene(rules: Sequence[Rule], channels: Mapping[str, Any], values: Mapping[str, Sequence[float]],
+                 dt: float = 0.25) -> Any:
+    """Four particles at rest with exact channel values (binary-exact numbers), float64."""
+    from ..simulation import Simulation  # noqa: PLC0415
+
+    def spawn(ctx):
+        b, n = ctx.scene.num_worlds, ctx.scene.num_particles
+        pos = torch.zeros(b, n, 2, dtype=torch.float64)
+        out = {"pos": pos, "vel": torch.zeros_like(pos)}
+        out.update({k: torch.tensor([list(v)] * b, dtype=torch.float64) for k, v in values.items()})
+        return out
+
+    return Simulation(4, list(rules), dim=2, bounds=1.0, dt=dt, dtype=torch.float64, spawn=spawn,
+                      channels=dict(channels))
+
+
+def _lifetime_at_exactly_its_age() -> None:
+    """``age > seconds`` (strict): with dt = 0.25 and seconds = 0.5 the age reaches 0.5 exactly
+    after two steps; the particle is still alive then and dead after the third."""
+    sim = _exact_scene([Age(), Lifetime(seconds=0.5)], {}, {})
+    sim.run(2)
+    assert bool(sim.state.alive_mask().all()), "died at age == seconds (the rule is age > seconds)"
+    sim.run(1)
+    assert not bool(sim.state.alive_mask().any()), "alive past its lifetime"
+
+
+def _threshold_at_exactly_its_threshold() -> None:
+    """``above if input >= threshold``: inputs 0.25, 0.5 (the threshold, exactly), 0.75."""
+    sim = _exact_scene([Threshold("x", "y", threshold=0.5, above=1.0, below=-1.0)], F,
+                       {"x": (0.25, 0.5, 0.75, 0.5), "y": (0.0,) * 4})
+    sim.step()
+    assert sim.state.channels["y"][0].tolist() == [-1.0, 1.0, 1.0, 1.0]
+
+
+def _hysteresis_at_exactly_its_bounds() -> None:
+    """Strict on both sides: ``on`` where ``input > high``, ``off`` where ``input < low``; at the
+    bounds themselves the output is unchanged."""
+    sim = _exact_scene([Hysteresis("x", "y", low=0.25, high=0.75, on_value=1.0, off_value=0.0)], F,
+                       {"x": (0.25, 0.75, 0.875, 0.125), "y": (0.5,) * 4})
+    sim.step()
+    assert sim.state.channels["y"][0].tolist() == [0.5, 0.5, 1.0, 0.0]
+
+
+def _interval_fires_on_its_multiples() -> None:
+    """``OnInterval(0.5)`` at dt = 0.25: fires in the steps that reach t = 0.5 and t = 1.0 (a
+    multiple of the interval in ``(t, t + dt]``), twice in four steps."""
+    sim = _exact_scene([OnInterval(0.5, Add("x", 1.0))], F, {"x": (0.0,) * 4, "y": (0.0,) * 4})
+    sim.run(4)
+    assert sim.state.channels["x"][0].tolist() == [2.0] * 4
+
+
+def _speed_limit_at_exactly_its_max() -> None:
+    """Speeds at exactly ``max`` are kept, faster ones clamped onto it."""
+    from ..simulation import Simulation  # noqa: PLC0415
+
+    vel = torch.tensor([[[0.5, 0.0], [0.0, 0.75], [1.0, 0.0], [0.0, 0.25]]], dtype=torch.float64)
+    sim = Simulation(4, [SpeedLimit(min=0.0, max=0.5)], dim=2, bounds=10.0, dt=0.25, dtype=torch.float64,
+                     spawn=lambda ctx: {"pos": torch.zeros_like(vel), "vel": vel})
+    sim.step()
+    assert sim.state.vel.norm(dim=-1)[0].tolist() == [0.5, 0.5, 0.5, 0.25]
+
+
 def _build() -> dict[str, list[Example]]:
     grid = Field("f", 16, diffusion=1e-3)
     three = [[0.5, -1.0, 0.3], [0.2, 0.4, -0.6], [-0.3, 0.8, 0.1]]
@@ -124,7 +186,7 @@ def _build() -> dict[str, list[Example]]:
         Example(Gravity(g=2.0), learn=["Gravity.g"]),
         Example(Drag(k=1.5), learn=["Drag.k"]),
         Example(Acceleration(a=(0.5, -0.2))),
-        Example(SpeedLimit(min=0.1, max=0.3), fixed={"max": "kept above min"}),
+        Example(SpeedLimit(min=0.1, max=0.3), fixed={"max": "kept above min"}, check=_speed_limit_at_exactly_its_max),
         Example(AttractTo(point=P2, strength=1.0), learn=["AttractTo.strength"]),
         Example(RepelFrom(point=P2, strength=1.0, radius=2.0), learn=["RepelFrom.strength"]),
         Example(PointGravity(point=P2, strength=0.1, softening=0.1), learn=["PointGravity.strength"]),
@@ -188,7 +250,7 @@ def _build() -> dict[str, list[Example]]:
         Example(Custom(lambda ctx: ctx.accelerate(-ctx.state.pos))),
         # --- lifecycles
         Example(Age(), steps=2),
-        Example(Lifetime(seconds=0.12), before=[Age()], steps=3),
+        Example(Lifetime(seconds=0.12), before=[Age()], steps=3, check=_lifetime_at_exactly_its_age),
         Example(Emitter(shape="point", position=P2, rate=100.0, speed=0.5), alive=4, steps=4, inert={"radius": POINT, "spread": NO_CONE}),
         Example(Burst(count=6, position=P2, speed=0.5), alive=4, steps=2,
                 inert={"rate": "a burst emits count particles at at_time; rate is the Emitter's", "radius": POINT,
@@ -197,7 +259,7 @@ def _build() -> dict[str, list[Example]]:
                            inherit_velocity=0.5), before=[Age(), Lifetime(seconds=0.1)], alive=6, steps=5),
         Example(Die(lambda ctx: ctx.state.pos[..., 0] > 0.5)),
         # --- events
-        Example(OnInterval(0.1, Add("x", 1.0)), channels=F, steps=5),
+        Example(OnInterval(0.1, Add("x", 1.0)), channels=F, steps=5, check=_interval_fires_on_its_multiples),
         Example(Periodic(0.1, Add("x", 1.0)), channels=F, steps=5),
         Example(OnCondition(lambda ctx: ctx.value("x") > 0.5, Set("y", 2.0)), channels=F),
         Example(Trigger(lambda ctx: ctx.value("x") > 0.5, Add("y", 1.0)), channels=F),
@@ -220,9 +282,10 @@ def _build() -> dict[str, list[Example]]:
         Example(Remap("x", in_min=0.0, in_max=1.0, out_min=-1.0, out_max=2.0), channels=F,
                 fixed={"in_max": "kept above in_min"}),
         Example(Noise("x", amplitude=0.5, frequency=2.0, time_scale=1.5), channels=F),
-        Example(Threshold("x", "y", threshold=0.5, above=2.0, below=-1.0), channels=F),
+        Example(Threshold("x", "y", threshold=0.5, above=2.0, below=-1.0), channels=F,
+                check=_threshold_at_exactly_its_threshold),
         Example(Hysteresis("x", "y", low=0.3, high=0.7), channels=F,
-                fixed={"low": "kept below high", "high": "kept above low"}),
+                fixed={"low": "kept below high", "high": "kept above low"}, check=_hysteresis_at_exactly_its_bounds),
         Example(Edge("x", "p", "e", threshold=0.5), channels={"x": 0, "p": 0, "e": 0},
                 before=[Add("x", 1.0, per_second=True)], steps=10),
         Example(Latch("y", set_condition=lambda c: c.value("x") > 0.7, reset_condition=lambda c: c.value("x") < 0.2),
