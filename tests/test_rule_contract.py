@@ -9,8 +9,8 @@ runs on every example, with nothing kept by hand but what the examples declare:
   the two one-world scenes world by world (``world_offset`` gives the second one its world), the
   Input form equals the tensor form, and the two values give different scenes unless the example
   says why the parameter is inert there;
-* a ``where`` filter is obeyed (nothing selected: as if the rule were absent; everything: as if
-  no filter were given);
+* a ``where`` filter is obeyed (nothing selected: as if no pair were within the radius;
+  everything: as if no filter were given);
 * the rule's pair terms fuse where the example declares it, and the edge and padded backends
   agree with the float64 reference on every term;
 * conservative rules: the acceleration is minus the gradient of the potential (unit masses);
@@ -224,8 +224,8 @@ def test_a_where_filter_is_obeyed(name, index, example):
     rule = example.rule
     nothing = dataclasses.replace(rule, where=lambda p: torch.zeros_like(p.dist, dtype=torch.bool))
     everything = dataclasses.replace(rule, where=lambda p: torch.ones_like(p.dist, dtype=torch.bool))
-    absent = _run(example, rules=[*example.before, *example.after] or [rt.rules.Drag(k=0.0)])
-    _assert_same(_run(example, nothing), absent, f"{name}: where selecting nothing")
+    no_pairs = _run(example, dataclasses.replace(rule, where=None, radius=1e-4))  # no pair that close
+    _assert_same(_run(example, nothing), no_pairs, f"{name}: where selecting nothing")
     _assert_same(_run(example, everything), _run(example, dataclasses.replace(rule, where=None)),
                  f"{name}: where selecting everything")
 
