@@ -332,7 +332,7 @@ def _build() -> dict[str, list[Example]]:
         Example(BondSprings(stiffness=30.0, damping=0.5, rest_length=0.1), channels=bonds, learn=["BondSprings.stiffness"],
                 integrator="verlet"),
         Example(Bond(radius=0.3), channels={"bonds": Channel("int", 4, default=-1)}),
-        Example(Bond(radius=0.3, where=lambda p: p.other("x") > 0.3), channels={"bonds": Channel("int", 4, default=-1),
+        Example(Bond(radius=0.3, where=lambda p: p.gather(p.ctx.value("x")) > 0.3), channels={"bonds": Channel("int", 4, default=-1),
                                                                               "x": 0}),
         Example(ChainSprings(stiffness=30.0, damping=0.5, rest_length=0.1), learn=["ChainSprings.stiffness"]),
         Example(RadialSprings(hub_stiffness=50.0, ring_stiffness=80.0, hub_length=0.3, ring_length=0.12)),
