@@ -1,0 +1,581 @@
+"""The live browser viewer: a viser server (three.js in the browser) showing a running
+simulation, with a control panel generated from its rules.
+
+One loop owns the simulation: it applies the panel's queued changes, runs ``steps_per_frame``
+steps, and sends a frame (world ``world``'s living particles as float16 positions and uint8
+colours, plus trails, bond lines and the box) at most ``max_fps`` times a second. viser drops a
+frame the browser has not taken yet when a newer one replaces it, so a slow browser never
+holds the simulation back. GUI callbacks (viser's threads) only queue work for the loop.
+
+Mouse: a click picks the particle nearest the ray (its channels show in the Inspector);
+shift-drag is the left button, ctrl-drag the right, at the pointer's position on a plane facing
+the camera: the viewer sets the Inputs ``mouse_x/y/z`` (scene units) and ``mouse_left`` /
+``mouse_right`` (0 or 1) when the scene declares them (the ``mouse_attractor`` preset).
+"""
+
+from __future__ import annotations
+
+import socket
+import threading
+import time
+from typing import Any, Callable
+
+import numpy as np
+import torch
+from torch import Tensor
+
+from .. import visuals
+from ..render import Renderer, _VIRIDIS
+from . import panel
+
+SHAPES = {"disc": "circle", "sphere": "rounded", "sprite": "sparkle", "square": "square"}
+SCALE_LEVELS = 4  # point clouds of different point sizes stand for the scale channel
+
+
+def _free_port(host: str, start: int) -> int:
+    """``start`` if free, else the next free port (up to 100 further)."""
+    for port in range(start, start + 100):
+        with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+            try:
+                s.bind((host, port))
+                return port
+            except OSError:
+                continue
+    raise OSError(f"port: no free port in {start}..{start + 99}")
+
+
+def _viser():
+    try:
+        import viser  # noqa: PLC0415 (the view extra)
+    except ImportError:
+        raise ImportError("the live viewer needs viser: pip install 'rdpe-torch[view]'") from None
+    return viser
+
+
+class SimDriver:
+    """How the viewer advances, resets and reseeds a plain simulation."""
+
+    def __init__(self, sim) -> None:
+        self.sim = sim
+
+    def advance(self, steps: int) -> None:
+        self.sim.run(steps)
+
+    def reset(self, seed: int | None = None) -> None:
+        self.sim.reset(seed=seed)
+
+    def shapes(self) -> list:
+        return []
+
+
+class Viewer:
+    """A live view of ``sim`` in the browser (see the module docstring).
+
+    Args:
+        sim: the :class:`~rdpe_torch.Simulation` (its driver steps it; ``driver`` replaces that).
+        port, host: where to serve (the next free port is taken if ``port`` is busy); the
+            default host serves this machine only: reach it from elsewhere through
+            ``ssh -L PORT:localhost:PORT``.
+        world: the world shown.
+        steps_per_frame: simulation steps between frames.
+        max_fps: frames sent per second at most (the loop sleeps for the rest).
+        color_by: as :class:`~rdpe_torch.render.Renderer` (default: the scene's colours, else type,
+            else speed).
+        trails: positions per trail (0: none); ``trail_limit`` particles get one.
+        point_size: scene units (default 1/150 of the box's largest side).
+        driver: an object with ``advance(steps)``, ``reset(seed)``, ``shapes()`` and ``sim``.
+        presets: preset names offered in a "scene" dropdown, and ``make_preset(name) -> sim``.
+        verbose: print the URL.
+    """
+
+    def __init__(self, sim, *, port: int = 8080, host: str = "127.0.0.1", world: int = 0, steps_per_frame: int = 1,
+                 max_fps: float = 30.0, color_by: str | None = None, trails: int = 0, trail_limit: int = 5000,
+                 point_size: float | None = None, shape: str = "disc", driver: Any = None,
+                 presets: tuple[str, ...] = (), make_preset: Callable[[str], Any] | None = None,
+                 preset: str | None = None, verbose: bool = True) -> None:
+        viser = _viser()
+        for name, value, low in (("steps_per_frame", steps_per_frame, 1), ("trails", trails, 0),
+                                 ("trail_limit", trail_limit, 1), ("port", port, 0)):
+            if isinstance(value, bool) or not isinstance(value, int) or value < low:
+                raise ValueError(f"{name}: expected an int >= {low}, got {value!r}")
+        if not (isinstance(world, int) and 0 <= world < sim.num_worlds):
+            raise ValueError(f"world: expected 0 <= world < {sim.num_worlds}, got {world!r}")
+        if not max_fps > 0:
+            raise ValueError(f"max_fps: expected a positive number of frames per second, got {max_fps!r}")
+        if shape not in SHAPES:
+            raise ValueError(f"shape: expected one of {sorted(SHAPES)}, got {shape!r}")
+        self.driver = driver or SimDriver(sim)
+        self.world, self.steps_per_frame, self.max_fps = world, steps_per_frame, float(max_fps)
+        self.trail_length, self.trail_limit, self.shape = trails, trail_limit, shape
+        self.presets, self.make_preset, self.preset = tuple(presets), make_preset, preset
+        self._color_by, self._point_size = color_by, point_size
+        self.running = True
+        self.show_bonds, self.show_box = True, True
+        self.selected: int | None = None
+        self.follow = False
+        self.frames_sent = 0
+        self.steps_done = 0
+        self._commands: list[Callable[[], None]] = []
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self._step_once = 0
+        self._shown_points = torch.zeros(0, 3)
+        self._shown_index = torch.zeros(0, dtype=torch.long)
+        self._rate_window: list[tuple[float, int, int]] = []
+        port = _free_port(host, port) if port else _free_port(host, 8080)
+        self.server = viser.ViserServer(host=host, port=port, verbose=False)
+        self.host, self.port = host, port
+        self.server.gui.configure_theme(dark_mode=True, control_width="large", show_logo=False)
+        self._setup_scene()
+        if verbose:
+            print(self.describe_url(), flush=True)
+
+    # ------------------------------------------------------------------ public
+    @property
+    def sim(self):
+        return self.driver.sim
+
+    @property
+    def url(self) -> str:
+        return f"http://{'localhost' if self.host in ('127.0.0.1', '0.0.0.0') else self.host}:{self.port}"
+
+    def describe_url(self) -> str:
+        return (f"rdpe-torch viewer: {self.url}\n"
+                f"  from another machine: ssh -N -L {self.port}:localhost:{self.port} USER@THIS_MACHINE, "
+                f"then open http://localhost:{self.port}\n  Ctrl-C stops it")
+
+    def run(self) -> None:
+        """Serve until :meth:`stop` (or Ctrl-C), stepping in this thread."""
+        try:
+            self._loop()
+        except KeyboardInterrupt:
+            pass
+        finally:
+            self.server.stop()
+
+    def start(self) -> "Viewer":
+        """Serve in a background thread (for notebooks and tests); :meth:`stop` ends it."""
+        self._thread = threading.Thread(target=self._loop, name="rdpe-viewer", daemon=True)
+        self._thread.start()
+        return self
+
+    def stop(self) -> None:
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout=10)
+        self.server.stop()
+
+    def submit(self, fn: Callable[[], None]) -> None:
+        """Run ``fn`` in the loop's thread, between steps."""
+        self._commands.append(fn)
+
+    def wait(self, predicate: Callable[[], bool], timeout: float = 10.0) -> bool:
+        end = time.monotonic() + timeout
+        while time.monotonic() < end:
+            if predicate():
+                return True
+            time.sleep(0.02)
+        return predicate()
+
+    def iframe(self, height: int = 600):
+        """The viewer as an inline frame for a Jupyter cell."""
+        from IPython.display import IFrame  # noqa: PLC0415
+
+        return IFrame(self.url, width="100%", height=height)
+
+    # ------------------------------------------------------------------ scene setup
+    def _setup_scene(self) -> None:
+        sim = self.sim
+        self.renderer = Renderer.for_scene(sim)
+        self.renderer.field_grid = None
+        if self._color_by is not None:
+            self.renderer.color_by = self._color_by
+        lo = np.array(sim.scene.lower, dtype=np.float64)
+        hi = np.array(sim.scene.upper, dtype=np.float64)
+        self.dim = sim.scene.dim
+        self._lo3 = np.concatenate([lo, [0.0]]) if self.dim == 2 else lo
+        self._hi3 = np.concatenate([hi, [0.0]]) if self.dim == 2 else hi
+        extent = float((hi - lo).max())
+        self.extent = extent
+        self.point_size = self._point_size or extent / 150
+        self.trails = visuals.Trails(self.trail_length, self.trail_limit) if self.trail_length >= 2 else None
+        self._half_box = torch.as_tensor((hi - lo) / 2, dtype=torch.float32)
+        scene = self.server.scene
+        scene.reset()
+        center = (self._lo3 + self._hi3) / 2
+        if self.dim == 2:
+            self.server.scene.set_up_direction("+y")
+            cam = center + np.array([0.0, 0.0, 1.25 * extent])
+        else:
+            self.server.scene.set_up_direction("+y")
+            cam = center + extent * np.array([0.9, 0.55, 1.3])
+        self.server.initial_camera.position = tuple(cam)
+        self.server.initial_camera.look_at = tuple(center)
+        self.server.initial_camera.up = (0.0, 1.0, 0.0)
+        self._clouds = [None] * SCALE_LEVELS
+        self._lines: dict[str, Any] = {}
+        self._box = self._add_lines("/box", *self._box_segments(), width=1.0)
+        catcher = np.maximum(self._hi3 - self._lo3, extent * 1e-3) * 1.02
+        self._catcher = scene.add_box("/mouse_plane", color=(0, 0, 0), dimensions=tuple(catcher), opacity=0.0,
+                                      position=tuple(center), cast_shadow=False, receive_shadow=False)
+        for button, modifier in (("mouse_left", "shift"), ("mouse_right", "cmd/ctrl")):
+            self._catcher.on_drag("left", modifier=modifier)(self._drag_handler(button))
+        scene.on_click()(self._on_click)
+        self._build_gui()
+
+    def _box_segments(self) -> tuple[np.ndarray, np.ndarray]:
+        lo, hi = self._lo3, self._hi3
+        dim = self.dim
+        segs = []
+        for c in range(1 << dim):
+            for a in range(dim):
+                if not (c >> a) & 1:
+                    p = np.array([hi[k] if (c >> k) & 1 else lo[k] for k in range(3)])
+                    q = p.copy()
+                    q[a] = hi[a]
+                    segs.append([p, q])
+        pts = np.asarray(segs, dtype=np.float32)
+        return pts, np.full(pts.shape, 110, dtype=np.uint8)
+
+    def _add_lines(self, name: str, points: np.ndarray, colors: np.ndarray, width: float = 1.5):
+        handle = self._lines.get(name)
+        if handle is not None and getattr(handle, "_shape", None) == points.shape:
+            handle.points = points
+            handle.colors = colors
+            return handle
+        if handle is not None:
+            handle.remove()
+        handle = self.server.scene.add_line_segments(name, points, colors, line_width=width)
+        handle._shape = points.shape
+        self._lines[name] = handle
+        return handle
+
+    # ------------------------------------------------------------------ panel
+    def _build_gui(self) -> None:
+        gui = self.server.gui
+        gui.reset()
+        sim = self.sim
+        with gui.add_folder("Simulation"):
+            self.status = gui.add_markdown("starting")
+            if self.presets:
+                drop = gui.add_dropdown("scene", self.presets, initial_value=self.preset or self.presets[0])
+                drop.on_update(lambda e: self.submit(lambda: self._switch(drop.value)))
+            self.pause_button = gui.add_button("Pause" if self.running else "Run")
+            self.pause_button.on_click(lambda e: self.submit(self._toggle))
+            step = gui.add_button("Step")
+            step.on_click(lambda e: self.submit(self._one_step))
+            spf = gui.add_slider("steps per frame", 1, 100, 1, self.steps_per_frame)
+            spf.on_update(lambda e: setattr(self, "steps_per_frame", int(spf.value)))
+            fps = gui.add_slider("max frames/s", 1, 60, 1, int(min(60, self.max_fps)))
+            fps.on_update(lambda e: setattr(self, "max_fps", float(fps.value)))
+            if sim.num_worlds > 1:
+                worlds = tuple(str(w) for w in range(min(sim.num_worlds, 64)))
+                wsel = gui.add_dropdown("world", worlds, initial_value=str(self.world))
+                wsel.on_update(lambda e: self.submit(lambda: self._set_world(int(wsel.value))))
+            reset = gui.add_button("Reset")
+            reset.on_click(lambda e: self.submit(lambda: self._reset(None)))
+            self.seed_box = gui.add_number("seed", 0, min=0, step=1)
+            reseed = gui.add_button("Reseed")
+            reseed.on_click(lambda e: self.submit(lambda: self._reset(int(self.seed_box.value))))
+        with gui.add_folder("Look"):
+            options = ["speed", "type"] + (["color"] if "color" in sim.state.channels else []) + sorted(
+                k for k, v in sim.state.channels.items() if v.is_floating_point() and k != "color")
+            current = self.renderer.color_by if self.renderer.color_by in options else "speed"
+            self.renderer.color_by = current
+            color = gui.add_dropdown("colour by", tuple(options), initial_value=current)
+            color.on_update(lambda e: self._set_color(color.value))
+            self.legend_html = gui.add_html("")
+            size = gui.add_slider("point size", self.extent / 2000, self.extent / 20, self.extent / 2000,
+                                  self.point_size)
+            size.on_update(lambda e: setattr(self, "point_size", float(size.value)))
+            shape = gui.add_dropdown("shape", tuple(SHAPES), initial_value=self.shape)
+            shape.on_update(lambda e: self.submit(lambda: self._set_shape(shape.value)))
+            trail = gui.add_slider("trail length", 0, 60, 1, self.trail_length)
+            trail.on_update(lambda e: self.submit(lambda: self._set_trails(int(trail.value))))
+            bonds = gui.add_checkbox("connection lines", self.show_bonds)
+            bonds.on_update(lambda e: setattr(self, "show_bonds", bool(bonds.value)))
+            box = gui.add_checkbox("box", self.show_box)
+            box.on_update(lambda e: self.submit(lambda: self._set_box(bool(box.value))))
+        self.sliders: dict[str, Any] = {}
+        with gui.add_folder("Rules"):
+            for p in panel.rule_params(sim, self.world):
+                slider = gui.add_slider(p.label, p.low, p.high, p.step, p.value,
+                                        hint=f"check: {p.check}" + (" (per world: this world only)" if p.per_world else ""))
+                slider.on_update(self._slider_handler(p, slider))
+                self.sliders[p.key] = slider
+        with gui.add_folder("Python", expand_by_default=False):
+            self.python = gui.add_markdown(self._python_text())
+        with gui.add_folder("Inspector"):
+            self.inspector = gui.add_markdown("click a particle")
+            follow = gui.add_checkbox("camera follows it", self.follow)
+            follow.on_update(lambda e: setattr(self, "follow", bool(follow.value)))
+            clear = gui.add_button("Clear selection")
+            clear.on_click(lambda e: self.submit(self._clear_selection))
+            gui.add_markdown("Drag: orbit · right-drag: pan · wheel: zoom · click: inspect · "
+                             "shift-drag / ctrl-drag: mouse left / right button (the scene's mouse inputs)")
+
+    def _python_text(self) -> str:
+        return "```python\n" + (panel.python_snippet(self.sim, self.world) or "# no parameters") + "\n```"
+
+    def _slider_handler(self, param: panel.Param, slider):
+        def handler(_event) -> None:
+            value = float(slider.value)
+            self.submit(lambda: self._set_param(param, value))
+        return handler
+
+    def _set_param(self, param: panel.Param, value: float) -> None:
+        try:
+            panel.apply_param(self.sim, param, value, self.world if param.per_world else None)
+        except (ValueError, TypeError) as err:
+            self.status.content = f"**rejected**: {err}"
+            return
+        self.python.content = self._python_text()
+
+    def _toggle(self) -> None:
+        self.running = not self.running
+        self.pause_button.label = "Pause" if self.running else "Run"
+
+    def _one_step(self) -> None:
+        self.running = False
+        self.pause_button.label = "Run"
+        self._step_once += 1
+
+    def _set_world(self, world: int) -> None:
+        self.world = world
+        if self.trails:
+            self.trails.clear()
+        self._build_gui()
+
+    def _reset(self, seed: int | None) -> None:
+        self.driver.reset(seed)
+        if self.trails:
+            self.trails.clear()
+
+    def _switch(self, name: str) -> None:
+        if self.make_preset is None or name == self.preset:
+            return
+        sim = self.make_preset(name)
+        self.driver = SimDriver(sim)
+        self.preset, self.selected = name, None
+        self._color_by = None
+        self._lines = {}
+        self._setup_scene()
+
+    def _set_color(self, by: str) -> None:
+        self.renderer.color_by = by
+        self.renderer._cache.pop("color_top", None)
+
+    def _set_shape(self, shape: str) -> None:
+        self.shape = shape
+        for cloud in self._clouds:
+            if cloud is not None:
+                cloud.point_shape = SHAPES[shape]
+
+    def _set_trails(self, length: int) -> None:
+        self.trail_length = length
+        self.trails = visuals.Trails(length, self.trail_limit) if length >= 2 else None
+        if length < 2 and "/trails" in self._lines:
+            self._lines.pop("/trails").remove()
+
+    def _set_box(self, on: bool) -> None:
+        self.show_box = on
+        self._box.visible = on
+
+    def _clear_selection(self) -> None:
+        self.selected = None
+        self.inspector.content = "click a particle"
+
+    # ------------------------------------------------------------------ mouse
+    def _on_click(self, event) -> None:
+        index = panel.pick(self._shown_points, torch.tensor(event.ray_origin), torch.tensor(event.ray_direction))
+        if index is not None:
+            chosen = int(self._shown_index[index])
+            self.submit(lambda: self._select(chosen))
+
+    def _select(self, index: int) -> None:
+        self.selected = index
+        self._update_inspector()
+
+    def _drag_handler(self, button: str):
+        def handler(event) -> None:
+            if not all(k in self.sim.inputs for k in ("mouse_x", "mouse_y")):
+                return
+            x, y, z = (float(v) for v in event.end_position)
+            down = 0.0 if event.phase == "end" else 1.0
+            self.submit(lambda: self._set_mouse(button, (x, y, z), down))
+        return handler
+
+    def _set_mouse(self, button: str, where: tuple[float, float, float], down: float) -> None:
+        values = {"mouse_x": where[0], "mouse_y": where[1], "mouse_z": where[2] if self.dim == 3 else 0.0, button: down}
+        self.sim.set_inputs(**{k: v for k, v in values.items() if k in self.sim.inputs})
+
+    # ------------------------------------------------------------------ the loop
+    def _loop(self) -> None:
+        next_frame = 0.0
+        while not self._stop.is_set():
+            while self._commands:
+                self._commands.pop(0)()
+            stepped = bool(self.running or self._step_once)
+            if stepped:
+                steps = self.steps_per_frame if self.running else 1
+                self._step_once = max(0, self._step_once - 1)
+                self.driver.advance(steps)
+                self.steps_done += steps
+            now = time.monotonic()
+            period = 1.0 / self.max_fps if stepped else max(1.0 / self.max_fps, 0.25)
+            if now < next_frame:  # ahead of the frame rate: wait (steps are not run faster than frames)
+                self._stop.wait(next_frame - now) if stepped else time.sleep(min(next_frame - now, 0.01))
+                if not stepped and time.monotonic() < next_frame:
+                    continue
+            self.send_frame()
+            next_frame = max(now, next_frame) + period
+
+    def send_frame(self) -> None:
+        """Send the current state of the shown world (particles, lines, inspector, status)."""
+        sim = self.sim
+        w = self.world
+        state = sim.state
+        one = state.select_worlds(torch.tensor([w], device=state.device))
+        pos = one.pos[0].detach()
+        alive = one.alive_mask()[0]
+        colors = self.renderer.colors(one)[0]
+        scale = one.get("scale") if self.renderer.scale_by == "scale" else None
+        visible = alive.clone()
+        level = torch.ones_like(alive, dtype=torch.long)
+        top = 1.0
+        if scale is not None and scale.dim() == 2:
+            s = scale[0].detach().to(torch.float32)
+            visible &= s > 0
+            top = max(float(s.max()), 1e-12) if s.numel() else 1.0
+            level = (s / top * SCALE_LEVELS).ceil().long().clamp(1, SCALE_LEVELS)
+        pos3 = pos.to(torch.float32)
+        if self.dim == 2:
+            pos3 = torch.cat([pos3, torch.zeros_like(pos3[:, :1])], 1)
+        index = visible.nonzero().squeeze(1)
+        pos_cpu, col_cpu = pos3[index].cpu(), colors[index].cpu()
+        lvl_cpu = level[index].cpu()
+        self._shown_points, self._shown_index = pos_cpu, index.cpu()
+        with self.server.atomic():
+            for k in range(SCALE_LEVELS):
+                mask = lvl_cpu == k + 1
+                pts = pos_cpu[mask].numpy().astype(np.float16)
+                cols = col_cpu[mask].numpy()
+                size = self.point_size * (top * (k + 1) / SCALE_LEVELS if scale is not None else 1.0)
+                self._cloud(k, pts, cols, size)
+            self._send_lines(pos3.cpu(), colors.cpu(), alive.cpu(), one)
+            self._send_shapes()
+            if self.selected is not None:
+                self._update_inspector()
+        self.frames_sent += 1
+        self._update_status()
+        if self.frames_sent % 10 == 0:
+            self._update_legend(one)
+
+    def _cloud(self, k: int, pts: np.ndarray, cols: np.ndarray, size: float) -> None:
+        cloud = self._clouds[k]
+        if cloud is None:
+            if len(pts) == 0:
+                return
+            self._clouds[k] = self.server.scene.add_point_cloud(
+                f"/particles/{k}", pts, cols, point_size=size, point_shape=SHAPES[self.shape], precision="float16",
+                point_shading="gradient" if self.shape == "sphere" else "flat")
+            return
+        cloud.points = pts
+        cloud.colors = cols
+        if cloud.point_size != size:
+            cloud.point_size = size
+
+    def _send_lines(self, pos3: Tensor, colors: Tensor, alive: Tensor, one) -> None:
+        if self.show_bonds:
+            pairs = visuals.bond_pairs(self.sim.rules, one, 0).cpu()
+            if len(pairs):
+                pts = pos3[pairs].numpy()
+                cols = colors[pairs].numpy()
+                self._add_lines("/bonds", pts, cols, width=1.5)
+        if "/bonds" in self._lines and (not self.show_bonds or not len(visuals.bond_pairs(self.sim.rules, one, 0))):
+            self._lines.pop("/bonds").remove()
+        if self.trails is not None:
+            self.trails.push(pos3, alive)
+            start, end, age = self.trails.segments(torch.cat([self._half_box, torch.tensor([1.0])])[:3])
+            if len(start):
+                fade = (1.0 - age / self.trail_length)[:, None]
+                base = colors[self.trails.last_index].to(torch.float32)
+                c = (base * fade + 12.0 * (1 - fade)).round().clamp(0, 255).to(torch.uint8)
+                pts = torch.stack([start, end], 1).numpy()
+                self._add_lines("/trails", pts, torch.stack([c, c], 1).numpy(), width=1.0)
+
+    def _send_shapes(self) -> None:
+        for k, shape in enumerate(self.driver.shapes()):
+            center = shape.center[self.world].detach().to(torch.float32).cpu()
+            if self.dim == 2:
+                center = torch.cat([center, torch.zeros(1)])
+            radius = shape.radius[self.world] if isinstance(shape.radius, Tensor) and shape.radius.dim() else shape.radius
+            name = f"/shapes/{k}"
+            handle = self._lines.get(name)
+            pts = center[None].numpy().astype(np.float32)
+            if handle is None:
+                self._lines[name] = self.server.scene.add_point_cloud(
+                    name, pts, np.asarray(shape.color, dtype=np.uint8)[None], point_size=2 * float(radius),
+                    point_shape="circle", point_shading="flat")
+            else:
+                handle.points = pts
+
+    def _update_inspector(self) -> None:
+        if self.selected is None:
+            return
+        values = panel.particle_channels(self.sim.state, self.world, self.selected)
+        rows = []
+        for k, v in values.items():
+            text = ", ".join(f"{x:.4g}" if isinstance(x, float) else str(x) for x in v) if isinstance(v, list) else (
+                f"{v:.4g}" if isinstance(v, float) else str(v))
+            rows.append(f"| {k} | {text} |")
+        self.inspector.content = f"**particle {self.selected}** (world {self.world})\n\n| channel | value |\n|---|---|\n" + \
+            "\n".join(rows)
+        if self.follow and "pos" in values:
+            p = list(values["pos"]) + ([0.0] if self.dim == 2 else [])
+            for client in self.server.get_clients().values():
+                client.camera.look_at = tuple(p)
+
+    def _update_status(self) -> None:
+        now = time.monotonic()
+        self._rate_window.append((now, self.steps_done, self.frames_sent))
+        while len(self._rate_window) > 2 and now - self._rate_window[0][0] > 2.0:
+            self._rate_window.pop(0)
+        t0, s0, f0 = self._rate_window[0]
+        span = max(now - t0, 1e-9)
+        self.steps_per_second = (self.steps_done - s0) / span
+        self.frames_per_second = (self.frames_sent - f0) / span
+        if self.frames_sent % 5 == 0:
+            sim = self.sim
+            self.status.content = (
+                f"step {self.steps_done} · t = {float(sim.time[self.world]):.3f} s · "
+                f"{self.steps_per_second:.0f} steps/s · {self.frames_per_second:.0f} frames/s · "
+                f"{sim.num_particles} particles × {sim.num_worlds} world(s) on {sim.device}"
+                + ("" if self.running else " · **paused**"))
+
+    def _update_legend(self, one) -> None:
+        lg = visuals.legend(self.renderer, one)
+        if lg.kind == "types":
+            items = "".join(f'<span style="display:inline-block;margin-right:8px"><span style="display:inline-block;'
+                            f'width:10px;height:10px;background:rgb{rgb};margin-right:3px"></span>{label}</span>'
+                            for label, rgb in lg.entries)
+            html = f'<div style="font-size:12px">{items}</div>'
+        elif lg.kind == "scale":
+            stops = ", ".join(f"rgb({int(r)},{int(g)},{int(b)})" for r, g, b in _VIRIDIS.tolist())
+            html = (f'<div style="font-size:12px">{lg.title}<div style="height:10px;background:linear-gradient(to right, '
+                    f'{stops})"></div><span>{lg.low:.3g}</span><span style="float:right">{lg.high:.3g}</span></div>')
+        else:
+            html = f'<div style="font-size:12px">{lg.title}</div>'
+        if self.legend_html.content != html:
+            self.legend_html.content = html
+
+
+def view(sim, *, block: bool = True, **kw: Any) -> Viewer:
+    """Show ``sim`` live in the browser (see :class:`Viewer` for the keywords). ``block=True``
+    serves until Ctrl-C; ``block=False`` steps in a background thread and returns the viewer
+    (``viewer.stop()`` ends it; ``viewer.iframe()`` embeds it in a notebook)."""
+    viewer = Viewer(sim, **kw)
+    if block:
+        viewer.run()
+        return viewer
+    return viewer.start()
