@@ -207,6 +207,37 @@ def reaction_particles(n: int = 600, dim: int = 2, **kw: Any) -> Simulation:
     return Simulation(n, rules, dim=dim, bounds=(0.0, 2.5), fields=[field], spawn=Spawn(Box(), speed=0.005), **kw)
 
 
+def mouse_attractor(n: int = 20000, dim: int = 3, **kw: Any) -> Simulation:
+    """rdpe's input_demo.rs driven by a real mouse: the viewer (``rdpe-torch view mouse_attractor``)
+    sets the Inputs ``mouse_x/y(/z)`` (scene units) and ``mouse_left`` / ``mouse_right`` (0 or 1;
+    shift-drag / ctrl-drag in the viewer). Left pulls motes toward the pointer
+    (``8 / (d + 0.5)`` beyond 0.05), right pushes them away (``12 / (d² + 0.3)`` within 2); colour
+    by speed (blue to orange at 3); Drag 2, SpeedLimit 5, walls at ±2; spawn U(-1, 1) per axis
+    at rest, as in the example. Without a viewer the inputs stay 0 (no force)."""
+    from .params import Input  # noqa: PLC0415
+    from .rdpe_examples import COLOR, DeclareInputs, lerp3, set_rgb  # noqa: PLC0415
+
+    mx, my, mz = Input("mouse_x"), Input("mouse_y"), Input("mouse_z")
+    left, right = Input("mouse_left"), Input("mouse_right")
+
+    def mouse(ctx):
+        point = torch.stack([ctx.scalar(mx, 2), ctx.scalar(my, 2), ctx.scalar(mz, 2)][:dim], -1)  # [B, 1, D]
+        attract = 8.0 * ctx.scalar(left, 2)[..., None]
+        repel = 12.0 * ctx.scalar(right, 2)[..., None]
+        to = point - ctx.state.pos
+        dist = to.norm(dim=-1, keepdim=True)
+        unit = to / dist.clamp(min=1e-12)
+        pull = torch.where(dist > 0.05, unit * attract / (dist + 0.5), 0.0)
+        push = torch.where((dist > 0.05) & (dist < 2.0), -unit * repel / (dist * dist + 0.3), 0.0)
+        ctx.accelerate(pull + push)
+        set_rgb(ctx, lerp3(ctx, (0.3, 0.6, 1.0), (1.0, 0.4, 0.2), (ctx.vel.norm(dim=-1) / 3.0).clamp(0, 1)))
+
+    rules = [DeclareInputs(mx, my, mz, left), DeclareInputs(right), R.Custom(fn=mouse, channels=("color",)),
+             R.Drag(k=2.0), R.SpeedLimit(min=0.0, max=5.0), R.BounceWalls()]
+    spawn = Spawn(Box((-1.0,) * dim, (1.0,) * dim))
+    return Simulation(n, rules, dim=dim, bounds=2.0, spawn=spawn, channels={"color": COLOR}, **kw)
+
+
 def _examples() -> list[Preset]:
     from . import rdpe_examples as X  # noqa: PLC0415
 
@@ -286,6 +317,8 @@ PRESETS: dict[str, Preset] = {
         Preset("pheromone_trails", "ants depositing and following pheromone", 2000, 2, pheromone_trails),
         Preset("gray_scott", "Gray-Scott reaction-diffusion field (no particles)", 0, 2, gray_scott),
         Preset("reaction_particles", "particles feeding and climbing a Gray-Scott field", 600, 2, reaction_particles),
+        Preset("mouse_attractor", "input_demo with the viewer's mouse: shift-drag pulls, ctrl-drag pushes", 20000, 3,
+               mouse_attractor),
         *EXAMPLE_PRESETS,
     ]
 }

@@ -794,9 +794,10 @@ class Simulation:
             raise ValueError(f"rule: {rule!r} matches {len(hits)} rules; use an index or give rules names")
         return hits[0]
 
-    def set_params(self, rule: int | str | Rule, **params: Any) -> Rule:
+    def set_params(self, rule: int | str | Rule, /, **params: Any) -> Rule:
         """Change parameters of one rule (numbers or ``[B]`` tensors for per-world values; checked
-        like at construction). A larger radius grows the neighbor search."""
+        like at construction). A larger radius grows the neighbor search. ``rule`` is
+        positional-only, so a nested rule's field named ``rule`` (``Typed``) can be set too."""
         i = self.rule_index(rule)
         old = self.rules[i]
         try:

@@ -245,7 +245,7 @@ class Viewer:
             return handle
         if handle is not None:
             handle.remove()
-        handle = self.server.scene.add_line_segments(name, points, colors, line_width=width)
+        handle = self.server.scene.add_line_segments(name, points, colors, thickness=width, thickness_units="screen")
         handle._shape = points.shape
         self._lines[name] = handle
         return handle
