@@ -502,11 +502,13 @@ def boids_classic(n: int = 5000, dim: int = 3, **kw: Any) -> Simulation:
     return Simulation(n, rules, dim=dim, bounds=1.0, spawn=Spawn(box, speed=0.25), **kw)
 
 
-def infection_classic(n: int = 3000, dim: int = 3, infected: int = 10, **kw: Any) -> Simulation:
+def infection_classic(n: int = 3000, dim: int = 3, infected: int = 5, **kw: Any) -> Simulation:
     """infection.rs with rdpe's per-step probabilities: infection 0.15 per contact within 0.08,
     "recovery" 0.002 per contact with another infected within 0.01 (rdpe's self-trigger trick,
     which needs a second particle that close); Separate 0.06, Wander 0.5 at 100 Hz, SpeedLimit 1,
-    Drag 1. Healthy green, infected red, recovered blue."""
+    Drag 1. Healthy green, infected red, recovered blue. Spawn as in the example: slots
+    0..4 infected (``initial_infected = 5``), positions U(-0.9, 0.9) and velocities U(-0.3, 0.3)
+    per axis."""
     infected = min(infected, n)
 
     def colors(ctx):
@@ -523,25 +525,47 @@ def infection_classic(n: int = 3000, dim: int = 3, infected: int = 10, **kw: Any
         R.Drag(k=1.0),
         R.BounceWalls(),
     ]
-    spawn = Spawn(Box((-0.9,) * dim, (0.9,) * dim), speed=(0.0, 0.2), types=[n - infected, infected, 0])
-    return Simulation(n, rules, dim=dim, bounds=1.0, spawn=spawn, channels={"color": COLOR}, **kw)
+    def spawn(ctx):
+        b = ctx.scene.num_worlds
+        return {"pos": uniform_range(ctx, -0.9, 0.9, n, dim, stream="pos"),
+                "vel": uniform_range(ctx, -0.3, 0.3, n, dim, stream="vel"),
+                "type": (index(ctx, n) < infected).to(torch.int64).expand(b, n).clone()}
+
+    return Simulation(n, rules, dim=dim, bounds=1.0, spawn=spawn, channels={"color": COLOR}, num_types=3, **kw)
 
 
-def aquarium(n: int = 301, dim: int = 3, sharks: int = 1, **kw: Any) -> Simulation:
-    """aquarium.rs: a school of small fish (type 0; typed Separate 0.03/1.5, Cohere 0.15/0.3,
-    Align 0.1/1) evading a shark (type 1; Chase 0.6/0.3), panicking when it is within 0.15,
-    darting when rested, keeping a preferred depth. rdpe's Typed{Drag} and Typed{SpeedLimit} emit
-    nothing (dropped); here they act as written (fish Drag 1.5 / max 0.8, shark Drag 0.5 / max 0.4)."""
+def aquarium(n: int = 1501, dim: int = 3, sharks: int = 1, **kw: Any) -> Simulation:
+    """aquarium.rs: 1500 small fish (type 0; typed Separate 0.03/1.5, Cohere 0.15/0.3,
+    Align 0.1/1) evading a shark (type 1, the last slot; Chase 0.6/0.3), panicking when it is
+    within 0.15, darting when rested, keeping a preferred depth; the shark turns at walls at
+    x, z = ±0.7 and y = ±0.5 and is pulled to y = 0 (``v.y -= 0.01 y``). Spawn as in the example:
+    fish at depth y U(-0.6, 0.6) (x, z U(-0.8, 0.8)), velocity (U±0.05, U±0.01, U±0.05), energy
+    U(0, 1), preferred depth = depth + U(-0.1, 0.1), colour by depth (gold near the surface, blue
+    deep); the shark in (±0.3, ±0.2, ±0.3), velocity (U±0.1, 0, U±0.1), red, scale 4. rdpe's
+    ``Typed{Drag}`` and ``Typed{SpeedLimit}`` emit nothing (dropped); here they act as written:
+    fish Drag 2.5 and SpeedLimit 0.02..0.5, shark Drag 1.8 and SpeedLimit 0.01..0.35."""
     need_3d("aquarium", dim)
     sharks = min(sharks, n)
 
     def spawn(ctx):
         b = ctx.scene.num_worlds
-        types = (index(ctx, n) >= n - sharks).to(torch.int64).expand(b, n).clone()
-        pos = uniform_range(ctx, -0.8, 0.8, n, 3, stream="pos")
-        return {"pos": pos, "vel": uniform_range(ctx, -0.1, 0.1, n, 3, stream="vel"), "type": types,
-                "preferred_depth": uniform_range(ctx, -0.5, 0.5, n, stream="depth"),
-                "energy": ctx.uniform(n, stream="energy")}
+        shark = (index(ctx, n) >= n - sharks).expand(b, n)
+        depth = uniform_range(ctx, -0.6, 0.6, n, stream="depth")
+        fish_pos = torch.stack([uniform_range(ctx, -0.8, 0.8, n, stream="x"), depth,
+                                uniform_range(ctx, -0.8, 0.8, n, stream="z")], -1)
+        shark_pos = uniform_range(ctx, -1.0, 1.0, n, 3, stream="shark") * const(ctx, (0.3, 0.2, 0.3))
+        fish_vel = uniform_range(ctx, -1.0, 1.0, n, 3, stream="vel") * const(ctx, (0.05, 0.01, 0.05))
+        shark_vel = uniform_range(ctx, -0.1, 0.1, n, 3, stream="svel") * const(ctx, (1.0, 0.0, 1.0))
+        factor = (depth + 0.6) / 1.2
+        fish_rgb = torch.stack([0.3 + factor * 0.4, 0.5 + uniform_range(ctx, 0.0, 0.3, n, stream="green"),
+                                0.5 + (1.0 - factor) * 0.4], -1)
+        rgb = torch.where(shark[..., None], const(ctx, (0.9, 0.2, 0.15)), fish_rgb)
+        return {"pos": torch.where(shark[..., None], shark_pos, fish_pos),
+                "vel": torch.where(shark[..., None], shark_vel, fish_vel), "type": shark.to(torch.int64),
+                "preferred_depth": torch.where(shark, 0.0, depth + uniform_range(ctx, -0.1, 0.1, n, stream="pd")),
+                "energy": torch.where(shark, 0.0, ctx.uniform(n, stream="energy")),
+                "color": torch.cat([rgb, torch.ones_like(rgb[..., :1])], -1),
+                "scale": torch.where(shark, 4.0, 1.0).to(ctx.scene.dtype)}
 
     def panic(p):
         ctx = p.ctx
@@ -560,17 +584,15 @@ def aquarium(n: int = 301, dim: int = 3, sharks: int = 1, **kw: Any) -> Simulati
         scared = fish & (panic_v > 0.5)
         jolt = (ctx.uniform(n_, 3, stream=2) - 0.5) * (panic_v * 0.08)[..., None] * const(ctx, (1.0, 0.2, 1.0))
         v = torch.where(scared[..., None], v + jolt, v)
-        y = ctx.state.pos[..., 1]
-        x = ctx.state.pos[..., 0]
+        x, y, z = ctx.state.pos[..., 0], ctx.state.pos[..., 1], ctx.state.pos[..., 2]
         vy = v[..., 1] + torch.where(fish, (ctx.value("preferred_depth") - y) * 0.015 - 0.08 * (y > 0.85) + 0.08 * (y < -0.85), 0.0)
         vx = v[..., 0] + torch.where(shark, -0.015 * (x > 0.7) + 0.015 * (x < -0.7), 0.0)
-        vy = vy + torch.where(shark, -0.01 * (y > 0.5) + 0.01 * (y < -0.5), 0.0)
-        ctx.vel = torch.stack([vx, vy, v[..., 2]], -1)
+        vy = vy + torch.where(shark, -0.01 * (y > 0.5) + 0.01 * (y < -0.5) - y * 0.01, 0.0)
+        vz = v[..., 2] + torch.where(shark, -0.015 * (z > 0.7) + 0.015 * (z < -0.7), 0.0)
+        ctx.vel = torch.stack([vx, vy, vz], -1)
         ctx.set("panic", torch.where(fish, panic_v, ctx.value("panic")))
         ctx.set("energy", torch.where(fish, energy, ctx.value("energy")))
-        ctx.set("scale", torch.where(shark, 4.0, 1.0).to(ctx.dtype))
-        set_rgb(ctx, torch.where(shark[..., None], const(ctx, (0.5, 0.5, 0.55)),
-                                 lerp3(ctx, (1.0, 0.6, 0.1), (1.0, 1.0, 1.0), panic_v * 2)))
+        ctx.set("scale", torch.where(shark, 4.0, ctx.value("scale")).to(ctx.dtype))
 
     rules = [
         R.Typed(R.Separate(radius=0.03, strength=1.5), self_type=0, other_type=0),
@@ -579,19 +601,21 @@ def aquarium(n: int = 301, dim: int = 3, sharks: int = 1, **kw: Any) -> Simulati
         R.Evade(self_type=0, threat_type=1, radius=0.2, strength=2.0),
         R.NeighborCustom(panic, radius=0.15, channels=("panic",)),
         R.Chase(self_type=1, target_type=0, radius=0.6, strength=0.3),
-        R.Custom(fn=behave, channels=("energy", "preferred_depth", "scale", "color")),
-        R.Typed(R.Drag(k=1.5), self_type=0), R.Typed(R.SpeedLimit(max=0.8), self_type=0),
-        R.Typed(R.Drag(k=0.5), self_type=1), R.Typed(R.SpeedLimit(max=0.4), self_type=1),
+        R.Custom(fn=behave, channels=("energy", "preferred_depth", "scale")),
+        R.Typed(R.Drag(k=2.5), self_type=0), R.Typed(R.Drag(k=1.8), self_type=1),
+        R.Typed(R.SpeedLimit(min=0.02, max=0.5), self_type=0), R.Typed(R.SpeedLimit(min=0.01, max=0.35), self_type=1),
         R.BounceWalls(),
     ]
     channels = {"panic": 0, "energy": 0, "preferred_depth": 0, "scale": SCALE, "color": COLOR}
     return Simulation(n, rules, dim=3, bounds=1.0, spawn=spawn, channels=channels, num_types=2, **kw)
 
 
-def multi_particle(n: int = 1010, dim: int = 3, predators: int = 10, **kw: Any) -> Simulation:
+def multi_particle(n: int = 3030, dim: int = 3, predators: int = 30, **kw: Any) -> Simulation:
     """multi_particle.rs: boids (type 0; typed Separate 0.05/2.5, Cohere 0.15/1.2, Align 0.12/1.8,
     Evade 0.3/5) and predators (type 1; Chase 0.5/3.5, typed Separate 0.15/1.5) whose hunger
-    (decaying at 0.02/s) boosts their speed by up to 1.5x per step; SpeedLimit 2.5, Drag 2."""
+    (decaying at 0.02/s) boosts their speed by up to 1.5x per step; SpeedLimit 2.5, Drag 2. Spawn as
+    in the example: 3000 boids in ±0.9 and 30 predators (the last slots) in ±0.4 per axis,
+    velocities U(-0.05, 0.05) per axis."""
     predators = min(predators, n)
 
     def hungry(ctx):
@@ -613,11 +637,18 @@ def multi_particle(n: int = 1010, dim: int = 3, predators: int = 10, **kw: Any) 
         R.Drag(k=2.0),
         R.BounceWalls(),
     ]
-    spawn = Spawn(Box((-0.8,) * dim, (0.8,) * dim), speed=(0.1, 0.3), types=[n - predators, predators])
-    return Simulation(n, rules, dim=dim, bounds=1.0, spawn=spawn, channels={"hunger": Channel("float", 0, 1.0)}, **kw)
+    def spawn(ctx):
+        b = ctx.scene.num_worlds
+        predator = (index(ctx, n) >= n - predators).expand(b, n)
+        spread = torch.where(predator, 0.4, 0.9).to(ctx.scene.dtype)[..., None]
+        return {"pos": uniform_range(ctx, -1.0, 1.0, n, dim, stream="pos") * spread,
+                "vel": uniform_range(ctx, -0.05, 0.05, n, dim, stream="vel"), "type": predator.to(torch.int64)}
+
+    return Simulation(n, rules, dim=dim, bounds=1.0, spawn=spawn, channels={"hunger": Channel("float", 0, 1.0)},
+                      num_types=2, **kw)
 
 
-def shockwave(n: int = 20000, dim: int = 3, **kw: Any) -> Simulation:
+def shockwave(n: int = 30000, dim: int = 3, **kw: Any) -> Simulation:
     """shockwave.rs: a shell of particles (the example's golden-ratio layout) hit by a repeating
     shockwave (speed 0.8, width 0.25, strength 4, every 3 s), a breathing Pulse (0.5 at 0.3 Hz),
     an inward Radial pull (-0.8, linear within 2), Drag 1.5, SpeedLimit 1.5, walls at ±1.5."""
