@@ -424,6 +424,13 @@ class EnvCore:
                 f"neighbor lists); capacity grown to {self.sim.search.capacity}. Pass sync_every=1 to check every step.",
                 RuntimeWarning, stacklevel=3)
 
+    def view(self, policy=None, **kw):
+        """Watch the environment act live in the browser (the ``view`` extra): ``policy(obs) ->
+        action`` or uniform random actions; see :func:`rdpe_torch.viewer.view_env`."""
+        from rdpe_torch.viewer import view_env  # noqa: PLC0415
+
+        return view_env(self, policy, **kw)
+
     def render(self, worlds: Sequence[int] | None = None, size: int = 256) -> Tensor:
         """``[B', H, W, 3]`` uint8 frames of the chosen worlds (all if None), task objects drawn."""
         from rdpe_torch.render import Renderer  # noqa: PLC0415

@@ -205,6 +205,11 @@ class ParticleVectorEnv(VectorEnv):
         self._done = done
         return self._out(obs), self._out(reward), self._out(terminated), self._out(truncated), info
 
+    def view(self, policy=None, **kw):
+        """Watch the environment act live in the browser: ``policy`` maps the observation tensor
+        ``[B, O]`` to actions ``[B, A]`` (None: random); see :func:`rdpe_torch.viewer.view_env`."""
+        return self.core.view(policy, **kw)
+
     def render(self):
         if self.render_mode != "rgb_array":
             return None
@@ -245,6 +250,11 @@ class ParticleEnv(gym.Env):
             raise ValueError(f"action: expected shape {self.action_space.shape}, got {action.shape}")
         obs, reward, terminated, truncated, info = self.vector.step(action[None])
         return obs[0].copy(), float(reward[0]), bool(terminated[0]), bool(truncated[0]), self._one(info)
+
+    def view(self, policy=None, **kw):
+        """Watch the environment act live in the browser: ``policy`` maps the observation tensor
+        ``[B, O]`` to actions ``[B, A]`` (None: random); see :func:`rdpe_torch.viewer.view_env`."""
+        return self.vector.core.view(policy, **kw)
 
     def render(self):
         frames = self.vector.render()

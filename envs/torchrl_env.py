@@ -85,6 +85,11 @@ class ParticleTorchRLEnv(EnvBase):
                           done=(terminated | truncated)[:, None], terminated=terminated[:, None],
                           truncated=truncated[:, None], batch_size=self.batch_size, device=self.device)
 
+    def view(self, policy=None, **kw):
+        """Watch the environment act live in the browser: ``policy`` maps the observation tensor
+        ``[B, O]`` to actions ``[B, A]`` (None: random); see :func:`rdpe_torch.viewer.view_env`."""
+        return self.core.view(policy, **kw)
+
     def render(self, worlds=None):
         """``[B, H, W, 3]`` uint8 frames (numpy) of every world, or of the indices ``worlds``, task
         objects drawn; ``PixelRenderTransform`` and ``VideoRecorder`` store them per world."""

@@ -27,6 +27,14 @@ from .threads import get_threads, set_threads, threads
 
 __version__ = "0.1.0"
 
+
+def view(sim: Simulation, **kw):
+    """Show ``sim`` live in the browser (the ``view`` extra); see :func:`rdpe_torch.viewer.view`."""
+    from .viewer import view as _view  # noqa: PLC0415
+
+    return _view(sim, **kw)
+
+
 __all__ = [
     "PRESETS",
     "Box",
@@ -60,4 +68,5 @@ __all__ = [
     "rules",
     "set_threads",
     "threads",
+    "view",
 ]

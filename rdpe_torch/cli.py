@@ -44,7 +44,7 @@ def _parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="rdpe-torch", description="A tensor-backed particle engine for ML pipelines.",
                      formatter_class=_Help)
     parser.add_argument("--version", action="version", version=f"rdpe-torch {_version()}")
-    sub = parser.add_subparsers(dest="command", parser_class=_Parser, metavar="{list,run,bench}")
+    sub = parser.add_subparsers(dest="command", parser_class=_Parser, metavar="{list,run,view,bench}")
     sub.add_parser("list", help="list the preset scenes", formatter_class=_Help)
     run = sub.add_parser("run", help="run a preset scene, optionally writing a .gif, .mp4 or .npz", formatter_class=_Help)
     run.add_argument("preset", nargs="?", default="boids", help="preset name (rdpe-torch list shows them)")
@@ -63,6 +63,15 @@ def _parser() -> argparse.ArgumentParser:
     run.add_argument("--size", type=int, default=256, help="frame size in pixels")
     run.add_argument("--fps", type=int, default=30, help="frames per second of a video")
     run.add_argument("--no-progress", action="store_true", help="hide the progress bar")
+    # ---- view: the live browser viewer (the view extra)
+    view = sub.add_parser("view", help="show a preset live in the browser (needs the view extra)", formatter_class=_Help)
+    view.add_argument("preset", nargs="?", default="boids", help="preset name (rdpe-torch list shows them)")
+    view.add_argument("--n", type=int, default=None, help="particles per world (default: the preset's)")
+    view.add_argument("--device", default="cpu", help="torch device, e.g. cpu or cuda")
+    view.add_argument("--port", type=int, default=8080, help="HTTP port (the next free one if taken)")
+    view.add_argument("--host", default="127.0.0.1", help="address to serve on (default: this machine only; use ssh -L)")
+    view.add_argument("--seed", type=int, default=0, help="base seed (a non-negative int)")
+    view.add_argument("--trails", type=int, default=0, help="positions per trail (0: none)")
     bench = sub.add_parser("bench", help="run benchmark suites (needs the bench extra)", formatter_class=_Help)
     bench.add_argument("suites", nargs="*", default=["neighbors", "step"], help=f"any of {', '.join(BENCH_SUITES)}")
     bench.add_argument("--quick", action="store_true", help="small sizes, for a smoke run")
@@ -279,6 +288,10 @@ def main(argv: list[str] | None = None) -> int:
             return _list()
         if args.command == "run":
             return _run(args)
+        if args.command == "view":
+            from .viewer.server import cli_view  # noqa: PLC0415
+
+            return cli_view(args)
         return _bench(args)
     except ImportError as err:
         print(f"rdpe-torch: error: {err}", file=sys.stderr)

@@ -75,6 +75,17 @@ class Renderer:
             :meth:`for_scene` with ``field=name``). 2D: the field itself. 3D: its mean along z,
             drawn as an x-y backdrop (meant for the front view, ``azimuth = elevation = 0``).
         field_component, field_range: which component, and the colormap range (None: each frame's).
+        trails: positions per trail (0: none): each call is taken as the next frame of a sequence
+            (as :func:`record` makes), and the last ``trails`` positions of each of the first
+            ``trail_limit`` particles are drawn as fading lines under the particles;
+            :meth:`reset_trails` forgets them.
+        bonds: draw the scene's bonds as lines (the rules in ``bond_rules``, which
+            :meth:`for_scene` fills with the simulation's rules; see
+            :func:`rdpe_torch.visuals.bond_pairs`), in the mean colour of their two ends.
+        legend: draw the colouring's legend in the top-left corner (type swatches with their
+            numbers, or the colormap bar with its low and high values).
+
+    ``color_by="index"`` colours particle ``i`` with palette entry ``i mod 10`` (agents).
     """
 
     lower: Sequence[float]
@@ -93,6 +104,11 @@ class Renderer:
     field_grid: object = None
     field_component: int = 0
     field_range: tuple[float, float] | None = None
+    trails: int = 0
+    trail_limit: int = 5000
+    bonds: bool = True
+    bond_rules: tuple = ()
+    legend: bool = False
     _cache: dict = field(default_factory=dict, repr=False)
 
     def __post_init__(self) -> None:
@@ -107,6 +123,9 @@ class Renderer:
             raise ValueError(f"size: expected (height, width) of at least 8 pixels, got {self.size}")
         if not self.radius > 0:
             raise ValueError(f"radius: expected a positive number of pixels, got {self.radius}")
+        if isinstance(self.trails, bool) or not (isinstance(self.trails, int) and (self.trails == 0 or self.trails >= 2)):
+            raise ValueError(f"trails: expected 0 (none) or an int >= 2 positions per trail, got {self.trails!r}")
+        self.bond_rules = tuple(self.bond_rules)
         if self.projection not in ("orthographic", "perspective"):
             raise ValueError(f"projection: expected 'orthographic' or 'perspective', got {self.projection!r}")
 
@@ -185,6 +204,8 @@ class Renderer:
             return (rgb * 255.0).round().to(torch.uint8)
         if self.color_by is None:
             return constant(self.color, torch.uint8, device).expand(b, n, 3)
+        if self.color_by == "index":
+            return TYPE_PALETTE.to(device)[torch.arange(n, device=device) % len(TYPE_PALETTE)].expand(b, n, 3)
         if self.color_by == "type":
             if state.type is None:
                 return TYPE_PALETTE[0].to(device).expand(b, n, 3)
@@ -215,6 +236,7 @@ class Renderer:
         sample = flat[:: max(1, flat.numel() // 100_000)]  # quantile on a bounded sample
         q = torch.quantile(sample, torch.tensor([0.01, 0.99], device=sample.device)).tolist()
         low = q[0] if low is None else low
+        self._cache["color_low"] = low
         top = max(q[1], low + 1e-12)
         previous = self._cache.get("color_top")
         if previous is not None:
@@ -245,6 +267,16 @@ class Renderer:
         alive = state.alive_mask()
         pix, depth, scale = self.project(state.pos)
         colors = self.colors(state)
+        self._draw_connections(state, colors, alive, image)
+        image = self._draw_particles(state, image, alive, pix, depth, scale, colors)
+        if self.legend:
+            self._draw_legend(state, image.reshape(b, h * w, 3))
+        return image
+
+    def _draw_particles(self, state, image, alive, pix, depth, scale, colors) -> Tensor:
+        b, n = state.pos.shape[:2]
+        h, w = self.size
+        device = state.device
         sizes = state.get(self.scale_by) if self.scale_by is not None else None
         growth = 1.0
         if sizes is not None:
@@ -277,6 +309,75 @@ class Renderer:
         flat = image.reshape(b * h * w, 3)
         flat[hit] = colors[hit_world, winner]
         return flat.reshape(b, h, w, 3)
+
+    # ------------------------------------------------------------------ lines and legends
+    def reset_trails(self) -> None:
+        """Forget the trails' positions (a new sequence starts)."""
+        self._cache.pop("trails", None)
+
+    def _draw_connections(self, state: ParticleState, colors: Tensor, alive: Tensor, image: Tensor) -> None:
+        """Trails (fading to the background) and bond lines, painted before the particles."""
+        from . import visuals  # noqa: PLC0415
+
+        b = state.pos.shape[0]
+        back = constant(self.background, torch.float32, state.device)
+        if self.trails:
+            buffers = self._cache.setdefault("trails", {})
+            half = (constant(self.upper, torch.float32, state.device) - constant(self.lower, torch.float32, state.device)) / 2
+            for w in range(b):
+                trail = buffers.setdefault(w, visuals.Trails(self.trails, self.trail_limit))
+                trail.push(state.pos[w], alive[w])
+                start, end, age = trail.segments(half)
+                if len(start):
+                    fade = (1 - age.to(torch.float32) / self.trails)[:, None]
+                    c = (colors[w, trail.last_index].to(torch.float32) * fade + back * (1 - fade)).round().to(torch.uint8)
+                    self._draw_segments(image, w, start, end, c)
+        if self.bonds and self.bond_rules:
+            for w in range(b):
+                pairs = visuals.bond_pairs(self.bond_rules, state, w)
+                if len(pairs):
+                    c = colors[w, pairs].to(torch.float32).mean(1).round().to(torch.uint8)
+                    self._draw_segments(image, w, state.pos[w, pairs[:, 0]], state.pos[w, pairs[:, 1]], c)
+
+    def _draw_segments(self, image: Tensor, world: int, start: Tensor, end: Tensor, colors: Tensor) -> None:
+        """Lines from ``start`` to ``end`` (``[S, D]`` scene units) in ``colors`` ``[S, 3]``: one
+        pixel wide, sampled at one point per pixel of length (at most 256 per line)."""
+        h, w = self.size
+        p0, _, _ = self.project(start)
+        p1, _, _ = self.project(end)
+        length = (p1 - p0).abs().max(-1).values.ceil().clamp(1, 256)
+        steps = int(length.max())
+        t = torch.linspace(0, 1, steps + 1, dtype=torch.float64, device=start.device)
+        pts = p0[:, None] + (p1 - p0)[:, None] * t[None, :, None]  # [S, T, 2]
+        keep = (t[None] * steps <= length[:, None] + 1e-9)
+        col, row = pts[..., 0].round().long(), pts[..., 1].round().long()
+        ok = keep & (col >= 0) & (col < w) & (row >= 0) & (row < h)
+        slot = (row * w + col)[ok]
+        image[world, slot] = colors[:, None].expand(-1, steps + 1, 3)[ok]
+
+    def _draw_legend(self, state: ParticleState, image: Tensor) -> None:
+        """Type swatches with their numbers, or the colormap bar with its range, at the top left."""
+        from . import visuals  # noqa: PLC0415
+
+        lg = visuals.legend(self, state)
+        h, w = self.size
+        device = image.device
+        ink = constant((235, 235, 235), torch.uint8, device)
+        if lg.kind == "types":
+            for k, (label, rgb) in enumerate(lg.entries):
+                y = 4 + k * 9
+                if y + 7 > h:
+                    break
+                _fill(image, h, w, y, 4, 7, 7, constant(rgb, torch.uint8, device))
+                _text(image, h, w, y + 1, 14, label.split()[-1], ink)
+        elif lg.kind == "scale":
+            width = max(8, min(64, w // 3))
+            ramp = colormap(torch.linspace(0, 1, width, device=device))  # [width, 3]
+            for x in range(width):
+                _fill(image, h, w, 4, 4 + x, 6, 1, ramp[x])
+            _text(image, h, w, 12, 4, f"{lg.low:.3g}", ink)
+            high = f"{lg.high:.3g}"
+            _text(image, h, w, 12, max(4, 4 + width - 4 * len(high)), high, ink)
 
     def _draw_field(self, state: ParticleState, image: Tensor) -> None:
         """Paint the field (colormapped) on the pixels inside the box."""
@@ -317,6 +418,7 @@ class Renderer:
         kw.setdefault("color_by", "color" if has_color else "type" if sim.state.type is not None else "speed")
         if field is None and len(scene.fields) == 1:
             field = next(iter(scene.fields))
+        kw.setdefault("bond_rules", tuple(sim.rules))
         if field is not None:
             if field not in scene.fields:
                 raise ValueError(f"field: the scene has no field {field!r}")
@@ -328,6 +430,34 @@ class Renderer:
                 kw.setdefault("elevation", 0.0)
                 kw.setdefault("projection", "orthographic")
         return cls(scene.lower, scene.upper, **kw)
+
+
+# A 3x5 pixel font for the legend's numbers (rows top to bottom, 3 bits each, high bit left).
+_GLYPHS = {
+    "0": (7, 5, 5, 5, 7), "1": (2, 6, 2, 2, 7), "2": (7, 1, 7, 4, 7), "3": (7, 1, 7, 1, 7), "4": (5, 5, 7, 1, 1),
+    "5": (7, 4, 7, 1, 7), "6": (7, 4, 7, 5, 7), "7": (7, 1, 1, 2, 2), "8": (7, 5, 7, 5, 7), "9": (7, 5, 7, 1, 7),
+    ".": (0, 0, 0, 0, 2), "-": (0, 0, 7, 0, 0), "+": (0, 2, 7, 2, 0), "e": (0, 7, 7, 4, 7),
+}
+
+
+def _fill(image: Tensor, h: int, w: int, y: int, x: int, height: int, width: int, color: Tensor) -> None:
+    """Paint a rectangle (clipped) of every world's flat image ``[B, H*W, 3]``."""
+    rows = torch.arange(max(0, y), min(h, y + height), device=image.device)
+    cols = torch.arange(max(0, x), min(w, x + width), device=image.device)
+    if len(rows) and len(cols):
+        image[:, (rows[:, None] * w + cols[None]).reshape(-1)] = color
+
+
+def _text(image: Tensor, h: int, w: int, y: int, x: int, text: str, color: Tensor) -> None:
+    """Digits (and ``.-+e``) in the 3x5 font, 4 pixels a character; other characters are skipped."""
+    for k, ch in enumerate(text):
+        glyph = _GLYPHS.get(ch)
+        if glyph is None:
+            continue
+        for r, bits in enumerate(glyph):
+            for c in range(3):
+                if bits >> (2 - c) & 1:
+                    _fill(image, h, w, y + r, x + 4 * k + c, 1, 1, color)
 
 
 def writer_modules(suffix: str = ".gif"):

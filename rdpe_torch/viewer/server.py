@@ -79,6 +79,10 @@ class Viewer:
         world: the world shown.
         steps_per_frame: simulation steps between frames.
         max_fps: frames sent per second at most (the loop sleeps for the rest).
+        max_overhead: the share of the loop's time that frames may take (default 0.1): after a
+            frame that cost ``c`` seconds the loop steps for at least ``c (1 - s) / s`` seconds
+            before the next, so the simulation keeps ``1 - s`` of its speed however slow frames
+            are (on a busy CPU frames then come less often). 1 sends every ``steps_per_frame``.
         color_by: as :class:`~rdpe_torch.render.Renderer` (default: the scene's colours, else type,
             else speed).
         trails: positions per trail (0: none); ``trail_limit`` particles get one.
@@ -92,7 +96,7 @@ class Viewer:
                  max_fps: float = 30.0, color_by: str | None = None, trails: int = 0, trail_limit: int = 5000,
                  point_size: float | None = None, shape: str = "disc", driver: Any = None,
                  presets: tuple[str, ...] = (), make_preset: Callable[[str], Any] | None = None,
-                 preset: str | None = None, verbose: bool = True) -> None:
+                 preset: str | None = None, max_overhead: float = 0.1, verbose: bool = True) -> None:
         viser = _viser()
         for name, value, low in (("steps_per_frame", steps_per_frame, 1), ("trails", trails, 0),
                                  ("trail_limit", trail_limit, 1), ("port", port, 0)):
@@ -115,6 +119,10 @@ class Viewer:
         self.follow = False
         self.frames_sent = 0
         self.steps_done = 0
+        self.frame_cost = 0.0
+        if not 0 < max_overhead <= 1:
+            raise ValueError(f"max_overhead: expected a fraction in (0, 1], got {max_overhead!r}")
+        self.max_overhead = float(max_overhead)
         self._commands: list[Callable[[], None]] = []
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
@@ -205,7 +213,7 @@ class Viewer:
         center = (self._lo3 + self._hi3) / 2
         if self.dim == 2:
             self.server.scene.set_up_direction("+y")
-            cam = center + np.array([0.0, 0.0, 1.25 * extent])
+            cam = center + np.array([0.0, 0.0, 0.85 * extent])
         else:
             self.server.scene.set_up_direction("+y")
             cam = center + extent * np.array([0.9, 0.55, 1.3])
@@ -268,6 +276,9 @@ class Viewer:
             spf.on_update(lambda e: setattr(self, "steps_per_frame", int(spf.value)))
             fps = gui.add_slider("max frames/s", 1, 60, 1, int(min(60, self.max_fps)))
             fps.on_update(lambda e: setattr(self, "max_fps", float(fps.value)))
+            share = gui.add_slider("viewer share of time", 0.05, 1.0, 0.05, self.max_overhead,
+                                   hint="frames take at most this share of the time (the simulation keeps the rest)")
+            share.on_update(lambda e: setattr(self, "max_overhead", float(share.value)))
             if sim.num_worlds > 1:
                 worlds = tuple(str(w) for w in range(min(sim.num_worlds, 64)))
                 wsel = gui.add_dropdown("world", worlds, initial_value=str(self.world))
@@ -412,6 +423,7 @@ class Viewer:
     # ------------------------------------------------------------------ the loop
     def _loop(self) -> None:
         next_frame = 0.0
+        stepping = 0.0  # seconds spent stepping since the last frame
         while not self._stop.is_set():
             while self._commands:
                 self._commands.pop(0)()
@@ -419,15 +431,25 @@ class Viewer:
             if stepped:
                 steps = self.steps_per_frame if self.running else 1
                 self._step_once = max(0, self._step_once - 1)
+                t0 = time.perf_counter()
                 self.driver.advance(steps)
+                stepping += time.perf_counter() - t0
                 self.steps_done += steps
+                # the frame budget: frames take at most `max_overhead` of the time (a frame costs
+                # `frame_cost`), so the simulation runs at least (1 - max_overhead) of its bare speed
+                if self.running and stepping < self.frame_cost * (1 - self.max_overhead) / self.max_overhead:
+                    continue
             now = time.monotonic()
             period = 1.0 / self.max_fps if stepped else max(1.0 / self.max_fps, 0.25)
             if now < next_frame:  # ahead of the frame rate: wait (steps are not run faster than frames)
                 self._stop.wait(next_frame - now) if stepped else time.sleep(min(next_frame - now, 0.01))
                 if not stepped and time.monotonic() < next_frame:
                     continue
+            t0 = time.perf_counter()
             self.send_frame()
+            cost = time.perf_counter() - t0
+            self.frame_cost = cost if self.frames_sent <= 2 else 0.8 * self.frame_cost + 0.2 * cost
+            stepping = 0.0
             next_frame = max(now, next_frame) + period
 
     def send_frame(self) -> None:
@@ -438,7 +460,12 @@ class Viewer:
         one = state.select_worlds(torch.tensor([w], device=state.device))
         pos = one.pos[0].detach()
         alive = one.alive_mask()[0]
-        colors = self.renderer.colors(one)[0]
+        if self.frames_sent % 10 and self.renderer.value_range is None and "color_top" in self.renderer._cache:
+            self.renderer.value_range = (self.renderer._cache.get("color_low", 0.0), self.renderer._cache["color_top"])
+            colors = self.renderer.colors(one)[0]  # the last robust range, kept for 10 frames
+            self.renderer.value_range = None
+        else:
+            colors = self.renderer.colors(one)[0]
         scale = one.get("scale") if self.renderer.scale_by == "scale" else None
         visible = alive.clone()
         level = torch.ones_like(alive, dtype=torch.long)
@@ -579,3 +606,30 @@ def view(sim, *, block: bool = True, **kw: Any) -> Viewer:
         viewer.run()
         return viewer
     return viewer.start()
+
+
+def cli_view(args) -> int:
+    """``rdpe-torch view PRESET``: checks the arguments, builds the preset and serves it until Ctrl-C."""
+    from ..presets import PRESETS, make  # noqa: PLC0415
+
+    if args.preset not in PRESETS:
+        raise ValueError(f"preset: unknown {args.preset!r}; choose from {', '.join(PRESETS)}")
+    if args.n is not None and args.n < 1:
+        raise ValueError(f"--n: expected at least 1 particle, got {args.n}")
+    if not 0 <= args.port <= 65535:
+        raise ValueError(f"--port: expected 0..65535, got {args.port}")
+    if args.seed < 0 or args.trails < 0:
+        raise ValueError(f"--seed/--trails: expected non-negative ints, got {args.seed}/{args.trails}")
+    if PRESETS[args.preset].num_particles == 0:
+        raise ValueError(f"preset: {args.preset} is a field scene with no particles; the viewer draws particles")
+    _viser()  # the extra, before building anything
+
+    def build(name: str):
+        n = args.n if name == args.preset else None
+        return make(name, n, seed=args.seed, device=args.device)
+
+    names = tuple(k for k, p in PRESETS.items() if p.num_particles > 0)
+    viewer = Viewer(build(args.preset), port=args.port or 8080, host=args.host, trails=args.trails, presets=names,
+                    make_preset=build, preset=args.preset)
+    viewer.run()
+    return 0

@@ -1,0 +1,66 @@
+"""Screenshots of the live viewer in headless Chromium (Debian's chromium + chromium-driver, via
+selenium), for docs/media: the panel on a particle-life scene, a 3D scene with trails, a bonded
+cloth with its connection lines.
+
+    python examples/viewer_screenshots.py --out docs/media
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
+
+import imageio.v2 as imageio  # noqa: E402
+
+import rdpe_torch as rt  # noqa: E402
+from browser import missing, open_browser, screenshot  # noqa: E402
+from rdpe_torch.viewer import Viewer  # noqa: E402
+
+SHOTS = {
+    "viewer_panel.png": dict(preset="particle_life", n=3000, kw={"point_size": 0.012}, settle=6.0),
+    "viewer_trails_3d.png": dict(preset="galaxy", n=1500, kw={"trails": 16, "trail_limit": 600, "point_size": 0.025}, settle=8.0),
+    "viewer_bonds.png": dict(preset="cloth", n=400, kw={"point_size": 0.02}, settle=5.0),
+}
+
+
+def dismiss_notifications(driver) -> None:
+    driver.execute_script(
+        "document.querySelectorAll('.mantine-Notification-closeButton, [class*=Notification] button')"
+        ".forEach(b => b.click());")
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--out", default="docs/media")
+    parser.add_argument("--only", nargs="*", default=None)
+    args = parser.parse_args(argv)
+    reason = missing()
+    if reason:
+        print(f"cannot take screenshots: {reason}", file=sys.stderr)
+        return 2
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    for name, spec in SHOTS.items():
+        if args.only and name not in args.only:
+            continue
+        sim = rt.make(spec["preset"], spec["n"], seed=1)
+        viewer = Viewer(sim, port=8600, verbose=False, max_fps=15, **spec["kw"]).start()
+        driver = open_browser(viewer.url, 1280, 800)
+        try:
+            time.sleep(2)
+            dismiss_notifications(driver)
+            time.sleep(spec["settle"])
+            imageio.imwrite(out / name, screenshot(driver))
+            print(f"wrote {out / name} ({spec['preset']}, {viewer.steps_done} steps)")
+        finally:
+            driver.quit()
+            viewer.stop()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
