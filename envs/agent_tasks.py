@@ -266,7 +266,11 @@ class MultiNavigation(AgentTask):
         return Evaluation(self.clip_obs(obs), reward.float(), done, done, metrics, {**ts, "distance": distance})
 
     def shapes(self, sim, ts):
-        return [Shape(ts["goal"][:, a], self.goal_radius, (80, 220, 120)) for a in range(self.num_agents)]
+        from rdpe_torch.render import TYPE_PALETTE  # noqa: PLC0415
+
+        # each goal in its agent's colour (the render draws agent i in palette colour i mod 10)
+        return [Shape(ts["goal"][:, a], self.goal_radius, tuple(int(c) for c in TYPE_PALETTE[a % len(TYPE_PALETTE)]))
+                for a in range(self.num_agents)]
 
     def scripted(self, sim, ts):
         state = sim.state

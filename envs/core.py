@@ -431,15 +431,26 @@ class EnvCore:
 
         return view_env(self, policy, **kw)
 
-    def render(self, worlds: Sequence[int] | None = None, size: int = 256) -> Tensor:
-        """``[B', H, W, 3]`` uint8 frames of the chosen worlds (all if None), task objects drawn."""
+    def render(self, worlds: Sequence[int] | None = None, size: int = 256, agent_radius: float | None = None) -> Tensor:
+        """``[B', H, W, 3]`` uint8 frames of the chosen worlds (all if None), task objects drawn.
+
+        Multi-agent tasks draw agent ``i`` as a disc of ``agent_radius`` pixels (default
+        ``max(2.5, size / 80)``) in palette colour ``i mod 10`` (bright on the dark background);
+        their goals take their agent's colour."""
         from rdpe_torch.render import Renderer  # noqa: PLC0415
 
         from .drawing import draw_shapes  # noqa: PLC0415
 
-        if getattr(self, "_renderer", None) is None or self._renderer.size != (size, size):
+        agents = getattr(self.task, "num_agents", None) is not None
+        if agent_radius is not None and not agent_radius > 0:
+            raise ValueError(f"agent_radius: expected a positive number of pixels, got {agent_radius!r}")
+        radius = (agent_radius or max(2.5, size / 80)) if agents else None
+        key = (size, radius)
+        if getattr(self, "_renderer", None) is None or getattr(self, "_renderer_key", None) != key:
             # a fixed speed scale (top speeds are ~1 unit/s): colors do not change with the other worlds or frames
-            self._renderer = Renderer.for_scene(self.sim, size=(size, size), value_range=(0.0, 1.0))
+            extra = {"color_by": "index", "radius": radius} if agents else {}
+            self._renderer = Renderer.for_scene(self.sim, size=(size, size), value_range=(0.0, 1.0), **extra)
+            self._renderer_key = key
         frames = self._renderer(self.sim.state, worlds)
         shapes = self.task.shapes(self.sim, self.task_state)
         if worlds is not None:
