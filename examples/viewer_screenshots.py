@@ -54,6 +54,9 @@ def main(argv=None) -> int:
             time.sleep(2)
             dismiss_notifications(driver)
             time.sleep(spec["settle"])
+            viewer.submit(viewer._toggle)  # pause: an idle browser answers the screenshot in time
+            time.sleep(3)
+            dismiss_notifications(driver)
             imageio.imwrite(out / name, screenshot(driver))
             print(f"wrote {out / name} ({spec['preset']}, {viewer.steps_done} steps)")
         finally:

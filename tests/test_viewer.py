@@ -181,3 +181,11 @@ def test_viewer_drag_sets_mouse_inputs_and_click_selects():
         assert "vel" in viewer.inspector.content
     finally:
         viewer.stop()
+
+
+def test_cli_view_checks_its_arguments_before_serving(capsys):
+    from rdpe_torch.cli import main  # noqa: PLC0415
+
+    assert main(["view", "nope"]) == 2 and "unknown 'nope'" in capsys.readouterr().err
+    assert main(["view", "gray_scott"]) == 2 and "no particles" in capsys.readouterr().err
+    assert main(["view", "boids", "--n", "0"]) == 2 and "--n" in capsys.readouterr().err

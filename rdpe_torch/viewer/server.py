@@ -522,7 +522,9 @@ class Viewer:
         if "/bonds" in self._lines and (not self.show_bonds or not len(visuals.bond_pairs(self.sim.rules, one, 0))):
             self._lines.pop("/bonds").remove()
         if self.trails is not None:
-            self.trails.push(pos3, alive)
+            if getattr(self, "_trail_step", None) != self.steps_done:  # paused: the trails stay as they are
+                self.trails.push(pos3, alive)
+                self._trail_step = self.steps_done
             start, end, age = self.trails.segments(torch.cat([self._half_box, torch.tensor([1.0])])[:3])
             if len(start):
                 fade = (1.0 - age / self.trail_length)[:, None]
