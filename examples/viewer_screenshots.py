@@ -22,7 +22,8 @@ from rdpe_torch.viewer import Viewer  # noqa: E402
 
 SHOTS = {
     "viewer_panel.png": dict(preset="particle_life", n=3000, kw={"point_size": 0.012}, settle=6.0),
-    "viewer_trails_3d.png": dict(preset="galaxy", n=1500, kw={"trails": 16, "trail_limit": 600, "point_size": 0.025}, settle=8.0),
+    "viewer_trails_3d.png": dict(preset="bouncing", n=150, kw={"trails": 30, "point_size": 0.04, "max_overhead": 0.5},
+                                 settle=7.0),
     "viewer_bonds.png": dict(preset="cloth", n=400, kw={"point_size": 0.02}, settle=5.0),
 }
 
@@ -48,11 +49,15 @@ def main(argv=None) -> int:
         if args.only and name not in args.only:
             continue
         sim = rt.make(spec["preset"], spec["n"], seed=1)
-        viewer = Viewer(sim, port=8600, verbose=False, max_fps=15, **spec["kw"]).start()
+        viewer = Viewer(sim, port=8600, verbose=False, max_fps=10, **spec["kw"])
+        viewer.running = False  # paused until the page is up (a busy machine takes long to open it)
+        viewer.start()
         driver = open_browser(viewer.url, 1280, 800)
         try:
-            time.sleep(2)
+            time.sleep(3)
             dismiss_notifications(driver)
+            viewer.submit(lambda: viewer._reset(None))
+            viewer.submit(viewer._toggle)
             time.sleep(spec["settle"])
             viewer.submit(viewer._toggle)  # pause: an idle browser answers the screenshot in time
             time.sleep(3)
