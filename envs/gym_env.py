@@ -256,6 +256,11 @@ class ParticleVectorEnv(VectorEnv):
         """The pure, differentiable step of these worlds (see :mod:`rdpe_envs.functional`)."""
         return self.core.functional()
 
+    def view(self, policy=None, **kw):
+        """Watch the environment act live in the browser: ``policy`` maps the observation tensor
+        ``[B, O]`` to actions ``[B, A]`` (None: random); see :func:`rdpe_torch.viewer.view_env`."""
+        return self.core.view(policy, **kw)
+
     def render(self):
         if self.render_mode != "rgb_array":
             return None
@@ -314,6 +319,11 @@ class ParticleEnv(gym.Env):
                             "but call reset() to start a new episode")
         obs, reward, terminated, truncated, info = self.vector.step(action[None])
         return obs[0].copy(), float(reward[0]), bool(terminated[0]), bool(truncated[0]), self._one(info)
+
+    def view(self, policy=None, **kw):
+        """Watch the environment act live in the browser: ``policy`` maps the observation tensor
+        ``[B, O]`` to actions ``[B, A]`` (None: random); see :func:`rdpe_torch.viewer.view_env`."""
+        return self.vector.core.view(policy, **kw)
 
     def render(self):
         frames = self.vector.render()
