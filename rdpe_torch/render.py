@@ -27,7 +27,7 @@ TYPE_PALETTE = torch.tensor(
      [140, 86, 75], [227, 119, 194], [127, 127, 127], [188, 189, 34], [23, 190, 207]],
     dtype=torch.uint8,
 )
-_VIRIDIS = torch.tensor(
+VIRIDIS = torch.tensor(
     [[68, 1, 84], [72, 40, 120], [62, 74, 137], [49, 104, 142], [38, 130, 142],
      [31, 158, 137], [53, 183, 121], [109, 205, 89], [180, 222, 44], [253, 231, 37]],
     dtype=torch.float32,
@@ -36,10 +36,10 @@ _VIRIDIS = torch.tensor(
 
 def colormap(values: Tensor) -> Tensor:
     """Viridis colors ``[..., 3]`` uint8 of values in [0, 1] (clamped)."""
-    t = values.clamp(0, 1) * (len(_VIRIDIS) - 1)
-    lo = t.floor().long().clamp(max=len(_VIRIDIS) - 2)
+    t = values.clamp(0, 1) * (len(VIRIDIS) - 1)
+    lo = t.floor().long().clamp(max=len(VIRIDIS) - 2)
     frac = (t - lo)[..., None]
-    cmap = _VIRIDIS.to(values.device)
+    cmap = VIRIDIS.to(values.device)
     return (cmap[lo] * (1 - frac) + cmap[lo + 1] * frac).round().to(torch.uint8)
 
 

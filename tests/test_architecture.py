@@ -26,10 +26,12 @@ def _layers() -> list[list[str]]:
 
 def _layer_of(module: Path, layers: list[list[str]]) -> int | None:
     rel = module.relative_to(PACKAGE).as_posix()
+    for i, entries in enumerate(layers):  # a file named in a row wins over its folder's row
+        if rel in entries:
+            return i
     for i, entries in enumerate(layers):
-        for entry in entries:
-            if rel == entry or (entry.endswith("/") and rel.startswith(entry)):
-                return i
+        if any(entry.endswith("/") and rel.startswith(entry) for entry in entries):
+            return i
     return None
 
 

@@ -25,7 +25,7 @@ import torch
 from torch import Tensor
 
 from .. import visuals
-from ..render import Renderer, _VIRIDIS
+from ..render import Renderer, VIRIDIS
 from . import panel
 
 SHAPES = {"disc": "circle", "sphere": "rounded", "sprite": "sparkle", "square": "square"}
@@ -590,7 +590,7 @@ class Viewer:
                             for label, rgb in lg.entries)
             html = f'<div style="font-size:12px">{items}</div>'
         elif lg.kind == "scale":
-            stops = ", ".join(f"rgb({int(r)},{int(g)},{int(b)})" for r, g, b in _VIRIDIS.tolist())
+            stops = ", ".join(f"rgb({int(r)},{int(g)},{int(b)})" for r, g, b in VIRIDIS.tolist())
             html = (f'<div style="font-size:12px">{lg.title}<div style="height:10px;background:linear-gradient(to right, '
                     f'{stops})"></div><span>{lg.low:.3g}</span><span style="float:right">{lg.high:.3g}</span></div>')
         else:
