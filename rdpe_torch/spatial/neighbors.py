@@ -31,6 +31,7 @@ from typing import Literal
 import torch
 from torch import Tensor
 
+from . import cpu_loop
 from .cells import SENTINEL_KEY, CellTable, SpatialHash, TableKind
 from .geometry import minimum_image
 from .grid import Grid
@@ -153,6 +154,8 @@ def compact_pairs(
 
     ``pos`` is ``[M, D]`` flat positions. With ``half`` each unordered pair appears once (the
     grid must be :attr:`Grid.half_shell_ok`); otherwise each ordered pair appears, self excluded.
+    On the CPU the compiled loop (:mod:`.cpu_loop`) builds them where it is available, else the
+    torch code below; both give the same pairs in the same order, bit for bit.
     """
     grid = table.grid
     device = pos.device
@@ -160,6 +163,20 @@ def compact_pairs(
     empty = torch.zeros(0, dtype=torch.int64, device=device)
     if num_alive == 0:
         return _Pairs(empty, empty, pos.new_zeros(0), empty if with_rank else None, 0, 0)
+    if half and not grid.half_shell_ok:
+        raise ValueError("half: this grid has a periodic axis of two cells; use the full list")
+    if cpu_loop.applies(pos):
+        found = cpu_loop.table_pairs(table, pos, radius, half=half, with_rank=with_rank, num_alive=num_alive)
+        return _Pairs(found.center, found.other, found.dist2, found.rank, num_alive, found.occupancy)
+    return _compact_pairs_torch(table, pos, radius, num_alive, half, with_rank, chunk_size)
+
+
+def _compact_pairs_torch(table: CellTable, pos: Tensor, radius: float, num_alive: int, half: bool, with_rank: bool,
+                         chunk_size: int) -> _Pairs:
+    """:func:`compact_pairs` in torch: ``repeat_interleave`` over the cell runs, in chunks."""
+    grid = table.grid
+    device = pos.device
+    empty = torch.zeros(0, dtype=torch.int64, device=device)
     keys = table.keys[:num_alive]
     _, inverse, counts = torch.unique_consecutive(keys, return_inverse=True, return_counts=True)
     cell_first = _exclusive_cumsum(counts)

@@ -27,6 +27,8 @@ from typing import Callable
 import torch
 from torch import Tensor
 
+from . import cpu_loop
+from .cells import SpatialHash
 from .geometry import minimum_image
 from .grid import CELL_MARGIN, Grid
 
@@ -254,6 +256,29 @@ def _test_candidates(pos: Tensor, radius: float, grid: Grid, order: Tensor, star
     return PairList(first, second, torch.cat(dist2s))
 
 
+def cell_table(pos: Tensor, grid: Grid, world: Tensor | None, num_worlds: int):
+    """The Morton cell table of ``pos`` for the compiled CPU loop, or None where the loop does not
+    serve these positions (not the CPU, another dtype, unavailable, or cells beyond a Morton key)."""
+    if not cpu_loop.applies(pos) or (world is None and num_worlds > 1):
+        return None
+    try:
+        hashing = SpatialHash(grid, num_worlds)
+    except ValueError:  # too many cells or worlds for an int64 Morton key (the runs need none)
+        return None
+    return hashing.build(pos, world=None if world is None else world.to(torch.int64))
+
+
+def _table_pair_list(table, pos: Tensor, radius: float, half: bool, by_first: bool) -> PairList:
+    """:func:`pair_list` by the compiled loop over ``table`` (original indices throughout)."""
+    if by_first:  # centers in index order; a half list keeps the neighbors of larger index
+        visit = torch.empty_like(table.order)
+        visit[table.order] = torch.arange(table.order.shape[0])
+        found = cpu_loop.table_pairs(table, pos, radius, visit=visit, original=True, upper_only=half)
+    else:
+        found = cpu_loop.table_pairs(table, pos, radius, half=half, original=True)
+    return PairList(found.center, found.other, found.dist2)
+
+
 def pair_list(
     pos: Tensor,
     radius: float,
@@ -278,6 +303,10 @@ def pair_list(
             cell order: a little less locality, no sort needed to group them).
         subdivisions: fine x cells per coarse cell.
         chunk_size: candidates processed at a time (bounds temporaries; about 20 bytes each).
+
+    On the CPU the compiled loop (:mod:`.cpu_loop`) builds the list over the engine's Morton
+    cell table where it is available (the same pairs and squared distances; cell order, not
+    row order; ``subdivisions`` and ``chunk_size`` do not apply); else the torch code by runs.
     """
     grid.check_radius(radius)
     if half and not grid.half_shell_ok:
@@ -287,6 +316,9 @@ def pair_list(
     sub = int(subdivisions)
     if sub < 1:
         raise ValueError(f"subdivisions: expected a positive int, got {subdivisions!r}")
+    table = cell_table(pos, grid, world, num_worlds)
+    if table is not None:
+        return _table_pair_list(table, pos, radius, half, by_first)
     rows = _sort_rows(pos, grid, world, num_worlds, sub)
     start, count = _candidate_runs(pos, radius, grid, rows, half)
     return _test_candidates(pos, radius, grid, rows.order, start, count, half, by_first, chunk_size)

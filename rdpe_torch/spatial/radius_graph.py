@@ -21,7 +21,7 @@ from torch import Tensor
 from .cells import SpatialHash
 from .grid import Grid
 from .neighbors import DEFAULT_CHUNK, Strategy, capped_pairs, check_cap
-from .pairs import pair_list
+from .pairs import cell_table, pair_list
 
 
 def lexicographic_order(first: Tensor, second: Tensor, n: int) -> Tensor:
@@ -150,6 +150,25 @@ def radius_graph(
                              sort, chunk_size)
 
 
+def _compiled_lists(table, x: Tensor, r: float, half: bool, loop: bool, sort: bool,
+                    center_row: int) -> tuple[Tensor | None, Tensor | None, Tensor | None, bool]:
+    """``(edges, i, j, loops_left)`` by the compiled CPU loop. With ``sort``: ``edges [2, E]``
+    sorted, center in row ``center_row``, self loops in place (rows placed and sorted in C, no
+    global sort); else ``i, j`` in cell order, half lists oriented ``i < j``, and ``loops_left``
+    says whether self loops still have to be appended."""
+    from . import cpu_loop  # noqa: PLC0415
+
+    if sort:
+        return cpu_loop.sorted_edges(table, x, r, upper_only=half, self_loops=loop, center_row=center_row), None, None, False
+    if half and table.grid.half_shell_ok:
+        found = cpu_loop.table_pairs(table, x, r, half=True, original=True, orient=True, with_dist2=False,
+                                     num_alive=x.shape[0])
+    else:
+        found = cpu_loop.table_pairs(table, x, r, original=True, upper_only=half, with_dist2=False,
+                                     num_alive=x.shape[0])
+    return None, found.center, found.other, loop
+
+
 def _radius_graph(x, r, batch, loop, max_num_neighbors, flow, num_workers, batch_size, box, strategy, half, sort,
                   chunk_size) -> Tensor:
     num_worlds = _check_points(x, batch, batch_size)
@@ -174,6 +193,12 @@ def _radius_graph(x, r, batch, loop, max_num_neighbors, flow, num_workers, batch
             keep = i < j
             i, j = i[keep], j[keep]
         sort = sort and loop  # rows come sorted from the kernel; only self loops still need placing
+    elif (table := cell_table(x, grid, world, num_worlds)) is not None:
+        # the compiled CPU loop over the Morton cell table: rows come sorted, self loops in place
+        center_row = 0 if half or flow == "target_to_source" else 1
+        edges, i, j, loop = _compiled_lists(table, x, r, half, loop, sort, center_row)
+        if edges is not None:
+            return edges
     else:
         use_half = half and grid.half_shell_ok
         symmetric = sort and not use_half and not loop and n < 2**31
