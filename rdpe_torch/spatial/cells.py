@@ -29,6 +29,7 @@ from ..constants import constant
 
 from .grid import Grid
 from .morton import morton_encode
+from .recent import Recent
 
 SENTINEL_KEY = 1 << 62
 """Key of dead particles: above every real key (real keys use at most 62 bits)."""
@@ -196,7 +197,10 @@ class SpatialHash:
                 Must be in ``[0, num_worlds)``; out-of-range ids are not checked here.
 
         Returns:
-            The :class:`CellTable`. No host synchronization happens here.
+            The :class:`CellTable`. No host synchronization happens here. On the CPU the last
+            two tables are kept and returned again for bitwise-equal inputs (:mod:`.recent`):
+            a state hashed twice (the step and a reward's neighbor count, the step and its edge
+            lists) is sorted once. Treat the table as read-only.
         """
         grid = self.grid
         if pos.dim() == 3:
@@ -221,6 +225,17 @@ class SpatialHash:
         if flat.shape[-1] != grid.dim:
             raise ValueError(f"pos: expected {grid.dim} coordinates per particle, got {flat.shape[-1]}")
 
+        options = (grid, self.num_worlds, self.table)
+        inputs = (flat, world, None if alive is None else alive.reshape(-1))
+        found = _recent_tables.get(options, inputs)
+        if found is not None:
+            return found
+        table = self._build(flat, world, alive)
+        _recent_tables.put(options, inputs, table, table.num_particles)
+        return table
+
+    def _build(self, flat: Tensor, world: Tensor, alive: Tensor | None) -> CellTable:
+        grid = self.grid
         cells = grid.cell_coords(flat)
         keys = (world << (grid.dim * grid.morton_bits)) | morton_encode(cells)
         if alive is not None:
@@ -230,3 +245,21 @@ class SpatialHash:
         if self.uses_dense(flat.shape[0]):
             start, end = self._dense_runs(keys, cells, world, alive)
         return CellTable(grid, self.num_worlds, order, keys, cells[order], world[order], start, end)
+
+
+_recent_tables = Recent(size=2)
+"""The last tables built on the CPU, by hashes of any instance (see :meth:`SpatialHash.build`)."""
+
+_SHARED: dict[tuple, SpatialHash] = {}
+
+
+def shared_hash(grid: Grid, num_worlds: int = 1, table: TableKind = "auto") -> SpatialHash:
+    """A :class:`SpatialHash` kept per ``(grid, num_worlds, table)`` (its cell keys and their
+    order are made once), for callers that are handed a grid each call rather than a hash."""
+    key = (grid, num_worlds, table)
+    hashing = _SHARED.get(key)
+    if hashing is None:
+        if len(_SHARED) >= 16:
+            _SHARED.pop(next(iter(_SHARED)))
+        hashing = _SHARED[key] = SpatialHash(grid, num_worlds, table)
+    return hashing

@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import contextlib
 import ctypes
+import functools
 import hashlib
 import os
 import platform
@@ -193,6 +194,7 @@ def applies(pos: Tensor) -> bool:
     return pos.device.type == "cpu" and pos.dtype in (torch.float32, torch.float64) and available()
 
 
+@functools.lru_cache(maxsize=None)
 def torch_fuses() -> bool:
     """Whether torch's CPU ``addcmul`` (the torch path's ``d^2`` accumulation) rounds once per
     multiply-add here: its AVX2 and AVX-512 kernels are built with FMA; the loop does the same, so

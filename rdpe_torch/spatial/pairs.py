@@ -28,8 +28,9 @@ import torch
 from torch import Tensor
 
 from . import cpu_loop
-from .cells import SpatialHash
+from .cells import shared_hash
 from .geometry import minimum_image
+from .recent import Recent
 from .grid import CELL_MARGIN, Grid
 
 DEFAULT_SUBDIVISIONS = 4
@@ -262,7 +263,7 @@ def cell_table(pos: Tensor, grid: Grid, world: Tensor | None, num_worlds: int):
     if not cpu_loop.applies(pos) or (world is None and num_worlds > 1):
         return None
     try:
-        hashing = SpatialHash(grid, num_worlds)
+        hashing = shared_hash(grid, num_worlds)
     except ValueError:  # too many cells or worlds for an int64 Morton key (the runs need none)
         return None
     return hashing.build(pos, world=None if world is None else world.to(torch.int64))
@@ -307,6 +308,8 @@ def pair_list(
     On the CPU the compiled loop (:mod:`.cpu_loop`) builds the list over the engine's Morton
     cell table where it is available (the same pairs and squared distances; cell order, not
     row order; ``subdivisions`` and ``chunk_size`` do not apply); else the torch code by runs.
+    The last two results are kept and returned again for bitwise-equal inputs (treat the
+    returned tensors as read-only).
     """
     grid.check_radius(radius)
     if half and not grid.half_shell_ok:
@@ -316,9 +319,21 @@ def pair_list(
     sub = int(subdivisions)
     if sub < 1:
         raise ValueError(f"subdivisions: expected a positive int, got {subdivisions!r}")
-    table = cell_table(pos, grid, world, num_worlds)
+    compiled = cpu_loop.applies(pos)
+    options = (float(radius), grid, num_worlds, half, by_first, sub, chunk_size, compiled)
+    found = _recent.get(options, (pos, world))
+    if found is not None:
+        return found
+    table = cell_table(pos, grid, world, num_worlds) if compiled else None
     if table is not None:
-        return _table_pair_list(table, pos, radius, half, by_first)
-    rows = _sort_rows(pos, grid, world, num_worlds, sub)
-    start, count = _candidate_runs(pos, radius, grid, rows, half)
-    return _test_candidates(pos, radius, grid, rows.order, start, count, half, by_first, chunk_size)
+        found = _table_pair_list(table, pos, radius, half, by_first)
+    else:
+        rows = _sort_rows(pos, grid, world, num_worlds, sub)
+        start, count = _candidate_runs(pos, radius, grid, rows, half)
+        found = _test_candidates(pos, radius, grid, rows.order, start, count, half, by_first, chunk_size)
+    _recent.put(options, (pos, world), found, found.first.shape[0])
+    return found
+
+
+_recent = Recent(size=2)
+"""The last :func:`pair_list` results (see :mod:`.recent`)."""
