@@ -1,0 +1,162 @@
+"""CPU Lennard-Jones NVE against JAX-MD, one thread each, timed in one run.
+
+Workload (the issue's): 864 atoms on an fcc lattice (6 x 6 x 6 cells of 4), density 0.8442
+sigma^-3, cutoff 2.5 sigma, float64, velocity Verlet at dt 0.005, a periodic cube. Ours: a
+:class:`rdpe_torch.Simulation` with ``LennardJones`` and ``WrapWalls``; its lists are rebuilt
+every step (no Verlet skin). JAX-MD (if ``--jax-python`` names an interpreter with jax-md):
+``energy.lennard_jones_neighbor_list`` (skin ``dr_threshold`` 0.3, its default smoothing from
+r_onset 2.0 to 2.5) with ``simulate.nve``, the step and the list update in one ``jax.jit``.
+
+The two sides alternate in blocks of ``--steps`` steps (JAX-MD in a child process driven line by
+line), so the load of a shared machine falls on both alike; each figure is the median over
+blocks after a warm-up block (JAX's compilation included in the warm-up).
+
+Run: ``python benchmarks/lj_cpu.py [--jax-python /path/to/python] [--blocks 7] [--steps 50]``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import statistics
+import subprocess
+import sys
+import time
+
+DENSITY, CELLS, CUTOFF, DT = 0.8442, 6, 2.5, 0.005
+
+_JAX_CHILD = r"""
+import os, sys, time
+import numpy as onp
+import jax
+jax.config.update("jax_enable_x64", True)
+import jax.numpy as jnp
+from jax_md import energy, simulate, space
+cells, density, cutoff, dt = int(sys.argv[1]), float(sys.argv[2]), float(sys.argv[3]), float(sys.argv[4])
+a = (4.0 / density) ** (1.0 / 3.0)
+basis = onp.array([[0, 0, 0], [0.5, 0.5, 0], [0.5, 0, 0.5], [0, 0.5, 0.5]])
+grid = onp.stack(onp.meshgrid(*[onp.arange(cells)] * 3, indexing="ij"), -1).reshape(-1, 1, 3)
+R = jnp.asarray(((grid + basis) * a).reshape(-1, 3), dtype=jnp.float64)
+box = cells * a
+displacement, shift = space.periodic(box)
+neighbor_fn, energy_fn = energy.lennard_jones_neighbor_list(displacement, box, r_cutoff=cutoff, dr_threshold=0.3)
+init_fn, apply_fn = simulate.nve(energy_fn, shift, dt=dt)
+nbrs = neighbor_fn.allocate(R)
+state = init_fn(jax.random.PRNGKey(0), R, kT=0.722, neighbor=nbrs)
+
+@jax.jit
+def step(state, nbrs):
+    state = apply_fn(state, neighbor=nbrs)
+    return state, nbrs.update(state.position)
+
+print("ready", R.shape[0], flush=True)
+for line in sys.stdin:
+    n = int(line)
+    state, nbrs = step(state, nbrs)
+    state.position.block_until_ready()
+    t = time.perf_counter()
+    for _ in range(n):
+        state, nbrs = step(state, nbrs)
+    state.position.block_until_ready()
+    ms = (time.perf_counter() - t) / n * 1e3
+    print(f"{ms} {bool(nbrs.did_buffer_overflow)}", flush=True)
+"""
+
+
+def fcc(cells: int, density: float):
+    import torch  # noqa: PLC0415
+
+    a = (4.0 / density) ** (1.0 / 3.0)
+    basis = torch.tensor([[0, 0, 0], [0.5, 0.5, 0], [0.5, 0, 0.5], [0, 0.5, 0.5]], dtype=torch.float64)
+    grid = torch.stack(torch.meshgrid(*[torch.arange(cells, dtype=torch.float64)] * 3, indexing="ij"), -1)
+    return ((grid.reshape(-1, 1, 3) + basis) * a).reshape(-1, 3), cells * a
+
+
+def ours():
+    import torch  # noqa: PLC0415
+
+    import rdpe_torch as rt  # noqa: PLC0415
+    from rdpe_torch import rules as R  # noqa: PLC0415
+
+    pos, side = fcc(CELLS, DENSITY)
+    n = pos.shape[0]
+    sim = rt.Simulation(n, [R.LennardJones(epsilon=1.0, sigma=1.0, cutoff=CUTOFF), R.WrapWalls()],
+                        bounds=(0.0, side), dt=DT, integrator="verlet", dtype=torch.float64, seed=0)
+    gen = torch.Generator().manual_seed(0)
+    vel = torch.randn(n, 3, generator=gen, dtype=torch.float64) * 0.722 ** 0.5
+    vel -= vel.mean(0)
+    sim.set_state(sim.state.replace(pos=pos[None].clone(), vel=vel[None]))
+    return sim
+
+
+def main(argv=None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--jax-python", default=None, help="an interpreter with jax-md 0.2.29 (default: ours only)")
+    parser.add_argument("--blocks", type=int, default=7)
+    parser.add_argument("--steps", type=int, default=50)
+    parser.add_argument("--out", default=None, help="write the figures as JSON here")
+    args = parser.parse_args(argv)
+
+    import torch  # noqa: PLC0415
+
+    from rdpe_torch.spatial import cpu_loop  # noqa: PLC0415
+    from rdpe_torch.threads import set_threads  # noqa: PLC0415
+
+    set_threads(1)
+    torch.set_num_threads(1)
+    sim = ours()
+    child = None
+    if args.jax_python:
+        env = dict(os.environ, XLA_FLAGS="--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1",
+                   OMP_NUM_THREADS="1", JAX_PLATFORMS="cpu")
+        child = subprocess.Popen([args.jax_python, "-c", _JAX_CHILD, str(CELLS), str(DENSITY), str(CUTOFF), str(DT)],
+                                 stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True, env=env)
+        print("jax-md:", child.stdout.readline().strip(), flush=True)
+
+    def block_ours() -> float:
+        t = time.perf_counter()
+        sim.run(args.steps)
+        return (time.perf_counter() - t) / args.steps * 1e3
+
+    def block_jax() -> tuple[float, bool]:
+        child.stdin.write(f"{args.steps}\n")
+        child.stdin.flush()
+        ms, overflow = child.stdout.readline().split()
+        return float(ms), overflow == "True"
+
+    def total_energy() -> float:
+        return float(sim.energy()["total"].sum())
+
+    energy0 = total_energy()
+    block_ours()  # warm-up
+    if child:
+        block_jax()
+    mine, theirs, overflowed = [], [], False
+    for _ in range(args.blocks):
+        mine.append(block_ours())
+        if child:
+            ms, over = block_jax()
+            theirs.append(ms)
+            overflowed |= over
+    energy1 = total_energy()
+    load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
+    result = {"atoms": sim.num_particles, "ours_ms_per_step": statistics.median(mine), "cpu_loop": cpu_loop.status(),
+              "backend": sim.backend.name, "load_1min": load, "blocks": args.blocks, "steps_per_block": args.steps,
+              "energy_start": energy0, "energy_end": energy1}
+    line = f"LJ {sim.num_particles} atoms fcc, float64, 1 thread: ours {result['ours_ms_per_step']:.2f} ms/step"
+    if child:
+        result["jax_md_ms_per_step"] = statistics.median(theirs)
+        result["jax_md_overflow"] = overflowed
+        result["ratio"] = result["ours_ms_per_step"] / result["jax_md_ms_per_step"]
+        line += f", JAX-MD {result['jax_md_ms_per_step']:.2f} ms/step ({result['ratio']:.2f}x)"
+        child.stdin.close()
+        child.wait(timeout=60)
+    print(line + f" (load {load:.1f}; compiled loop: {result['cpu_loop']})")
+    if args.out:
+        with open(args.out, "w") as f:
+            json.dump(result, f, indent=2)
+
+
+if __name__ == "__main__":
+    main()
