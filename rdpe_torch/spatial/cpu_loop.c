@@ -46,6 +46,9 @@ typedef struct {
     int64_t self_loops;     /* 1: the center is its own neighbor (dist2 0), in candidate order */
     int64_t orient;         /* 1 (half lists, original indices): write (min, max) of each pair */
     int64_t fused;          /* 1: accumulate d^2 with fused multiply-adds (as torch's addcmul does on AVX2) */
+    int64_t cull;           /* 1: skip a cell whose box lies farther than the radius from the center */
+    const double *origin;   /* [D] lower corner of cell 0 (for cull) */
+    const double *cell_size;/* [D] cell edge lengths (for cull) */
 } Query;
 
 typedef struct {
@@ -91,8 +94,10 @@ static int64_t lower_bound(const int64_t *keys, int64_t n, int64_t key) {
 }
 
 /* The runs [start, end) of the cells around sorted position c, one per offset (empty outside
- * open axes). Returns the number of runs (offsets visited). */
-static int64_t cell_runs(const Query *q, int64_t c, int64_t *start, int64_t *end) {
+ * open axes), and each cell's box [lo, hi) per axis in unwrapped coordinates around c's cell
+ * (infinite where the box is unbounded: the clamped edge cells of open axes, and periodic axes
+ * of one or two cells, whose one cell lies on both sides). Returns the number of runs. */
+static int64_t cell_runs(const Query *q, int64_t c, int64_t *start, int64_t *end, double *lo, double *hi) {
     const int64_t dim = q->dim;
     const int64_t *cell = q->cells + c * dim;
     const int64_t w = q->world[c];
@@ -105,6 +110,12 @@ static int64_t cell_runs(const Query *q, int64_t c, int64_t *start, int64_t *end
         for (int64_t a = 0; a < dim; ++a) {
             int64_t v = cell[a] + off[a];
             const int64_t n = q->shape[a];
+            if (q->cull) {
+                const double size = q->cell_size[a], base = q->origin[a] + (double)v * size;
+                const int unbounded = q->periodic[a] && n <= 2;
+                lo[count * 3 + a] = unbounded || (!q->periodic[a] && v <= 0) ? -INFINITY : base;
+                hi[count * 3 + a] = unbounded || (!q->periodic[a] && v >= n - 1) ? INFINITY : base + size;
+            }
             if (q->periodic[a]) {
                 v %= n;
                 if (v < 0) v += n;
@@ -154,6 +165,9 @@ int64_t NAME(const Query *q, const T *restrict pos, double radius2, Output *out)
     int64_t *restrict o_rank = out->rank, *restrict o_count = out->row_count;                        \
     T *restrict o_d2 = (T *)out->dist2;                                                              \
     int64_t start[MAX_OFFSETS], end[MAX_OFFSETS];                                                    \
+    double lo[MAX_OFFSETS * 3], hi[MAX_OFFSETS * 3];                                                 \
+    const int cull = (int)q->cull;                                                                   \
+    const double cull2 = radius2 * (1.0 + 1e-4); /* slack far above the dtype's rounding */          \
     int64_t runs = 0, cached = -1;                                                                   \
     int64_t written = 0;                                                                             \
     int64_t v = out->next;                                                                           \
@@ -165,19 +179,35 @@ int64_t NAME(const Query *q, const T *restrict pos, double radius2, Output *out)
         if (cached < 0 || world[cached] != world[c] || cells[cached * dim] != cells[c * dim]         \
             || cells[cached * dim + 1] != cells[c * dim + 1]                                         \
             || (dim == 3 && cells[cached * dim + 2] != cells[c * dim + 2])) {                        \
-            runs = cell_runs(q, c, start, end);                                                      \
+            runs = cell_runs(q, c, start, end, lo, hi);                                              \
             cached = c;                                                                              \
             const int64_t own = end[self_index] - start[self_index];                                 \
             if (own > occupancy) occupancy = own;                                                    \
         }                                                                                            \
         const T xi0 = pos[c * dim], xi1 = pos[c * dim + 1], xi2 = dim == 3 ? pos[c * dim + 2] : 0;    \
         const int64_t ci = order ? order[c] : c;                                                     \
+        double xc[3] = {(double)xi0, (double)xi1, (double)xi2};                                      \
+        if (cull) { /* the center in its own cell's period (positions need not be wrapped) */        \
+            for (int64_t a = 0; a < dim; ++a) if (q->periodic[a]) {                                  \
+                const double L = q->lengths[a];                                                      \
+                xc[a] -= L * floor((xc[a] - q->origin[a]) / L);                                      \
+            }                                                                                        \
+        }                                                                                            \
         const int64_t row_begin = written;                                                           \
         int64_t rank = 0;                                                                            \
         int full = 0;                                                                                \
         for (int64_t k = 0; k < runs && !full; ++k) {                                                \
             const int64_t s = (half && k == 0) ? c + 1 : start[k];                                   \
             const int64_t e = end[k];                                                                \
+            if (cull && e > s) {                                                                     \
+                double gap2 = 0;                                                                     \
+                for (int64_t a = 0; a < dim; ++a) {                                                  \
+                    const double below = lo[k * 3 + a] - xc[a], above = xc[a] - hi[k * 3 + a];        \
+                    const double g = below > 0 ? below : above > 0 ? above : 0;                      \
+                    gap2 += g * g;                                                                   \
+                }                                                                                    \
+                if (gap2 > cull2) continue;                                                          \
+            }                                                                                        \
             for (int64_t o = s; o < e; ++o) {                                                        \
                 const int is_self = o == c;                                                          \
                 if (is_self && !self_loops) continue;                                                \
@@ -287,4 +317,4 @@ DEFINE_PAIRS(rdpe_pairs_f32, float, fmaf)
 DEFINE_PAIRS(rdpe_pairs_f64, double, fma)
 
 /* The version of this interface (checked by the loader against the Python side). */
-int64_t rdpe_cpu_loop_version(void) { return 1; }
+int64_t rdpe_cpu_loop_version(void) { return 2; }

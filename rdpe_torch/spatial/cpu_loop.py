@@ -39,7 +39,7 @@ import torch
 from torch import Tensor
 
 _SOURCE = Path(__file__).with_name("cpu_loop.c")
-_VERSION = 1
+_VERSION = 2
 _FLAGS = ["-O3", "-march=native", "-ffp-contract=off", "-fno-fast-math", "-fPIC", "-shared", "-std=c99"]
 _PORTABLE_FLAGS = [f for f in _FLAGS if f != "-march=native"]
 
@@ -57,7 +57,7 @@ class _Query(ctypes.Structure):
         ("lengths", "p"), ("offsets", "p"), ("num_offsets", "i"), ("self_slot", "i"), ("tstart", "p"),
         ("tend", "p"), ("num_cells", "i"), ("keys", "p"), ("key_shift", "i"), ("half", "i"), ("visit", "p"),
         ("num_visit", "i"), ("order", "p"), ("original", "i"), ("upper_only", "i"),
-        ("self_loops", "i"), ("orient", "i"), ("fused", "i"),
+        ("self_loops", "i"), ("orient", "i"), ("fused", "i"), ("cull", "i"), ("origin", "p"), ("cell_size", "p"),
     )]
 
 
@@ -265,6 +265,8 @@ def table_pairs(table, pos: Tensor, radius: float, *, half: bool = False, visit:
     shape = torch.tensor(grid.shape, dtype=torch.int64)
     periodic = torch.tensor([int(p) for p in grid.periodic], dtype=torch.int64)
     lengths = torch.tensor(grid.lengths, dtype=torch.float64)
+    origin = torch.tensor(grid.origin, dtype=torch.float64)
+    cell_size = torch.tensor(grid.cell_size, dtype=torch.float64)
     num_visit = num_alive if visit is None else visit.shape[0]
     if visit is not None:
         visit = visit.to(torch.int64).contiguous()
