@@ -256,3 +256,50 @@ def test_pairs_exactly_at_the_cutoff_are_excluded(dim):
     assert bool((got.dist2 < 0.25).all())
     edges = radius_graph(pos, 0.5, flow="target_to_source")
     assert torch.equal(edges, brute_force_pairs(pos, 0.5, dtype=torch.float32))
+
+
+@needs_loop
+@pytest.mark.parametrize("dim", [2, 3])
+def test_pairs_just_inside_the_radius_across_cell_faces_edges_and_corners(dim):
+    """Isolated pairs at 0.999 r in random directions from random places in their cells: the
+    skipping of out-of-reach cells must never drop one (it may only skip cells beyond r)."""
+    gen = torch.Generator().manual_seed(6)
+    radius, per_axis = 0.1, 12 if dim == 3 else 40
+    axes = [torch.arange(per_axis, dtype=torch.float64) * 0.5] * dim  # 5 r apart: no pair between sites
+    sites = torch.stack(torch.meshgrid(*axes, indexing="ij"), -1).reshape(-1, dim)
+    sites = sites + torch.rand(sites.shape, generator=gen, dtype=torch.float64) * 0.1
+    direction = torch.randn(sites.shape, generator=gen, dtype=torch.float64)
+    partner = sites + 0.999 * radius * direction / direction.norm(dim=1, keepdim=True)
+    pos = torch.cat([sites, partner])
+    m = sites.shape[0]
+    expected = torch.stack([torch.arange(m), torch.arange(m) + m])
+    assert torch.equal(radius_graph(pos, radius, half=True), expected)
+
+
+@needs_loop
+@pytest.mark.parametrize("dim", [2, 3])
+def test_periodic_positions_outside_the_box_are_served_as_their_images(dim):
+    """``box`` positions need not be wrapped: shifted by whole periods, the same graph."""
+    gen = torch.Generator().manual_seed(7)
+    side, radius = 1.0, 0.1
+    pos = torch.rand(400, dim, generator=gen, dtype=torch.float64) * side
+    shifted = pos + torch.randint(-3, 4, pos.shape, generator=gen).to(torch.float64) * side
+    reference = brute_force_pairs(pos, radius, box=[side] * dim)
+    got, ref = both(lambda: radius_graph(shifted, radius, box=side, flow="target_to_source"))
+    assert torch.equal(got, ref)
+    assert set(map(tuple, got.t().tolist())) == set(map(tuple, reference.t().tolist()))
+
+
+@needs_loop
+@pytest.mark.parametrize("box", [[0.14, 0.18, 0.5], [0.18, 0.5, 0.18], [0.5, 0.14], [0.18, 0.4]])
+def test_small_periodic_boxes_of_one_and_two_cells(box):
+    """Periodic axes of one or two cells: the one other cell lies on both sides of a particle
+    (the half shell does not apply, the cell boxes are unbounded there)."""
+    dim, radius = len(box), 0.07
+    gen = torch.Generator().manual_seed(8)
+    pos = torch.rand(300, dim, generator=gen, dtype=torch.float64) * torch.tensor(box, dtype=torch.float64)
+    reference = brute_force_pairs(pos, radius, box=box)
+    for half in (False, True):
+        got, ref = both(lambda: radius_graph(pos, radius, box=box, half=half, flow="target_to_source"))
+        assert torch.equal(got, ref)
+    assert torch.equal(radius_graph(pos, radius, box=box, flow="target_to_source"), reference)
