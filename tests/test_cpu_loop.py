@@ -145,10 +145,13 @@ def test_radius_graph_equals_the_torch_path_and_brute_force(kind, dim, periodic)
 @pytest.mark.parametrize("dim", [2, 3])
 @pytest.mark.parametrize("periodic", [False, True])
 @pytest.mark.parametrize("by_first", [False, True])
-def test_pair_list_same_pairs_and_distances(dim, periodic, by_first):
+def test_pair_list_equals_the_torch_path_bitwise(dim, periodic, by_first):
+    """The edge backend's lists: the same pairs in the same order with the same distances, so
+    that the sums over them (index_add in edge order) are bitwise the same on both paths."""
     pos, grid, radius = scene("clustered", dim, periodic, dtype=torch.float64, n=500)
     world = torch.randint(0, 3, (pos.shape[0],), generator=torch.Generator().manual_seed(4))
     got, ref = both(lambda: pair_list(pos, radius, grid, world, 3, half=grid.half_shell_ok, by_first=by_first))
+    assert torch.equal(got.first, ref.first) and torch.equal(got.second, ref.second) and torch.equal(got.dist2, ref.dist2)
     n = pos.shape[0]
 
     def keyed(p):

@@ -316,5 +316,59 @@ int64_t rdpe_place_rows(int64_t num, const int64_t *restrict counts, const int64
 DEFINE_PAIRS(rdpe_pairs_f32, float, fmaf)
 DEFINE_PAIRS(rdpe_pairs_f64, double, fma)
 
+/* pair_list's candidate test (pairs.py, _test_candidates) in C: centers visited in order (`visit`,
+ * or 0..num-1), each center's `runs` runs [start, start + count) of sorted positions tested in
+ * order with the same arithmetic as the torch code; a full list drops the center itself. Writes
+ * order[center], order[other] and dist2 of the pairs kept; returns the pairs written and sets
+ * *next to the first visit index not written (rows are written whole). */
+#define DEFINE_RUN_PAIRS(NAME, T, FMA)                                                                  \
+int64_t NAME(int64_t dim, int64_t num, const T *restrict pos, const int32_t *restrict start,             \
+             const int32_t *restrict count, int64_t runs, const int64_t *restrict visit,                 \
+             const int64_t *restrict periodic, const double *restrict lengths, double radius2,          \
+             int64_t half, int64_t fused, const int64_t *restrict order, int64_t capacity,              \
+             int64_t *restrict first, int64_t *restrict second, T *restrict dist2_out,                   \
+             int64_t *restrict next) {                                                                  \
+    const T r2 = (T)radius2;                                                                         \
+    const int w0 = (int)periodic[0], w1 = (int)periodic[1], w2 = dim == 3 ? (int)periodic[2] : 0;     \
+    const T len0 = (T)lengths[0], len1 = (T)lengths[1], len2 = dim == 3 ? (T)lengths[2] : (T)1;       \
+    int64_t written = 0, k = *next;                                                                  \
+    for (; k < num; ++k) {                                                                           \
+        const int64_t c = visit ? visit[k] : k;                                                      \
+        const T *xi = pos + c * dim;                                                                 \
+        const int64_t row_begin = written;                                                           \
+        int full = 0;                                                                                \
+        for (int64_t j = 0; j < runs && !full; ++j) {                                                \
+            const int64_t s = start[c * runs + j], e = s + count[c * runs + j];                      \
+            for (int64_t o = s; o < e; ++o) {                                                        \
+                if (!half && o == c) continue;                                                       \
+                const T *xj = pos + o * dim;                                                         \
+                T d = xj[0] - xi[0];                                                                 \
+                if (w0) d = d - len0 * (T)floor((double)(d / len0 + (T)0.5));                        \
+                T dist2 = d * d;                                                                     \
+                d = xj[1] - xi[1];                                                                   \
+                if (w1) d = d - len1 * (T)floor((double)(d / len1 + (T)0.5));                        \
+                dist2 = fused ? FMA(d, d, dist2) : dist2 + d * d;                                    \
+                if (dim == 3) {                                                                      \
+                    d = xj[2] - xi[2];                                                               \
+                    if (w2) d = d - len2 * (T)floor((double)(d / len2 + (T)0.5));                    \
+                    dist2 = fused ? FMA(d, d, dist2) : dist2 + d * d;                                \
+                }                                                                                    \
+                if (!(dist2 < r2)) continue;                                                         \
+                if (written >= capacity) { full = 1; break; }                                        \
+                first[written] = order[c];                                                           \
+                second[written] = order[o];                                                          \
+                dist2_out[written] = dist2;                                                          \
+                ++written;                                                                           \
+            }                                                                                        \
+        }                                                                                            \
+        if (full) { written = row_begin; break; }                                                    \
+    }                                                                                                \
+    *next = k;                                                                                       \
+    return written;                                                                                  \
+}
+
+DEFINE_RUN_PAIRS(rdpe_run_pairs_f32, float, fmaf)
+DEFINE_RUN_PAIRS(rdpe_run_pairs_f64, double, fma)
+
 /* The version of this interface (checked by the loader against the Python side). */
-int64_t rdpe_cpu_loop_version(void) { return 2; }
+int64_t rdpe_cpu_loop_version(void) { return 3; }

@@ -39,7 +39,7 @@ import torch
 from torch import Tensor
 
 _SOURCE = Path(__file__).with_name("cpu_loop.c")
-_VERSION = 2
+_VERSION = 3
 _FLAGS = ["-O3", "-march=native", "-ffp-contract=off", "-fno-fast-math", "-fPIC", "-shared", "-std=c99"]
 _PORTABLE_FLAGS = [f for f in _FLAGS if f != "-march=native"]
 
@@ -141,6 +141,12 @@ def _load() -> ctypes.CDLL:
             fn = getattr(library, name)
             fn.restype = ctypes.c_int64
             fn.argtypes = [ctypes.POINTER(_Query), ctypes.c_void_p, ctypes.c_double, ctypes.POINTER(_Output)]
+        for name in ("rdpe_run_pairs_f32", "rdpe_run_pairs_f64"):
+            fn = getattr(library, name)
+            fn.restype = ctypes.c_int64
+            fn.argtypes = ([ctypes.c_int64] * 2 + [ctypes.c_void_p] * 3 + [ctypes.c_int64] + [ctypes.c_void_p] * 3
+                           + [ctypes.c_double, ctypes.c_int64, ctypes.c_int64, ctypes.c_void_p, ctypes.c_int64]
+                           + [ctypes.c_void_p] * 4)
         library.rdpe_place_rows.restype = ctypes.c_int64
         library.rdpe_place_rows.argtypes = [ctypes.c_int64] + [ctypes.c_void_p] * 5
         return library
@@ -344,3 +350,47 @@ def sorted_edges(table, pos: Tensor, radius: float, *, upper_only: bool = False,
                            edges[center_row].data_ptr(), edges[1 - center_row].data_ptr()) != 0:
         raise MemoryError("the compiled CPU loop could not allocate its row offsets")
     return edges
+
+
+def run_pairs(pos_sorted: Tensor, start: Tensor, count: Tensor, visit: Tensor | None, order: Tensor, grid,
+              radius: float, half: bool) -> tuple[Tensor, Tensor, Tensor]:
+    """``(first, second, dist2)``: :func:`~.pairs.pair_list`'s candidate test in C, the same pairs in
+    the same order with the same squared distances as its torch code.
+
+    Args:
+        pos_sorted: ``[M, D]`` positions in sorted order (contiguous).
+        start, count: ``[M, R]`` int32 runs of sorted positions per sorted center.
+        visit: ``[M]`` int64 sorted positions of the centers in visit order, or None (sorted order).
+        order: ``[M]`` int64 original index of each sorted position.
+    """
+    lib = library()
+    num, dim = pos_sorted.shape
+    runs = start.shape[1]
+    start, count, order = start.to(torch.int32).contiguous(), count.to(torch.int32).contiguous(), order.contiguous()
+    visit = None if visit is None else visit.to(torch.int64).contiguous()
+    periodic = torch.tensor([int(p) for p in grid.periodic], dtype=torch.int64)
+    lengths = torch.tensor(grid.lengths, dtype=torch.float64)
+    fn = lib.rdpe_run_pairs_f32 if pos_sorted.dtype == torch.float32 else lib.rdpe_run_pairs_f64
+    total_candidates = int(count.sum())
+    capacity = max(1024, int(total_candidates * (1.0 if half else 0.6)) + 1024)
+    nxt = ctypes.c_int64(0)
+    chunks = []
+    while nxt.value < num:
+        begun = nxt.value
+        first = torch.empty(capacity, dtype=torch.int64)
+        second = torch.empty(capacity, dtype=torch.int64)
+        dist2 = torch.empty(capacity, dtype=pos_sorted.dtype)
+        written = fn(dim, num, pos_sorted.data_ptr(), start.data_ptr(), count.data_ptr(), runs, _ptr(visit),
+                     periodic.data_ptr(), lengths.data_ptr(), float(radius) * float(radius), int(half),
+                     int(torch_fuses()), order.data_ptr(), capacity, first.data_ptr(), second.data_ptr(),
+                     dist2.data_ptr(), ctypes.byref(nxt))
+        if written:
+            chunks.append((first[:written], second[:written], dist2[:written]))
+        if nxt.value == begun and nxt.value < num:
+            capacity *= 2  # one row larger than the buffer
+    if not chunks:
+        empty = torch.zeros(0, dtype=torch.int64)
+        return empty, empty, pos_sorted.new_zeros(0)
+    if len(chunks) == 1:
+        return chunks[0]
+    return tuple(torch.cat(parts) for parts in zip(*chunks))

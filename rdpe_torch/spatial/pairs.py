@@ -269,15 +269,16 @@ def cell_table(pos: Tensor, grid: Grid, world: Tensor | None, num_worlds: int):
     return hashing.build(pos, world=None if world is None else world.to(torch.int64))
 
 
-def _table_pair_list(table, pos: Tensor, radius: float, half: bool, by_first: bool) -> PairList:
-    """:func:`pair_list` by the compiled loop over ``table`` (original indices throughout)."""
-    if by_first:  # centers in index order; a half list keeps the neighbors of larger index
-        visit = torch.empty_like(table.order)
-        visit[table.order] = torch.arange(table.order.shape[0])
-        found = cpu_loop.table_pairs(table, pos, radius, visit=visit, original=True, upper_only=half)
-    else:
-        found = cpu_loop.table_pairs(table, pos, radius, half=half, original=True)
-    return PairList(found.center, found.other, found.dist2)
+def _compiled_candidates(pos: Tensor, radius: float, grid: Grid, order: Tensor, start: Tensor, count: Tensor,
+                         half: bool, by_first: bool) -> PairList:
+    """:func:`_test_candidates` by the compiled loop: the same pairs, order and distances."""
+    visit = None
+    if by_first:
+        visit = torch.empty_like(order)
+        visit[order] = torch.arange(order.shape[0])
+    first, second, dist2 = cpu_loop.run_pairs(pos.index_select(0, order).contiguous(), start, count, visit, order,
+                                              grid, radius, half)
+    return PairList(first, second, dist2)
 
 
 def pair_list(
@@ -305,9 +306,9 @@ def pair_list(
         subdivisions: fine x cells per coarse cell.
         chunk_size: candidates processed at a time (bounds temporaries; about 20 bytes each).
 
-    On the CPU the compiled loop (:mod:`.cpu_loop`) builds the list over the engine's Morton
-    cell table where it is available (the same pairs and squared distances; cell order, not
-    row order; ``subdivisions`` and ``chunk_size`` do not apply); else the torch code by runs.
+    On the CPU the candidate test runs in the compiled loop (:mod:`.cpu_loop`) where it is
+    available: the same pairs in the same order with the same squared distances as the torch
+    code (``chunk_size`` does not apply there).
     The last two results are kept and returned again for bitwise-equal inputs (treat the
     returned tensors as read-only).
     """
@@ -324,12 +325,11 @@ def pair_list(
     found = _recent.get(options, (pos, world))
     if found is not None:
         return found
-    table = cell_table(pos, grid, world, num_worlds) if compiled else None
-    if table is not None:
-        found = _table_pair_list(table, pos, radius, half, by_first)
+    rows = _sort_rows(pos, grid, world, num_worlds, sub)
+    start, count = _candidate_runs(pos, radius, grid, rows, half)
+    if compiled:
+        found = _compiled_candidates(pos, radius, grid, rows.order, start, count, half, by_first)
     else:
-        rows = _sort_rows(pos, grid, world, num_worlds, sub)
-        start, count = _candidate_runs(pos, radius, grid, rows, half)
         found = _test_candidates(pos, radius, grid, rows.order, start, count, half, by_first, chunk_size)
     _recent.put(options, (pos, world), found, found.first.shape[0])
     return found
