@@ -2,11 +2,13 @@
 
 The torch paths (:func:`~.neighbors.compact_pairs`, :func:`~.pairs.pair_list`) spend their time
 on per-candidate tensor temporaries: gathers of both ends, a compaction, ``repeat_interleave``.
-The same loop in C visits each candidate once with no temporaries: about 4 to 6 times faster
-at one thread. It walks the engine's own hash (Morton keys, one stable sort, the dense or sparse
-cell table) in the compact method's candidate order, so its lists are the torch path's lists.
+The same loop in C visits each candidate once with no temporaries (``radius_graph`` 100k at one
+thread: 2.0x vesin's full list before, 0.92-0.97x with it). It walks the engine's own hash (Morton
+keys, one stable sort, the dense or sparse cell table) in the compact method's candidate order,
+so its lists are the torch path's lists, bit for bit; :func:`run_pairs` does the candidate test
+of :func:`~.pairs.pair_list` on its row-sorted runs.
 
-**How it is built.** ``cpu_loop.c`` (beside this file, about 250 lines of C with no Python or
+**How it is built.** ``cpu_loop.c`` (beside this file, about 400 lines of C with no Python or
 torch headers) is compiled by the system C compiler (``$CC``, else ``cc``, ``gcc`` or ``clang``)
 on first use into a shared library cached under ``$RDPE_TORCH_CACHE`` (default
 ``~/.cache/rdpe_torch``), keyed by the source, the compiler, its flags and the CPU, and loaded
