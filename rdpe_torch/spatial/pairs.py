@@ -27,7 +27,10 @@ from typing import Callable
 import torch
 from torch import Tensor
 
+from . import cpu_loop
+from .cells import shared_hash
 from .geometry import minimum_image
+from .recent import Recent
 from .grid import CELL_MARGIN, Grid
 
 DEFAULT_SUBDIVISIONS = 4
@@ -254,6 +257,30 @@ def _test_candidates(pos: Tensor, radius: float, grid: Grid, order: Tensor, star
     return PairList(first, second, torch.cat(dist2s))
 
 
+def cell_table(pos: Tensor, grid: Grid, world: Tensor | None, num_worlds: int):
+    """The Morton cell table of ``pos`` for the compiled CPU loop, or None where the loop does not
+    serve these positions (not the CPU, another dtype, unavailable, or cells beyond a Morton key)."""
+    if not cpu_loop.applies(pos) or (world is None and num_worlds > 1):
+        return None
+    try:
+        hashing = shared_hash(grid, num_worlds)
+    except ValueError:  # too many cells or worlds for an int64 Morton key (the runs need none)
+        return None
+    return hashing.build(pos, world=None if world is None else world.to(torch.int64))
+
+
+def _compiled_candidates(pos: Tensor, radius: float, grid: Grid, order: Tensor, start: Tensor, count: Tensor,
+                         half: bool, by_first: bool) -> PairList:
+    """:func:`_test_candidates` by the compiled loop: the same pairs, order and distances."""
+    visit = None
+    if by_first:
+        visit = torch.empty_like(order)
+        visit[order] = torch.arange(order.shape[0])
+    first, second, dist2 = cpu_loop.run_pairs(pos.index_select(0, order).contiguous(), start, count, visit, order,
+                                              grid, radius, half)
+    return PairList(first, second, dist2)
+
+
 def pair_list(
     pos: Tensor,
     radius: float,
@@ -278,6 +305,12 @@ def pair_list(
             cell order: a little less locality, no sort needed to group them).
         subdivisions: fine x cells per coarse cell.
         chunk_size: candidates processed at a time (bounds temporaries; about 20 bytes each).
+
+    On the CPU the candidate test runs in the compiled loop (:mod:`.cpu_loop`) where it is
+    available: the same pairs in the same order with the same squared distances as the torch
+    code (``chunk_size`` does not apply there).
+    The last two results are kept and returned again for bitwise-equal inputs (treat the
+    returned tensors as read-only).
     """
     grid.check_radius(radius)
     if half and not grid.half_shell_ok:
@@ -287,6 +320,20 @@ def pair_list(
     sub = int(subdivisions)
     if sub < 1:
         raise ValueError(f"subdivisions: expected a positive int, got {subdivisions!r}")
+    compiled = cpu_loop.applies(pos)
+    options = (float(radius), grid, num_worlds, half, by_first, sub, chunk_size, compiled)
+    found = _recent.get(options, (pos, world))
+    if found is not None:
+        return found
     rows = _sort_rows(pos, grid, world, num_worlds, sub)
     start, count = _candidate_runs(pos, radius, grid, rows, half)
-    return _test_candidates(pos, radius, grid, rows.order, start, count, half, by_first, chunk_size)
+    if compiled:
+        found = _compiled_candidates(pos, radius, grid, rows.order, start, count, half, by_first)
+    else:
+        found = _test_candidates(pos, radius, grid, rows.order, start, count, half, by_first, chunk_size)
+    _recent.put(options, (pos, world), found, found.first.shape[0])
+    return found
+
+
+_recent = Recent(size=2)
+"""The last :func:`pair_list` results (see :mod:`.recent`)."""
