@@ -248,11 +248,30 @@ def _bench_module(name: str):
         raise ImportError(f"the {name!r} benchmark needs its peers: pip install 'rdpe-torch[bench]' ({err})") from None
 
 
+def _check_folder(out: Path) -> None:
+    """``bench --out``: a folder, or a path whose nearest existing ancestor is a writable folder
+    (checked before any benchmark runs)."""
+    if out.exists():
+        if not out.is_dir():
+            raise ValueError(f"--out: {str(out)!r} is a file; give a folder for the results")
+        if not os.access(out, os.W_OK):
+            raise ValueError(f"--out: the folder {str(out)!r} is not writable")
+        return
+    parent = out.parent
+    while not parent.exists() and parent != parent.parent:
+        parent = parent.parent
+    if not parent.is_dir():
+        raise ValueError(f"--out: cannot make the folder {str(out)!r}: {str(parent)!r} is not a folder")
+    if not os.access(parent, os.W_OK):
+        raise ValueError(f"--out: cannot make the folder {str(out)!r}: {str(parent)!r} is not writable")
+
+
 def _bench(args) -> int:
     unknown = [s for s in args.suites if s not in BENCH_SUITES]
     if unknown:
         raise ValueError(f"suites: unknown {unknown}; choose from {', '.join(BENCH_SUITES)}")
     _threads(args.threads)
+    _check_folder(Path(args.out))
     quick = ["--quick"] if args.quick else []
     for suite in args.suites:
         if suite == "neighbors":

@@ -1044,6 +1044,8 @@ def cloth(n: int = 400, dim: int = 3, **kw: Any) -> Simulation:
     rest dead) bonded to its 4 axis and 4 diagonal neighbors (``BondSprings``, stiffness 1500,
     damping 1, rest lengths from the layout), the top row pinned, falling under gravity."""
     need_3d("cloth", dim)
+    if not (isinstance(n, int) and n >= 4):
+        raise ValueError(f"cloth: n: expected at least 4 particles (a 2 x 2 sheet), got {n!r}")
     cols = max(2, int(math.sqrt(n)))
     rows = max(1, n // cols)
     used = rows * cols
@@ -1074,6 +1076,8 @@ def cloth(n: int = 400, dim: int = 3, **kw: Any) -> Simulation:
 def soft_body(n: int = 33, dim: int = 2, **kw: Any) -> Simulation:
     """A soft wheel: ``RadialSprings`` (a hub, slot 0, and a ring of ``n - 1``; hub stiffness 300,
     ring 600, damping 0.5, the hub feeling its spokes' reactions) dropped onto the floor."""
+    if not (isinstance(n, int) and n >= 4):
+        raise ValueError(f"soft_body: n: expected at least 4 particles (a hub and a ring of 3), got {n!r}")
     ring = n - 1
     radius = 0.3
     ring_length = 2 * radius * math.sin(math.pi / ring)

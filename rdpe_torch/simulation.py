@@ -26,7 +26,7 @@ import torch
 from torch import Tensor
 
 from . import random as rnd
-from .channels import channel_spec
+from .channels import channel_spec, channel_values
 from .fields import Field, field_grid, initial_values
 from .pairwise.backends import DenseBackend, FusedBackend, choose_backend
 from .pairwise.terms import radius_bound
@@ -35,6 +35,7 @@ from .program import BUILTIN_CHANNELS, StepInfo, StepProgram, nonfinite
 from .progress import progress_bar
 from .rules.base import Rule
 from .rules.context import PairGeometry
+from .rules.slots import check_partners, mark_roles
 from .scene import Scene, parse_bounds, parse_periodic, resolve_device
 from .spatial import Grid, NeighborCapacity, NeighborSearch, estimate_capacity
 from .spawn import Spawn, SpawnContext, Spawner
@@ -233,7 +234,7 @@ class Simulation:
         for name in channels:
             if name in BUILTIN_CHANNELS or name in ("pos", "vel") or not isinstance(name, str):
                 raise ValueError(f"channels[{name!r}]: expected a new name (not a built-in field)")
-        channels = {**self._declared_channels(rules), **channels}
+        channels = mark_roles({**self._declared_channels(rules), **channels}, rules)  # bond lists, inboxes
         lower, upper = parse_bounds(bounds, dim)
         declared = {a for rule in rules for a in rule.periodic_axes(dim)}
         wraps = parse_periodic(periodic, dim, declared)
@@ -386,9 +387,10 @@ class Simulation:
             elif not isinstance(value, Tensor) or tuple(value.shape) != shape:
                 raise ValueError(f"spawn: channel {name!r} must be a tensor of shape {shape}, got {getattr(value, 'shape', value)}")
             else:
-                chans[name] = value.to(scene.device, dtype)
+                chans[name] = channel_values(f"spawn: channel {name!r}", value.to(scene.device), dtype)
         grids = {name: initial_values(grid, b, scene.dtype, scene.device) for name, grid in scene.fields.items()}
         state = ParticleState(pos, vel, channels=chans, fields=grids, seed=seeds.to(scene.device), **kw)
+        check_partners(scene, state, self.rules, "spawn")
         if state.type is not None and scene.num_types is not None and n and b:
             low, top = int(state.type.min()), int(state.type.max())
             if low < 0 or top >= scene.num_types:
@@ -775,6 +777,7 @@ class Simulation:
             raise ValueError(f"state: fields {diff} differ from the scene's (shape, dtype, device)")
         if self.check_finite:
             ensure_finite(state, "in the given state")
+        check_partners(self.scene, state, self.rules, "set_state")
         self.state = state
 
     def rule_index(self, rule: int | str | Rule) -> int:
@@ -833,6 +836,7 @@ class Simulation:
     def to(self, device: torch.device | str) -> "Simulation":
         """Move the state, the rules' tensors, the inputs and the neighbor search to ``device`` (in place)."""
         device = resolve_device(device)
+        before = self.state
         self.scene = dataclasses.replace(self.scene, device=device)
         self.rules = [_move_rule(r, device) for r in self.rules]
         self.inputs = {k: v.to(device) for k, v in self.inputs.items()}
@@ -842,7 +846,32 @@ class Simulation:
                                                          dense, self.max_neighbors is not None, self._channel_kinds())
         self.search = self._make_search()
         self._program = None
+        self._moved_runner_state(device, before)
         return self
+
+    def _moved_runner_state(self, device: torch.device, before: ParticleState) -> None:
+        """``to()``'s part for what the runner keeps between steps: the diagnostics, the
+        energy-watch reference, Verlet's carried acceleration, the unchecked steps' flags (a
+        captured CUDA graph is dropped)."""
+        self.diagnostics = {k: v.to(device) for k, v in self.diagnostics.items()}
+        if self._energy:
+            self._energy = [self._energy[0].to(device), self._energy[1].to(device), self._energy[2]]
+        carry = self._carry
+        self._carry = (self.state, carry[1].to(device)) if carry is not None and carry[0] is before else None
+        self._pending = [_moved(info, device) for info in self._pending]
+        self._graph = None
+
+    def save(self, path: Any) -> None:
+        """Write a checkpoint of this simulation's state to ``path`` (see :mod:`rdpe_torch.checkpoint`)."""
+        from .checkpoint import save  # noqa: PLC0415
+
+        save(self, path)
+
+    def load(self, path: Any) -> "Simulation":
+        """Resume from a checkpoint written by :meth:`save` for this scene (see :mod:`rdpe_torch.checkpoint`)."""
+        from .checkpoint import load  # noqa: PLC0415
+
+        return load(self, path)
 
     # ------------------------------------------------------------------ read-back
     def numpy(self) -> dict[str, np.ndarray]:

@@ -30,9 +30,10 @@ from torch import Tensor
 
 from ..constants import constant
 from ..pairwise.terms import PairTerm
-from ..params import Input
+from ..params import Input, resolve
 from .base import Rule
-from .checks import check_scalar
+from .checks import check_scalar, world_view
+from .context import stored
 from .custom import Custom
 
 if TYPE_CHECKING:
@@ -207,7 +208,7 @@ def write_alive(ctx: "StepContext", name: str, value: Tensor, where: Tensor | No
     old = ctx.value(name)
     if keep.dim() < old.dim():
         keep = keep[..., None]
-    value = value.to(old.dtype) if isinstance(value, Tensor) else value
+    value = stored(ctx, name, value, old.dtype) if isinstance(value, Tensor) else value
     ctx.set(name, torch.where(keep, value, old))
 
 
@@ -265,20 +266,30 @@ class Set(Rule):
     def target(self, ctx: "StepContext") -> Tensor:
         return ctx.vel if self.channel == "vel" else ctx.value(self.channel)
 
-    def resolved(self, ctx: "StepContext", like: Tensor) -> Tensor:
+    def raw(self, ctx: "StepContext", like: Tensor) -> Tensor:
+        """The value as a tensor broadcastable to ``like``, not yet in ``like``'s dtype (numbers
+        for an int channel stay integers, or float64: every int32 value exact)."""
         value = self.value
+        integer = not like.is_floating_point() and like.dtype != torch.bool
         if isinstance(value, str):
-            value = ctx.value(value)
-        elif callable(value) and not isinstance(value, (Tensor, Input)):
-            value = value(ctx)
-        elif isinstance(value, (list, tuple)):
-            value = constant(tuple(float(v) for v in value), ctx.dtype, ctx.device)
-        elif isinstance(value, bool):
-            value = constant(value, torch.bool, ctx.device)
-        else:
-            value = ctx.param(value, like.dim())
-        if value.dtype != like.dtype:
-            value = value.to(like.dtype)
+            return ctx.value(value)
+        if isinstance(value, Input):
+            found = resolve(value, ctx.inputs)
+            if value.per_particle is None:
+                return world_view(found, like.dim())
+            return found[..., None] if found.dim() < like.dim() else found
+        if callable(value) and not isinstance(value, Tensor):
+            return value(ctx)
+        if isinstance(value, (list, tuple)):
+            return constant(tuple(float(v) for v in value), torch.float64 if integer else ctx.dtype, ctx.device)
+        if isinstance(value, bool):
+            return constant(value, torch.bool, ctx.device)
+        if integer and isinstance(value, (int, float)):
+            return constant(value, torch.int64 if isinstance(value, int) else torch.float64, ctx.device)
+        return ctx.param(value, like.dim())
+
+    def resolved(self, ctx: "StepContext", like: Tensor) -> Tensor:
+        value = stored(ctx, self.channel, self.raw(ctx, like), like.dtype)
         return torch.broadcast_to(value, like.shape)
 
     def apply(self, ctx: "StepContext") -> None:
@@ -301,7 +312,17 @@ class Add(Set):
     per_second: bool = False
 
     def resolved(self, ctx: "StepContext", like: Tensor) -> Tensor:
-        amount = super().resolved(ctx, like if like.is_floating_point() else like.to(ctx.dtype))
+        if like.is_floating_point() or like.dtype == torch.bool:
+            amount = super().resolved(ctx, like if like.is_floating_point() else like.to(ctx.dtype))
+            if self.per_second:
+                amount = amount * ctx.dt
+            return like + amount.to(like.dtype) if like.is_floating_point() else (like.to(ctx.dtype) + amount).to(like.dtype)
+        # an int channel: integer arithmetic (int64), or float64 for fractional amounts and rates
+        amount = self.raw(ctx, like)
         if self.per_second:
-            amount = amount * ctx.dt
-        return like + amount.to(like.dtype) if like.is_floating_point() else (like.to(ctx.dtype) + amount).to(like.dtype)
+            amount = amount.to(torch.float64) * ctx.dt
+        if amount.is_floating_point():
+            total = like.to(torch.float64) + amount.to(torch.float64)
+        else:
+            total = like.to(torch.int64) + amount.to(torch.int64)
+        return torch.broadcast_to(stored(ctx, self.channel, total, like.dtype), like.shape)

@@ -122,6 +122,16 @@ def spring_terms(ctx: StepContext, state_pos: Tensor, state_vel: Tensor, index: 
     return spring, damp, energy
 
 
+def _mirrored(index: Tensor, active: Tensor, hit: Tensor) -> Tensor:
+    """``[B, N, K]``: entries whose partner's entry back to this particle is in ``hit``."""
+    n = index.shape[1]
+    safe = torch.where(active, index, 0).long()
+    theirs = _gather_partners(torch.where(active, index, -1).long(), safe)  # [B, N, K, K] partners' lists
+    their_hit = _gather_partners(hit.to(torch.int8), safe).bool()
+    me = torch.arange(n, device=index.device).reshape(1, n, 1, 1)
+    return active & ((theirs == me) & their_hit).any(-1)
+
+
 def check_bond_channels(rule: Rule, scene: Scene) -> None:
     """``rule.bonds`` must be an int channel of K > 0 components (partner indices, -1 for none)
     and ``rule.rest``, if given, a float channel of the same width."""
@@ -177,8 +187,11 @@ class BondSprings(_Springs):
     """Springs along each particle's bond list ``bonds`` (an int channel of K partner indices,
     -1 = none). Rest lengths: the float channel ``rest`` (K components) if given, else
     ``rest_length``. ``break_stretch``: bonds stretched beyond this ratio of their rest length
-    break at the start of the step (both entries, the distance being the same; reported as
-    ``rules[i].bonds_broken``) and act no more. Parameters in scene units and 1/s²."""
+    break at the start of the step, both entries at once (an entry breaks when it or its
+    partner's entry back to it is overstretched, so per-entry rest lengths never leave half a
+    bond; reported as ``rules[i].bonds_broken``, pairs) and act no more. Parameters in scene
+    units and 1/s². The bond list is a ``"partners"`` channel: a slot that dies or is revived
+    loses its bonds on both sides (:mod:`rdpe_torch.rules.slots`)."""
 
     bonds: str = "bonds"
     stiffness: float | Tensor = scalar(100.0, "nonnegative")
@@ -190,6 +203,10 @@ class BondSprings(_Springs):
 
     def requires(self) -> frozenset[str]:
         return frozenset({self.bonds} | ({self.rest} if self.rest else set()))
+
+    def channel_roles(self) -> dict[str, str]:
+        """The bond list is a partners channel (cleared on both sides when a slot dies or revives)."""
+        return {self.bonds: "partners"}
 
     def validate(self, scene: Scene) -> None:
         super().validate(scene)
@@ -207,6 +224,7 @@ class BondSprings(_Springs):
             disp = _displacement(ctx, _gather_partners(ctx.state.pos, torch.where(active, index, 0)), ctx.state.pos)
             d = disp.norm(dim=-1)
             broken = active & (d > _k(ctx, self.break_stretch) * rest)
+            broken = broken | _mirrored(index, active, broken)  # a bond breaks as a pair
             ctx.report("bonds_broken", broken.sum((1, 2)).to(ctx.dtype) / 2)
             ctx.set(self.bonds, torch.where(broken, NO_BOND, ctx.value(self.bonds)))
         super().apply(ctx)
@@ -309,6 +327,10 @@ class Bond(Rule):
     def requires(self) -> frozenset[str]:
         return frozenset({self.bonds} | ({self.rest} if self.rest else set()))
 
+    def channel_roles(self) -> dict[str, str]:
+        """The bond list is a partners channel (cleared on both sides when a slot dies or revives)."""
+        return {self.bonds: "partners"}
+
     def validate(self, scene: Scene) -> None:
         super().validate(scene)
         check_bond_channels(self, scene)
@@ -319,7 +341,8 @@ class Bond(Rule):
         bonds = ctx.value(self.bonds).long()  # [B, N, Kb]
         local = p.geometry.index - torch.arange(b, device=ctx.device).reshape(b, 1, 1) * n  # neighbor index in its world
         already = (local[..., None] == bonds[:, :, None, :]).any(-1)
-        cand = p.mask & ~already
+        alive = ctx.alive()  # both alive now (not dead of an earlier rule of this step)
+        cand = p.mask & ~already & alive[..., None] & p.gather(alive)
         if self.where is not None:
             cand = cand & self.where(p)
         free = (bonds < 0).sum(-1)  # [B, N]

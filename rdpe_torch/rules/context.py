@@ -33,7 +33,7 @@ if TYPE_CHECKING:
 class StepChanges:
     """The running values of one step that rules change, in rule order."""
 
-    __slots__ = ("vel", "pos", "edits", "field_increments", "reports")
+    __slots__ = ("vel", "pos", "edits", "field_increments", "reports", "died", "born")
 
     def __init__(self, vel: Tensor, pos: Tensor) -> None:
         self.vel = vel
@@ -41,9 +41,12 @@ class StepChanges:
         self.edits: dict[str, Tensor] = {}
         self.field_increments: dict[str, Tensor] = {}
         self.reports: dict[str, Tensor] = {}
+        self.died: Tensor | None = None  # [B, N] slots that died in this step (see rules.slots)
+        self.born: Tensor | None = None  # [B, N] slots revived in this step
 
     def copy(self) -> "StepChanges":
         out = StepChanges(self.vel, self.pos)
+        out.died, out.born = self.died, self.born
         out.edits = dict(self.edits)
         out.field_increments = self.field_increments  # shared: grids cannot be masked per particle afterwards
         out.reports = self.reports
@@ -169,20 +172,33 @@ class StepContext:
 
     # ------------------------------------------------------------------ channels
     def value(self, name: str) -> Tensor:
-        """The current value of a channel: this step's edit if any, else the snapshot's."""
+        """The current value of a channel: this step's edit if any, else the snapshot's (an
+        ``"inbox"`` channel, rewritten every step, reads as zeros until a rule writes it)."""
         if name in self.changes.edits:
             return self.changes.edits[name]
         value = self.state.get(name)
         if value is None:
             raise KeyError(f"the scene has no channel {name!r}")
+        spec = self.scene.channels.get(name)
+        if spec is not None and spec.role == "inbox":
+            return torch.zeros_like(value)
         return value
 
     def set(self, name: str, value: Tensor) -> None:
-        """Change a channel (type, alive, age or a user channel) for the rest of the step."""
+        """Change a channel (type, alive, age or a user channel) for the rest of the step.
+
+        ``alive`` changes go through :func:`rdpe_torch.rules.slots.change_alive` (deaths and
+        revivals); float values written into an int channel are truncated toward zero, and a
+        non-finite one or one outside the channel's range is an error naming the rule and channel."""
         current = self.value(name)
         if value.shape != current.shape:
             raise ValueError(f"{name}: expected shape {tuple(current.shape)}, got {tuple(value.shape)}")
-        self.changes.edits[name] = value.to(current.dtype)
+        if name == "alive":
+            from .slots import change_alive  # noqa: PLC0415
+
+            change_alive(self, value)
+            return
+        self.changes.edits[name] = stored(self, name, value, current.dtype)
 
     def alive(self) -> Tensor:
         """``[B, N]`` current alive mask (all True without an alive channel)."""
@@ -286,6 +302,33 @@ class StepContext:
             before = self.value(name)
             m = mask.reshape(*mask.shape, *([1] * (value.dim() - 2)))
             mine.edits[name] = torch.where(m, value, before)
+        from .slots import merge_life  # noqa: PLC0415
+
+        merge_life(self, child, mask)
+
+
+INT_LIMITS = {torch.int32: (-(2 ** 31), 2 ** 31 - 1), torch.int64: (-(2 ** 63), 2 ** 63 - 1)}
+
+
+def stored(ctx: StepContext, name: str, value: Tensor, dtype: torch.dtype) -> Tensor:
+    """``value`` converted to a channel's ``dtype``: into an int channel, floats truncate toward
+    zero and integers keep every bit; a non-finite value, or one outside the int dtype's range, is
+    a ``ValueError`` naming the rule (``rules[i]``) and the channel (one host sync)."""
+    if value.dtype == dtype or dtype not in INT_LIMITS or value.dtype == torch.bool:
+        return value.to(dtype)
+    low, high = INT_LIMITS[dtype]
+    if value.is_floating_point():
+        wide = value.to(torch.float64)
+        bad = ~torch.isfinite(wide) | (wide < low) | (wide >= high + 1.0)
+    else:
+        wide = value.to(torch.int64)
+        bad = (wide < low) | (wide > high) if dtype == torch.int32 else None
+    if bad is not None and value.numel() and bool(bad.any()):
+        inner = f" (inner rule {'.'.join(str(p) for p in ctx.path[1:])})" if len(ctx.path) > 1 else ""
+        example = value[bad][0].item()
+        raise ValueError(f"rules[{ctx.path[0]}]{inner}: writes {example!r} into the int channel {name!r} ({dtype}); an int channel "
+                         f"takes finite values in [{low}, {high}]")
+    return wide.to(dtype)
 
 
 class PairContext:

@@ -41,6 +41,7 @@ from .actions import (
 from .base import Rule
 from .checks import scalar
 from .context import StepContext
+from .slots import born, died
 
 _BOUNDARY_TOLERANCE = 1e-9
 
@@ -59,6 +60,16 @@ def interval_reached(t0: Tensor, dt: float, interval: Any, phase: Tensor | None 
     now = torch.floor((t0 + dt) / interval + _BOUNDARY_TOLERANCE)
     before = torch.floor(t0 / interval + _BOUNDARY_TOLERANCE)
     return now != before
+
+
+def _interval(ctx: StepContext, value: Any) -> Any:
+    """An interval parameter: a number, or a ``[B]`` tensor (an Input's current value; a value that
+    is not positive fires never, as an infinite interval would)."""
+    value = ctx.scalar(value, 1)
+    if isinstance(value, Tensor):
+        value = value.reshape(-1).to(torch.float64)
+        return torch.where(value > 0, value, torch.inf)
+    return value
 
 
 @dataclass(frozen=True, eq=False)
@@ -118,7 +129,7 @@ class OnInterval(_Event):
     action: Action = None  # type: ignore[assignment]
 
     def qualify(self, ctx: StepContext) -> Tensor:
-        fires = interval_reached(ctx.time, ctx.dt, self.interval)
+        fires = interval_reached(ctx.time, ctx.dt, _interval(ctx, self.interval))
         return fires[:, None].expand(ctx.scene.num_worlds, ctx.scene.num_particles)
 
 
@@ -141,10 +152,11 @@ class Periodic(_Event):
             check_channel(self, "phase", self.phase, scene, kinds=("float",), components=(0,))
 
     def qualify(self, ctx: StepContext) -> Tensor:
+        interval = _interval(ctx, self.interval)
         if self.phase is None:
-            fires = interval_reached(ctx.time, ctx.dt, self.interval)
+            fires = interval_reached(ctx.time, ctx.dt, interval)
             return fires[:, None].expand(ctx.scene.num_worlds, ctx.scene.num_particles)
-        return interval_reached(ctx.time, ctx.dt, self.interval, ctx.value(self.phase))
+        return interval_reached(ctx.time, ctx.dt, interval, ctx.value(self.phase))
 
 
 @dataclass(frozen=True, eq=False)
@@ -219,26 +231,29 @@ class _LifeEvent(_Event):
         run_rules(child, rules, "position")
         if child.changes.edits.get("alive") is pretend:  # the action did not change alive: keep the true flags
             child.changes.edits["alive"] = alive_now
+        else:  # the action changed alive: the slots alive only in pretence stay dead
+            child.changes.edits["alive"] = child.changes.edits["alive"] & ~(pretend & ~alive_now)
         ctx.merge(child, mask)
 
 
 @dataclass(frozen=True, eq=False)
 class OnSpawn(_LifeEvent):
-    """Run ``action`` for the particles revived this step (dead at its start, alive now): put it
-    after the emitters. rdpe runs OnSpawn right after its emitters, at the start of the frame."""
+    """Run ``action`` for the particles revived this step (by the rules before it): put it
+    after the emitters. Each birth fires it once (see :mod:`rdpe_torch.rules.slots`). rdpe runs
+    OnSpawn right after its emitters, at the start of the frame."""
 
     def qualify(self, ctx: StepContext) -> Tensor:
-        return ctx.alive() & ~ctx.state.alive_mask()
+        return born(ctx)
 
 
 @dataclass(frozen=True, eq=False)
 class OnDeath(_LifeEvent):
-    """Run ``action`` for the particles that died this step (alive at its start, dead now), like
-    rdpe's OnDeath after integration; it sees deaths of the velocity stage and of the position-stage
-    rules before it."""
+    """Run ``action`` for the particles that died this step, like rdpe's OnDeath after
+    integration; it sees deaths of the velocity stage and of the position-stage rules before it,
+    each once (see :mod:`rdpe_torch.rules.slots`: a slot that died is not refilled in the same step)."""
 
     def qualify(self, ctx: StepContext) -> Tensor:
-        return ctx.state.alive_mask() & ~ctx.alive()
+        return died(ctx)
 
 
 @dataclass(frozen=True, eq=False)

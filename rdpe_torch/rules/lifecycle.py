@@ -2,7 +2,9 @@
 
 The particle pool is fixed (like rdpe's): death clears ``alive``, and emitters bring dead slots
 back. Emitters act in the position stage, so a revived particle starts its life at the end of
-the step at its emission point.
+the step at its emission point. A slot that died in a step is free from the next step on (see
+:mod:`rdpe_torch.rules.slots`: every death and revival goes through one place, which clears the
+slot's bonds and resets its channels).
 """
 
 from __future__ import annotations
@@ -20,6 +22,7 @@ from ..scene import Scene
 from .base import Rule
 from .checks import check_vector, scalar, vector
 from .context import StepContext
+from .slots import free_slots
 from .vector_math import safe_unit
 
 Vector = Sequence[float] | Tensor
@@ -141,8 +144,7 @@ class Emitter(Rule):
         return pos.clone(), direction * speed
 
     def constrain(self, ctx: StepContext) -> None:
-        alive = ctx.alive()
-        dead = ~alive
+        dead = free_slots(ctx)  # dead, and not dead of this step (see rules.slots)
         num_dead = dead.sum(1, keepdim=True).to(ctx.dtype)
         wanted = ctx.scalar(self.rate, 2) * ctx.dt
         chance = (wanted / num_dead.clamp(min=1)).clamp(max=1)
@@ -169,7 +171,7 @@ class Burst(Emitter):
     def constrain(self, ctx: StepContext) -> None:
         t = ctx.time
         fires = (t <= self.at_time) & (self.at_time < t + ctx.dt)  # [B]
-        dead = ~ctx.alive()
+        dead = free_slots(ctx)
         rank = torch.cumsum(dead.to(torch.int64), 1)
         revive = dead & (rank <= self.count) & fires[:, None]
         ctx.report("unmet_emissions", (fires * self.count - revive.sum(1)).to(ctx.dtype))
@@ -177,6 +179,9 @@ class Burst(Emitter):
 
 
 def _revive(ctx: StepContext, revive: Tensor, pos: Tensor, vel: Tensor, emit_type: int) -> None:
+    """Revive the free slots ``revive [B, N]`` at ``pos``/``vel`` with type ``emit_type``: the
+    revival itself (bonds cleared, channels back to their defaults, age 0) is
+    :func:`rdpe_torch.rules.slots.change_alive`, through ``ctx.set("alive")``."""
     m = revive[..., None]
     ctx.pos = torch.where(m, pos, ctx.pos)
     ctx.vel = torch.where(m, vel, ctx.vel)

@@ -3,7 +3,8 @@ and rdpe's lifecycle builder with its presets (fire, fountain, explosion, smoke,
 
 The pool is fixed, as in rdpe: children revive dead slots. A :class:`SubEmitter` acts in the
 position stage, after the step's deaths, and gives each of its events ``count`` children in the
-lowest-indexed free slots (dead slots that are not this step's parents), events in index order;
+lowest-indexed free slots (dead slots that did not die in this step: a dying parent's slot, and
+any slot that died in this step, is free from the next step on), events in index order;
 children it cannot place are counted in ``Simulation.diagnostics["rules[i].unmet_children"]``
 (never dropped silently). rdpe probes up to 100 slots per child without a lock, so two events
 can claim the same slot, and skips children it does not find room for.
@@ -28,6 +29,7 @@ from .checks import scalar
 from .context import StepContext
 from .lifecycle import Age, Burst, Emitter, Lifetime, random_directions
 from .looks import COLOR, SCALE, ColorOverLife, FadeOut, ShrinkOut, check_color
+from .slots import died, free_slots
 from .types import check_type
 
 
@@ -93,7 +95,7 @@ class SubEmitter(Rule):
     def events(self, ctx: StepContext) -> Tensor:
         """``[B, N]`` parents with an event this step."""
         if self.condition is None:
-            hit = ctx.state.alive_mask() & ~ctx.alive()
+            hit = died(ctx)  # every death of this step so far (see rules.slots)
         else:
             hit = ctx.alive() & evaluate(self, "condition", self.condition, ctx)
         if self.parent_type is not None:
@@ -103,7 +105,7 @@ class SubEmitter(Rule):
     def constrain(self, ctx: StepContext) -> None:
         b, n = ctx.scene.num_worlds, ctx.scene.num_particles
         events = self.events(ctx)
-        free = ~ctx.alive() & ~events
+        free = free_slots(ctx) & ~events
         wanted = events.sum(1, keepdim=True) * self.count  # [B, 1]
         slot_rank = torch.cumsum(free.to(torch.int64), 1) - 1
         child = free & (slot_rank < wanted)

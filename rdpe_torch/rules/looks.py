@@ -57,9 +57,13 @@ def check_color(rule: Rule, name: str, value: Any, scene: Scene) -> None:
                 value.dim() == 2 and value.shape[0] not in (1, scene.num_worlds)):
             raise ValueError(f"{where}: expected a [3|4] or [B, 3|4] tensor, got {tuple(value.shape)}")
         check_tensor(where, value, scene)
+        if value.numel() and not bool(((value >= 0) & (value <= 1)).all()):
+            raise ValueError(f"{where}: expected color components in [0, 1], got values from {float(value.min())} "
+                             f"to {float(value.max())}")
         return
     if not (isinstance(value, (list, tuple)) and len(value) in (3, 4)
-            and all(isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) for v in value)):
+            and all(isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) and 0 <= v <= 1
+                    for v in value)):
         raise ValueError(f"{where}: expected an RGB or RGBA color (3 or 4 numbers in [0, 1]), got {value!r}")
 
 

@@ -254,18 +254,24 @@ class Absorb(NeighborRule):
         p = ctx.pairs(self.radius)
         types = ctx.state.type
         b, n = types.shape
-        absorbable = (types == self.target_type) & ctx.state.alive_mask()
+        alive = ctx.alive()  # alive now: a particle killed earlier in this step absorbs and is absorbed no more
+        absorbable = (types == self.target_type) & alive
         # each absorbable particle's nearest absorber (flat index; b*n where none)
-        nbr_absorber = p.mask & self._absorber(p.gather(types))
+        nbr_absorber = p.mask & self._absorber(p.gather(types)) & p.gather(alive)
+        if nbr_absorber.shape[2] == 0:  # lists of width 0: nobody has a neighbor
+            ctx.report("absorbed", torch.zeros(b, dtype=ctx.dtype, device=ctx.device))
+            return
         key = torch.where(nbr_absorber, p.dist2, float("inf"))
         best = key.amin(2, keepdim=True)
         none = b * n
         chosen = torch.where(nbr_absorber & (key == best), p.geometry.index, none).amin(2)
         chosen = torch.where(absorbable, chosen, none)  # [B, N]
-        me = torch.arange(b * n, device=types.device).reshape(b, n, 1)
-        # an absorber takes the neighbors that chose it
-        taken = p.mask & (p.gather(chosen) == me)
-        gain = torch.where(taken, p.gather(read_float(ctx, self.source)), 0.0).sum(2)
+        # the absorber the particle chose takes its source: scattered along the particle's own
+        # choice, so a neighbor cap (the absorber's list lacking the particle) loses nothing
+        source = read_float(ctx, self.source)
+        gain = torch.zeros(b * n + 1, dtype=source.dtype, device=source.device)
+        # index_put with accumulate is sort-based on CUDA (a fixed order, no float atomics)
+        gain = gain.index_put((chosen.reshape(-1),), source.reshape(-1), accumulate=True)[:-1].reshape(b, n)
         write_alive(ctx, self.target, read_float(ctx, self.target) + gain)
         absorbed = chosen < none
         ctx.set("alive", ctx.alive() & ~absorbed)
@@ -434,7 +440,9 @@ class Send(NeighborRule):
     reads the sender's channel, ``p.own(name)`` the receiver's, ``p.dist`` their distance (rdpe's
     ``inbox_send(other_idx, ch, p.energy * 0.02 * weight)`` is ``lambda p: p.other("energy") *
     0.02 * (1 - p.dist / 0.1)``). Sends of one step add up; the inbox is rewritten each step
-    (rdpe zeroes its inbox every frame). Read it next step, from the snapshot (:class:`Receive`):
+    (rdpe zeroes its inbox every frame): it is an ``"inbox"`` channel, zero in every step until a
+    Send writes it, so a Send under a condition leaves zeros, not last step's messages, where the
+    condition does not hold. Read it next step, from the snapshot (:class:`Receive`):
     rdpe reads it in the same pass, seeing only the sends of threads that ran earlier.
     """
 
@@ -447,6 +455,10 @@ class Send(NeighborRule):
 
     def requires(self) -> frozenset[str]:
         return frozenset({self.inbox})
+
+    def channel_roles(self) -> dict[str, str]:
+        """The inbox is rewritten every step (it reads as zeros in a step until a Send writes it)."""
+        return {self.inbox: "inbox"}
 
     def validate(self, scene: Scene) -> None:
         super().validate(scene)
@@ -464,9 +476,7 @@ class Send(NeighborRule):
 
     def apply(self, ctx: StepContext) -> None:
         received = _as_float(ctx, ctx.sums()["received"])
-        current = ctx.value(self.inbox)
-        sent_before = self.inbox in ctx.changes.edits  # an earlier Send of this step
-        base = current if sent_before else torch.zeros_like(current)
+        base = ctx.value(self.inbox)  # an inbox channel: zeros, or what earlier Sends of this step wrote
         if self.component is None:
             new = base + received
         else:

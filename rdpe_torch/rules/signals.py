@@ -47,6 +47,11 @@ def mix(a, b, t):
     return a * (1 - t) + b * t
 
 
+def _wide(value: Any) -> Any:
+    """A scalar operand in float64 (tensors converted; numbers as they are)."""
+    return value.to(torch.float64) if isinstance(value, Tensor) else value
+
+
 def _like(value: Any, ref: Tensor) -> Any:
     """A per-world ``[B, 1]`` operand broadcast against a ``[B, N, C]`` channel."""
     if isinstance(value, Tensor) and ref.dim() == 3 and value.dim() == 2:
@@ -241,6 +246,12 @@ class Grow(Rule):
     def validate(self, scene: Scene) -> None:
         super().validate(scene)
         check_channel(self, "channel", self.channel, scene, kinds=("float",))
+        low, high = self.min, self.max
+        if isinstance(low, Tensor) and isinstance(high, Tensor) and low.shape == high.shape:
+            if bool((low > high).any()):
+                raise ValueError(f"Grow.min: expected min <= max, got min {low.tolist()} and max {high.tolist()}")
+        elif isinstance(low, (int, float)) and isinstance(high, (int, float)) and low > high:
+            raise ValueError(f"Grow.min: expected min <= max, got min {low!r} and max {high!r}")
 
     def apply(self, ctx: StepContext) -> None:
         value = read_float(ctx, self.channel)
@@ -418,8 +429,21 @@ class Copy(_InOut):
     output_field: ClassVar[str] = "target"
 
     def apply(self, ctx):
-        x = read_float(ctx, self.source)
-        write_alive(ctx, self.target, x * _like(ctx.scalar(self.scale, 2), x) + _like(ctx.scalar(self.offset, 2), x))
+        target = ctx.value(self.target)
+        if target.is_floating_point() or target.dtype == torch.bool:
+            x = read_float(ctx, self.source)
+            write_alive(ctx, self.target, x * _like(ctx.scalar(self.scale, 2), x) + _like(ctx.scalar(self.offset, 2), x))
+            return
+        # an int target: integer arithmetic where source, scale and offset are integers, else float64
+        x = ctx.value(self.source)
+        scale, offset = ctx.scalar(self.scale, 2), ctx.scalar(self.offset, 2)
+        whole = all(isinstance(v, (int, float)) and float(v).is_integer() for v in (scale, offset))
+        if whole and not x.is_floating_point():
+            out = x.to(torch.int64) * int(scale) + int(offset)
+        else:
+            x = x.to(torch.float64)
+            out = x * _like(_wide(scale), x) + _like(_wide(offset), x)
+        write_alive(ctx, self.target, out)
 
 
 @dataclass(frozen=True, eq=False)
