@@ -3,8 +3,9 @@ import os
 import torch
 from hypothesis import HealthCheck, settings
 
-# Two cores on CI: keep torch from oversubscribing them.
-torch.set_num_threads(min(2, os.cpu_count() or 1))
+# Two cores on CI: keep torch from oversubscribing them (RDPE_TEST_THREADS sets another count,
+# e.g. 1 for tests/mutants.py).
+torch.set_num_threads(int(os.environ.get("RDPE_TEST_THREADS", min(2, os.cpu_count() or 1))))
 
 # Fresh random examples on every run (a fixed seed would replay the same 40 inputs forever);
 # a failure prints the reproducing example and its seed.

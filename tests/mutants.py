@@ -236,7 +236,7 @@ def _copy_tree(dest: str) -> None:
 def _pytest(tree: str, files: list[str], timeout: int, extra: list[str] = ()) -> tuple[int | None, dict[str, str], str]:
     """Run pytest on ``files`` in ``tree``: (exit code or None on a timeout, {node id: PASSED/FAILED/
     ERROR/...} from the ``-rA`` summary, the output)."""
-    env = {**os.environ, "OMP_NUM_THREADS": "1",
+    env = {**os.environ, "OMP_NUM_THREADS": "1", "RDPE_TEST_THREADS": "1",
            "PYTHONPATH": os.pathsep.join([tree, os.path.join(tree, "tests"), os.path.join(tree, ".mshim")])}
     command = [sys.executable, "-m", "pytest", "-q", "-rA", "-p", "no:cacheprovider", *extra, *files]
     try:

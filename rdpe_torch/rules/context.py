@@ -310,11 +310,17 @@ class StepContext:
 INT_LIMITS = {torch.int32: (-(2 ** 31), 2 ** 31 - 1), torch.int64: (-(2 ** 63), 2 ** 63 - 1)}
 
 
+def _capturing(value: Tensor) -> bool:
+    """Whether ``value``'s CUDA stream is being captured into a graph (no host sync possible there)."""
+    return value.is_cuda and torch.cuda.is_current_stream_capturing()
+
+
 def stored(ctx: StepContext, name: str, value: Tensor, dtype: torch.dtype) -> Tensor:
     """``value`` converted to a channel's ``dtype``: into an int channel, floats truncate toward
     zero and integers keep every bit; a non-finite value, or one outside the int dtype's range, is
-    a ``ValueError`` naming the rule (``rules[i]``) and the channel (one host sync)."""
-    if value.dtype == dtype or dtype not in INT_LIMITS or value.dtype == torch.bool:
+    a ``ValueError`` naming the rule (``rules[i]``) and the channel (one host sync; not checked
+    while a CUDA graph is being captured, where no sync can happen)."""
+    if value.dtype == dtype or dtype not in INT_LIMITS or value.dtype == torch.bool or _capturing(value):
         return value.to(dtype)
     low, high = INT_LIMITS[dtype]
     if value.is_floating_point():

@@ -93,7 +93,7 @@ def check_partners(scene: Any, state: Any, rules: Iterable[Any], when: str) -> N
     n = scene.num_particles
     for name in partner_channels(scene):
         value = state.channels.get(name)
-        if value is None or value.numel() == 0:
+        if value is None or value.numel() == 0 or (value.is_cuda and torch.cuda.is_current_stream_capturing()):
             continue
         bad = (value < NO_PARTNER) | (value >= n)
         if bool(bad.any()):
