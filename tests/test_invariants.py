@@ -167,8 +167,8 @@ def test_an_inbox_holds_exactly_this_steps_messages_whatever_the_condition(n, da
 
     rules = [R.OnCondition(hears, R.Send(message=lambda p: 1.0, radius=0.2)), R.Receive(target="got")]
     sim = rt.Simulation(n, rules, dim=2, dtype=F64, spawn=lambda ctx: {"pos": pos}, channels={"inbox": 0, "got": 0})
-    d = (pos[0, :, None] - pos[0, None]).norm(dim=-1)
-    heard = ((d < 0.2) & ~torch.eye(n, dtype=torch.bool)).sum(1).to(F64)  # neighbors within the radius
+    disp = pos[0, None] - pos[0, :, None]  # x_j - x_i, squared as the pair terms square it
+    heard = (((disp * disp).sum(-1) < 0.2 * 0.2) & ~torch.eye(n, dtype=torch.bool)).sum(1).to(F64)
     got = torch.zeros(n, dtype=F64)
     for step in range(STEPS):
         got = got + sim.state.channels["inbox"][0]  # what Receive adds in this step: last step's inbox

@@ -111,3 +111,17 @@ def test_density_buoyancy():
     sim.step()
     torch.testing.assert_close(sim.state.vel[0, :, 1], (1.0 - rho) * 2.0 * DT)
     assert sim.state.vel[0, :, [0, 2]].abs().max() == 0
+
+
+def test_an_emitter_revives_rate_dt_slots_per_step_and_reports_what_a_full_pool_cannot_take():
+    b, n, dt = 16, 400, 0.05
+    sim = rt.Simulation(n, [R.Emitter(shape="point", position=(0.0, 0.0), rate=600.0)], num_worlds=b, dim=2, dt=dt,
+                        seed=0, spawn=rt.Spawn(alive=0))
+    sim.step()
+    born = sim.state.alive.sum(1).to(F64)  # binomial(400, 30 / 400) per world: mean 30, sd 5.3
+    assert abs(float(born.mean()) - 600.0 * dt) < 5.0  # the mean of 16 worlds: sd 1.3
+    assert float(sim.diagnostics["rules[0].unmet_emissions"].sum()) == 0.0
+    full = rt.Simulation(10, [R.Emitter(shape="point", position=(0.0, 0.0), rate=1000.0)], dim=2, dt=dt,
+                         spawn=rt.Spawn(alive=4))
+    full.step()
+    assert bool(full.state.alive.all()) and float(full.diagnostics["rules[0].unmet_emissions"][0]) == pytest.approx(1000.0 * dt - 6)
