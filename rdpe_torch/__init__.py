@@ -21,7 +21,7 @@ from .spatial import (
     find_neighbors,
     radius_graph,
 )
-from .spawn import Box, Disk, Gaussian, Lattice, Shell, Spawn, SpawnContext, Sphere
+from .spawn import Box, Crystal, Disk, Gaussian, Lattice, Shell, Spawn, SpawnContext, Sphere, crystal_box, maxwell_boltzmann
 from .state import ParticleState
 from .threads import get_threads, set_threads, threads
 
@@ -31,6 +31,7 @@ __all__ = [
     "PRESETS",
     "Box",
     "Channel",
+    "Crystal",
     "Disk",
     "Field",
     "Gaussian",
@@ -52,10 +53,12 @@ __all__ = [
     "SpawnContext",
     "Sphere",
     "brute_force_pairs",
+    "crystal_box",
     "fields",
     "find_neighbors",
     "get_threads",
     "make",
+    "maxwell_boltzmann",
     "radius_graph",
     "rules",
     "set_threads",
