@@ -42,7 +42,7 @@ if TYPE_CHECKING:
     from .simulation import Simulation
 
 __all__ = ["degrees_of_freedom", "diffusion_coefficient", "kinetic_energy", "lj_energy_at", "lj_tail", "msd",
-           "pair_count", "potential_energy", "pressure", "pressure_tensor", "rdf", "temperature", "virial", "volume"]
+           "pair_count", "potential_energy", "pressure", "pressure_tensor", "rdf", "temperature", "thermo", "virial", "volume"]
 
 
 def _state(sim: "Simulation", state: ParticleState | None) -> ParticleState:
@@ -101,12 +101,12 @@ def _pair_energy_terms(sim: "Simulation"):
 
 def _pair_gradient(sim: "Simulation", state: ParticleState) -> tuple[Tensor, Tensor, Tensor]:
     """``(disp [B, N, K, D], dE/d disp [B, N, K, D], pair energy sum [B])`` over the full lists."""
+    terms = _pair_energy_terms(sim)
     geometry = sim.geometry(state)
     if geometry is None:
         zero = state.pos.new_zeros(state.pos.shape[0])
         empty = state.pos.new_zeros(*state.pos.shape[:2], 0, state.pos.shape[2])
         return empty, empty, zero
-    terms = _pair_energy_terms(sim)
     disp = geometry.disp
     graph = torch.is_grad_enabled() and disp.requires_grad
     if not graph:
@@ -161,6 +161,22 @@ def pressure(sim: "Simulation", state: ParticleState | None = None, removed: int
     count = state.alive_mask().sum(1).to(state.pos.dtype)
     w = torch.diagonal(virial(sim, state), dim1=1, dim2=2).sum(-1)
     return (count * temperature(state, removed) + w / d) / volume(sim)
+
+
+def thermo(sim: "Simulation", state: ParticleState | None = None, removed: int | None = None) -> dict[str, Tensor]:
+    """The usual thermodynamic readout in one pass over the lists, each ``[B]``: ``kinetic``,
+    ``temperature``, ``potential`` (the conservative rules' pair energy, as
+    :func:`potential_energy` for pair rules), ``virial`` (trace of :func:`virial`) and
+    ``pressure`` (as :func:`pressure`; needs a fully periodic box)."""
+    _periodic(sim, "thermo")
+    state = _state(sim, state)
+    disp, grad, energy = _pair_gradient(sim, state)
+    w = -0.5 * (disp * grad).sum((1, 2, 3))
+    temp = temperature(state, removed)
+    count = state.alive_mask().sum(1).to(state.pos.dtype)
+    d = state.pos.shape[-1]
+    return {"kinetic": kinetic_energy(state), "temperature": temp, "potential": energy, "virial": w,
+            "pressure": (count * temp + w / d) / volume(sim)}
 
 
 def pair_count(sim: "Simulation", radius: float, state: ParticleState | None = None) -> Tensor:
