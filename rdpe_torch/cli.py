@@ -21,7 +21,7 @@ import torch
 from .presets import PRESETS, make
 from .threads import count_for, set_threads
 
-BENCH_SUITES = ("neighbors", "step", "speed_error", "envs", "scaling")
+BENCH_SUITES = ("neighbors", "step", "speed_error", "validate", "envs", "scaling")
 OUTPUTS = (".gif", ".mp4", ".npz")
 
 
@@ -258,7 +258,7 @@ def _bench(args) -> int:
         if suite == "neighbors":
             sizes = ["--sizes", "2000", "10000", "--repeats", "3"] if args.quick else []
             _bench_module("neighbors").main(sizes + ["--out", args.out])
-        elif suite in ("step", "speed_error"):
+        elif suite in ("step", "speed_error", "validate"):
             _bench_module(suite).main(quick + ["--out", args.out])
         else:
             _plugin_suite(suite)(quick + ["--out", args.out])
