@@ -56,12 +56,13 @@ def _tank(width: float, height: float, dx: float, layers: int) -> Tensor:
 
 
 def _scene(fluid: Tensor, walls: Tensor, *, dx: float, g: float, depth_top: float, rho0: float, c0: float,
-           viscosity: float, bounds, dtype, num_worlds: int, dt: float | None, extra_rules: Sequence = ()) -> Simulation:
+           viscosity: float, bounds, dtype, num_worlds: int, dt: float | None, extra_rules: Sequence = (),
+           hydrostatic: bool = True) -> Simulation:
     h = 1.3 * dx
     pos = torch.cat([fluid, walls])
     types = torch.cat([torch.full((len(fluid),), FLUID), torch.full((len(walls),), WALL)])
-    density = hydrostatic_density(depth_top - pos[:, 1], rho0, c0, g) if g else torch.full((len(pos),), rho0,
-                                                                                           dtype=torch.float64)
+    density = hydrostatic_density(depth_top - pos[:, 1], rho0, c0, g) if g and hydrostatic else torch.full(
+        (len(pos),), rho0, dtype=torch.float64)
     n = len(pos)
     b = num_worlds
 
@@ -79,15 +80,17 @@ def _scene(fluid: Tensor, walls: Tensor, *, dx: float, g: float, depth_top: floa
 
 def hydrostatic_column(width: float = 0.4, height: float = 0.4, dx: float = 0.02, g: float = 9.81,
                        rho0: float = 1000.0, sound_speed: float | None = None, viscosity: float = 0.1, layers: int = 3,
-                       dtype=torch.float64, num_worlds: int = 1, dt: float | None = None) -> Simulation:
-    """Water ``width x height`` (m) at rest in a tank of boundary particles: it should stay at rest
-    with ``p = rho0 g depth`` (:func:`pressure_profile`)."""
+                       dtype=torch.float64, num_worlds: int = 1, dt: float | None = None,
+                       hydrostatic: bool = True) -> Simulation:
+    """Water ``width x height`` (m) at rest in a tank of boundary particles: it should stay (or,
+    with ``hydrostatic=False``, a start at uniform density, come) to rest with ``p = rho0 g depth``
+    (:func:`pressure_profile`)."""
     c0 = 10 * math.sqrt(2 * g * height) if sound_speed is None else sound_speed
     fluid = _block(0.0, 0.0, round(width / dx), round(height / dx), dx)
     walls = _tank(width, 1.5 * height, dx, layers)
     bounds = ((-(layers + 2) * dx, -(layers + 2) * dx), (width + (layers + 2) * dx, 2 * height))
     return _scene(fluid, walls, dx=dx, g=g, depth_top=height, rho0=rho0, c0=c0, viscosity=viscosity, bounds=bounds,
-                  dtype=dtype, num_worlds=num_worlds, dt=dt)
+                  dtype=dtype, num_worlds=num_worlds, dt=dt, hydrostatic=hydrostatic)
 
 
 def dam_break(a: float = 0.1, dx: float = 0.005, g: float = 9.81, rho0: float = 1000.0, tank: float = 5.0,
@@ -161,3 +164,18 @@ def front(sim: Simulation) -> Tensor:
     """``[B]`` the surge front: the largest x of a fluid particle (m)."""
     x = sim.state.pos[..., 0]
     return torch.where(fluid_mask(sim), x, -math.inf).amax(1)
+
+
+def martin_moyce(sim: Simulation, a: float, g: float = 9.81) -> list[dict]:
+    """Run a :func:`dam_break` scene through :data:`MARTIN_MOYCE`'s times and compare the surge
+    front: per point ``T``, the reference ``Z``, the engine's ``Z = front / a`` (world 0) and the
+    relative difference."""
+    out = []
+    scale = math.sqrt(2 * g / a)
+    for t_ref, z_ref in MARTIN_MOYCE:
+        steps = max(round((t_ref / scale - float(sim.time[0])) / sim.dt), 0)
+        sim.run(steps)
+        t = float(sim.time[0]) * scale
+        z = float(front(sim)[0]) / a
+        out.append({"T": t, "Z_reference": z_ref, "Z": z, "relative_difference": z / z_ref - 1})
+    return out
