@@ -194,17 +194,20 @@ def test_msd_unwraps_periodic_motion():
 TARGETS = [0.5, 0.9, 1.3, 2.0]
 
 
-@pytest.mark.parametrize("rule, removed", [(R.Langevin(friction=10.0), 0), (R.VelocityRescale(tau=0.05), None)])
+@pytest.mark.parametrize("rule, removed", [(R.Langevin(friction=50.0), 0), (R.VelocityRescale(tau=0.01), None)])
 def test_thermostats_reach_per_world_targets(rule, removed):
+    """Free particles (the thermostat alone): the mean kinetic temperature of each of 4 worlds is
+    its own target within 1 % (strong coupling, so that the 200 samples are nearly independent:
+    one standard error is about 0.2 %)."""
     import dataclasses
 
     target = torch.tensor(TARGETS, dtype=F64)
     rules = [dataclasses.replace(rule, temperature=target), R.WrapWalls()]
-    sim = rt.Simulation(3000, rules, num_worlds=4, bounds=(0.0, 10.0), dtype=F64, dt=0.01, integrator="verlet",
+    sim = rt.Simulation(1000, rules, num_worlds=4, bounds=(0.0, 10.0), dtype=F64, dt=0.01, integrator="verlet",
                         spawn=rt.Spawn(rt.Box(), temperature=0.1))
-    sim.run(40)
+    sim.run(20)
     temps = []
-    for _ in range(100):
+    for _ in range(200):
         sim.step()
         temps.append(ob.temperature(sim.state, removed))
     mean = torch.stack(temps).mean(0)

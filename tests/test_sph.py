@@ -73,3 +73,24 @@ def test_fluid_sph_checks_its_arguments():
         rt.Simulation(10, [rt.rules.FluidSPH(sound_speed=0.0)], dim=2)
     with pytest.raises(ValueError, match="FluidSPH.mass"):
         rt.Simulation(10, [rt.rules.FluidSPH(mass=-1.0)], dim=2)
+
+
+def test_continuity_density_follows_the_summation_density():
+    """In a moving blob the density the continuity equation carries changes as the summation
+    density sum_j m W_ij does (interior particles; the surface lacks neighbors for the sum)."""
+    def summation(sim):
+        rule = sim.rules[-1]
+        p, h = sim.state.pos[0], rule.smoothing
+        r = (p[:, None] - p[None]).norm(dim=-1)
+        w = cubic_spline(r / h, kernel_norm(2, h))
+        return rule.mass * torch.where(r < 2 * h, w, 0.0).sum(1)
+
+    sim = sph.free_blob(speed=0.5)
+    s0, c0 = summation(sim), sim.state.channels["density"][0].clone()
+    sim.run(30)
+    inner = sim.state.pos[0].norm(dim=-1) < 0.06
+    ds = (summation(sim) - s0)[inner]
+    dc = (sim.state.channels["density"][0] - c0)[inner]
+    assert float(ds.abs().mean()) > 5.0  # the densities did change (by about 1.5 %)
+    assert float((dc * ds).sum() / (ds * ds).sum()) == pytest.approx(1.0, abs=0.05)
+    assert float((dc - ds).norm() / ds.norm()) < 0.15
