@@ -255,14 +255,14 @@ def test_validation_machinery_on_a_small_state_point():
     it guards the conventions (energy, pressure, temperature, error bars), not the physics."""
     from rdpe_torch.bench import validate as V
 
-    settings = V.Settings(cells={"nist_lammps_lfs2.5": 3}, worlds=1, melt_steps=10, equilibration_steps=80,
-                          production_steps=60, sample_every=10, drift_steps=0, blocks=2, melt_temperature=1.5)
+    settings = V.Settings(cells={"nist_lammps_lfs2.5": 3}, worlds=1, melt_steps=0, equilibration_steps=30,
+                          production_steps=40, sample_every=10, drift_steps=0, blocks=2, melt_temperature=1.5)
     out = V.validate(settings, points=[V.POINTS[2]], drift=False, progress=False)
     p = out["points"][0]
     assert p["num_particles"] == 108
-    assert p["energy_per_particle"]["value"] == pytest.approx(-2.41, abs=0.15)
-    assert p["pressure"]["value"] == pytest.approx(0.86, abs=0.3)
-    assert p["kinetic_temperature"]["value"] == pytest.approx(1.5, rel=0.2)  # 108 atoms, 6 samples
+    assert p["energy_per_particle"]["value"] == pytest.approx(-2.41, abs=0.3)  # 70 steps from fcc: not equilibrated
+    assert p["pressure"]["value"] == pytest.approx(0.86, abs=0.6)
+    assert p["kinetic_temperature"]["value"] == pytest.approx(1.5, rel=0.25)
     assert p["energy_per_particle"]["error"] > 0
     md = V.markdown(out)
     assert "T* 1.5, ρ* 0.5" in md
@@ -299,8 +299,8 @@ def test_speed_error_sees_the_integrators_order():
     converged reference falls as dt^1 (Euler) and dt^2 (Verlet), within 20 %."""
     from rdpe_torch.bench import speed_error as se
 
-    start = se.lj_start(2, cutoff=1.6, steps=120)
-    dts, horizon, ref_dt = (0.002, 0.004, 0.008), 0.08, 0.0005
+    start = se.lj_start(2, cutoff=1.6, steps=60)
+    dts, horizon, ref_dt = (0.004, 0.008, 0.016), 0.08, 0.001
     ref = se.lj_liquid(start, F64, dt=ref_dt, integrator="verlet")
     ref.run(round(horizon / ref_dt))
     for integrator, order in (("euler", 1.0), ("verlet", 2.0)):

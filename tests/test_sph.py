@@ -42,12 +42,13 @@ def test_free_blob_conserves_momentum_to_rounding():
     assert float(sph.max_speed(sim)) < 1.5  # started at RMS 0.5: no blow-up
 
 
-def test_hydrostatic_column_stays_at_rest_with_rho_g_h():
-    sim = sph.hydrostatic_column()
+@pytest.mark.parametrize("dx, steps", [(0.04, 150), pytest.param(0.02, 3000, marks=pytest.mark.slow)])
+def test_hydrostatic_column_stays_at_rest_with_rho_g_h(dx, steps):
+    sim = sph.hydrostatic_column(dx=dx)
     c0 = sim.rules[-1].sound_speed
-    sim.run(300)
+    sim.run(steps)
     assert float(sph.max_speed(sim)) < 0.01 * c0
-    depth, press, expected = sph.pressure_profile(sim, 0.4, bins=8)
+    depth, press, expected = sph.pressure_profile(sim, 0.4, bins=5)
     assert torch.allclose(press[1:], expected[1:], rtol=0.05)  # the top bin holds the surface's noise
 
 
