@@ -54,9 +54,11 @@ def test_hydrostatic_column_stays_at_rest_with_rho_g_h(dx, steps):
 
 @pytest.mark.slow
 def test_column_from_uniform_density_settles_to_rho_g_h():
+    """From a uniform density the pressure approaches rho g h slowly (85-89 % of it after 1.5 s,
+    the deficit shrinking by about 0.65 every 0.25 s), with v_max below 0.1 % of c0 from 0.25 s on."""
     sim = sph.hydrostatic_column(hydrostatic=False)
     c0 = sim.rules[-1].sound_speed
-    sim.run(round(1.5 / sim.dt))
+    sim.run(round(3.0 / sim.dt))
     assert float(sph.max_speed(sim)) < 0.01 * c0
     depth, press, expected = sph.pressure_profile(sim, 0.4, bins=8)
     assert torch.allclose(press[1:], expected[1:], rtol=0.05)
