@@ -42,8 +42,13 @@ def _modules() -> list[Path]:
 def _imports(module: Path) -> list[tuple[Path, list[str]]]:
     """(target module file, imported names) of every import of a module of the package."""
     tree = ast.parse(module.read_text())
+    typing_only = {id(n) for block in ast.walk(tree) if isinstance(block, ast.If)
+                   and isinstance(block.test, ast.Name) and block.test.id == "TYPE_CHECKING"
+                   for n in ast.walk(block)}
     out = []
     for node in ast.walk(tree):
+        if id(node) in typing_only:  # annotations only: no import at run time
+            continue
         if isinstance(node, ast.ImportFrom):
             if node.level:
                 base = module.parent

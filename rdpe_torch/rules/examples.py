@@ -40,6 +40,8 @@ from . import (
     Turbulence, Tween, Typed, Viscosity, Vortex, Wander, Wind, WrapWalls, Xor, pair_feature_size,
 )
 from .base import Rule
+from .sph import FluidSPH
+from .thermostats import Langevin, VelocityRescale
 
 
 @dataclass(frozen=True)
@@ -340,6 +342,11 @@ def _build() -> dict[str, list[Example]]:
                               hub_reaction=True), integrator="verlet",
                 fixed={"damping": "a number 0 makes the springs conservative (Verlet's kicks), any tensor or Input "
                                   "dissipative: the two forms integrate differently under Verlet by design"}),
+        # --- thermostats and SPH
+        Example(Langevin(temperature=1.0, friction=1.0), dim=3, integrator="verlet"),
+        Example(VelocityRescale(temperature=1.0, tau=0.1), dim=3),
+        Example(FluidSPH(smoothing=0.026, mass=0.4, rest_density=1000.0, sound_speed=20.0, viscosity=0.1), n=50,
+                bounds=0.2, dt=1e-4),
         # --- fields
         Example(Deposit(field="f", amount=1.0), fields=[grid]),
         Example(Sense(field="f", channel="x"), fields=[grid], channels=F, before=[Deposit(field="f", amount=1.0)]),
