@@ -406,7 +406,8 @@ class Simulation:
         grids = {name: initial_values(grid, b, scene.dtype, scene.device) for name, grid in scene.fields.items()}
         state = ParticleState(pos, vel, channels=chans, fields=grids, seed=seeds.to(scene.device), **kw)
         check_partners(scene, state, self.rules, "spawn")
-        if state.type is not None and scene.num_types is not None and n and b:
+        capturing = state.type is not None and state.type.is_cuda and torch.cuda.is_current_stream_capturing()
+        if state.type is not None and scene.num_types is not None and n and b and not capturing:  # checked eagerly
             low, top = int(state.type.min()), int(state.type.max())
             if low < 0 or top >= scene.num_types:
                 raise ValueError(f"spawn: type ids must lie in [0, {scene.num_types}), got {low} to {top}")

@@ -365,8 +365,9 @@ class Spawn:
             vel = maxwell_boltzmann(ctx, self.temperature, self.alive)
         out = {"pos": pos, "vel": vel}
         if self.types is not None:
-            ids = torch.repeat_interleave(torch.arange(len(self.types), device=scene.device),
-                                          constant(tuple(self.types), torch.int64, scene.device))
+            # a cached constant: no host synchronization (repeat_interleave's output size), so a reset
+            # inside a captured CUDA graph works
+            ids = constant(tuple(t for t, count in enumerate(self.types) for _ in range(count)), torch.int64, scene.device)
             out["type"] = ids.expand(scene.num_worlds, n).clone()
         if self.alive is not None:
             out["alive"] = (torch.arange(n, device=scene.device) < self.alive).expand(scene.num_worlds, n).clone()

@@ -58,7 +58,8 @@ def test_a_checkpoint_of_another_scene_is_refused_saying_what_differs(tmp_path):
 
 
 def test_to_moves_the_diagnostics_and_the_energy_watch_on_the_cpu():
-    sim = rt.Simulation(20, [R.LennardJones(sigma=0.05, cutoff=0.15), R.Drag(k=0.5)], dim=2, seed=1, integrator="verlet")
+    sim = rt.Simulation(20, [R.LennardJones(sigma=0.05, cutoff=0.15), R.Drag(k=0.5)], dim=2, seed=1, integrator="verlet",
+                           spawn=rt.Spawn(rt.Lattice(), speed=0.1), dt=0.005)  # a stable scene: the watch stays on
     sim.run(3)
     sim.to("cpu")
     assert sim._energy and sim._energy[0].device.type == "cpu"
@@ -71,7 +72,8 @@ def test_to_cuda_and_back_moves_everything_and_keeps_stepping():
     """CPU -> CUDA -> CPU: the diagnostics, the energy watch and the state all move; every step
     and report after each move works (they mixed devices before)."""
     sim = _scene()
-    energy = rt.Simulation(20, [R.LennardJones(sigma=0.05, cutoff=0.15), R.Drag(k=0.5)], dim=2, seed=1, integrator="verlet")
+    energy = rt.Simulation(20, [R.LennardJones(sigma=0.05, cutoff=0.15), R.Drag(k=0.5)], dim=2, seed=1, integrator="verlet",
+                           spawn=rt.Spawn(rt.Lattice(), speed=0.1), dt=0.005)  # a stable scene: the watch stays on
     for s in (sim, energy):
         s.run(3)
     for device in ("cuda", "cpu"):
