@@ -38,8 +38,12 @@ def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out", default="docs/media")
     parser.add_argument("--only", nargs="*", default=None)
+    parser.add_argument("--smoke", action="store_true", help="check the set-up only (the examples' smoke test)")
     args = parser.parse_args(argv)
     reason = missing()
+    if args.smoke:
+        print(f"viewer screenshots: {'cannot run here: ' + reason if reason else 'ready'}")
+        return 0
     if reason:
         print(f"cannot take screenshots: {reason}", file=sys.stderr)
         return 2

@@ -40,7 +40,12 @@ class Recent:
 
     @staticmethod
     def applies(tensors: Sequence[Tensor | None]) -> bool:
-        return all(t is None or (t.device.type == "cpu" and not t.is_sparse) for t in tensors)
+        """CPU tensors outside autograd and compilation only: a reused result would change what
+        autograd saves (a checkpoint's recomputation must save the same tensors) or what a
+        compiled graph traces (the comparison is data-dependent)."""
+        if torch.compiler.is_compiling():
+            return False
+        return all(t is None or (t.device.type == "cpu" and not t.is_sparse and not t.requires_grad) for t in tensors)
 
     def get(self, options: Hashable, tensors: Sequence[Tensor | None]) -> Any:
         if not self.applies(tensors):
