@@ -95,5 +95,5 @@ def load(sim: "Simulation", path: str | os.PathLike) -> "Simulation":
     sim.diagnostics = {name: value.to(device) for name, value in data["diagnostics"].items()}
     energy = data["energy"]
     sim._energy = [energy[0].to(device), energy[1].to(device), energy[2]] if energy else energy
-    sim._carry = None
+    sim.carried_acceleration = None
     return sim

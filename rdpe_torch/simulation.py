@@ -878,6 +878,11 @@ class Simulation:
         return self
 
     @property
+    def input_specs(self) -> dict[str, Input]:
+        """The declared :class:`~rdpe_torch.params.Input` of every input slot, by name (a copy)."""
+        return dict(self._input_specs)
+
+    @property
     def carried_acceleration(self) -> Tensor | None:
         """Velocity Verlet's acceleration at the current positions (None: recomputed at the next step)."""
         carry = self._carry

@@ -89,7 +89,7 @@ def rule_params(sim, world: int = 0) -> list[Param]:
     out: list[Param] = []
     for i, rule in enumerate(sim.rules):
         out.extend(_params_of(i, rule, (), rule.label, world))
-    for name, spec in sim._input_specs.items():
+    for name, spec in sim.input_specs.items():
         if spec.per_particle is not None or name in MOUSE_INPUTS:
             continue
         value = float(sim.inputs[name][world])
