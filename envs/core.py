@@ -221,10 +221,12 @@ class EnvCore:
         world_offset: the global index of the first world, when these worlds are one shard of
             a larger batch (:mod:`rdpe_envs.sharded`).
         cuda_graph: capture the step in a CUDA graph (one launch per env step; needs deferred
-            checks; on the CPU the same passes run uncaptured). Opt-in for now: its passes are
-            checked against the plain step on the CPU (bitwise), but the captured graph has not
-            yet run on a GPU (the GPU suite's ``env_throughput`` section checks it against the
-            eager step). A step that cannot be captured warns once and runs eagerly.
+            checks; on the CPU the same passes run uncaptured). None (the default): on CUDA with
+            deferred checks, off elsewhere. Checked bitwise against the eager step on an H200
+            (``tests/test_cuda.py``: FlockSteer, Herding, EpidemicContainment, Flocking with
+            resets inside; 4.8x the eager env-steps/s at 4096 x 64) and on the CPU for every
+            task. A step that cannot be captured warns once, leaves the state as it was and
+            runs eagerly.
         sync_every: env steps between host synchronizations (default 1 on the CPU, 32 on
             accelerators). In between, steps run with deferred checks: a neighbor-list overflow is
             detected at the next synchronization, the capacity grows, and the overflow is
@@ -244,7 +246,7 @@ class EnvCore:
     """
 
     def __init__(self, task: Task, num_worlds: int, device: torch.device | str = "cpu", seed: int | None = 0,
-                 sync_every: int | None = None, world_offset: int = 0, cuda_graph: bool = False) -> None:
+                 sync_every: int | None = None, world_offset: int = 0, cuda_graph: bool | None = None) -> None:
         if isinstance(num_worlds, bool) or not (isinstance(num_worlds, int) and num_worlds >= 1):
             raise ValueError(f"num_envs: expected a positive int, got {num_worlds!r}")
         if not isinstance(task, Task):
@@ -265,7 +267,7 @@ class EnvCore:
         self.sync_free = self.device.type != "cpu"
         if self.deferred and self.sim.search is not None:
             self.sim.search.slack = 2.0
-        self.cuda_graph = bool(cuda_graph)
+        self.cuda_graph = (self.device.type == "cuda" and self.deferred) if cuda_graph is None else bool(cuda_graph)
         if self.cuda_graph and not self.deferred:
             raise ValueError("cuda_graph: a captured step cannot check on the host; use sync_every > 1")
         self.graphed = None

@@ -179,3 +179,14 @@ def test_graphed_step_passes_equal_the_plain_step_bitwise(name):
         assert all(torch.equal(plain.info[k], graphed.info[k]) for k in plain.info)
     assert graphed.graphed is not None and graphed.graphed.graph is None  # the CPU twin ran, uncaptured
     assert ended >= 3  # episodes ended (and restarted inside the step)
+
+
+def test_the_captured_env_step_is_the_default_on_cuda_only():
+    import rdpe_envs
+    from rdpe_envs.core import EnvCore
+
+    task = rdpe_envs.TASKS["FlockSteer"]()
+    assert EnvCore(task, 2, device="cpu").cuda_graph is False  # no graphs on the CPU
+    assert EnvCore(task, 2, device="cpu", sync_every=4, cuda_graph=True).cuda_graph is True  # the eager twin
+    with pytest.raises(ValueError, match="sync_every > 1"):
+        EnvCore(task, 2, device="cpu", sync_every=1, cuda_graph=True)
