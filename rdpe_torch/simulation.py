@@ -231,7 +231,6 @@ class Simulation:
         _check_arguments(num_particles, num_worlds, world_offset, dim, dt, substeps, integrator, nan_policy, dtype, seed)
         device = resolve_device(device)
         rules = list(rules)
-        self.rules_given = tuple(rules)
         for i, rule in enumerate(rules):
             if not isinstance(rule, Rule):
                 raise TypeError(f"rules[{i}]: expected a Rule, got {type(rule).__name__}")
@@ -256,7 +255,7 @@ class Simulation:
         self.spawn = spawn
         self._config = {"dt": float(dt), "substeps": substeps, "integrator": integrator, "nan_policy": nan_policy}
         self._arguments = {k: v for k, v in locals().items() if k in _CONSTRUCTOR}
-        self._arguments.update(rules=list(self.rules_given), device=device)
+        self._arguments.update(rules=list(rules), device=device)  # the rules as given, not as bound
         self.check_finite = check_finite
         self.diagnostics: dict[str, Tensor] = {}
         self.cell_size, self.max_neighbors, self.neighbor_strategy = cell_size, max_neighbors, neighbor_strategy
@@ -337,14 +336,15 @@ class Simulation:
     @staticmethod
     def radius_of(rules: Sequence[Rule]) -> float | None:
         """The largest neighbor radius of ``rules`` (None if none reads neighbors; syncs for tensors)."""
+        radii = []
         for rule in rules:
             for radius in [t.radius for t in rule.pair_terms()] + [rule.neighbor_radius()]:
                 if isinstance(radius, Input):
                     raise ValueError(f"{rule.label}: a neighbor radius cannot be an Input (the search radius is fixed "
                                      f"when the scene is built); give a number or a [B] tensor and change it with "
                                      f"set_params")
-        radii = [radius_bound(t.radius) for r in rules for t in r.pair_terms()]
-        radii += [radius_bound(r.neighbor_radius()) for r in rules if r.neighbor_radius() is not None]
+                if radius is not None:
+                    radii.append(radius_bound(radius))
         return max(radii) if radii else None
 
     @property
