@@ -209,35 +209,16 @@ def fused(cfg: Config) -> dict:
     return {"worst_relative_error": worst, "failures": failures}
 
 
-def _training(cfg: Config, scene: str, device: str, dtype: torch.dtype):
-    """(loss, {param: grad}) of 20 steps of a scene with learned per-world parameters."""
-    if scene == "boids":  # the README's training scene: 400 boids x 2 worlds
-        sim = rt.Simulation(400, [R.Separate(radius=0.05, strength=3.0), R.Cohere(radius=0.15), R.Align(radius=0.1, strength=2.0),
-                                  R.Drag(k=1.0), R.SpeedLimit(min=0.2, max=1.5), R.BounceWalls()],
-                            num_worlds=2, bounds=0.8 * (400 / 5000) ** (1 / 3), spawn=rt.Spawn(rt.Box(), speed=(0.2, 0.6)),
-                            seed=0, device=device, dtype=dtype)
-        learn = ["Separate.strength", "Cohere.strength", "Align.strength"]
-    elif scene == "lennard_jones":
-        sim = rt.make("molecular_soup", 500, num_worlds=2, seed=1, device=device, dtype=dtype, dt=0.002)
-        learn = ["LennardJones.epsilon", "LennardJones.sigma"]
-    else:
-        sim = rt.make("particle_life", 600, num_worlds=2, seed=2, device=device, dtype=dtype)
-        learn = ["InteractionMatrix.core_strength", "Drag.k"]
-    module = rt.SimModule(sim, learn, per_world=True)
-    final = module(steps=20)
-    loss = (final.pos ** 2).mean()
-    loss.backward()
-    return float(loss), {k: p.grad.detach().cpu().to(torch.float64) for k, p in module.params.items()}, sim.backend.name
-
-
 @section
 def gradients(cfg: Config) -> dict:
     """SimModule gradients on the device against the CPU's (relative error on the learned parameters)."""
     out = {}
-    for scene in ("boids", "lennard_jones", "particle_life"):
+    from training_scenes import SCENES, training_gradients  # noqa: PLC0415
+
+    for scene in SCENES:
         for dtype in (torch.float32, torch.float64):
-            loss_c, cpu, _ = _training(cfg, scene, "cpu", dtype)
-            loss_g, gpu, backend = _training(cfg, scene, cfg.device, dtype)
+            loss_c, cpu, _ = training_gradients(scene, "cpu", dtype)
+            loss_g, gpu, backend = training_gradients(scene, cfg.device, dtype)
             rel = max(float(((gpu[k] - cpu[k]).abs() / cpu[k].abs().clamp(min=1e-30)).max()) for k in cpu)
             key = f"{scene}_{str(dtype)[6:]}"
             out[key] = {"relative_gradient_error": rel, "loss_cpu": loss_c, "loss_device": loss_g, "backend": backend,

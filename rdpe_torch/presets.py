@@ -215,7 +215,7 @@ def mouse_attractor(n: int = 20000, dim: int = 3, **kw: Any) -> Simulation:
     by speed (blue to orange at 3); Drag 2, SpeedLimit 5, walls at ±2; spawn U(-1, 1) per axis
     at rest, as in the example. Without a viewer the inputs stay 0 (no force)."""
     from .params import Input  # noqa: PLC0415
-    from .rdpe_examples import COLOR, DeclareInputs, lerp3, set_rgb  # noqa: PLC0415
+    from .rdpe_examples import COLOR, DeclareInputs, mouse_force  # noqa: PLC0415
 
     mx, my, mz = Input("mouse_x"), Input("mouse_y"), Input("mouse_z")
     left, right = Input("mouse_left"), Input("mouse_right")
@@ -224,13 +224,7 @@ def mouse_attractor(n: int = 20000, dim: int = 3, **kw: Any) -> Simulation:
         point = torch.stack([ctx.scalar(mx, 2), ctx.scalar(my, 2), ctx.scalar(mz, 2)][:dim], -1)  # [B, 1, D]
         attract = 8.0 * ctx.scalar(left, 2)[..., None]
         repel = 12.0 * ctx.scalar(right, 2)[..., None]
-        to = point - ctx.state.pos
-        dist = to.norm(dim=-1, keepdim=True)
-        unit = to / dist.clamp(min=1e-12)
-        pull = torch.where(dist > 0.05, unit * attract / (dist + 0.5), 0.0)
-        push = torch.where((dist > 0.05) & (dist < 2.0), -unit * repel / (dist * dist + 0.3), 0.0)
-        ctx.accelerate(pull + push)
-        set_rgb(ctx, lerp3(ctx, (0.3, 0.6, 1.0), (1.0, 0.4, 0.2), (ctx.vel.norm(dim=-1) / 3.0).clamp(0, 1)))
+        mouse_force(ctx, point, attract, repel)
 
     rules = [DeclareInputs(mx, my, mz, left), DeclareInputs(right), R.Custom(fn=mouse, channels=("color",)),
              R.Drag(k=2.0), R.SpeedLimit(min=0.0, max=5.0), R.BounceWalls()]

@@ -812,6 +812,18 @@ def cpu_readback(n: int = 2000, dim: int = 3, leaders: int = 50, **kw: Any) -> S
     return Simulation(n, rules, dim=dim, bounds=1.0, spawn=spawn, **kw)
 
 
+def mouse_force(ctx, point: Tensor, attract: Tensor, repel: Tensor) -> None:
+    """input_demo.rs's mouse force toward ``point`` (``[B or 1, 1, D]``): a pull ``attract / (d + 0.5)``
+    and a push ``repel / (d² + 0.3)`` within 2, both beyond 0.05; colours by speed (blue to orange at 3)."""
+    to = point - ctx.state.pos
+    dist = to.norm(dim=-1, keepdim=True)
+    unit = to / dist.clamp(min=1e-12)
+    pull = torch.where(dist > 0.05, unit * attract / (dist + 0.5), 0.0)
+    push = torch.where((dist > 0.05) & (dist < 2.0), -unit * repel / (dist * dist + 0.3), 0.0)
+    ctx.accelerate(pull + push)
+    set_rgb(ctx, lerp3(ctx, (0.3, 0.6, 1.0), (1.0, 0.4, 0.2), (ctx.vel.norm(dim=-1) / 3.0).clamp(0, 1)))
+
+
 def input_demo(n: int = 20000, dim: int = 3, **kw: Any) -> Simulation:
     """input_demo.rs: motes pulled toward the mouse (``8 / (d + 0.5)``, left button) or pushed away
     (``12 / (d² + 0.3)`` within 2, right button), colored by speed. The mouse is scripted: it
@@ -825,13 +837,7 @@ def input_demo(n: int = 20000, dim: int = 3, **kw: Any) -> Simulation:
         phase = torch.remainder(t, 3.0)
         attract = torch.where(phase < 2.0, 8.0, 0.0)
         repel = torch.where(phase >= 2.0, 12.0, 0.0)
-        to = force_pos - ctx.state.pos
-        dist = to.norm(dim=-1, keepdim=True)
-        unit = to / dist.clamp(min=1e-12)
-        pull = torch.where(dist > 0.05, unit * attract / (dist + 0.5), 0.0)
-        push = torch.where((dist > 0.05) & (dist < 2.0), -unit * repel / (dist * dist + 0.3), 0.0)
-        ctx.accelerate(pull + push)
-        set_rgb(ctx, lerp3(ctx, (0.3, 0.6, 1.0), (1.0, 0.4, 0.2), (ctx.vel.norm(dim=-1) / 3.0).clamp(0, 1)))
+        mouse_force(ctx, force_pos, attract, repel)
 
     def spawn(ctx):
         return {"pos": uniform_range(ctx, -1.5, 1.5, n, 3, stream="pos")}

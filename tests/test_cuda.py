@@ -11,9 +11,9 @@ import pytest
 import torch
 
 import rdpe_torch as rt
-from rdpe_torch import rules as R
 from rdpe_torch.pairwise.check import compare_sums
 from rule_catalog import CASES, catalog_scene
+from training_scenes import SCENES, training_gradients
 
 pytestmark = pytest.mark.cuda
 DEVICE = "cuda"
@@ -35,30 +35,10 @@ def test_fused_kernel_matches_the_float64_reference(name, dim, periodic, layout,
         assert e.scale > 0, e
 
 
-def _training(scene: str, device: str, dtype: torch.dtype):
-    if scene == "boids":
-        sim = rt.Simulation(400, [R.Separate(radius=0.05, strength=3.0), R.Cohere(radius=0.15),
-                                  R.Align(radius=0.1, strength=2.0), R.Drag(k=1.0), R.SpeedLimit(min=0.2, max=1.5),
-                                  R.BounceWalls()],
-                            num_worlds=2, bounds=0.35, spawn=rt.Spawn(rt.Box(), speed=(0.2, 0.6)), seed=0,
-                            device=device, dtype=dtype)
-        learn = ["Separate.strength", "Cohere.strength", "Align.strength"]
-    elif scene == "lennard_jones":
-        sim = rt.make("molecular_soup", 500, num_worlds=2, seed=1, device=device, dtype=dtype, dt=0.002)
-        learn = ["LennardJones.epsilon", "LennardJones.sigma"]
-    else:
-        sim = rt.make("particle_life", 600, num_worlds=2, seed=2, device=device, dtype=dtype)
-        learn = ["InteractionMatrix.core_strength", "Drag.k"]
-    module = rt.SimModule(sim, learn, per_world=True)
-    loss = (module(steps=20).pos ** 2).mean()
-    loss.backward()
-    return {k: p.grad.detach().cpu().double() for k, p in module.params.items()}
-
-
-@pytest.mark.parametrize("scene", ["boids", "lennard_jones", "particle_life"])
+@pytest.mark.parametrize("scene", SCENES)
 @pytest.mark.parametrize("dtype", [torch.float32, torch.float64], ids=["f32", "f64"])
 def test_module_gradients_on_cuda_equal_the_cpus(scene, dtype):
-    cpu, gpu = _training(scene, "cpu", dtype), _training(scene, DEVICE, dtype)
+    cpu, gpu = training_gradients(scene, "cpu", dtype)[1], training_gradients(scene, DEVICE, dtype)[1]
     tol = 1e-4 if dtype == torch.float32 else 1e-10
     for key in cpu:
         rel = ((gpu[key] - cpu[key]).abs() / cpu[key].abs().clamp(min=1e-30)).max()
