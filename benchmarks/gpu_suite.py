@@ -322,8 +322,8 @@ def graphs(cfg: Config) -> dict:
                 eager, _ = sim.program(eager, sim.inputs)
             cfg.sync()
             diff = float((graphed.state.pos - eager.pos).abs().max()) if eager.pos.numel() else 0.0
-            out[name] = {"captured": True, "max_dx_vs_eager": diff, "overflow": bool(graphed.overflow)}
-            cfg.log(f"{name}: captured; 10 replays vs 10 eager steps max |dx| {diff:.2e}, overflow {bool(graphed.overflow)}")
+            out[name] = {"captured": True, "max_dx_vs_eager": diff, "overflow": bool(graphed.flags.overflow)}
+            cfg.log(f"{name}: captured; 10 replays vs 10 eager steps max |dx| {diff:.2e}, overflow {bool(graphed.flags.overflow)}")
         except Exception as err:
             out[name] = {"captured": False, "error": f"{type(err).__name__}: {str(err)[:300]}"}
             cfg.log(f"{name}: capture FAILED: {type(err).__name__}: {str(err)[:300]}")
@@ -361,7 +361,7 @@ def step_times(cfg: Config, sim, steps: int = 20) -> dict:
             graphed = GraphedStep(sim.program, sim.state, sim.inputs)
             ms, _ = cfg.time_ms(lambda: graphed.replay(steps), repeats=5, warmup=1)
             row["graph_ms"] = ms / steps
-            row["graph_overflow"] = bool(graphed.overflow)
+            row["graph_overflow"] = bool(graphed.flags.overflow)
         except Exception as err:
             row["graph_error"] = f"{type(err).__name__}: {str(err)[:200]}"
     return row

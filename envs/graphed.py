@@ -19,7 +19,7 @@ from typing import TYPE_CHECKING
 import torch
 from torch import Tensor
 
-from rdpe_torch.program import StepInfo
+from rdpe_torch.step_flags import FlagTotals
 from rdpe_torch.state import flatten_state, unflatten_state
 
 if TYPE_CHECKING:
@@ -31,7 +31,7 @@ class GraphedEnvStep:
 
     Attributes:
         action, restart: the static inputs (``[B, ...]`` float32, ``[B]`` bool).
-        overflow, needed, nonfinite, radius: the simulation's flags since the last hand-over.
+        flags: the simulation's step flags since the last hand-over, added up.
     """
 
     def __init__(self, core: "EnvCore", warmup: int = 2) -> None:
@@ -40,11 +40,7 @@ class GraphedEnvStep:
         b = core.num_worlds
         self.action = torch.zeros(b, *core.task.action_shape, dtype=torch.float32, device=device)
         self.restart = torch.zeros(b, dtype=torch.bool, device=device)
-        self.overflow = torch.zeros((), dtype=torch.bool, device=device)
-        self.needed = torch.zeros(2, dtype=torch.int64, device=device)
-        self.nonfinite = torch.zeros((), dtype=torch.bool, device=device)
-        self.radius = torch.zeros((), dtype=core.sim.scene.dtype, device=device)
-        self._saw = {"overflow": False, "radius": False}
+        self.flags = FlagTotals(device, core.sim.scene.dtype, reports=False)  # reports: the diagnostics
         self._static: dict[str, Tensor] = {}
         self._adopt()
         self.graph = None
@@ -66,7 +62,7 @@ class GraphedEnvStep:
                 self._pass(grow=True)
         finally:  # warm-up and capture (also a failed one) leave the data as the core had it
             self._restore(saved)
-        self._clear_flags()
+        self.flags.clear()
 
     # ------------------------------------------------------------------ the mutable tensors
     def _current(self) -> dict[str, Tensor]:
@@ -142,14 +138,7 @@ class GraphedEnvStep:
         infos = sim.deferred[before:]
         del sim.deferred[before:]
         for info in infos:
-            if info.overflow is not None:
-                self._saw["overflow"] = True
-                self.overflow.logical_or_(info.overflow)
-                torch.maximum(self.needed, info.needed, out=self.needed)
-            self.nonfinite.logical_or_(info.nonfinite)
-            if info.radius is not None:
-                self._saw["radius"] = True
-                torch.maximum(self.radius, info.radius.to(self.radius.dtype), out=self.radius)
+            self.flags.add(info)
         info = dict(core.info)
         self._copy_in(self._current(), grow)
         return outputs, info
@@ -175,20 +164,7 @@ class GraphedEnvStep:
         return outputs  # type: ignore[return-value]
 
     # ------------------------------------------------------------------ flags
-    def _clear_flags(self) -> None:
-        self.overflow.zero_()
-        self.needed.zero_()
-        self.nonfinite.zero_()
-        self.radius.zero_()
-
     def hand_over_flags(self) -> None:
-        """Give the simulation the accumulated flags (as one deferred step) and clear them."""
-        sim = self.core.sim
-        sim.deferred.append(StepInfo(
-            reports={},
-            overflow=self.overflow.clone() if self._saw["overflow"] else None,
-            needed=self.needed.clone() if self._saw["overflow"] else None,
-            nonfinite=self.nonfinite.clone(),
-            radius=self.radius.clone() if self._saw["radius"] else None,
-        ))
-        self._clear_flags()
+        """Give the simulation the added-up flags (as one deferred step) and clear them."""
+        self.core.sim.deferred.append(self.flags.info())
+        self.flags.clear()

@@ -47,7 +47,7 @@ class ForceLaw(nn.Module):
 
 
 def main(iterations: int, frames: int, batch: int = 12) -> None:
-    truth = [R.LennardJones(epsilon=EPS, sigma=SIGMA, cutoff=CUTOFF, smooth=True), R.WrapWalls()]
+    truth = [R.LennardJones(epsilon=EPS, sigma=SIGMA, cutoff=CUTOFF, mode="force_shift"), R.WrapWalls()]
     data = gas(4, 0, truth).trajectory(frames, fields=("pos", "vel"))
     pos = data["pos"][:-1].reshape(-1, N, 2)  # every (frame, world) pair is a training sample
     vel = data["vel"][:-1].reshape(-1, N, 2)

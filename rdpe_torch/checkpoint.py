@@ -23,7 +23,7 @@ if TYPE_CHECKING:
     from .simulation import Simulation
 
 FORMAT = "rdpe_torch.checkpoint"
-VERSION = 1
+VERSION = 2
 
 
 def fingerprint(sim: "Simulation") -> dict[str, Any]:
@@ -52,7 +52,6 @@ def fingerprint(sim: "Simulation") -> dict[str, Any]:
 def save(sim: "Simulation", path: str | os.PathLike) -> None:
     """Write ``sim``'s checkpoint to ``path`` (CPU tensors; see the module)."""
     cpu = lambda t: t.detach().to("cpu")  # noqa: E731
-    energy = sim._energy
     data = {
         "format": FORMAT,
         "version": VERSION,
@@ -60,7 +59,7 @@ def save(sim: "Simulation", path: str | os.PathLike) -> None:
         "state": {name: cpu(value) for name, value in sim.state.tensors().items()},
         "inputs": {name: cpu(value) for name, value in sim.inputs.items()},
         "diagnostics": {name: cpu(value) for name, value in sim.diagnostics.items()},
-        "energy": [cpu(energy[0]), cpu(energy[1]), int(energy[2])] if energy else energy,
+        "energy_watch": sim.energy_watch.state_dict(),
     }
     torch.save(data, path)
 
@@ -93,7 +92,6 @@ def load(sim: "Simulation", path: str | os.PathLike) -> "Simulation":
         raise ValueError(f"load: the file has inputs {sorted(data['inputs'])}, the scene {sorted(sim.inputs)}")
     sim.inputs = {name: value.to(device) for name, value in data["inputs"].items()}
     sim.diagnostics = {name: value.to(device) for name, value in data["diagnostics"].items()}
-    energy = data["energy"]
-    sim._energy = [energy[0].to(device), energy[1].to(device), energy[2]] if energy else energy
+    sim.energy_watch.load_state_dict(data["energy_watch"], device)
     sim.carried_acceleration = None
     return sim

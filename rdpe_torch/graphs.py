@@ -1,10 +1,9 @@
 """Steps captured in a CUDA graph: one launch for a whole step instead of hundreds.
 
 :class:`GraphedStep` captures one step of a :class:`~rdpe_torch.program.StepProgram` on static
-buffers: the step's result is copied back into its own input inside the graph, and its flags
-(overflow, the capacity needed, non-finite values, the largest radius) and reports are
-accumulated in place, so ``replay(k)`` advances the state ``k`` steps with no host
-synchronization and the runner checks the accumulated flags once. A program that cannot be
+buffers: the step's result is copied back into its own input inside the graph, and its report
+is added up in place (:class:`~rdpe_torch.step_flags.FlagTotals`), so ``replay(k)`` advances
+the state ``k`` steps with no host synchronization and the runner checks the totals once. A program that cannot be
 captured (a host synchronization inside) raises at construction; the runner then steps eagerly.
 """
 
@@ -17,6 +16,7 @@ from torch import Tensor
 
 from .program import StepProgram
 from .state import ParticleState
+from .step_flags import FlagTotals, StepInfo
 
 
 class GraphedStep:
@@ -24,8 +24,7 @@ class GraphedStep:
 
     Attributes:
         state: the static state the graph reads and writes (valid after :meth:`replay`).
-        overflow, needed, nonfinite, radius: flags accumulated over replays since :meth:`load`.
-        reports: per-world report totals accumulated likewise.
+        flags: the reports of the replays since :meth:`load`, added up (see :meth:`info`).
     """
 
     def __init__(self, program: StepProgram, state: ParticleState, inputs: Mapping[str, Tensor],
@@ -37,12 +36,7 @@ class GraphedStep:
         self.inputs = {k: v.clone() for k, v in inputs.items()}
         self.accel = None if accel is None and not program.verlet else (
             accel.clone() if accel is not None else program.conservative_acceleration(self.state, self.inputs, []))
-        device = state.device
-        self.overflow = torch.zeros((), dtype=torch.bool, device=device)
-        self.needed = torch.zeros(2, dtype=torch.int64, device=device)
-        self.nonfinite = torch.zeros((), dtype=torch.bool, device=device)
-        self.radius = torch.zeros((), dtype=state.dtype, device=device)
-        self.reports: dict[str, Tensor] = {}
+        self.flags = FlagTotals(state.device, state.dtype)
         side = torch.cuda.Stream()
         side.wait_stream(torch.cuda.current_stream())
         start = self.state.clone()
@@ -62,22 +56,13 @@ class GraphedStep:
             self._static(name).copy_(value)
         if info.accel is not None:
             self.accel.copy_(info.accel)
-        if info.overflow is not None:
-            self.overflow.logical_or_(info.overflow)
-            torch.maximum(self.needed, info.needed, out=self.needed)
-        self.nonfinite.logical_or_(info.nonfinite)
-        if info.radius is not None:
-            torch.maximum(self.radius, info.radius.to(self.radius.dtype), out=self.radius)
-        for name, value in info.reports.items():
-            if name not in self.reports:
-                self.reports[name] = torch.zeros_like(value)
-            self.reports[name].add_(value)
+        self.flags.add(info)
 
     def _static(self, name: str) -> Tensor:
         return self.state.tensors()[name]
 
     def load(self, state: ParticleState, inputs: Mapping[str, Tensor], accel: Tensor | None = None) -> None:
-        """Copy ``state``, ``inputs`` (and Verlet's ``accel``) into the graph's buffers; clear the flags."""
+        """Copy ``state``, ``inputs`` (and Verlet's ``accel``) into the graph's buffers; clear the totals."""
         static = self.state.tensors()
         for name, value in state.tensors().items():
             if static[name] is not value:
@@ -86,14 +71,13 @@ class GraphedStep:
             self.inputs[name].copy_(value)
         if self.accel is not None and accel is not None and accel is not self.accel:
             self.accel.copy_(accel)
-        self.overflow.zero_()
-        self.needed.zero_()
-        self.nonfinite.zero_()
-        self.radius.zero_()
-        for value in self.reports.values():
-            value.zero_()
+        self.flags.clear()
 
     def replay(self, steps: int = 1) -> None:
         """Advance the static state ``steps`` steps (no host synchronization)."""
         for _ in range(steps):
             self.graph.replay()
+
+    def info(self) -> StepInfo:
+        """The report of the replays since :meth:`load`, as one step's (copies)."""
+        return self.flags.info(None if self.accel is None else self.accel.clone())

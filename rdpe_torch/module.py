@@ -25,7 +25,8 @@ from torch.utils.checkpoint import checkpoint
 
 from .rules.base import Rule
 from .rules.learned import LearnedPairForce
-from .simulation import NonFiniteStateError, Simulation, StepInfo
+from .simulation import NonFiniteStateError, Simulation
+from .step_flags import StepInfo, combine
 from .spatial import NeighborCapacity
 from .state import ParticleState, flatten_state, unflatten_state
 
@@ -78,7 +79,7 @@ class GradientWatch:
                  f"the last step)" if bad else "no state gradient was non-finite (the parameter's own use is)")
         raise NonFiniteGradientError(
             f"non-finite gradient of {name}: {where}. Chaotic or stiff rollouts grow gradients exponentially: "
-            f"use a smaller dt, fewer steps, detach_every=k (truncated backpropagation), or smooth=True rule variants")
+            f"use a smaller dt, fewer steps, detach_every=k (truncated backpropagation), or smooth rule variants (Cohere/Align smooth=True, potentials with mode='force_shift')")
 
 
 class SimModule(nn.Module):
@@ -100,7 +101,7 @@ class SimModule(nn.Module):
     Keeping gradients bounded: gradients through a chaotic or stiff scene grow exponentially
     with the horizon (Lennard-Jones at a large dt overflows within tens of steps). Use a smaller
     ``dt``, fewer steps, ``detach_every`` (truncated backpropagation through time) and the
-    ``smooth=True`` variants of Cohere, Align, LennardJones and NBodyGravity.
+    ``smooth=True`` variants of Cohere and Align, and ``mode="force_shift"`` LennardJones and NBodyGravity.
     """
 
     def __init__(
@@ -208,17 +209,13 @@ class SimModule(nn.Module):
             if self._step is None or self._step_key != key or self._radius_grew():
                 self._step, self._step_key = self._step_function(), key
             final, frames, infos = self._roll(state, steps, trajectory, every)
-            radii = [i.radius for i in infos if i.radius is not None]
-            if radii and self.search_radius is not None and float(torch.stack(radii).amax()) > self.search_radius:
-                self._step = None  # a radius outgrew the search: rebuild it around the new radius, redo the pass
+            report = combine(infos)
+            if self.sim.fix(report, state=state, rules=self.bound_rules()) is not None:
+                # a radius outgrew the search or a list overflowed: the search now fits; rebuild
+                # (and recompile) the step with it and redo the pass
+                self._step, self._capacity = None, None
                 continue
-            overflow = [i.overflow for i in infos if i.overflow is not None]
-            if overflow and bool(torch.stack(overflow).any()):
-                needed = torch.stack([i.needed for i in infos if i.needed is not None]).amax(0)
-                self._capacity = self._capacity.grown(needed)
-                self._step = None  # rebuild (and recompile) with the larger capacity, then redo the pass
-                continue
-            if infos and bool(torch.stack([i.nonfinite for i in infos]).any()):
+            if report is not None and bool(report.nonfinite):
                 raise NonFiniteStateError("non-finite positions or velocities during SimModule.forward")
             break
         if trajectory:

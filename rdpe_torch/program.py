@@ -17,7 +17,6 @@ non-finite values). The flow of one (sub)step:
 
 from __future__ import annotations
 
-import dataclasses
 from typing import Any, Mapping, Sequence
 
 import torch
@@ -32,32 +31,9 @@ from .scene import Scene
 from .spatial.cells import SpatialHash
 from .spatial.neighbors import NeighborPlan
 from .state import ParticleState
+from .step_flags import StepInfo
 
 BUILTIN_CHANNELS = ("type", "alive", "age")
-
-
-@dataclasses.dataclass(frozen=True)
-class StepInfo:
-    """What a step reports instead of checking.
-
-    Attributes:
-        reports: per-world ``[B]`` amounts the rules reported (see ``Simulation.diagnostics``).
-        overflow: ``[]`` bool, a neighbor list or cell exceeded the capacity (None without
-            lists); the step must then be redone with ``needed``.
-        needed: ``[2]`` int64 capacity that would have fit (neighbors, cell).
-        nonfinite: ``[]`` bool, some position or velocity is NaN or inf.
-        radius: ``[]`` the largest radius any rule asked for (None when every radius is a
-            number); beyond the search radius the step must be redone with a larger search.
-        accel: Verlet's conservative acceleration at the new state (None for Euler), which
-            the next step may reuse.
-    """
-
-    reports: dict
-    overflow: Tensor | None
-    needed: Tensor | None
-    nonfinite: Tensor
-    radius: Tensor | None = None
-    accel: Tensor | None = None
 
 
 def nonfinite(state: ParticleState) -> Tensor:

@@ -24,8 +24,8 @@ def _rules(name: str, num_worlds: int, dtype: torch.dtype, device) -> list:
         return [R.Viscosity(radius=0.1, strength=2.0), R.Pressure(radius=0.1, target_density=2.0),
                 R.SurfaceTension(radius=0.1, threshold=6.0)]
     if name == "molecular":
-        return [R.LennardJones(sigma=0.03, cutoff=0.08), R.LennardJones(sigma=0.02, cutoff=0.06, smooth=True, max_force=50.0),
-                R.NBodyGravity(strength=1e-3, softening=0.01, radius=0.1), R.NBodyGravity(radius=0.12, smooth=True)]
+        return [R.LennardJones(sigma=0.03, cutoff=0.08), R.LennardJones(sigma=0.02, cutoff=0.06, mode="force_shift", max_force=50.0),
+                R.NBodyGravity(strength=1e-3, softening=0.01, radius=0.1), R.NBodyGravity(radius=0.12, mode="force_shift")]
     if name == "types":
         matrix = [[0.5, -1.0, 0.3], [0.2, 0.4, -0.6], [-0.3, 0.8, 0.1]]
         per_world = t([matrix] * num_worlds) * t([1.0 + 0.5 * w for w in range(num_worlds)])[:, None, None]

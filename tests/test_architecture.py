@@ -102,3 +102,11 @@ def test_the_engine_never_imports_the_environments():
                      else [node.module or ""] if isinstance(node, ast.ImportFrom) and not node.level else [])
             for name in names:
                 assert name.split(".")[0] not in ("rdpe_envs", "gymnasium", "torchrl"), (module, name)
+
+
+def test_simulation_stays_a_runner_of_a_few_hundred_lines():
+    """Scene construction lives in build.py and stepping in runner.py; simulation.py holds the
+    constructor, control and configuration. A file that grows back past this is a sign the
+    split is being undone."""
+    lines = (ROOT / "rdpe_torch" / "simulation.py").read_text().count("\n")
+    assert lines <= 380, f"rdpe_torch/simulation.py has {lines} lines; put construction in build.py, stepping in runner.py"

@@ -62,7 +62,8 @@ def test_to_moves_the_diagnostics_and_the_energy_watch_on_the_cpu():
                            spawn=rt.Spawn(rt.Lattice(), speed=0.1), dt=0.005)  # a stable scene: the watch stays on
     sim.run(3)
     sim.to("cpu")
-    assert sim._energy and sim._energy[0].device.type == "cpu"
+    watch = sim.energy_watch.state_dict()
+    assert watch["on"] and watch["reference"] is not None and sim.energy_watch.reference[0].device.type == "cpu"
     sim.run(2)
 
 
@@ -83,4 +84,4 @@ def test_to_cuda_and_back_moves_everything_and_keeps_stepping():
             assert all(v.device.type == device for v in s.state.tensors().values())
             s.run(70)  # past the energy watch's look every 64 steps
             assert all(v.device.type == device for v in s.diagnostics.values())
-        assert energy._energy and energy._energy[0].device.type == device
+        assert energy.energy_watch.active and energy.energy_watch.reference[0].device.type == device

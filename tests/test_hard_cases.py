@@ -154,7 +154,7 @@ def test_long_runs_of_a_hundred_thousand_steps():
     sim = rt.make("boids", 64, seed=1)
     sim.run(100_000)
     assert torch.isfinite(sim.state.pos).all() and (sim.state.pos.abs() <= 0.8).all()
-    gas = rt.Simulation(64, [R.LennardJones(epsilon=1.0, sigma=1.0, cutoff=2.5, smooth=True), R.WrapWalls()], dim=3,
+    gas = rt.Simulation(64, [R.LennardJones(epsilon=1.0, sigma=1.0, cutoff=2.5, mode="force_shift"), R.WrapWalls()], dim=3,
                         bounds=(0.0, 6.0), spawn=rt.Spawn(rt.Lattice(jitter=0.1), speed=(0.5, 1.0)), dt=0.004,
                         integrator="verlet", dtype=torch.float64, seed=1)
     e0 = float(gas.energy()["total"])

@@ -75,7 +75,7 @@ def test_maxwell_boltzmann_start_has_no_drift_and_the_exact_temperature():
 # ----------------------------------------------------------------------------- observables
 def _lj_sim(smooth: bool, worlds: int = 2):
     n, bounds = rt.crystal_box("fcc", 3, 0.75)
-    rules = [R.LennardJones(sigma=1.0, cutoff=2.5, smooth=smooth), R.WrapWalls()]
+    rules = [R.LennardJones(sigma=1.0, cutoff=2.5, mode="force_shift" if smooth else "shift"), R.WrapWalls()]
     sim = rt.Simulation(n, rules, num_worlds=worlds, bounds=bounds, dtype=F64, integrator="verlet", dt=0.005,
                         spawn=rt.Spawn(rt.Crystal("fcc", jitter=0.08), temperature=1.0))
     return sim

@@ -299,7 +299,7 @@ def test_nested_rules_draw_their_own_random_numbers():
 
 
 def test_inputs_and_tensors_inside_actions_are_found_and_moved():
-    from rdpe_torch.simulation import _inputs_of, _moved
+    from rdpe_torch.build import inputs_of as _inputs_of, moved as _moved
 
     push = rt.Input("push", default=0.0)
     rule = R.OnCondition(lambda ctx: ctx.state.pos[..., 0] > 0, [R.Set("a", push), R.Set("b", torch.tensor([2.0]))])

@@ -47,11 +47,21 @@ LJ_HORIZON = 0.08
 largest Lyapunov exponent of the LJ liquid is a few per tau)."""
 
 
+DEVICE = "cpu"
+"""Where the compared simulations run (``--device``); references are float64 on the same device."""
+
+
+def _sync() -> None:
+    if torch.device(DEVICE).type == "cuda":
+        torch.cuda.synchronize()
+
+
 def boids(n: int, dtype, **kw) -> Simulation:
     rules = [R.Separate(radius=0.05, strength=3.0), R.Cohere(radius=0.15, strength=1.0),
              R.Align(radius=0.1, strength=2.0), R.Collide(radius=0.02, restitution=0.8), R.Drag(k=1.0),
              R.SpeedLimit(min=0.2, max=1.5), R.BounceWalls()]
-    return Simulation(n, rules, bounds=0.8, spawn=Spawn(Box(), speed=(0.2, 0.6)), dtype=dtype, seed=1, **kw)
+    return Simulation(n, rules, bounds=0.8, spawn=Spawn(Box(), speed=(0.2, 0.6)), dtype=dtype, seed=1, device=DEVICE,
+                      **kw)
 
 
 LJ_DENSITY, LJ_TEMPERATURE, LJ_CUTOFF = 0.75, 1.0, 2.5
@@ -63,10 +73,10 @@ def lj_start(cells: int, seed: int = 1, steps: int = 400, cutoff: float = LJ_CUT
     centre-of-mass velocity removed. Returns ``{"pos", "vel"}`` ``[1, N, 3]`` float64, the box
     ``bounds`` and the ``cutoff``."""
     n, bounds = crystal_box("fcc", cells, LJ_DENSITY)
-    rules = [R.LennardJones(epsilon=1.0, sigma=1.0, cutoff=cutoff, smooth=True),
+    rules = [R.LennardJones(epsilon=1.0, sigma=1.0, cutoff=cutoff, mode="force_shift"),
              R.Langevin(temperature=2.0, friction=5.0, name="thermostat"), R.WrapWalls()]
     sim = Simulation(n, rules, bounds=bounds, spawn=Spawn(Crystal("fcc"), temperature=2.0), dt=0.005,
-                     integrator="verlet", dtype=torch.float64, seed=seed)
+                     integrator="verlet", dtype=torch.float64, seed=seed, device=DEVICE)
     sim.run(steps // 4)
     sim.set_params("thermostat", temperature=LJ_TEMPERATURE)
     sim.run(steps - steps // 4)
@@ -77,14 +87,15 @@ def lj_start(cells: int, seed: int = 1, steps: int = 400, cutoff: float = LJ_CUT
 def lj_liquid(start: dict, dtype, dt: float = 0.004, integrator: str = "verlet", **kw) -> Simulation:
     """NVE LJ liquid from ``start`` (:func:`lj_start`) in ``dtype`` with ``dt`` and ``integrator``."""
     pos, vel = start["pos"], start["vel"]
-    rules = [R.LennardJones(epsilon=1.0, sigma=1.0, cutoff=start["cutoff"], smooth=True), R.WrapWalls()]
+    rules = [R.LennardJones(epsilon=1.0, sigma=1.0, cutoff=start["cutoff"], mode="force_shift"), R.WrapWalls()]
     return Simulation(pos.shape[1], rules, bounds=start["bounds"], dt=dt, integrator=integrator, dtype=dtype,
-                      spawn=lambda ctx: {"pos": pos.to(ctx.scene.dtype), "vel": vel.to(ctx.scene.dtype)}, **kw)
+                      spawn=lambda ctx: {"pos": pos.to(ctx.scene.dtype), "vel": vel.to(ctx.scene.dtype)},
+                      device=DEVICE, **kw)
 
 
 def position_error(sim: Simulation, ref: Simulation) -> float:
     """RMS minimum-image distance between the two simulations' positions (scene units)."""
-    box = torch.tensor(ref.scene.lengths, dtype=torch.float64)
+    box = torch.tensor(ref.scene.lengths, dtype=torch.float64, device=ref.device)
     d = sim.state.pos.double() - ref.state.pos
     d = d - box * torch.round(d / box)
     return float(d.square().sum(-1).mean().sqrt())
@@ -162,11 +173,15 @@ def late_polarization(sim: Simulation, steps: int) -> float:
 
 
 def time_step(sim: Simulation, repeats: int) -> float:
+    """Median ms per checked step (after one warm-up step; the device synchronized)."""
     sim.step()
+    sim.step()
+    _sync()
     times = []
     for _ in range(repeats):
         t0 = time.perf_counter()
         sim.step()
+        _sync()
         times.append(time.perf_counter() - t0)
     return sorted(times)[len(times) // 2] * 1e3
 
@@ -178,7 +193,7 @@ def recall(sim: Simulation, ref: Simulation, radius: float) -> float:
     exact = ref.search(ref.state.pos, ref.state.alive)
 
     def pairs(nbrs, pos):
-        rows = torch.arange(nbrs.index.shape[0])[:, None].expand_as(nbrs.index)
+        rows = torch.arange(nbrs.index.shape[0], device=nbrs.index.device)[:, None].expand_as(nbrs.index)
         flat = pos.reshape(-1, pos.shape[-1]).double()
         d = (flat[nbrs.index] - flat[rows]).norm(dim=-1)
         keep = nbrs.mask & (d < radius)
@@ -207,8 +222,9 @@ def trajectory_error(make, ref_make, horizon: int, extent: float) -> float:
     return float((sim.state.pos.double() - ref.state.pos).square().mean().sqrt() / extent)
 
 
-def run(quick: bool = False):
-    n_boids, n_cells = (1000, 3) if quick else (5000, 5)
+def run(quick: bool = False, n_boids: int | None = None, n_cells: int | None = None):
+    n_boids = n_boids or (1000 if quick else 5000)
+    n_cells = n_cells or (3 if quick else 5)
     horizon, long_run, repeats = (20, 100, 3) if quick else (50, 400, 5)
     drift_time = 1.0 if quick else 4.0
     rows = []
@@ -235,10 +251,13 @@ def run(quick: bool = False):
             sim = boids(n_boids, torch.float32)
             step = torch.compile(sim.step_function(), fullgraph=True, dynamic=False)
             state, _ = step(sim.state)
+            state, _ = step(state)
+            _sync()
             times = []
             for _ in range(repeats):
                 t0 = time.perf_counter()
                 state, _ = step(state)
+                _sync()
                 times.append(time.perf_counter() - t0)
             rows.append({"scene": "boids", "config": "float32 compiled (padded)", "ms_per_step": sorted(times)[len(times) // 2] * 1e3,
                          "recall": 1.0, "accel_error": rows[1]["accel_error"], "trajectory_error": rows[1]["trajectory_error"],
@@ -289,8 +308,8 @@ def _markdown(machine, rows, n_boids, n_lj) -> str:
     out = (f"Boids: {n_boids} particles at rdpe's bench_neighbors settings, against float64 with exact neighbors. "
            f"Lennard-Jones: {n_lj} atoms, rho* 0.75, T* 1.0, shifted-force cutoff 2.5 sigma, NVE from an equilibrated "
            f"state, against float64 Verlet at dt = {LJ_DTS[0] / 8} with exact neighbors (trajectory error: RMS position "
-           f"error in sigma after {LJ_HORIZON} tau). {machine['cpu']}, torch threads {machine['torch_threads']}, "
-           f"torch {machine['torch']}.\n\n")
+           f"error in sigma after {LJ_HORIZON} tau). {machine.get('gpu', machine['cpu'])}, torch threads "
+           f"{machine['torch_threads']}, torch {machine['torch']}.\n\n")
     header = ["configuration", "ms/step", "neighbor recall", "accel. error", "trajectory error", "polarization error"]
     table = [[r["config"], f"{r['ms_per_step']:.1f}", f"{r['recall']:.3f}", f"{r['accel_error']:.1e}",
               f"{r['trajectory_error']:.1e}", f"{r['polarization_error']:.3f}"] for r in boids_rows]
@@ -357,9 +376,15 @@ def main(argv=None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true")
     parser.add_argument("--out", default="benchmarks/results")
+    parser.add_argument("--device", default="cpu", help="where the simulations run (e.g. cuda: the fused kernel)")
+    parser.add_argument("--boids", type=int, default=None, help="boids particles (default 5000; 1000 with --quick)")
+    parser.add_argument("--cells", type=int, default=None,
+                        help="fcc cells per axis of the LJ liquid, 4 cells^3 atoms (default 5; 3 with --quick)")
     args = parser.parse_args(argv)
-    rows, n_boids, n_lj = run(args.quick)
-    machine = machine_description("cpu")
+    global DEVICE
+    DEVICE = args.device
+    rows, n_boids, n_lj = run(args.quick, args.boids, args.cells)
+    machine = machine_description(args.device)
     md = _markdown(machine, rows, n_boids, n_lj)
     path = write_report(args.out, "speed_error", machine, rows, md)
     _plot(rows, str(path.with_suffix(".png")))

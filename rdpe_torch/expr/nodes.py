@@ -15,6 +15,8 @@ from __future__ import annotations
 import math
 from typing import Any, Callable
 
+from .dual import Dual
+
 Number = (int, float, bool)
 
 
@@ -33,6 +35,8 @@ class Expr:
         self.tracer, self.op, self.args, self.kind, self.index = tracer, op, args, kind, index
 
     def _bin(self, op: str, other: Any, swap: bool = False) -> Any:
+        if isinstance(other, Dual):
+            return NotImplemented  # the dual's own operator carries the derivative
         if isinstance(other, VecExpr):
             return other._bin(op, self, not swap)
         a, b = (other, self) if swap else (self, other)

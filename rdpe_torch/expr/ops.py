@@ -14,6 +14,7 @@ from typing import Any
 import torch
 from torch import Tensor
 
+from .dual import Dual, mul
 from .nodes import Expr, Tracer, Unsupported, VecExpr, is_symbolic
 
 
@@ -30,7 +31,33 @@ _MATH = {"sqrt": math.sqrt, "exp": math.exp, "log": math.log, "sin": math.sin, "
          "floor": math.floor, "tanh": math.tanh, "atan": math.atan, "abs": abs}
 
 
+def _derivative(op: str, x: Any, fx: Any) -> Any:
+    """``d op(x) / dx`` given ``x`` and ``fx = op(x)``, in the ops of this module."""
+    if op == "sqrt":
+        return 0.5 / fx
+    if op == "exp":
+        return fx
+    if op == "log":
+        return 1.0 / x
+    if op == "sin":
+        return cos(x)
+    if op == "cos":
+        return -sin(x)
+    if op == "tanh":
+        return 1.0 - fx * fx
+    if op == "atan":
+        return 1.0 / (1.0 + x * x)
+    if op == "abs":
+        sign = where(x < 0, -1.0, 1.0)
+        return sign.to(x.dtype) if isinstance(x, Tensor) else sign
+    return 0  # floor: piecewise constant
+
+
 def _unary(op: str, x: Any, torch_fn) -> Any:
+    if isinstance(x, Dual):
+        fx = _unary(op, x.value, torch_fn)
+        slope = 0 if isinstance(x.slope, (int, float)) and x.slope == 0 else mul(_derivative(op, x.value, fx), x.slope)
+        return Dual(fx, slope)
     if isinstance(x, VecExpr):
         return VecExpr(tuple(_unary(op, c, torch_fn) for c in x.components))
     if isinstance(x, Expr):
@@ -41,7 +68,11 @@ def _unary(op: str, x: Any, torch_fn) -> Any:
 
 
 def where(cond: Any, a: Any, b: Any) -> Any:
-    """``a`` where ``cond`` holds, else ``b`` (vectors component-wise)."""
+    """``a`` where ``cond`` holds, else ``b`` (vectors component-wise; duals value and slope alike)."""
+    if isinstance(a, Dual) or isinstance(b, Dual):
+        (va, sa), (vb, sb) = Dual.parts(a), Dual.parts(b)
+        both_zero = all(isinstance(s, (int, float)) and s == 0 for s in (sa, sb))
+        return Dual(where(cond, va, vb), 0 if both_zero else where(cond, sa, sb))
     if is_symbolic(cond, a, b):
         if isinstance(cond, VecExpr):
             raise Unsupported("a vector condition")
@@ -95,7 +126,10 @@ def absolute(x: Any) -> Any:
 
 
 def maximum(a: Any, b: Any) -> Any:
-    """Element-wise maximum (either may be a number)."""
+    """Element-wise maximum (either may be a number; a dual takes the slope of the larger)."""
+    if isinstance(a, Dual) or isinstance(b, Dual):
+        (va, _), (vb, _) = Dual.parts(a), Dual.parts(b)
+        return where(va >= vb, a, b)
     if is_symbolic(a, b):
         return _tracer(a, b).node("max", a, b)
     if not isinstance(a, Tensor):
@@ -106,7 +140,10 @@ def maximum(a: Any, b: Any) -> Any:
 
 
 def minimum(a: Any, b: Any) -> Any:
-    """Element-wise minimum (either may be a number)."""
+    """Element-wise minimum (either may be a number; a dual takes the slope of the smaller)."""
+    if isinstance(a, Dual) or isinstance(b, Dual):
+        (va, _), (vb, _) = Dual.parts(a), Dual.parts(b)
+        return where(va <= vb, a, b)
     if is_symbolic(a, b):
         return _tracer(a, b).node("min", a, b)
     if not isinstance(a, Tensor):

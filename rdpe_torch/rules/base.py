@@ -1,4 +1,4 @@
-"""The rule model: ``Rule`` and ``NeighborRule``.
+"""The rule model: ``Rule``, ``NeighborRule`` and ``PotentialRule``.
 
 A step runs in two stages. In the **velocity stage** every rule's :meth:`Rule.apply` runs in the
 order the user gave, each reading the start-of-step snapshot (``ctx.state``) and changing the
@@ -33,6 +33,7 @@ from ..pairwise.terms import PairTerm
 from .checks import check_scalar, check_vector
 
 if TYPE_CHECKING:
+    from ..pairwise.potentials import PairPotential
     from ..scene import Scene
     from .context import StepContext
 
@@ -49,8 +50,10 @@ class Rule:
     Override :meth:`apply` (velocity stage) and/or :meth:`constrain` (position stage). Declare
     what the rule needs: parameters with :func:`~rdpe_torch.rules.checks.scalar` /
     :func:`~rdpe_torch.rules.checks.vector` fields (checked by :meth:`validate`), neighbor
-    interactions with :meth:`pair_terms`, channels with :meth:`requires`; conservative forces
-    set ``conservative = True`` and implement :meth:`acceleration` and :meth:`potential`.
+    interactions with :meth:`pair_terms`, channels with :meth:`requires`. Conservative pair
+    interactions subclass :class:`PotentialRule` and declare their energy only; other conservative
+    forces (external potentials) set ``conservative = True`` and implement :meth:`acceleration`
+    and :meth:`potential`.
     """
 
     name: str | None = field(default=None, kw_only=True)
@@ -148,3 +151,41 @@ class NeighborRule(Rule):
 
     def neighbor_radius(self) -> float | Tensor | None:
         return None if self.pair_terms() else self.radius  # type: ignore[attr-defined]
+
+
+@dataclass(frozen=True, eq=False)
+class PotentialRule(NeighborRule):
+    """A conservative neighbor rule stated as pair potentials (:meth:`potentials`, see
+    :mod:`rdpe_torch.pairwise.potentials`): its force terms, energy terms, acceleration and
+    potential all derive from the one energy declaration, so F = -grad U holds by construction."""
+
+    registered: ClassVar[bool] = False
+    conservative: ClassVar[bool] = True
+
+    def potentials(self) -> tuple["PairPotential", ...]:
+        """The rule's pair potentials (each gives one force term and one energy term of its name)."""
+        raise NotImplementedError(f"{type(self).__name__} declares no potentials")
+
+    def pair_terms(self) -> tuple[PairTerm, ...]:
+        return tuple(p.force_term() for p in self.potentials())
+
+    def potential_terms(self) -> tuple[PairTerm, ...]:
+        return tuple(p.energy_term() for p in self.potentials())
+
+    def neighbor_radius(self) -> None:
+        return None
+
+    def acceleration(self, ctx: "StepContext") -> Tensor:
+        sums = ctx.sums()
+        names = [p.name for p in self.potentials()]
+        total = sums[names[0]]
+        for name in names[1:]:
+            total = total + sums[name]
+        return total
+
+    def potential(self, ctx: "StepContext") -> Tensor:
+        sums = ctx.sums()
+        return 0.5 * sum(sums[p.name].sum(1) for p in self.potentials())
+
+    def apply(self, ctx: "StepContext") -> None:
+        ctx.accelerate(self.acceleration(ctx))

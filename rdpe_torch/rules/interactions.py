@@ -8,15 +8,17 @@ Forces are per unit mass. Pair terms read the snapshot on both sides, so symmetr
 from __future__ import annotations
 
 import dataclasses
+import warnings
 from dataclasses import dataclass
 from typing import Literal
 
 import torch
 from torch import Tensor
 
-from ..expr.ops import absolute, as_float, atan, clamp, dot, maximum, where
+from ..expr.ops import absolute, as_float, atan, dot, maximum, where
+from ..pairwise.potentials import CutoffMode, PairPotential
 from ..pairwise.terms import PairTerm, Table
-from .base import NeighborRule
+from .base import NeighborRule, PotentialRule
 from .checks import check_scalar, check_tensor, scalar
 from .context import StepContext
 from .flocking import beyond_contact, beyond_touch, fading_crowding, offset
@@ -63,108 +65,75 @@ class Collide(NeighborRule):
 
 
 # ----------------------------------------------------------------------------- NBodyGravity
-def gravity_pull(p, strength, softening):
-    """``unit * k / (d^2 + eps^2)``, toward the neighbor."""
-    return p.unit * (strength / (p.dist2 + softening * softening))
-
-
-def gravity_pull_shifted(p, strength, softening):
-    """:func:`gravity_pull` minus its value at the radius (continuous there)."""
-    return p.unit * (strength / (p.dist2 + softening * softening)
-                     - strength / (p.radius * p.radius + softening * softening))
-
-
 def gravity_energy(p, strength, softening):
-    """``(k / eps) (atan(d / eps) - atan(R / eps))``: the potential of :func:`gravity_pull`, 0 at R."""
-    return (strength / softening) * (atan(p.dist / softening) - atan(p.radius / softening))
+    """``(k / eps) atan(d / eps)``: its slope ``k / (d^2 + eps^2)`` pulls toward the neighbor."""
+    return (strength / softening) * atan(p.dist / softening)
 
 
-def gravity_energy_shifted(p, strength, softening):
-    return gravity_energy(p, strength, softening) - (p.dist - p.radius) * strength / (
-        p.radius * p.radius + softening * softening)
+def _cutoff_mode(rule, mode: str, smooth: bool) -> None:
+    """``smooth=True`` (the older spelling) as ``mode="force_shift"``, with a DeprecationWarning."""
+    if not smooth:
+        return
+    if mode not in ("shift", "force_shift"):
+        raise ValueError(f"{type(rule).__name__}.smooth: smooth=True means mode='force_shift'; it contradicts "
+                         f"mode={mode!r} (give mode only)")
+    warnings.warn(f"{type(rule).__name__}(smooth=True) is mode='force_shift' (one cutoff mode for every potential)",
+                  DeprecationWarning, stacklevel=4)
+    object.__setattr__(rule, "mode", "force_shift")
+    object.__setattr__(rule, "smooth", False)
 
 
 @dataclass(frozen=True, eq=False)
-class NBodyGravity(NeighborRule):
+class NBodyGravity(PotentialRule):
     """Softened gravity between particles within ``radius``: ``|a| = strength / (d^2 + softening^2)``.
 
-    Conservative, with the pair potential ``(strength / eps) (atan(d / eps) - atan(R / eps))``.
-    ``smooth``: shifted force ``g(d) - g(R)`` (continuous at the radius), with its potential.
+    The pair potential is ``(strength / eps) atan(d / eps)``; ``mode`` is the cutoff mode
+    (:mod:`rdpe_torch.pairwise.potentials`): ``"shift"`` (default, 0 at the radius),
+    ``"force_shift"`` (the force ``g(d) - g(R)``, continuous at the radius) or ``"none"``.
+    ``smooth=True`` is the older spelling of ``mode="force_shift"``.
     """
 
     strength: float | Tensor = scalar(0.001)
     softening: float | Tensor = scalar(0.01, "positive")
     radius: float | Tensor = scalar(0.2, "positive")
+    mode: CutoffMode = "shift"
     smooth: bool = False
-    conservative = True
 
-    def _params(self) -> dict:
-        return {"strength": self.strength, "softening": self.softening}
+    def __post_init__(self) -> None:
+        _cutoff_mode(self, self.mode, self.smooth)
 
-    def pair_terms(self) -> tuple[PairTerm, ...]:
-        return (PairTerm("pull", gravity_pull_shifted if self.smooth else gravity_pull, self.radius, self._params()),)
-
-    def potential_terms(self) -> tuple[PairTerm, ...]:
-        return (PairTerm("energy", gravity_energy_shifted if self.smooth else gravity_energy, self.radius, self._params()),)
-
-    def acceleration(self, ctx: StepContext) -> Tensor:
-        return ctx.sums()["pull"]
-
-    def potential(self, ctx: StepContext) -> Tensor:
-        return 0.5 * ctx.sums()["energy"].sum(1)
-
-    def apply(self, ctx: StepContext) -> None:
-        ctx.accelerate(self.acceleration(ctx))
+    def potentials(self) -> tuple[PairPotential, ...]:
+        return (PairPotential("pull", gravity_energy, self.radius,
+                              {"strength": self.strength, "softening": self.softening}, mode=self.mode),)
 
 
 # ----------------------------------------------------------------------------- Lennard-Jones
-def _lj_at(p, epsilon, sigma, min_distance):
-    """``(d, (s/d)^6)`` with the distance floored at ``min_distance * sigma`` (a guard that breaks
-    conservation for pairs closer than the floor: the force is held, the energy is not its integral)."""
-    d = maximum(p.dist, sigma * min_distance)
-    ratio = sigma / d
-    return d, ratio ** 6
+def lj_energy(p, epsilon, sigma):
+    """``4 eps ((s/d)^12 - (s/d)^6)``."""
+    s6 = (sigma / p.dist) ** 6
+    return 4 * epsilon * (s6 * s6 - s6)
 
 
-def _lj_cutoff(p, epsilon, sigma):
-    """``(F(rc), U(rc))`` at the cutoff ``rc`` (the term's radius)."""
-    rc = p.radius
-    sc6 = (sigma / rc) ** 6
-    return 24 * epsilon / rc * (2 * sc6 * sc6 - sc6), 4 * epsilon * (sc6 * sc6 - sc6)
-
-
-def lj_push(p, epsilon, sigma, min_distance, max_force, smooth):
-    """``unit * F(d)`` with ``F = 24 eps / d (2 (s/d)^12 - (s/d)^6)`` (positive repels, so the
-    rule negates it); shifted by ``F(rc)`` when ``smooth``, capped at ``max_force`` if given."""
-    d, s6 = _lj_at(p, epsilon, sigma, min_distance)
-    force = 24 * epsilon / d * (2 * s6 * s6 - s6)
-    if smooth:
-        force = force - _lj_cutoff(p, epsilon, sigma)[0]
-    if max_force is not None:
-        force = clamp(force, -max_force, max_force)
-    return p.unit * force
-
-
-def lj_energy(p, epsilon, sigma, min_distance, max_force, smooth):
-    """``4 eps ((s/d)^12 - (s/d)^6) - U(rc)`` (``+ (d - rc) F(rc)`` when ``smooth``)."""
-    d, s6 = _lj_at(p, epsilon, sigma, min_distance)
-    force_rc, energy_rc = _lj_cutoff(p, epsilon, sigma)
-    pair = 4 * epsilon * (s6 * s6 - s6) - energy_rc
-    if smooth:
-        pair = pair + (d - p.radius) * force_rc
-    return pair
+def lj_floor(epsilon, sigma, min_distance):
+    """The overlap guard's distance, ``min_distance * sigma``."""
+    return sigma * min_distance
 
 
 @dataclass(frozen=True, eq=False)
-class LennardJones(NeighborRule):
-    """Lennard-Jones pairs within ``cutoff``: ``F(d) = 24 eps / d * (2 (s/d)^12 - (s/d)^6)``, positive repels.
+class LennardJones(PotentialRule):
+    """Lennard-Jones pairs within ``cutoff``: ``U(d) = 4 eps ((s/d)^12 - (s/d)^6)``.
 
-    Guard against overlap (a documented choice, not a silent explosion): the force is evaluated
-    at ``max(d, min_distance * sigma)`` (default 0.5 sigma, where F is already ~1.6e5 eps/sigma),
-    and ``max_force``, if given, caps ``|F|``. The potential ``4 eps ((s/d)^12 - (s/d)^6)`` is
-    shifted to 0 at the cutoff (energy bookkeeping only; the force is not shifted).
-    ``smooth``: the shifted-force form ``F(d) - F(rc)``, continuous at the cutoff, with its
-    potential ``U(d) - U(rc) + (d - rc) F(rc)``.
+    The force ``-U'(d) = 24 eps / d (2 (s/d)^12 - (s/d)^6)`` (positive repels) is derived from
+    ``U``. ``mode`` is the cutoff mode (:mod:`rdpe_torch.pairwise.potentials`): ``"shift"``
+    (default: the energy is 0 at the cutoff, the force is not shifted), ``"force_shift"`` (energy
+    and force continuous at the cutoff) or ``"none"`` (truncated; see
+    :func:`rdpe_torch.observables.lj_tail` for the long-range corrections). ``smooth=True`` is the
+    older spelling of ``mode="force_shift"``.
+
+    Guards against overlap (each breaks energy conservation where it acts, a documented choice
+    rather than a silent explosion): force and energy are evaluated at ``max(d, min_distance *
+    sigma)`` (default 0.5 sigma, where the force is already ~1.6e5 eps/sigma), and
+    ``max_force``, if given, caps ``|F|``.
     """
 
     epsilon: float | Tensor = scalar(1.0, "nonnegative")
@@ -172,8 +141,11 @@ class LennardJones(NeighborRule):
     cutoff: float | Tensor = scalar(0.1, "positive")
     max_force: float | None = None
     min_distance: float = 0.5
+    mode: CutoffMode = "shift"
     smooth: bool = False
-    conservative = True
+
+    def __post_init__(self) -> None:
+        _cutoff_mode(self, self.mode, self.smooth)
 
     def validate(self, scene) -> None:
         super().validate(scene)
@@ -182,27 +154,10 @@ class LennardJones(NeighborRule):
         if not (isinstance(self.min_distance, (int, float)) and 0 < self.min_distance < 1):
             raise ValueError(f"LennardJones.min_distance: expected a fraction of sigma in (0, 1), got {self.min_distance!r}")
 
-    def neighbor_radius(self) -> None:
-        return None
-
-    def _params(self) -> dict:
-        return {"epsilon": self.epsilon, "sigma": self.sigma, "min_distance": self.min_distance, "max_force": self.max_force,
-                "smooth": self.smooth}
-
-    def pair_terms(self) -> tuple[PairTerm, ...]:
-        return (PairTerm("push", lj_push, self.cutoff, self._params()),)
-
-    def potential_terms(self) -> tuple[PairTerm, ...]:
-        return (PairTerm("energy", lj_energy, self.cutoff, self._params()),)
-
-    def acceleration(self, ctx: StepContext) -> Tensor:
-        return -ctx.sums()["push"]
-
-    def potential(self, ctx: StepContext) -> Tensor:
-        return 0.5 * ctx.sums()["energy"].sum(1)
-
-    def apply(self, ctx: StepContext) -> None:
-        ctx.accelerate(self.acceleration(ctx))
+    def potentials(self) -> tuple[PairPotential, ...]:
+        return (PairPotential("push", lj_energy, self.cutoff, {"epsilon": self.epsilon, "sigma": self.sigma},
+                              mode=self.mode, floor=lj_floor, guards={"min_distance": self.min_distance},
+                              max_force=self.max_force),)
 
 
 # ----------------------------------------------------------------------------- fluids
