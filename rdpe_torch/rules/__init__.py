@@ -58,7 +58,7 @@ from .bonds import Bond, BondSprings, ChainSprings, RadialSprings, bond_lengths,
 from .lifecycles import Lifecycle, SubEmitter
 from .looks import ColorByAge, ColorBySpeed, ColorOverLife, FadeOut, ScaleBySpeed, ShrinkOut
 from .mass import DensityBuoyancy, Mass
-from .thermostats import Langevin, VelocityRescale
+from .thermostats import Langevin, NoseHooverChain, VelocityRescale
 from .sph import FluidSPH
 from .signals import (
     And,
@@ -88,7 +88,7 @@ from .signals import (
 
 __all__ = [
     "Bond", "BondSprings", "ChainSprings", "ColorByAge", "ColorBySpeed", "ColorOverLife", "DensityBuoyancy", "FadeOut",
-    "FluidSPH", "Langevin", "Lifecycle", "Mass", "VelocityRescale", "RadialSprings", "ScaleBySpeed", "ShrinkOut", "SubEmitter", "bond_lengths", "chain_bonds",
+    "FluidSPH", "Langevin", "Lifecycle", "Mass", "NoseHooverChain", "VelocityRescale", "RadialSprings", "ScaleBySpeed", "ShrinkOut", "SubEmitter", "bond_lengths", "chain_bonds",
     "grid_bonds",
     "Absorb", "Accumulate", "Add", "Agent", "AgentState", "And", "Blend", "Clamp", "Contacts", "Copy", "CopyField",
     "DLA", "Decay", "Die", "Diffuse", "Edge", "Gate", "Grow", "Hysteresis", "Latch", "Lerp", "Maybe", "Modulo", "Noise",

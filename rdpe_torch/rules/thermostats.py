@@ -1,4 +1,5 @@
-"""Thermostats: ``Langevin`` (BAOAB) and ``VelocityRescale`` (Bussi's stochastic velocity rescaling, CSVR).
+"""Thermostats: ``Langevin`` (BAOAB), ``VelocityRescale`` (Bussi's stochastic velocity rescaling,
+CSVR) and ``NoseHooverChain`` (deterministic, Martyna-Klein-Tuckerman chains).
 
 Units: temperatures are ``k_B T`` in energy units (k_B = 1, reduced LJ units when sigma =
 epsilon = m = 1); masses are 1 unless a ``mass`` channel is named (then the Langevin noise of
@@ -20,6 +21,9 @@ step are half a kick ahead of BAOAB's. Put a thermostat **before** the boundary 
 (``WrapWalls``), so that the wrap sees the corrected positions. Non-conservative rules (drag,
 noise) act in the velocity stage as usual.
 
+``NoseHooverChain`` is deterministic and carries its chain (``xi_j``, ``v_xi_j``) from step to
+step in a declared float channel (see its docstring).
+
 Random numbers come from the rule's own counter-based streams (``ctx.normal``): reproducible
 per world seed and step, independent of the number of worlds.
 """
@@ -31,7 +35,10 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor
 
+from ..channels import Channel
+from ..params import resolve
 from ..scene import Scene
+from ..state import ParticleState
 from .actions import check_channel, read_float
 from .base import Rule
 from .checks import scalar
@@ -135,3 +142,195 @@ class VelocityRescale(Rule):
         scale = torch.where(kinetic > 0, torch.sqrt((new / kinetic.clamp(min=1e-300)).clamp(min=0)), 1.0)
         _half_drift_back(ctx, ctx.vel * scale[:, None, None], alive)
 
+
+
+_YOSHIDA: dict[int, tuple[float, ...]] = {
+    1: (1.0,),
+    3: (1 / (2 - 2 ** (1 / 3)), 1 - 2 / (2 - 2 ** (1 / 3)), 1 / (2 - 2 ** (1 / 3))),
+    5: (*(1 / (4 - 4 ** (1 / 3)),) * 2, 1 - 4 / (4 - 4 ** (1 / 3)), *(1 / (4 - 4 ** (1 / 3)),) * 2),
+    7: (0.784513610477560, 0.235573213359357, -1.17767998417887, 1.31518632068391,
+        -1.17767998417887, 0.235573213359357, 0.784513610477560),
+}
+"""Suzuki-Yoshida weights of the chain propagator by their number (1: no factorization; 3 and
+5: fourth order; 7: Yoshida's sixth order), as in Martyna, Tuckerman, Tobias & Klein (1996)."""
+
+
+def _int_at_least(rule: Rule, name: str, value: object, low: int) -> None:
+    if not (isinstance(value, int) and not isinstance(value, bool) and value >= low):
+        raise ValueError(f"{type(rule).__name__}.{name}: expected an int >= {low}, got {value!r}")
+
+
+@dataclass(frozen=True, eq=False)
+class NoseHooverChain(Rule):
+    """A Nosé-Hoover chain thermostat (Martyna, Klein & Tuckerman, J. Chem. Phys. 97, 2635, 1992),
+    one chain of ``M = chain`` thermostats per world: deterministic NVT with canonical sampling
+    (for an ergodic system; the chain cures single Nosé-Hoover's non-ergodicity in stiff cases).
+
+    Equations of motion (unit masses, ``K = sum_i v_i^2 / 2`` over the alive particles, ``N_f``
+    degrees of freedom, ``T`` the target ``k_B T``)::
+
+        dv_i/dt     = F_i - v_xi_1 v_i
+        dxi_j/dt    = v_xi_j
+        dv_xi_1/dt  = G_1 - v_xi_1 v_xi_2,    G_1 = (2 K - N_f T) / Q_1
+        dv_xi_j/dt  = G_j - v_xi_j v_xi_{j+1}, G_j = (Q_{j-1} v_xi_{j-1}^2 - T) / Q_j   (1 < j < M)
+        dv_xi_M/dt  = G_M
+
+    with masses ``Q_1 = N_f T tau^2`` and ``Q_j = T tau^2`` (j > 1), so that ``tau`` is the period
+    of the thermostat's oscillation about equilibrium (time units). Sign convention: a positive
+    ``v_xi_1`` is friction (it removes kinetic energy), a negative one heats. They conserve the
+    extended energy (:meth:`chain_energy` gives the part beyond ``K + U``)::
+
+        H' = K + U + sum_j Q_j v_xi_j^2 / 2 + N_f T xi_1 + T sum_{j>1} xi_j
+
+    **Integration.** The chain propagator ``exp(iL_NHC h)`` is Martyna, Tuckerman, Tobias &
+    Klein's (Mol. Phys. 87, 1117, 1996): ``loops`` sub-steps each factorized with ``yoshida``
+    Suzuki-Yoshida weights; a factor of length ``s`` is the symmetric sequence: the chain's
+    forces act for ``s / 2`` from the top of the chain down (``v_xi_M += G_M s / 2``; then each
+    ``v_xi_j`` kicked by ``G_j s / 2`` between two scalings by ``exp(-v_xi_{j+1} s / 4)``), all
+    particle velocities are scaled by ``exp(-v_xi_1 s)`` (and ``K`` by its square), ``xi_j +=
+    v_xi_j s``, and the chain's forces act again for ``s / 2`` from the bottom up. The rule applies it over the whole step in the middle
+    of the drift, like the module's other thermostats (positions moved by ``(v' - v) dt / 2``), so
+    with ``integrator="verlet"`` a step is the symmetric Trotter splitting
+
+        B(dt/2) A(dt/2) NHC(dt) A(dt/2) B(dt/2)
+
+    (``B`` a kick, ``A`` a drift): time-reversible, second order, conserving ``H'`` with bounded
+    O(dt^2) fluctuations and no drift beyond round-off. This is the "middle" placement of the
+    chain (as for BAOAB); MTK's own placement, ``NHC(dt/2) B A B NHC(dt/2)``, is a different
+    splitting of the same equations with the same order (the step has no stage before its first
+    kick). Deterministic: no random numbers, so runs are identical for any seed.
+
+    **State.** ``xi`` and ``v_xi`` (``2 M`` values per world: ``xi_1..xi_M`` then
+    ``v_xi_1..v_xi_M``) live in the float channel ``channel`` of ``2 M`` components that the rule
+    declares (default 0: the chain at rest), replicated on every particle slot of a world and read
+    from slot 0 of the start-of-step state. They are saved and restored with the state
+    (checkpoints, ``Simulation.state``). Put the rule after emitters (a revived slot 0 would read
+    the channel's default).
+
+    Args:
+        temperature: target ``k_B T`` (energy units), a number, ``[B]`` tensor or Input.
+        tau: the thermostat period (time units), a number, ``[B]`` tensor or Input; 0.1 ... 1 in
+            reduced LJ units (LAMMPS suggests 100 dt). Small tau couples strongly (the chain rings
+            fast: keep ``tau`` well above ``dt``, or raise ``loops``).
+        chain: M, the number of thermostats in the chain (>= 1; 1 is plain Nosé-Hoover).
+        loops: sub-steps ``n_c`` of the chain propagator per step (>= 1).
+        yoshida: the number of Suzuki-Yoshida weights, 1, 3, 5 or 7 (1: none).
+        removed: degrees of freedom not in ``K``: ``N_f = D * N_alive - removed``. The default D
+            is for a periodic box with pair forces only, whose total momentum is zero and
+            conserved (``Spawn(temperature=...)`` removes it; the thermostat scales every velocity
+            by one factor, so a zero momentum stays zero); use 0 with walls or external forces.
+        channel: the float channel that holds the chain (declared by the rule).
+
+    Unit masses. Differentiable in the velocities, positions and parameters.
+    """
+
+    temperature: float | Tensor = scalar(1.0, "positive")
+    tau: float | Tensor = scalar(0.5, "positive")
+    chain: int = 3
+    loops: int = 1
+    yoshida: int = 1
+    removed: int | None = None
+    channel: str = "nhc"
+
+    def declared_channels(self) -> dict[str, Channel]:
+        if not (isinstance(self.chain, int) and not isinstance(self.chain, bool) and self.chain >= 1):
+            raise ValueError(f"NoseHooverChain.chain: expected an int >= 1, got {self.chain!r}")
+        return {self.channel: Channel("float", 2 * self.chain, 0.0)}
+
+    def requires(self) -> frozenset[str]:
+        return frozenset({self.channel})
+
+    def validate(self, scene: Scene) -> None:
+        super().validate(scene)
+        _int_at_least(self, "chain", self.chain, 1)
+        _int_at_least(self, "loops", self.loops, 1)
+        if self.yoshida not in _YOSHIDA or isinstance(self.yoshida, bool):
+            raise ValueError(f"NoseHooverChain.yoshida: expected one of {sorted(_YOSHIDA)}, got {self.yoshida!r}")
+        if self.removed is not None and not (isinstance(self.removed, int) and not isinstance(self.removed, bool)
+                                             and 0 <= self.removed < scene.dim * max(scene.num_particles, 1)):
+            raise ValueError(f"NoseHooverChain.removed: expected None or an int in [0, D N), got {self.removed!r}")
+        check_channel(self, "channel", self.channel, scene, kinds=("float",), components=(2 * self.chain,),
+                      builtin=False)
+
+    # ------------------------------------------------------------------ helpers
+    def degrees_of_freedom(self, alive: Tensor, dim: int, dtype: torch.dtype) -> Tensor:
+        """``[B]`` ``N_f = D * N_alive - removed`` (at least 1) from the ``[B, N]`` alive mask."""
+        removed = dim if self.removed is None else self.removed
+        return (alive.sum(1) * dim - removed).clamp(min=1).to(dtype)
+
+    def _masses(self, dof: Tensor, kt: Tensor, tau: Tensor) -> list[Tensor]:
+        """The chain masses ``[Q_1 = N_f T tau^2, Q_j = T tau^2]``, each ``[B]``."""
+        base = kt * tau * tau
+        return [dof * base] + [base] * (self.chain - 1)
+
+    def chain_energy(self, state: ParticleState, inputs: dict[str, Tensor] | None = None) -> Tensor:
+        """``[B]`` the chain's part of the conserved energy, ``sum_j Q_j v_xi_j^2 / 2 + N_f T xi_1 +
+        T sum_{j>1} xi_j`` (energy units), at ``state`` with this rule's parameters (pass the bound
+        rule, ``sim.rules[i]``, and ``sim.inputs`` for Input parameters). ``K + U +
+        chain_energy`` is conserved by the dynamics."""
+        b, _, d = state.pos.shape
+        dtype, device = state.pos.dtype, state.pos.device
+        kt = torch.as_tensor(resolve(self.temperature, inputs), dtype=dtype, device=device).expand(b)
+        tau = torch.as_tensor(resolve(self.tau, inputs), dtype=dtype, device=device).expand(b)
+        dof = self.degrees_of_freedom(state.alive_mask(), d, dtype)
+        values = state.channels[self.channel][:, 0, :]
+        m = self.chain
+        q = self._masses(dof, kt, tau)
+        energy = sum(0.5 * q[j] * values[:, m + j] ** 2 for j in range(m))
+        return energy + dof * kt * values[:, 0] + kt * values[:, 1:m].sum(1)
+
+    def _chain_half(self, v: list[Tensor], q: list[Tensor], kinetic: Tensor, dof: Tensor, kt: Tensor,
+                    h: Tensor | float, down: bool) -> list[Tensor]:
+        """The chain's velocities after their forces act for ``h`` (top down, or bottom up)."""
+        m = self.chain
+        v = list(v)
+
+        def force(j: int) -> Tensor:
+            if j == 0:
+                return (2 * kinetic - dof * kt) / q[0]
+            return (q[j - 1] * v[j - 1] * v[j - 1] - kt) / q[j]
+
+        order = range(m - 1, -1, -1) if down else range(m)
+        for j in order:
+            if j == m - 1:
+                v[j] = v[j] + h * force(j)
+            else:
+                a = torch.exp(-(h / 2) * v[j + 1])
+                v[j] = v[j] * a * a + h * force(j) * a
+        return v
+
+    def propagate(self, kinetic: Tensor, dof: Tensor, kt: Tensor, tau: Tensor, xi: list[Tensor],
+                  v: list[Tensor], h: Tensor | float) -> tuple[Tensor, list[Tensor], list[Tensor]]:
+        """``exp(iL_NHC h)``: ``(scale [B], xi, v_xi)`` after time ``h`` from kinetic energy
+        ``kinetic [B]``; particle velocities are to be multiplied by ``scale``."""
+        q = self._masses(dof, kt, tau)
+        scale = torch.ones_like(kinetic)
+        for _ in range(self.loops):
+            for w in _YOSHIDA[self.yoshida]:
+                s = w * h / self.loops
+                v = self._chain_half(v, q, kinetic, dof, kt, s / 2, down=True)
+                factor = torch.exp(-s * v[0])
+                scale = scale * factor
+                kinetic = kinetic * factor * factor
+                xi = [x + s * u for x, u in zip(xi, v)]
+                v = self._chain_half(v, q, kinetic, dof, kt, s / 2, down=False)
+        return scale, xi, v
+
+    def constrain(self, ctx: StepContext) -> None:
+        b, n, d = ctx.vel.shape
+        if n == 0:
+            return
+        m = self.chain
+        alive = ctx.alive()
+        dof = self.degrees_of_freedom(alive, d, ctx.dtype)
+        kt = ctx.param(self.temperature, 1).expand(b)
+        tau = ctx.param(self.tau, 1).expand(b)
+        values = ctx.state.channels[self.channel][:, 0, :].to(ctx.dtype)  # [B, 2M]
+        xi = [values[:, j] for j in range(m)]
+        v_xi = [values[:, m + j] for j in range(m)]
+        v = torch.where(alive[..., None], ctx.vel, 0.0)
+        kinetic = 0.5 * (v * v).sum((1, 2))
+        scale, xi, v_xi = self.propagate(kinetic, dof, kt, tau, xi, v_xi, ctx.dt)
+        _half_drift_back(ctx, ctx.vel * scale[:, None, None], alive)
+        chain = torch.stack(xi + v_xi, 1)
+        ctx.set(self.channel, chain[:, None, :].expand(b, n, 2 * m).contiguous())

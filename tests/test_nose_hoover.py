@@ -1,0 +1,182 @@
+"""The Nosé-Hoover chain thermostat (rdpe_torch.rules.NoseHooverChain) in a small LJ liquid.
+
+The liquid: 108 atoms from an fcc start (3^3 cells) at rho* = 0.75 with Maxwell-Boltzmann
+velocities (centre-of-mass momentum removed), linear-force-shifted LJ at 2.5 sigma, velocity
+Verlet, float64, reduced units. Four worlds hold four target temperatures. ``N_f = 3 N - 3``
+(the rule's default: the total momentum is zero and conserved).
+
+Statistics: one sample of the kinetic temperature scatters by ``sqrt(2 / N_f) = 7.9 %``; its
+integrated autocorrelation time under the chain at ``tau = 0.1`` is about 16 steps (0.08 time
+units, measured), so the 800 production steps of the quick tests hold about 50 independent
+samples per world: one standard error is about 1.1 % for a world's mean temperature and about
+10 % for the kinetic-energy variance pooled over the 4 worlds. The quick tolerances are 3 to 4
+of those errors; the ``slow`` test runs 10x longer for the 1 % criterion of issue 26.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import pytest
+import torch
+
+import rdpe_torch as rt
+from rdpe_torch import observables as ob
+from rdpe_torch import rules as R
+
+F64 = torch.float64
+TARGETS = (0.8, 1.0, 1.3, 1.7)
+DENSITY = 0.75
+
+
+def liquid(thermostat: R.Rule | None, start: float | tuple[float, ...], *, dt: float = 0.005, worlds: int = 4,
+           seed: int = 0) -> rt.Simulation:
+    """The small LJ liquid (module docstring) with ``thermostat`` (None: NVE), velocities at ``start``."""
+    n, bounds = rt.crystal_box("fcc", 3, DENSITY)
+    rules = [R.LennardJones(epsilon=1.0, sigma=1.0, cutoff=2.5, smooth=True)]
+    rules += [thermostat] if thermostat is not None else []
+    rules.append(R.WrapWalls())
+    return rt.Simulation(n, rules, num_worlds=worlds, bounds=bounds, dt=dt, integrator="verlet", dtype=F64, seed=seed,
+                         spawn=rt.Spawn(rt.Crystal("fcc"), temperature=start))
+
+
+def sample_kinetic(equilibration: int, production: int, tau: float = 0.1, **chain) -> tuple[torch.Tensor, float]:
+    """``(K [production, 4], N_f)``: the chain at the 4 targets, started at 1.6 x each target
+    (about half the kinetic energy goes into melting the crystal), sampled every step."""
+    target = torch.tensor(TARGETS, dtype=F64)
+    sim = liquid(R.NoseHooverChain(temperature=target, tau=tau, **chain), tuple(1.6 * t for t in TARGETS))
+    sim.run(equilibration)
+    kinetic = []
+    for _ in range(production):
+        sim.step()
+        kinetic.append(ob.kinetic_energy(sim.state))
+    return torch.stack(kinetic), float(ob.degrees_of_freedom(sim.state)[0])
+
+
+@pytest.fixture(scope="module")
+def production() -> tuple[torch.Tensor, float]:
+    """One 1100-step run shared by the temperature and the fluctuation tests (about 15 s)."""
+    return sample_kinetic(300, 800)
+
+
+def test_each_world_reaches_its_target_temperature(production):
+    """(a) The mean kinetic temperature ``2 <K> / N_f`` of each world is its target within 3.5 %
+    (about 3 standard errors, module docstring), and the four worlds' mean ratio within 1.5 %."""
+    kinetic, dof = production
+    ratio = (2 * kinetic.mean(0) / dof) / torch.tensor(TARGETS, dtype=F64)
+    assert ratio.tolist() == pytest.approx([1.0] * 4, abs=0.035)
+    assert float(ratio.mean()) == pytest.approx(1.0, abs=0.015)
+
+
+def test_kinetic_energy_fluctuates_canonically(production):
+    """(c) ``var(K) = (N_f / 2) T^2`` in the canonical ensemble, pooled over the 4 worlds within
+    30 % (3 standard errors). This separates a canonical thermostat from Berendsen-like
+    rescaling (which suppresses the fluctuation) and from NVE (in this liquid var(K) is about
+    0.4 of the canonical value at fixed total energy)."""
+    kinetic, dof = production
+    ratio = kinetic.var(0) / (dof / 2 * torch.tensor(TARGETS, dtype=F64) ** 2)
+    assert float(ratio.mean()) == pytest.approx(1.0, abs=0.3), ratio.tolist()
+    assert bool((ratio > 0.5).all()) and bool((ratio < 1.6).all()), ratio.tolist()
+
+
+@pytest.mark.slow
+def test_each_world_reaches_its_target_within_one_percent_slow():
+    """(a) at issue 26's tolerance: 8000 production steps (about 500 independent samples per
+    world, one standard error about 0.35 %), every world within 1 %; var(K) within 10 %."""
+    kinetic, dof = sample_kinetic(300, 8000)
+    target = torch.tensor(TARGETS, dtype=F64)
+    ratio = (2 * kinetic.mean(0) / dof) / target
+    assert ratio.tolist() == pytest.approx([1.0] * 4, abs=0.01)
+    fluctuation = kinetic.var(0) / (dof / 2 * target ** 2)
+    assert float(fluctuation.mean()) == pytest.approx(1.0, abs=0.1), fluctuation.tolist()
+
+
+def test_extended_energy_is_conserved():
+    """(b) ``H' = K + U + chain_energy`` stays constant while the chain removes heat.
+
+    Two worlds start at twice their targets (1.0 and 1.7) and run 400 steps at dt = 0.002: the
+    chain removes 0.5 to 1.1 energy units per particle. Velocity Verlet conserves only a shadow
+    energy, so ``H'`` fluctuates at O(dt^2); the chain's propagator adds errors of order
+    ``(dt / tau)^2`` times the chain's own (small) energy, so the bound is the NVE run's own
+    deviation from the same start at the same dt: ``max |H'(t) - H'(0)| / N`` at most 1.5 x the
+    NVE ``max |E(t) - E(0)| / N`` (measured: 0.8 x, 2e-4 and 9e-4; NVE 2.4e-4 and 1e-3; both
+    fall 4x when dt halves), which is under 0.2 % of the heat the chain moved."""
+    target = torch.tensor([1.0, 1.7], dtype=F64)
+    start = (2.0, 3.4)
+    sim = liquid(R.NoseHooverChain(temperature=target, tau=0.2), start, dt=0.002, worlds=2)
+    nve = liquid(None, start, dt=0.002, worlds=2)
+    n = sim.num_particles
+    rule = sim.rules[1]
+
+    def extended() -> torch.Tensor:
+        return sim.energy()["total"] + rule.chain_energy(sim.state, sim.inputs)
+
+    h0, e0, nve0 = extended(), sim.energy()["total"], nve.energy()["total"]
+    deviation = torch.zeros(2, dtype=F64)
+    nve_deviation = torch.zeros(2, dtype=F64)
+    for _ in range(400):
+        sim.step()
+        nve.step()
+        deviation = torch.maximum(deviation, (extended() - h0).abs() / n)
+        nve_deviation = torch.maximum(nve_deviation, (nve.energy()["total"] - nve0).abs() / n)
+    heat = (e0 - sim.energy()["total"]) / n
+    assert bool((heat > 0.3).all()), heat.tolist()  # the chain did work
+    assert bool((deviation <= 1.5 * nve_deviation).all()), (deviation.tolist(), nve_deviation.tolist())
+    assert bool((deviation < 2e-3 * heat).all()), (deviation.tolist(), heat.tolist())
+
+
+def test_chain_state_is_carried_deterministic_and_momentum_stays_zero():
+    """The chain lives in its channel (``xi_1..xi_M, v_xi_1..v_xi_M``, the same on every slot);
+    runs are deterministic (the seed changes nothing but the start); a world does not depend on
+    how many worlds run beside it; the zero total momentum stays zero; a split run equals one run."""
+    rule = R.NoseHooverChain(temperature=torch.tensor([1.0, 1.5], dtype=F64), tau=0.2, chain=4)
+    sim = liquid(rule, (1.0, 1.5), worlds=2)
+    sim.run(20)
+    chain = sim.state.channels["nhc"]
+    assert chain.shape == (2, sim.num_particles, 8)
+    assert torch.equal(chain, chain[:, :1].expand_as(chain))
+    assert bool((chain[:, 0, 4] != 0).all())  # v_xi_1 moved
+    assert float(sim.state.vel.sum(1).abs().max()) < 1e-10
+    again = liquid(rule, (1.0, 1.5), worlds=2)
+    again.run(10)
+    again.run(10)
+    assert torch.equal(again.state.pos, sim.state.pos) and torch.equal(again.state.channels["nhc"], chain)
+    alone = liquid(dataclasses.replace(rule, temperature=1.0), 1.0, worlds=1)
+    alone.run(20)
+    torch.testing.assert_close(alone.state.pos[0], sim.state.pos[0], rtol=0, atol=1e-12)
+
+
+def test_plain_nose_hoover_and_yoshida_orders_conserve_the_extended_energy():
+    """M = 1 (plain Nosé-Hoover) and the Suzuki-Yoshida factorizations (3, 5, 7 weights, 2
+    loops) integrate the same equations: ``H'`` stays within 2e-3 per particle over 100 steps
+    from an equilibrium-ish start, and the higher orders agree with the default to O(dt^2)."""
+    target = 1.2
+    ends = {}
+    for chain, loops, yoshida in ((1, 1, 1), (3, 1, 1), (3, 2, 3), (3, 1, 5), (3, 1, 7)):
+        sim = liquid(R.NoseHooverChain(temperature=target, tau=0.2, chain=chain, loops=loops, yoshida=yoshida),
+                     2.0, dt=0.002, worlds=1)
+        rule = sim.rules[1]
+        h0 = sim.energy()["total"] + rule.chain_energy(sim.state)
+        sim.run(100)
+        h1 = sim.energy()["total"] + rule.chain_energy(sim.state)
+        assert float((h1 - h0).abs()[0]) / sim.num_particles < 2e-3, (chain, loops, yoshida)
+        ends[(chain, loops, yoshida)] = ob.temperature(sim.state)
+    for key in ((3, 2, 3), (3, 1, 5), (3, 1, 7)):
+        assert float(ends[key][0]) == pytest.approx(float(ends[(3, 1, 1)][0]), rel=1e-3)
+
+
+def test_parameter_errors_name_the_argument():
+    with pytest.raises(ValueError, match="NoseHooverChain.chain"):
+        rt.Simulation(5, [R.NoseHooverChain(chain=0)])
+    with pytest.raises(ValueError, match="NoseHooverChain.loops"):
+        rt.Simulation(5, [R.NoseHooverChain(loops=0)])
+    with pytest.raises(ValueError, match="NoseHooverChain.yoshida"):
+        rt.Simulation(5, [R.NoseHooverChain(yoshida=2)])
+    with pytest.raises(ValueError, match="NoseHooverChain.tau"):
+        rt.Simulation(5, [R.NoseHooverChain(tau=0.0)])
+    with pytest.raises(ValueError, match="NoseHooverChain.temperature"):
+        rt.Simulation(5, [R.NoseHooverChain(temperature=-1.0)])
+    with pytest.raises(ValueError, match="NoseHooverChain.removed"):
+        rt.Simulation(5, [R.NoseHooverChain(removed=-1)])
+    with pytest.raises(ValueError, match="NoseHooverChain.channel"):
+        rt.Simulation(5, [R.NoseHooverChain()], channels={"nhc": 2})
