@@ -125,6 +125,58 @@ def test_extended_energy_is_conserved():
     assert bool((deviation < 2e-3 * heat).all()), (deviation.tolist(), heat.tolist())
 
 
+def _reference_trajectory(x: torch.Tensor, v: torch.Tensor, chain: torch.Tensor, *, stiffness: float, kt: float,
+                          tau: float, dof: float, time: float, dt: float) -> tuple[torch.Tensor, ...]:
+    """Classical RK4 of the Nosé-Hoover chain equations (the rule's docstring), written out
+    independently, for particles in the harmonic well ``U = stiffness |x|^2 / 2``."""
+    m = chain.shape[0] // 2
+    q = torch.tensor([dof * kt * tau ** 2] + [kt * tau ** 2] * (m - 1), dtype=F64)
+
+    def rates(x, v, xi, vxi):
+        kinetic = 0.5 * (v * v).sum()
+        force = torch.empty_like(vxi)
+        force[0] = (2 * kinetic - dof * kt) / q[0]
+        force[1:] = (q[:-1] * vxi[:-1] ** 2 - kt) / q[1:]
+        force[:-1] = force[:-1] - vxi[:-1] * vxi[1:]
+        return v, -stiffness * x - vxi[0] * v, vxi, force
+
+    y = (x, v, chain[:m].clone(), chain[m:].clone())
+    for _ in range(round(time / dt)):
+        k1 = rates(*y)
+        k2 = rates(*(a + dt / 2 * b for a, b in zip(y, k1)))
+        k3 = rates(*(a + dt / 2 * b for a, b in zip(y, k2)))
+        k4 = rates(*(a + dt * b for a, b in zip(y, k3)))
+        y = tuple(a + dt / 6 * (b1 + 2 * b2 + 2 * b3 + b4) for a, b1, b2, b3, b4 in zip(y, k1, k2, k3, k4))
+    return y
+
+
+@pytest.mark.parametrize("chain, yoshida", [(3, 1), (4, 3), (1, 1)])
+def test_trajectory_matches_an_independent_integration_of_the_equations(chain, yoshida):
+    """Eight particles in a harmonic well, the chain started off rest: the rule's positions,
+    velocities and chain after 0.5 time units at dt = 1e-3 match an RK4 integration of the
+    equations of motion at dt = 1e-4 within 2e-5 (measured: 1e-7 to 1.1e-5, falling 4x when dt
+    halves, the splitting's O(dt^2); a wrong sign, mass or coupling is off by 1e-2 or more)."""
+    n, kt, tau, stiffness = 8, 1.0, 0.5, 4.0
+    x0 = torch.linspace(-1, 1, n * 3, dtype=F64).reshape(n, 3).roll(5)
+    v0 = torch.cos(torch.arange(n * 3, dtype=F64)).reshape(n, 3) * 1.5
+    c0 = torch.tensor([0.1 * (j + 1) for j in range(chain)] + [0.3, -0.2, 0.5, -0.1][:chain], dtype=F64)
+
+    def spawn(ctx):
+        return {"pos": x0[None].clone(), "vel": v0[None].clone(), "nhc": c0.expand(1, n, 2 * chain).clone()}
+
+    rules = [R.Spring(anchor=[0.0, 0.0, 0.0], stiffness=stiffness),
+             R.NoseHooverChain(temperature=kt, tau=tau, chain=chain, yoshida=yoshida, removed=0)]
+    sim = rt.Simulation(n, rules, bounds=4.0, dt=1e-3, integrator="verlet", dtype=F64, spawn=spawn)
+    sim.run(500)
+    x, v, xi, vxi = _reference_trajectory(x0, v0, c0, stiffness=stiffness, kt=kt, tau=tau, dof=3.0 * n, time=0.5,
+                                          dt=1e-4)
+    state = sim.state.channels["nhc"][0, 0]
+    torch.testing.assert_close(sim.state.pos[0], x, rtol=0, atol=2e-5)
+    torch.testing.assert_close(sim.state.vel[0], v, rtol=0, atol=2e-5)
+    torch.testing.assert_close(state, torch.cat([xi, vxi]), rtol=0, atol=2e-5)
+    assert float((vxi - c0[chain:]).abs().max()) > 0.05  # the chain did move
+
+
 def test_chain_state_is_carried_deterministic_and_momentum_stays_zero():
     """The chain lives in its channel (``xi_1..xi_M, v_xi_1..v_xi_M``, the same on every slot);
     runs are deterministic (the seed changes nothing but the start); a world does not depend on
@@ -135,7 +187,7 @@ def test_chain_state_is_carried_deterministic_and_momentum_stays_zero():
     chain = sim.state.channels["nhc"]
     assert chain.shape == (2, sim.num_particles, 8)
     assert torch.equal(chain, chain[:, :1].expand_as(chain))
-    assert bool((chain[:, 0, 4] != 0).all())  # v_xi_1 moved
+    assert bool((chain[:, 0, 4:] != 0).all())  # every element's v_xi moved
     assert float(sim.state.vel.sum(1).abs().max()) < 1e-10
     again = liquid(rule, (1.0, 1.5), worlds=2)
     again.run(10)
