@@ -232,3 +232,20 @@ def test_parameter_errors_name_the_argument():
         rt.Simulation(5, [R.NoseHooverChain(removed=-1)])
     with pytest.raises(ValueError, match="NoseHooverChain.channel"):
         rt.Simulation(5, [R.NoseHooverChain()], channels={"nhc": 2})
+
+
+def test_validation_runs_with_the_chain():
+    """``python -m rdpe_torch.bench.validate --thermostat nhc``'s machinery on a tiny point 3
+    (as tests/test_md.py's Langevin check: loose bounds, 70 steps from fcc)."""
+    from rdpe_torch.bench import validate as V
+
+    settings = V.Settings(cells={"nist_lammps_lfs2.5": 3}, worlds=1, melt_steps=0, equilibration_steps=30,
+                          production_steps=40, sample_every=10, drift_steps=0, blocks=2, melt_temperature=1.5,
+                          thermostat="nhc")
+    out = V.validate(settings, points=[V.POINTS[2]], drift=False, progress=False)
+    p = out["points"][0]
+    assert p["thermostat"] == "nhc" and p["num_particles"] == 108
+    assert p["energy_per_particle"]["value"] == pytest.approx(-2.41, abs=0.3)
+    assert p["kinetic_temperature"]["value"] == pytest.approx(1.5, rel=0.25)
+    with pytest.raises(ValueError, match="Settings.thermostat"):
+        V.make_point(V.POINTS[2], 3, 1, dataclasses.replace(settings, thermostat="berendsen"))

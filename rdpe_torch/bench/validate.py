@@ -15,14 +15,16 @@ Three state points, three cutoff conventions (reduced units, sigma = epsilon = m
 
 Each point: an fcc start (:class:`~rdpe_torch.spawn.Crystal`) at the density, Maxwell-Boltzmann
 velocities, a melt at a higher temperature, then the :class:`~rdpe_torch.rules.Langevin`
-thermostat (BAOAB) at the target (friction 5 while equilibrating, 1 in production), velocity Verlet, dt = 0.005, float64. Error bars:
+thermostat (BAOAB) at the target (friction 5 while equilibrating, 1 in production), velocity Verlet, dt = 0.005, float64
+(``--thermostat nhc``: the :class:`~rdpe_torch.rules.NoseHooverChain` instead, M = 3, tau 0.1
+while equilibrating and 0.5 in production, N_f = 3 N - 3). Error bars:
 one standard error from block averages (10 blocks per world, all worlds pooled). Also: the
 energy drift per particle per unit time of NVE runs at dt = 0.005 (float64 and float32) from
 the equilibrated point 2 (a least-squares slope of E/N against t, with its standard error from
 block means), the RMS fluctuation of E/N, and g(r)'s first peak at point 2 (bin 0.02 sigma)
 against Allen & Tildesley's MC configurations (peak 2.493 at r = 1.09, cut-not-shifted 2.5 sigma).
 
-Run: ``python -m rdpe_torch.bench.validate [--quick] [--out DIR]`` (writes ``validation.json`` and
+Run: ``python -m rdpe_torch.bench.validate [--quick] [--thermostat langevin|nhc] [--out DIR]`` (writes ``validation.json`` and
 ``validation.md`` in ``DIR``, default ``benchmarks/results``). ``--quick`` (CI) uses small systems
 and short runs: its error bars are wide and it checks the machinery, not the physics.
 """
@@ -30,6 +32,7 @@ and short runs: its error bars are wide and it checks the machinery, not the phy
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import math
 import time
@@ -93,6 +96,10 @@ class Settings:
     equilibration_friction: float = 5.0
     melt_temperature: float = 2.0
     blocks: int = 10
+    thermostat: str = "langevin"
+    """``"langevin"`` (BAOAB, ``friction``) or ``"nhc"`` (Nosé-Hoover chain, ``tau``)."""
+    tau: float = 0.5
+    equilibration_tau: float = 0.1
 
 
 FULL = Settings(cells={"nist_srsw_rc3_lrc": 5, "thol2015_cs2.5": 5, "nist_lammps_lfs2.5": 5}, worlds=2,
@@ -111,21 +118,40 @@ def block_error(series: torch.Tensor, blocks: int) -> tuple[float, float]:
     return float(means.mean()), float(means.std(unbiased=True) / math.sqrt(means.numel()))
 
 
+THERMOSTATS = ("langevin", "nhc")
+
+
+def _thermostat(settings: Settings, temperature: float) -> R.Rule:
+    if settings.thermostat == "langevin":
+        return R.Langevin(temperature=temperature, friction=settings.friction, name="thermostat")
+    if settings.thermostat == "nhc":
+        return R.NoseHooverChain(temperature=temperature, tau=settings.tau, name="thermostat")
+    raise ValueError(f"Settings.thermostat: expected one of {THERMOSTATS}, got {settings.thermostat!r}")
+
+
+def _removed(settings: Settings) -> int:
+    """Degrees of freedom outside the kinetic temperature: 0 under Langevin (the centre-of-mass
+    momentum is not conserved), D = 3 under the chain (it stays zero)."""
+    return 0 if settings.thermostat == "langevin" else 3
+
+
 def make_point(point: StatePoint, cells: int, worlds: int, settings: Settings, dtype=torch.float64,
                seed: int = 0) -> Simulation:
     """An fcc crystal of ``cells^3`` unit cells at the point's density, with Maxwell-Boltzmann
-    velocities at the melt temperature, LJ in the point's convention, the Langevin thermostat."""
+    velocities at the melt temperature, LJ in the point's convention, the thermostat of
+    ``settings`` (Langevin by default)."""
     n, bounds = crystal_box("fcc", cells, point.density)
     melt = max(settings.melt_temperature, point.temperature)
     rules = [R.LennardJones(epsilon=1.0, sigma=1.0, cutoff=point.cutoff, smooth=point.smooth),
-             R.Langevin(temperature=melt, friction=settings.friction, name="thermostat"), R.WrapWalls()]
+             _thermostat(settings, melt), R.WrapWalls()]
     return Simulation(n, rules, num_worlds=worlds, bounds=bounds, spawn=Spawn(Crystal("fcc"), temperature=melt),
                       dt=settings.dt, integrator="verlet", dtype=dtype, seed=seed)
 
 
-def measure(sim: Simulation, point: StatePoint) -> dict[str, torch.Tensor]:
-    """One sample ``[B]``: U/N and p in the point's convention, and the kinetic temperature."""
-    values = ob.thermo(sim, removed=0)  # Langevin: the centre-of-mass momentum is not conserved
+def measure(sim: Simulation, point: StatePoint, removed: int = 0) -> dict[str, torch.Tensor]:
+    """One sample ``[B]``: U/N and p in the point's convention, and the kinetic temperature
+    (``removed``: 0 under Langevin, whose centre-of-mass momentum is not conserved)."""
+    values = ob.thermo(sim, removed=removed)
     n = sim.num_particles
     energy = values["potential"] / n
     press = values["pressure"]
@@ -145,14 +171,16 @@ def run_point(point: StatePoint, settings: Settings, seed: int = 0, rdf_bins: in
     t0 = time.perf_counter()
     sim = make_point(point, settings.cells[point.name], settings.worlds, settings, seed=seed)
     sim.run(settings.melt_steps)
-    sim.set_params("thermostat", temperature=point.temperature, friction=settings.equilibration_friction)
+    strong, weak = (({"friction": settings.equilibration_friction}, {"friction": settings.friction})
+                    if settings.thermostat == "langevin" else ({"tau": settings.equilibration_tau}, {"tau": settings.tau}))
+    sim.set_params("thermostat", temperature=point.temperature, **strong)
     sim.run(settings.equilibration_steps)
-    sim.set_params("thermostat", friction=settings.friction)
+    sim.set_params("thermostat", **weak)
     samples: dict[str, list] = {"energy": [], "pressure": [], "temperature": []}
     g_sum = None
     for _ in range(settings.production_steps // settings.sample_every):
         sim.run(settings.sample_every)
-        for key, value in measure(sim, point).items():
+        for key, value in measure(sim, point, _removed(settings)).items():
             samples[key].append(value.detach())
         if rdf_bins:
             r, g = ob.rdf(sim, r_max=point.cutoff, bins=rdf_bins)
@@ -161,6 +189,7 @@ def run_point(point: StatePoint, settings: Settings, seed: int = 0, rdf_bins: in
     out = {"name": point.name, "source": point.source, "temperature": point.temperature, "density": point.density,
            "cutoff": point.cutoff, "convention": "truncated + LRC" if point.truncated_with_tail else
            ("linear force shifted" if point.smooth else "cut and shifted"),
+           "thermostat": settings.thermostat,
            "num_particles": sim.num_particles, "worlds": sim.num_worlds, "samples_per_world": series["energy"].shape[0],
            "reference": {"energy_per_particle": [point.energy, point.energy_error],
                          "pressure": [point.pressure, point.pressure_error]}}
@@ -285,9 +314,12 @@ def main(argv=None) -> dict:
     parser.add_argument("--quick", action="store_true", help="small systems and short runs (CI; wide error bars)")
     parser.add_argument("--out", default="benchmarks/results", help="folder for validation.json and validation.md")
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--thermostat", choices=THERMOSTATS, default="langevin",
+                        help="the NVT thermostat: Langevin (BAOAB, the default) or a Nose-Hoover chain")
     args = parser.parse_args(argv)
     t0 = time.perf_counter()
-    results = validate(QUICK if args.quick else FULL, seed=args.seed)
+    settings = dataclasses.replace(QUICK if args.quick else FULL, thermostat=args.thermostat)
+    results = validate(settings, seed=args.seed)
     results["mode"] = "quick" if args.quick else "full"
     results["seconds"] = time.perf_counter() - t0
     results["machine"] = machine_description("cpu")
