@@ -6,16 +6,16 @@ epsilon = m = 1); masses are 1 unless a ``mass`` channel is named (then the Lang
 particle i scales as ``1 / sqrt(m_i)``, matching :class:`~rdpe_torch.rules.mass.Mass`). Every
 parameter may be a number or a ``[B]`` tensor: one target temperature per world.
 
-**Where in the step they act (the splitting).** Both act in the position stage (after ``x += v
+**Where in the step they act (the splitting).** All three act in the position stage (after ``x += v
 dt``), on the running velocity ``v`` of the step, and move positions back by the half drift they
 change: ``x <- x + (v' - v) dt / 2``. With ``integrator="verlet"`` the step is then exactly
 
     B(dt/2) A(dt/2) O(dt) A(dt/2) B(dt/2)
 
-(``B`` a kick of the conservative forces, ``A`` a drift, ``O`` the thermostat): BAOAB
-(Leimkuhler & Matthews 2013) for ``Langevin``, second order, with configurational averages
-correct to O(dt^2) and superconvergent in the high-friction limit; the same symmetric splitting
-for ``VelocityRescale``. With ``integrator="euler"`` the step is ``B(dt) A(dt/2) O A(dt/2)``:
+(``B`` a kick of the conservative forces, ``A`` a drift, ``O`` the thermostat over the whole
+step): BAOAB (Leimkuhler & Matthews 2013) for ``Langevin``, second order, with configurational
+averages correct to O(dt^2) and superconvergent in the high-friction limit; the same symmetric
+splitting for ``VelocityRescale`` and ``NoseHooverChain``. With ``integrator="euler"`` the step is ``B(dt) A(dt/2) O A(dt/2)``:
 concatenated steps are BAOAB's, so positions are BAOAB's, and the velocities at the end of a
 step are half a kick ahead of BAOAB's. Put a thermostat **before** the boundary rules
 (``WrapWalls``), so that the wrap sees the corrected positions. Non-conservative rules (drag,
@@ -171,12 +171,13 @@ class NoseHooverChain(Rule):
 
         dv_i/dt     = F_i - v_xi_1 v_i
         dxi_j/dt    = v_xi_j
-        dv_xi_1/dt  = G_1 - v_xi_1 v_xi_2,    G_1 = (2 K - N_f T) / Q_1
-        dv_xi_j/dt  = G_j - v_xi_j v_xi_{j+1}, G_j = (Q_{j-1} v_xi_{j-1}^2 - T) / Q_j   (1 < j < M)
+        dv_xi_j/dt  = G_j - v_xi_j v_xi_{j+1}   (j < M)
         dv_xi_M/dt  = G_M
+        G_1 = (2 K - N_f T) / Q_1,   G_j = (Q_{j-1} v_xi_{j-1}^2 - T) / Q_j   (j > 1)
 
-    with masses ``Q_1 = N_f T tau^2`` and ``Q_j = T tau^2`` (j > 1), so that ``tau`` is the period
-    of the thermostat's oscillation about equilibrium (time units). Sign convention: a positive
+    with masses ``Q_1 = N_f T tau^2`` and ``Q_j = T tau^2`` (j > 1): ``tau`` is the coupling time
+    (time units; LAMMPS's ``Tdamp``, same masses), and near equilibrium the thermostat oscillates
+    at an angular frequency of about ``sqrt(2) / tau``. Sign convention: a positive
     ``v_xi_1`` is friction (it removes kinetic energy), a negative one heats. They conserve the
     extended energy (:meth:`chain_energy` gives the part beyond ``K + U``)::
 
@@ -188,14 +189,16 @@ class NoseHooverChain(Rule):
     forces act for ``s / 2`` from the top of the chain down (``v_xi_M += G_M s / 2``; then each
     ``v_xi_j`` kicked by ``G_j s / 2`` between two scalings by ``exp(-v_xi_{j+1} s / 4)``), all
     particle velocities are scaled by ``exp(-v_xi_1 s)`` (and ``K`` by its square), ``xi_j +=
-    v_xi_j s``, and the chain's forces act again for ``s / 2`` from the bottom up. The rule applies it over the whole step in the middle
-    of the drift, like the module's other thermostats (positions moved by ``(v' - v) dt / 2``), so
-    with ``integrator="verlet"`` a step is the symmetric Trotter splitting
+    v_xi_j s``, and the chain's forces act again for ``s / 2`` from the bottom up. The rule
+    applies it over the whole step in the middle of the drift, like the module's other
+    thermostats (positions moved by ``(v' - v) dt / 2``), so with ``integrator="verlet"`` a step
+    is the symmetric Trotter splitting
 
         B(dt/2) A(dt/2) NHC(dt) A(dt/2) B(dt/2)
 
-    (``B`` a kick, ``A`` a drift): time-reversible, second order, conserving ``H'`` with bounded
-    O(dt^2) fluctuations and no drift beyond round-off. This is the "middle" placement of the
+    (``B`` a kick, ``A`` a drift): time-reversible and second order; ``H'`` fluctuates at O(dt^2)
+    (in an LJ liquid no more than velocity Verlet's NVE energy at the same dt;
+    ``tests/test_nose_hoover.py``). This is the "middle" placement of the
     chain (as for BAOAB); MTK's own placement, ``NHC(dt/2) B A B NHC(dt/2)``, is a different
     splitting of the same equations with the same order (the step has no stage before its first
     kick). Deterministic: no random numbers, so runs are identical for any seed.
