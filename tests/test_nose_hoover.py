@@ -61,7 +61,8 @@ def production() -> tuple[torch.Tensor, float]:
 
 def test_each_world_reaches_its_target_temperature(production):
     """(a) The mean kinetic temperature ``2 <K> / N_f`` of each world is its target within 3.5 %
-    (about 3 standard errors, module docstring), and the four worlds' mean ratio within 1.5 %."""
+    (about 3 standard errors, module docstring), and the four worlds' mean ratio within 1.5 %.
+    Measured: 1.0019, 0.9941, 1.0016, 1.0031."""
     kinetic, dof = production
     ratio = (2 * kinetic.mean(0) / dof) / torch.tensor(TARGETS, dtype=F64)
     assert ratio.tolist() == pytest.approx([1.0] * 4, abs=0.035)
@@ -70,9 +71,11 @@ def test_each_world_reaches_its_target_temperature(production):
 
 def test_kinetic_energy_fluctuates_canonically(production):
     """(c) ``var(K) = (N_f / 2) T^2`` in the canonical ensemble, pooled over the 4 worlds within
-    30 % (3 standard errors). This separates a canonical thermostat from Berendsen-like
-    rescaling (which suppresses the fluctuation) and from NVE (in this liquid var(K) is about
-    0.4 of the canonical value at fixed total energy)."""
+    30 % (3 standard errors), every world within [0.5, 1.6]. This separates a canonical
+    thermostat from Berendsen-like rescaling, which reaches the targets as well but suppresses
+    the fluctuation. Measured on this run: 1.06 (per world 1.23, 0.95, 1.09, 0.97); the same
+    liquid under Berendsen (tau 0.1) gives 0.23 with every mean temperature within 0.2 %, and
+    NVE 0.37."""
     kinetic, dof = production
     ratio = kinetic.var(0) / (dof / 2 * torch.tensor(TARGETS, dtype=F64) ** 2)
     assert float(ratio.mean()) == pytest.approx(1.0, abs=0.3), ratio.tolist()
@@ -82,7 +85,9 @@ def test_kinetic_energy_fluctuates_canonically(production):
 @pytest.mark.slow
 def test_each_world_reaches_its_target_within_one_percent_slow():
     """(a) at issue 26's tolerance: 8000 production steps (about 500 independent samples per
-    world, one standard error about 0.35 %), every world within 1 %; var(K) within 10 %."""
+    world, one standard error about 0.35 %), every world within 1 %; var(K) within 10 %.
+    Measured (470 s on a loaded core): 1.0010, 0.9959, 1.0006, 0.9981 (block errors 0.14 to
+    0.38 %); var(K) ratio 0.99."""
     kinetic, dof = sample_kinetic(300, 8000)
     target = torch.tensor(TARGETS, dtype=F64)
     ratio = (2 * kinetic.mean(0) / dof) / target
@@ -154,7 +159,7 @@ def _reference_trajectory(x: torch.Tensor, v: torch.Tensor, chain: torch.Tensor,
 def test_trajectory_matches_an_independent_integration_of_the_equations(chain, yoshida):
     """Eight particles in a harmonic well, the chain started off rest: the rule's positions,
     velocities and chain after 0.5 time units at dt = 1e-3 match an RK4 integration of the
-    equations of motion at dt = 1e-4 within 2e-5 (measured: 1e-7 to 1.1e-5, falling 4x when dt
+    equations of motion at dt = 2.5e-4 within 2e-5 (measured: 1e-7 to 1.1e-5, falling 4x when dt
     halves, the splitting's O(dt^2); a wrong sign, mass or coupling is off by 1e-2 or more)."""
     n, kt, tau, stiffness = 8, 1.0, 0.5, 4.0
     x0 = torch.linspace(-1, 1, n * 3, dtype=F64).reshape(n, 3).roll(5)
@@ -169,7 +174,7 @@ def test_trajectory_matches_an_independent_integration_of_the_equations(chain, y
     sim = rt.Simulation(n, rules, bounds=4.0, dt=1e-3, integrator="verlet", dtype=F64, spawn=spawn)
     sim.run(500)
     x, v, xi, vxi = _reference_trajectory(x0, v0, c0, stiffness=stiffness, kt=kt, tau=tau, dof=3.0 * n, time=0.5,
-                                          dt=1e-4)
+                                          dt=2.5e-4)
     state = sim.state.channels["nhc"][0, 0]
     torch.testing.assert_close(sim.state.pos[0], x, rtol=0, atol=2e-5)
     torch.testing.assert_close(sim.state.vel[0], v, rtol=0, atol=2e-5)
