@@ -345,7 +345,8 @@ def _build() -> dict[str, list[Example]]:
         # --- thermostats and SPH
         Example(Langevin(temperature=1.0, friction=1.0), dim=3, integrator="verlet"),
         Example(VelocityRescale(temperature=1.0, tau=0.1), dim=3),
-        Example(NoseHooverChain(temperature=1.0, tau=0.2), dim=3, integrator="verlet", steps=5),
+        Example(NoseHooverChain(temperature=1.0, tau=0.2), dim=3, integrator="verlet", steps=5,
+                learn=["NoseHooverChain.temperature", "NoseHooverChain.tau"]),
         Example(NoseHooverChain(temperature=0.5, tau=0.3, chain=1, loops=2, yoshida=3, removed=0), dim=2),
         Example(FluidSPH(smoothing=0.026, mass=0.4, rest_density=1000.0, sound_speed=20.0, viscosity=0.1), n=50,
                 bounds=0.2, dt=1e-4),
