@@ -16,8 +16,8 @@ Three state points, three cutoff conventions (reduced units, sigma = epsilon = m
 Each point: an fcc start (:class:`~rdpe_torch.spawn.Crystal`) at the density, Maxwell-Boltzmann
 velocities, a melt at a higher temperature, then the :class:`~rdpe_torch.rules.Langevin`
 thermostat (BAOAB) at the target (friction 5 while equilibrating, 1 in production), velocity Verlet, dt = 0.005, float64
-(``--thermostat nhc``: the :class:`~rdpe_torch.rules.NoseHooverChain` instead, M = 3, tau 0.1
-while equilibrating and 0.5 in production, N_f = 3 N - 3). Error bars:
+(``--thermostat nhc``: the :class:`~rdpe_torch.rules.NoseHooverChain` instead, M = 3, tau 0.2,
+N_f = 3 N - 3). Error bars:
 one standard error from block averages (10 blocks per world, all worlds pooled). Also: the
 energy drift per particle per unit time of NVE runs at dt = 0.005 (float64 and float32) from
 the equilibrated point 2 (a least-squares slope of E/N against t, with its standard error from
@@ -98,8 +98,10 @@ class Settings:
     blocks: int = 10
     thermostat: str = "langevin"
     """``"langevin"`` (BAOAB, ``friction``) or ``"nhc"`` (Nosé-Hoover chain, ``tau``)."""
-    tau: float = 0.5
-    equilibration_tau: float = 0.1
+    tau: float = 0.2
+    """The chain's coupling time in production; the same while equilibrating by default: a change
+    of tau changes the chain's masses under its running velocities, a transient of its own."""
+    equilibration_tau: float = 0.2
 
 
 FULL = Settings(cells={"nist_srsw_rc3_lrc": 5, "thol2015_cs2.5": 5, "nist_lammps_lfs2.5": 5}, worlds=2,
