@@ -104,8 +104,9 @@ def test_extended_energy_is_conserved():
     energy, so ``H'`` fluctuates at O(dt^2); the chain's propagator adds errors of order
     ``(dt / tau)^2`` times the chain's own (small) energy, so the bound is the NVE run's own
     deviation from the same start at the same dt: ``max |H'(t) - H'(0)| / N`` at most 1.5 x the
-    NVE ``max |E(t) - E(0)| / N`` (measured: 0.8 x, 2e-4 and 9e-4; NVE 2.4e-4 and 1e-3; both
-    fall 4x when dt halves), which is under 0.2 % of the heat the chain moved."""
+    NVE ``max |E(t) - E(0)| / N`` (measured: 2.9e-4 and 5.3e-4, NVE 3.5e-4 and 8.7e-4; both
+    fall 4x when dt halves; H' ends 4e-5 and 2e-5 per particle from its start), and under
+    0.2 % of the heat the chain moved (0.38 and 1.10 per particle)."""
     target = torch.tensor([1.0, 1.7], dtype=F64)
     start = (2.0, 3.4)
     sim = liquid(R.NoseHooverChain(temperature=target, tau=0.2), start, dt=0.002, worlds=2)
