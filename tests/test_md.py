@@ -269,19 +269,23 @@ def test_validation_machinery_on_a_small_state_point():
 
 
 def test_validation_conventions_of_the_truncated_point():
-    """Point 1's U adds n_pairs U(rc) and the tail to the engine's shifted energy, p the tail."""
+    """Point 1 runs the truncated potential (mode "none"): U adds the tail to the engine's
+    energy, p the tail; the same state under mode "shift" is lower by n_pairs U(rc)."""
     from rdpe_torch.bench import validate as V
 
     point = V.POINTS[0]
+    assert point.mode == "none"
     sim = V.make_point(point, 4, 1, V.QUICK)
     got = V.measure(sim, point)
     n = sim.num_particles
     thermo = ob.thermo(sim, removed=0)
-    pairs = ob.pair_count(sim, 3.0)
     tail = ob.lj_tail(0.776, 3.0)
-    assert float(got["energy"]) == pytest.approx(
-        float(thermo["potential"] / n + pairs * ob.lj_energy_at(3.0) / n + tail["energy"]), rel=1e-12)
+    assert float(got["energy"]) == pytest.approx(float(thermo["potential"] / n + tail["energy"]), rel=1e-12)
     assert float(got["pressure"]) == pytest.approx(float(thermo["pressure"] + tail["pressure"]), rel=1e-12)
+    shifted = sim.replace(rules=[R.LennardJones(epsilon=1.0, sigma=1.0, cutoff=3.0, mode="shift"), R.WrapWalls()])
+    pairs = ob.pair_count(sim, 3.0)
+    assert float(shifted.energy()["potential"] + pairs * ob.lj_energy_at(3.0)) == pytest.approx(
+        float(thermo["potential"]), rel=1e-12)
 
 
 def test_block_error_of_independent_samples():

@@ -33,7 +33,7 @@ def liquid(thermostat: R.Rule | None, start: float | tuple[float, ...], *, dt: f
            seed: int = 0) -> rt.Simulation:
     """The small LJ liquid (module docstring) with ``thermostat`` (None: NVE), velocities at ``start``."""
     n, bounds = rt.crystal_box("fcc", 3, DENSITY)
-    rules = [R.LennardJones(epsilon=1.0, sigma=1.0, cutoff=2.5, smooth=True)]
+    rules = [R.LennardJones(epsilon=1.0, sigma=1.0, cutoff=2.5, mode="force_shift")]
     rules += [thermostat] if thermostat is not None else []
     rules.append(R.WrapWalls())
     return rt.Simulation(n, rules, num_worlds=worlds, bounds=bounds, dt=dt, integrator="verlet", dtype=F64, seed=seed,

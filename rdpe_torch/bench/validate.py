@@ -4,14 +4,13 @@ Three state points, three cutoff conventions (reduced units, sigma = epsilon = m
 
 1. NIST SRSW Monte Carlo (NVT, N = 500): LJ truncated at 3 sigma with the standard long-range
    corrections, T* = 0.85, rho* = 0.776: U/N = -5.5121 +- 0.00046, p = 0.0068 +- 0.0018.
-   The engine's ``LennardJones`` truncates the force and shifts the energy, so
-   ``U = U_engine + n_pairs(rc) * U(rc) + N * U_tail`` and ``p = p_virial + p_tail``
-   (:func:`~rdpe_torch.observables.lj_tail`).
+   The engine runs ``LennardJones(mode="none")`` (truncated, not shifted), so
+   ``U = U_engine + N * U_tail`` and ``p = p_virial + p_tail`` (:func:`~rdpe_torch.observables.lj_tail`).
 2. Thol et al., Int. J. Thermophys. 36, 25 (2015), the cut-and-shifted 2.5 sigma EOS (what plain
-   ``LennardJones(cutoff=2.5)`` is): T* = 1.0, rho* = 0.75: U/N = -4.4287, p = 0.9897 (an EOS
+   ``LennardJones(cutoff=2.5)``, ``mode="shift"``, is): T* = 1.0, rho* = 0.75: U/N = -4.4287, p = 0.9897 (an EOS
    fit: no error bar given; its uncertainty is taken as 0 here).
-3. NIST LAMMPS MD (NVT, N = 10 000), linear-force-shifted 2.5 sigma (``smooth=True``, the same
-   as LAMMPS ``lj/smooth/linear``): T* = 1.5, rho* = 0.5: U/N = -2.410 +- 6.3e-5, p = 0.8608 +- 2.0e-4.
+3. NIST LAMMPS MD (NVT, N = 10 000), linear-force-shifted 2.5 sigma (``mode="force_shift"``, the
+   same as LAMMPS ``lj/smooth/linear``): T* = 1.5, rho* = 0.5: U/N = -2.410 +- 6.3e-5, p = 0.8608 +- 2.0e-4.
 
 Each point: an fcc start (:class:`~rdpe_torch.spawn.Crystal`) at the density, Maxwell-Boltzmann
 velocities, a melt at a higher temperature, then the :class:`~rdpe_torch.rules.Langevin`
@@ -56,8 +55,8 @@ class StatePoint:
     temperature: float
     density: float
     cutoff: float
-    smooth: bool
-    truncated_with_tail: bool
+    mode: str
+    """``LennardJones``'s cutoff mode for the point's convention (``none`` takes the tail corrections)."""
     energy: float
     energy_error: float
     pressure: float
@@ -66,12 +65,12 @@ class StatePoint:
 
 
 POINTS = (
-    StatePoint("nist_srsw_rc3_lrc", 0.85, 0.776, 3.0, False, True, -5.5121, 4.55e-4, 6.7714e-3, 1.77e-3,
+    StatePoint("nist_srsw_rc3_lrc", 0.85, 0.776, 3.0, "none", -5.5121, 4.55e-4, 6.7714e-3, 1.77e-3,
                "NIST SRSW LJ fluid, NVT MC, N = 500, 3 sigma + standard LRC (https://mmlapps.nist.gov/srs/LJ_PURE/mc.htm)"),
-    StatePoint("thol2015_cs2.5", 1.0, 0.75, 2.5, False, False, -4.4287, 0.0, 0.9897, 0.0,
+    StatePoint("thol2015_cs2.5", 1.0, 0.75, 2.5, "shift", -4.4287, 0.0, 0.9897, 0.0,
                "Thol et al., Int. J. Thermophys. 36, 25 (2015), cut-and-shifted 2.5 sigma EOS (evaluated with "
                "Allen & Tildesley's eos_lj_module; E = -2.9286 at T = 1, i.e. U/N = -4.4287)"),
-    StatePoint("nist_lammps_lfs2.5", 1.5, 0.5, 2.5, True, False, -2.410, 6.261e-5, 0.8608, 1.970e-4,
+    StatePoint("nist_lammps_lfs2.5", 1.5, 0.5, 2.5, "force_shift", -2.410, 6.261e-5, 0.8608, 1.970e-4,
                "NIST LAMMPS MD EOS, linear-force-shifted 2.5 sigma, NVT, N = 10000 "
                "(https://nist.gov/mml/csd/informatics/lammps-md-equation-state-pressure-vs-density-linear-force-shifted-potential-25s)"),
 )
@@ -144,7 +143,7 @@ def make_point(point: StatePoint, cells: int, worlds: int, settings: Settings, d
     ``settings`` (Langevin by default)."""
     n, bounds = crystal_box("fcc", cells, point.density)
     melt = max(settings.melt_temperature, point.temperature)
-    rules = [R.LennardJones(epsilon=1.0, sigma=1.0, cutoff=point.cutoff, smooth=point.smooth),
+    rules = [R.LennardJones(epsilon=1.0, sigma=1.0, cutoff=point.cutoff, mode=point.mode),
              _thermostat(settings, melt), R.WrapWalls()]
     return Simulation(n, rules, num_worlds=worlds, bounds=bounds, spawn=Spawn(Crystal("fcc"), temperature=melt),
                       dt=settings.dt, integrator="verlet", dtype=dtype, seed=seed)
@@ -157,9 +156,7 @@ def measure(sim: Simulation, point: StatePoint, removed: int = 0) -> dict[str, t
     n = sim.num_particles
     energy = values["potential"] / n
     press = values["pressure"]
-    if point.truncated_with_tail:
-        shift = ob.lj_energy_at(point.cutoff)
-        energy = energy + ob.pair_count(sim, point.cutoff) * shift / n
+    if point.mode == "none":
         tail = ob.lj_tail(point.density, point.cutoff)
         energy, press = energy + tail["energy"], press + tail["pressure"]
     return {"energy": energy, "pressure": press, "temperature": values["temperature"]}
@@ -189,8 +186,8 @@ def run_point(point: StatePoint, settings: Settings, seed: int = 0, rdf_bins: in
             g_sum = g.mean(0) if g_sum is None else g_sum + g.mean(0)
     series = {k: torch.stack(v) for k, v in samples.items()}
     out = {"name": point.name, "source": point.source, "temperature": point.temperature, "density": point.density,
-           "cutoff": point.cutoff, "convention": "truncated + LRC" if point.truncated_with_tail else
-           ("linear force shifted" if point.smooth else "cut and shifted"),
+           "cutoff": point.cutoff, "convention": {"none": "truncated + LRC", "shift": "cut and shifted",
+                                                  "force_shift": "linear force shifted"}[point.mode],
            "thermostat": settings.thermostat,
            "num_particles": sim.num_particles, "worlds": sim.num_worlds, "samples_per_world": series["energy"].shape[0],
            "reference": {"energy_per_particle": [point.energy, point.energy_error],
