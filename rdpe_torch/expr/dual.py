@@ -41,6 +41,28 @@ def mul(a: Any, b: Any) -> Any:
     return a * b
 
 
+def sub(a: Any, b: Any) -> Any:
+    """``a - b`` folding constant zeros."""
+    if _zero(b):
+        return a
+    if _zero(a):
+        return -b
+    return a - b
+
+
+def _power(x: Any, n: int) -> Any:
+    """``x ** n`` for a small positive int ``n`` by binary powering (multiplications only: on
+    tensors much cheaper than a general power, and what the kernel generator emits anyway)."""
+    result, base = None, x
+    while n:
+        if n & 1:
+            result = base if result is None else result * base
+        n >>= 1
+        if n:
+            base = base * base
+    return result
+
+
 def div(a: Any, b: Any) -> Any:
     """``a / b`` folding a constant zero numerator."""
     return 0 if _zero(a) else a / b
@@ -75,11 +97,11 @@ class Dual:
 
     def __sub__(self, o: Any) -> "Dual":
         v, s = Dual.parts(o)
-        return Dual(self.value - v, add(self.slope, neg(s)))
+        return Dual(self.value - v, sub(self.slope, s))
 
     def __rsub__(self, o: Any) -> "Dual":
         v, s = Dual.parts(o)
-        return Dual(v - self.value, add(s, neg(self.slope)))
+        return Dual(v - self.value, sub(s, self.slope))
 
     def __mul__(self, o: Any) -> "Dual":
         v, s = Dual.parts(o)
@@ -90,12 +112,12 @@ class Dual:
     def __truediv__(self, o: Any) -> "Dual":
         v, s = Dual.parts(o)  # (u / v)' = u' / v - (u / v) v' / v
         q = self.value / v
-        return Dual(q, add(div(self.slope, v), neg(mul(div(q, v), s)) if not _zero(s) else 0))
+        return Dual(q, sub(div(self.slope, v), mul(div(q, v), s)) if not _zero(s) else div(self.slope, v))
 
     def __rtruediv__(self, o: Any) -> "Dual":
         v, s = Dual.parts(o)  # o / self
         q = v / self.value
-        return Dual(q, add(div(s, self.value), neg(mul(div(q, self.value), self.slope))))
+        return Dual(q, sub(div(s, self.value), mul(div(q, self.value), self.slope)))
 
     def __neg__(self) -> "Dual":
         return Dual(-self.value, neg(self.slope))
@@ -110,6 +132,9 @@ class Dual:
             return Dual(1.0, 0)
         if exponent == 1:
             return self
+        if isinstance(exponent, int) and not isinstance(exponent, bool) and 2 <= exponent <= 16:
+            below = _power(self.value, exponent - 1)  # x^(n-1) by multiplications, then x^n = x^(n-1) x
+            return Dual(below * self.value, mul(mul(exponent, below), self.slope))
         return Dual(self.value ** exponent, mul(mul(exponent, self.value ** (exponent - 1)), self.slope))
 
     def __abs__(self) -> "Dual":
