@@ -225,7 +225,7 @@ def trajectory_error(make, ref_make, horizon: int, extent: float) -> float:
 def run(quick: bool = False, n_boids: int | None = None, n_cells: int | None = None):
     n_boids = n_boids or (1000 if quick else 5000)
     n_cells = n_cells or (3 if quick else 5)
-    horizon, long_run, repeats = (20, 100, 3) if quick else (50, 400, 5)
+    horizon, long_run, repeats = (20, 100, 15) if quick else (50, 400, 21)
     drift_time = 1.0 if quick else 4.0
     rows = []
 
