@@ -1,0 +1,510 @@
+"""VMAS's 2D rigid-body physics, batched over worlds and vectorized over entities (torch only).
+
+The definitions are VMAS 1.5.2's (``vmas/simulator/core.py``, ``physics.py``), restated here from
+their equations (VMAS is GPLv3; nothing is copied): every entity is a sphere, a box or a line with
+a position ``[B, E, 2]``, a velocity, a rotation ``[B, E]`` (rad) and an angular velocity. One
+environment step of ``dt`` seconds is ``substeps`` sub-steps of ``dt / substeps``; each sub-step:
+
+1. forces: the agents' action forces (``u * u_multiplier``, newtons), gravity ``mass * g`` on
+   movable entities, and for every colliding pair a contact force
+   ``F = collision_force * n * k * log(1 + exp((d_min - d) / k))`` along the unit vector ``n``
+   from the other body's contact point, ``k = contact_margin``, applied while ``1e-6 <= d <= d_min``
+   (VMAS's "softmax penetration"), equal and opposite on the two bodies, with the torque
+   ``r x F`` about each rotatable body's center;
+2. semi-implicit Euler: on the first sub-step only ``v *= 1 - drag`` (and ``w *= 1 - drag``), then
+   ``v += F / m * dt_sub``, the speed clamped to ``max_speed``, ``x += v * dt_sub`` clamped to the
+   world's half-extents ``x_semidim`` / ``y_semidim`` where set; ``w += tau / I * dt_sub``,
+   ``theta += w * dt_sub`` (I: VMAS's moments of inertia, e.g. ``m L^2 / 12`` for a line).
+
+Contact geometry (VMAS's): sphere-sphere ``d_min = r_a + r_b``; sphere-line, ``d`` to the closest
+point of the segment, ``d_min = r + LINE_MIN_DIST``; sphere-box, to the closest point of the
+box's outline, moved inward for a solid box (``d_min`` grows by that depth); line-box, between the
+closest points of the line and the box's four edges, ``d_min = LINE_MIN_DIST`` (+ the depth).
+
+One difference from VMAS, by design: VMAS skips a pair in every world when no world of the batch
+has it within the sum of the two circumscribed radii (a batch-wide cull, so a world's step depends
+on the other worlds in a thin band where a line's or box's corner touches a sphere); here the
+cull is per world. For two spheres the two rules are the same.
+
+Lidar (:func:`cast_rays`): rays from a point at given angles against spheres, boxes and lines,
+the distance to the first hit or ``max_range`` (VMAS's ``World.cast_rays``).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Literal, Sequence
+
+import torch
+from torch import Tensor
+
+LINE_MIN_DIST = 4 / 6e2
+"""VMAS's thickness of lines and box outlines in contacts (scene units)."""
+
+SPHERE, BOX, LINE = "sphere", "box", "line"
+
+
+@dataclass(frozen=True)
+class Body:
+    """One VMAS entity (an agent or a landmark), its shape and physical constants.
+
+    Attributes:
+        name: unique in its world.
+        shape: ``"sphere"`` (``radius``), ``"box"`` (``length`` along its rotation's x axis,
+            ``width`` across; solid unless ``hollow``) or ``"line"`` (``length``).
+        mass: kg. movable, rotatable: integrated in translation / rotation.
+        collide: takes part in contacts (and may be hit by rays).
+        agent: a VMAS ``Agent`` (VMAS orders its entities landmarks first, then agents).
+        scripted: an agent driven by a script (VMAS's ``action_script``), not by the policy;
+            the policy agents (``agent and not scripted``) take the actions ``[B, M, 2]``.
+        u_multiplier: action scale (VMAS: action in ``[-u_range, u_range]`` times this).
+        u_range: the action's bound per component (clamped).
+        max_speed: the speed clamp (units/s), None: none. drag: None: the world's.
+    """
+
+    name: str
+    shape: Literal["sphere", "box", "line"] = SPHERE
+    radius: float = 0.05
+    length: float = 0.0
+    width: float = 0.0
+    hollow: bool = False
+    mass: float = 1.0
+    movable: bool = False
+    rotatable: bool = False
+    collide: bool = True
+    agent: bool = False
+    scripted: bool = False
+    u_multiplier: float = 1.0
+    u_range: float = 1.0
+    max_speed: float | None = None
+    drag: float | None = None
+
+    @property
+    def circumscribed_radius(self) -> float:
+        if self.shape == SPHERE:
+            return self.radius
+        if self.shape == LINE:
+            return self.length / 2
+        return math.sqrt((self.length / 2) ** 2 + (self.width / 2) ** 2)
+
+    @property
+    def moment_of_inertia(self) -> float:
+        if self.shape == SPHERE:
+            return 0.5 * self.mass * self.radius ** 2
+        if self.shape == LINE:
+            return self.mass * self.length ** 2 / 12
+        return self.mass * (self.length ** 2 + self.width ** 2) / 12
+
+
+def agent(name: str, radius: float = 0.05, **kw) -> Body:
+    """A VMAS ``Agent`` with a sphere shape (movable and rotatable, as VMAS's default)."""
+    return Body(name, SPHERE, radius=radius, movable=True, rotatable=True, agent=True, **kw)
+
+
+def landmark(name: str, shape: str = SPHERE, **kw) -> Body:
+    """A VMAS ``Landmark`` (immovable, not rotatable and colliding unless told)."""
+    return Body(name, shape, **kw)
+
+
+@dataclass(frozen=True)
+class WorldConfig:
+    """VMAS ``World`` constants: ``dt`` (s), ``substeps``, ``drag`` (fraction of the velocity
+    removed per step), ``collision_force`` (N per unit penetration), ``contact_margin`` (k, scene
+    units), ``gravity`` (m/s^2), ``x_semidim``/``y_semidim`` (half-extents, None: unbounded)."""
+
+    dt: float = 0.1
+    substeps: int = 1
+    drag: float = 0.25
+    collision_force: float = 100.0
+    contact_margin: float = 1e-3
+    gravity: tuple[float, float] = (0.0, 0.0)
+    x_semidim: float | None = None
+    y_semidim: float | None = None
+
+
+@dataclass
+class BodyState:
+    """The dynamic state of every entity: ``pos``/``vel`` ``[B, E, 2]``, ``rot``/``ang_vel`` ``[B, E]``."""
+
+    pos: Tensor
+    vel: Tensor
+    rot: Tensor
+    ang_vel: Tensor
+
+
+# ---------------------------------------------------------------------- geometry (VMAS's definitions)
+def _unit(angle: Tensor) -> Tensor:
+    return torch.stack([angle.cos(), angle.sin()], -1)
+
+
+def cross(a: Tensor, b: Tensor) -> Tensor:
+    """z of the 2D cross product, ``[...]``."""
+    return a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]
+
+
+def closest_point_on_line(center: Tensor, rot: Tensor, length: Tensor | float, point: Tensor) -> Tensor:
+    """The point of the segment (``center``, direction ``rot``, ``length``) nearest ``point``."""
+    axis = _unit(rot)
+    along = ((center - point) * axis).sum(-1, keepdim=True)
+    half = torch.as_tensor(length, dtype=center.dtype, device=center.device).expand(rot.shape)[..., None] / 2
+    return center - along.sign() * torch.minimum(along.abs(), half) * axis
+
+
+def box_edges(center: Tensor, rot: Tensor, length, width) -> tuple[Tensor, Tensor, Tensor]:
+    """The box's four edges as lines ``[4, ...]``: centers, rotations, lengths (VMAS's order:
+    the two ends of the length axis, then the two of the width axis)."""
+    length = torch.as_tensor(length, dtype=center.dtype, device=center.device).expand(rot.shape)
+    width = torch.as_tensor(width, dtype=center.dtype, device=center.device).expand(rot.shape)
+    along, across = _unit(rot), _unit(rot + torch.pi / 2)
+    centers = torch.stack([center + along * (length / 2)[..., None], center - along * (length / 2)[..., None],
+                           center + across * (width / 2)[..., None], center - across * (width / 2)[..., None]])
+    rots = torch.stack([rot + torch.pi / 2, rot + torch.pi / 2, rot, rot])
+    lengths = torch.stack([width, width, length, length])
+    return centers, rots, lengths
+
+
+def _pick_nearest(pairs: Sequence[tuple[Tensor, Tensor]]) -> tuple[Tensor, Tensor]:
+    """Of candidate point pairs, the one at the smallest distance (the first on ties)."""
+    best_a, best_b = pairs[0]
+    best = (best_a - best_b).norm(dim=-1)
+    for a, b in pairs[1:]:
+        d = (a - b).norm(dim=-1)
+        closer = (d < best)[..., None]
+        best_a, best_b, best = torch.where(closer, a, best_a), torch.where(closer, b, best_b), torch.minimum(d, best)
+    return best_a, best_b
+
+
+def closest_point_on_box(center: Tensor, rot: Tensor, length, width, point: Tensor) -> Tensor:
+    """The point of the box's outline nearest ``point``."""
+    centers, rots, lengths = box_edges(center, rot, length, width)
+    candidates = closest_point_on_line(centers, rots, lengths, point.expand_as(centers))
+    return _pick_nearest([(point.expand_as(c), c) for c in candidates.unbind(0)])[1]
+
+
+def inner_point_of_box(outside: Tensor, surface: Tensor, center: Tensor) -> tuple[Tensor, Tensor]:
+    """VMAS's contact point inside a solid box: ``surface`` moved along ``surface - outside`` by
+    the projection of ``center - surface`` on it; returns the point and that depth ``|x|``."""
+    v = surface - outside
+    norm = v.norm(dim=-1, keepdim=True)
+    depth = (v * (center - surface)).sum(-1, keepdim=True) / norm
+    step = v / norm * depth
+    flat = norm == 0
+    step = torch.where(flat, surface, step)  # VMAS's value where the point lies on the outline
+    depth = torch.where(flat, 0.0, depth)
+    return surface + step, depth[..., 0].abs()
+
+
+def closest_points_line_line(pos_a, rot_a, len_a, pos_b, rot_b, len_b) -> tuple[Tensor, Tensor]:
+    """The closest points of two segments (on a, on b); the crossing point when they cross."""
+    ua, ub = _unit(rot_a) * (len_a / 2)[..., None], _unit(rot_b) * (len_b / 2)[..., None]
+    a1, a2, b1, b2 = pos_a + ua, pos_a - ua, pos_b + ub, pos_b - ub
+    r, s = a2 - a1, b2 - b1
+    rxs = cross(r, s)
+    u, t = cross(b1 - a1, r) / rxs, cross(b1 - a1, s) / rxs
+    crosses = (rxs != 0) & (t >= 0) & (t <= 1) & (u >= 0) & (u <= 1)
+    point = a1 + t[..., None] * r
+    on_b1 = closest_point_on_line(pos_b, rot_b, len_b, a1)
+    on_b2 = closest_point_on_line(pos_b, rot_b, len_b, a2)
+    on_a1 = closest_point_on_line(pos_a, rot_a, len_a, b1)
+    on_a2 = closest_point_on_line(pos_a, rot_a, len_a, b2)
+    pa, pb = _pick_nearest([(a1, on_b1), (a2, on_b2), (on_a1, b1), (on_a2, b2)])
+    crosses = crosses[..., None]
+    return torch.where(crosses, point, pa), torch.where(crosses, point, pb)
+
+
+def closest_points_box_line(box_pos, box_rot, length, width, line_pos, line_rot, line_len) -> tuple[Tensor, Tensor]:
+    """The closest points of a box's outline and a segment (on the box, on the line)."""
+    centers, rots, lengths = box_edges(box_pos, box_rot, length, width)
+    pb, pl = closest_points_line_line(centers, rots, lengths, line_pos.expand_as(centers), line_rot.expand_as(rots),
+                                      torch.as_tensor(line_len, dtype=box_pos.dtype).expand_as(lengths))
+    return _pick_nearest(list(zip(pb.unbind(0), pl.unbind(0))))
+
+
+def contact_force(pos_a: Tensor, pos_b: Tensor, dist_min: Tensor, strength: float, margin: float,
+                  attractive: bool = False) -> Tensor:
+    """VMAS's penetration force on a (``-F`` on b), ``[..., 2]``: ``strength * n * k *
+    softplus((d_min - d) / k)`` for ``1e-6 <= d <= d_min`` (repulsive), else 0."""
+    delta = pos_a - pos_b
+    dist = delta.norm(dim=-1)
+    sign = -1.0 if attractive else 1.0
+    penetration = torch.logaddexp(torch.zeros((), dtype=delta.dtype, device=delta.device),
+                                  (dist_min - dist) * sign / margin) * margin
+    force = sign * strength * delta / torch.where(dist > 0, dist, 1e-8)[..., None] * penetration[..., None]
+    off = (dist < 1e-6) | ((dist < dist_min) if attractive else (dist > dist_min))
+    return torch.where(off[..., None], 0.0, force)
+
+
+# ---------------------------------------------------------------------- the world
+@dataclass
+class _Pairs:
+    a: Tensor  # [P] entity index (for sphere-line: the line; sphere-box: the box; box-line: the box)
+    b: Tensor  # [P] (the sphere or the line)
+    reach: Tensor  # [P] circumscribed radius sum (the per-world cull)
+    both: Tensor  # [2P] a0, b0, a1, b1, ...: VMAS's order of adding the pairs' forces
+
+
+_GROUP_ORDER = ((SPHERE, SPHERE), (LINE, SPHERE), (BOX, SPHERE), (BOX, LINE))
+"""VMAS's order of the contact kinds in a sub-step (its line-line and box-box come between and last)."""
+
+
+class Physics:
+    """VMAS's world step for a fixed list of bodies (see the module docstring).
+
+    Args:
+        bodies: the entities; their order is the entity axis (agents need not come first).
+        config: the world's constants.
+        no_contact: name pairs that never collide (VMAS's per-entity collision filters).
+        device, dtype: of the constant tensors.
+    """
+
+    def __init__(self, bodies: Sequence[Body], config: WorldConfig, no_contact: Sequence[tuple[str, str]] = (),
+                 device: torch.device | str = "cpu", dtype: torch.dtype = torch.float32) -> None:
+        names = [b.name for b in bodies]
+        if len(set(names)) != len(names):
+            raise ValueError(f"bodies: names must be unique, got {names}")
+        if config.substeps < 1:
+            raise ValueError(f"config.substeps: expected >= 1, got {config.substeps}")
+        self.bodies, self.config = list(bodies), config
+        self.device, self.dtype = torch.device(device), dtype
+        t = lambda v, d=dtype: torch.tensor(v, dtype=d, device=self.device)  # noqa: E731
+        self.mass = t([b.mass for b in bodies])
+        self.inertia = t([b.moment_of_inertia for b in bodies])
+        self.movable = t([b.movable for b in bodies], torch.bool)
+        self.rotatable = t([b.rotatable for b in bodies], torch.bool)
+        self.drag = t([config.drag if b.drag is None else b.drag for b in bodies])
+        self.radius = t([b.radius for b in bodies])
+        self.length = t([b.length for b in bodies])
+        self.width = t([b.width for b in bodies])
+        self.hollow = t([b.hollow for b in bodies], torch.bool)
+        speeds = [b.max_speed for b in bodies]
+        self.max_speed = None if all(s is None for s in speeds) else t([math.inf if s is None else s for s in speeds])
+        self.agents = [i for i, b in enumerate(bodies) if b.agent and not b.scripted]
+        self.agent_index = t(self.agents, torch.long)
+        self.u_multiplier = t([bodies[i].u_multiplier for i in self.agents])
+        self.u_range = t([bodies[i].u_range for i in self.agents])
+        self.gravity = t(list(config.gravity))
+        banned = {frozenset(p) for p in no_contact}
+        # VMAS's entity order (landmarks, then agents) sets the order of the pairs, and so the
+        # order in which contact forces are summed: kept, so that the sums round as VMAS's do
+        order = [i for i, b in enumerate(bodies) if not b.agent] + [i for i, b in enumerate(bodies) if b.agent]
+        groups: dict[tuple[str, str], list[tuple[int, int]]] = {k: [] for k in _GROUP_ORDER}
+        rank = {SPHERE: 2, LINE: 1, BOX: 0}  # the pair's first body: box before line before sphere
+        for x, i in enumerate(order):
+            for j in order[x + 1:]:
+                a, b = bodies[i], bodies[j]
+                if not (a.collide and b.collide) or frozenset((a.name, b.name)) in banned:
+                    continue
+                if not (a.movable or a.rotatable or b.movable or b.rotatable):
+                    continue
+                first, second = (i, j) if rank[a.shape] <= rank[b.shape] else (j, i)
+                kinds = (bodies[first].shape, bodies[second].shape)
+                if kinds not in groups:
+                    raise NotImplementedError(f"bodies: {kinds[0]}-{kinds[1]} contacts are not implemented")
+                groups[kinds].append((first, second))
+        circ = [b.circumscribed_radius for b in bodies]
+        self.pairs = {kinds: _Pairs(t([p[0] for p in ps], torch.long), t([p[1] for p in ps], torch.long),
+                                    t([circ[p[0]] + circ[p[1]] for p in ps]),
+                                    t([i for p in ps for i in p], torch.long))
+                      for kinds, ps in groups.items() if ps}
+
+    @property
+    def num_bodies(self) -> int:
+        return len(self.bodies)
+
+    def index(self, name: str) -> int:
+        for i, b in enumerate(self.bodies):
+            if b.name == name:
+                return i
+        raise KeyError(f"name: no body {name!r}")
+
+    def action_force(self, action: Tensor) -> Tensor:
+        """``[B, M, 2]`` actions (M policy agents, in their order among the bodies) -> ``[B, E, 2]`` forces:
+        clamped to ``u_range`` and scaled by ``u_multiplier`` (VMAS's ``_set_action``)."""
+        rng = self.u_range[None, :, None]
+        u = torch.maximum(torch.minimum(action.to(self.dtype), rng), -rng) * self.u_multiplier[None, :, None]
+        force = torch.zeros(action.shape[0], self.num_bodies, 2, dtype=self.dtype, device=self.device)
+        return force.index_copy(1, self.agent_index, u)
+
+    def _contacts(self, s: BodyState, force: Tensor) -> tuple[Tensor, Tensor]:
+        """``force`` plus the contact forces, and the contact torques (summed in VMAS's order)."""
+        cfg = self.config
+        torque = torch.zeros_like(s.rot)
+
+        def gather(idx: Tensor):
+            return s.pos[:, idx], s.rot[:, idx]
+
+        def add(p: _Pairs, fa: Tensor, fb: Tensor, ta: Tensor | None = None, tb: Tensor | None = None) -> None:
+            nonlocal force, torque  # pair by pair, a then b, as VMAS adds them
+            force = force.index_add(1, p.both, torch.stack([fa, fb], 2).flatten(1, 2))
+            if ta is not None or tb is not None:
+                ta = torch.zeros_like(fa[..., 0]) if ta is None else ta
+                tb = torch.zeros_like(fb[..., 0]) if tb is None else tb
+                torque = torque.index_add(1, p.both, torch.stack([ta, tb], 2).flatten(1, 2))
+
+        for kinds, p in self.pairs.items():
+            pa, ra = gather(p.a)
+            pb, rb = gather(p.b)
+            near = ((pa - pb).norm(dim=-1) <= p.reach)[..., None]  # the per-world cull
+            if kinds == (SPHERE, SPHERE):
+                fa = contact_force(pa, pb, self.radius[p.a] + self.radius[p.b], cfg.collision_force, cfg.contact_margin)
+                fa = torch.where(near, fa, 0.0)
+                add(p, fa, -fa)
+            elif kinds == (LINE, SPHERE):
+                point = closest_point_on_line(pa, ra, self.length[p.a], pb)
+                fs = contact_force(pb, point, self.radius[p.b] + LINE_MIN_DIST, cfg.collision_force, cfg.contact_margin)
+                fs = torch.where(near, fs, 0.0)
+                add(p, -fs, fs, cross(point - pa, -fs))
+            elif kinds == (BOX, SPHERE):
+                surface = closest_point_on_box(pa, ra, self.length[p.a], self.width[p.a], pb)
+                inner, depth = inner_point_of_box(pb, surface, pa)
+                solid = ~self.hollow[p.a]
+                inner = torch.where(solid[:, None], inner, surface)
+                depth = torch.where(solid, depth, 0.0)
+                fs = contact_force(pb, inner, self.radius[p.b] + LINE_MIN_DIST + depth, cfg.collision_force,
+                                   cfg.contact_margin)
+                fs = torch.where(near, fs, 0.0)
+                add(p, -fs, fs, cross(surface - pa, -fs))
+            else:  # (BOX, LINE)
+                on_box, on_line = closest_points_box_line(pa, ra, self.length[p.a], self.width[p.a], pb, rb,
+                                                          self.length[p.b])
+                inner, depth = inner_point_of_box(on_line, on_box, pa)
+                solid = ~self.hollow[p.a]
+                inner = torch.where(solid[:, None], inner, on_box)
+                depth = torch.where(solid, depth, 0.0)
+                fb = contact_force(inner, on_line, LINE_MIN_DIST + depth, cfg.collision_force, cfg.contact_margin)
+                fb = torch.where(near, fb, 0.0)
+                add(p, fb, -fb, cross(on_box - pa, fb), cross(on_line - pb, -fb))
+        return force, torque
+
+    def step(self, s: BodyState, force: Tensor) -> BodyState:
+        """One environment step: ``force`` ``[B, E, 2]`` (action forces, zero for non-agents), held
+        over the sub-steps. Returns the new state."""
+        cfg = self.config
+        dt = cfg.dt / cfg.substeps
+        movable, rotatable = self.movable[None, :, None], self.rotatable[None, :]
+        mass, inertia = self.mass[None, :, None], self.inertia[None, :]
+        gravity = torch.where(movable, mass * self.gravity, 0.0) if bool((self.gravity != 0).any()) else None
+        for sub in range(cfg.substeps):
+            total, torque = self._contacts(s, force if gravity is None else force + gravity)
+            vel, ang = s.vel, s.ang_vel
+            if sub == 0:
+                vel = vel * (1 - self.drag[None, :, None])
+                ang = ang * (1 - self.drag[None, :])
+            vel = vel + total / mass * dt
+            if self.max_speed is not None:
+                speed = vel.norm(dim=-1, keepdim=True)
+                cap = self.max_speed[None, :, None]
+                vel = torch.where(speed > cap, vel / speed * cap, vel)
+            pos = s.pos + vel * dt
+            if cfg.x_semidim is not None or cfg.y_semidim is not None:
+                x, y = pos.unbind(-1)
+                if cfg.x_semidim is not None:
+                    x = x.clamp(-cfg.x_semidim, cfg.x_semidim)
+                if cfg.y_semidim is not None:
+                    y = y.clamp(-cfg.y_semidim, cfg.y_semidim)
+                pos = torch.stack([x, y], -1)
+            ang = ang + torque / inertia * dt
+            rot = s.rot + ang * dt
+            s = BodyState(torch.where(movable, pos, s.pos), torch.where(movable, vel, s.vel),
+                          torch.where(rotatable, rot, s.rot), torch.where(rotatable, ang, s.ang_vel))
+        return s
+
+    # ------------------------------------------------------------------ queries
+    def distance(self, s: BodyState, i: int, j: int) -> Tensor:
+        """VMAS's ``World.get_distance`` for two spheres, ``[B]``: center distance minus radii."""
+        if self.bodies[i].shape != SPHERE or self.bodies[j].shape != SPHERE:
+            raise NotImplementedError("distance: implemented for two spheres")
+        return (s.pos[:, i] - s.pos[:, j]).norm(dim=-1) - self.bodies[i].radius - self.bodies[j].radius
+
+    def overlapping(self, s: BodyState, i: int, j: int) -> Tensor:
+        """VMAS's ``World.is_overlapping`` ``[B]`` bool (sphere-sphere, sphere-line, box-sphere, box-line)."""
+        a, b = self.bodies[i], self.bodies[j]
+        if a.shape == SPHERE and b.shape == SPHERE:
+            return self.distance(s, i, j) < 0
+        if {a.shape, b.shape} == {SPHERE, BOX}:
+            box, sph = (i, j) if a.shape == BOX else (j, i)
+            bb, sb = self.bodies[box], self.bodies[sph]
+            point = closest_point_on_box(s.pos[:, box], s.rot[:, box], bb.length, bb.width, s.pos[:, sph])
+            to_point = (s.pos[:, sph] - point).norm(dim=-1)
+            to_center = (s.pos[:, sph] - s.pos[:, box]).norm(dim=-1)
+            point_center = (s.pos[:, box] - point).norm(dim=-1)
+            return (to_center < point_center) | (to_point < sb.radius + LINE_MIN_DIST)
+        if {a.shape, b.shape} == {SPHERE, LINE}:
+            line, sph = (i, j) if a.shape == LINE else (j, i)
+            point = closest_point_on_line(s.pos[:, line], s.rot[:, line], self.bodies[line].length, s.pos[:, sph])
+            return (s.pos[:, sph] - point).norm(dim=-1) - LINE_MIN_DIST - self.bodies[sph].radius < 0
+        if {a.shape, b.shape} == {BOX, LINE}:
+            box, line = (i, j) if a.shape == BOX else (j, i)
+            bb, lb = self.bodies[box], self.bodies[line]
+            pb, pl = closest_points_box_line(s.pos[:, box], s.rot[:, box], bb.length, bb.width, s.pos[:, line],
+                                             s.rot[:, line], torch.full_like(s.rot[:, line], lb.length))
+            return (pb - pl).norm(dim=-1) - LINE_MIN_DIST < 0
+        raise NotImplementedError(f"overlapping: {a.shape}-{b.shape}")
+
+
+# ---------------------------------------------------------------------- lidar
+def ray_angles(n_rays: int, device=None, dtype=torch.float32) -> Tensor:
+    """VMAS's ``Lidar`` angles over a full turn: ``n_rays`` evenly from 0 (the end excluded)."""
+    return torch.linspace(0.0, 2 * torch.pi, n_rays + 1, device=device, dtype=dtype)[:n_rays]
+
+
+def cast_rays(physics: Physics, s: BodyState, observers: Sequence[int], targets: Sequence[int], n_rays: int,
+              max_range: float) -> Tensor:
+    """``[B, M, n_rays]`` distance along each ray (angles :func:`ray_angles` plus the observer's
+    rotation) from each observer's center to the first sphere, box or line of ``targets`` it hits
+    (an observer never sees itself), ``max_range`` where none is hit (VMAS's ``World.cast_rays``:
+    spheres in front of the ray's origin, boxes by the slab method with the hit point in front,
+    lines within their segment and in front)."""
+    obs = torch.as_tensor(list(observers), dtype=torch.long, device=s.pos.device)
+    origin = s.pos[:, obs]  # [B, M, 2]
+    angles = ray_angles(n_rays, s.pos.device, s.pos.dtype)[None, None] + s.rot[:, obs, None]  # [B, M, R]
+    dirs = _unit(angles)  # [B, M, R, 2]
+    b, m = origin.shape[:2]
+    best = torch.full((b, m, n_rays), float(max_range), dtype=s.pos.dtype, device=s.pos.device)
+    by_kind: dict[str, list[int]] = {}
+    for t in targets:
+        by_kind.setdefault(physics.bodies[t].shape, []).append(t)
+    for kind, idx in by_kind.items():
+        it = torch.as_tensor(idx, dtype=torch.long, device=s.pos.device)
+        center = s.pos[:, it][:, None, :, None]  # [B, 1, T, 1, 2]
+        o, d = origin[:, :, None, None], dirs[:, :, None]  # [B, M, 1, 1, 2], [B, M, 1, R, 2]
+        rel = center - o  # [B, M, T, 1, 2]
+        if kind == SPHERE:
+            # the foot of the center on the ray's line, reached from the ray's midpoint (VMAS's
+            # order of operations: a tangent ray's hit is decided at rounding level)
+            radius = physics.radius[it][None, None, :, None]
+            mid = o + d * (max_range / 2)
+            along = ((mid - center) * d).sum(-1, keepdim=True)
+            foot = mid - along.sign() * along.abs() * d  # [B, M, T, R, 2]
+            off = (center - foot).norm(dim=-1)
+            chord2 = radius ** 2 - off ** 2
+            half_chord = torch.sqrt(torch.where(chord2 > 0, chord2, 1e-8))
+            ahead = (rel * d).sum(-1) > 0
+            dist = (foot - o).norm(dim=-1) - half_chord
+            dist = torch.where((off < radius) & ahead, dist, max_range)
+        elif kind == BOX:
+            rot = s.rot[:, it][:, None, :, None]  # [B, 1, T, 1]
+            c, sn = rot.cos(), rot.sin()
+            local = lambda v: torch.stack([v[..., 0] * c + v[..., 1] * sn, -v[..., 0] * sn + v[..., 1] * c], -1)  # noqa: E731
+            p, q = local(-rel), local(d)  # origin and direction in the box's frame
+            hl = (physics.length[it] / 2)[None, None, :, None]
+            hw = (physics.width[it] / 2)[None, None, :, None]
+            tx1, tx2 = (-hl - p[..., 0]) / q[..., 0], (hl - p[..., 0]) / q[..., 0]
+            ty1, ty2 = (-hw - p[..., 1]) / q[..., 1], (hw - p[..., 1]) / q[..., 1]
+            tmin = torch.maximum(torch.minimum(tx1, tx2), torch.minimum(ty1, ty2))
+            tmax = torch.minimum(torch.maximum(tx1, tx2), torch.maximum(ty1, ty2))
+            dist = torch.where((tmax >= tmin) & (tmin > 0), tmin, max_range)
+        else:  # LINE
+            rot = s.rot[:, it][:, None, :, None]
+            r = _unit(rot) * physics.length[it][None, None, :, None, None]
+            rxs = cross(r, d)
+            qp = -rel
+            t = cross(qp, d / rxs[..., None])
+            u = cross(qp, r / rxs[..., None])
+            dist = (u[..., None] * d).norm(dim=-1)
+            dist = torch.where((rxs == 0) | (t > 0.5) | (t < -0.5) | (u < 0), max_range, dist)
+        own = (it[None, :] == obs[:, None])[None, :, :, None]  # [1, M, T, 1]
+        dist = torch.where(own, max_range, dist)
+        best = torch.minimum(best, dist.min(2).values)
+    return best

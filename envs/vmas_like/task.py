@@ -1,0 +1,241 @@
+"""The base of the VMAS scenarios as this project's multi-agent tasks.
+
+A :class:`VmasTask` is an :class:`~rdpe_envs.agent_tasks.AgentTask` whose simulation holds VMAS's
+entities (agents, landmarks, obstacles, walls) as particles, one world per VMAS environment, and
+steps them with VMAS's physics (:class:`~rdpe_envs.vmas_like.physics.Physics`, run by the
+:class:`VmasStep` rule in the engine's position stage; rotations live in the ``rot`` and
+``ang_vel`` channels). Every front end of this package runs it (``EnvCore``, Gymnasium's vector
+env, ``AgentTorchRLEnv``, ``ParticleParallelEnv``).
+
+A scenario subclass states VMAS's scenario: :meth:`bodies` and :meth:`world_config` (VMAS's
+``make_world``), :meth:`spawn` (``reset_world_at``: positions from each world's own seed, so an
+episode depends on its seed alone), :meth:`script` (scripted agents' forces, VMAS's
+``action_script``) and :meth:`score` (VMAS's ``reward``, ``observation`` and ``done``, in VMAS's
+order: rewards first, so a reward's side effects — eaten food — show in the observation).
+
+Conventions (VMAS's): actions ``[B, M, 2]`` are forces in ``[-u_range, u_range]`` (newtons before
+``u_multiplier``); rewards ``[B, M]``; observations ``[B, M, O]`` unbounded (``Box(-inf, inf)``, as
+VMAS's spaces); ``terminated`` ``[B]`` is VMAS's ``done()``; truncation after
+``max_episode_steps`` (VMAS's ``max_steps``).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Callable, ClassVar
+
+import torch
+from torch import Tensor
+
+import rdpe_torch as rt
+from rdpe_torch import Input, Simulation
+from rdpe_torch.rules.base import Rule
+
+from ..agent_tasks import AgentTask
+from ..core import Evaluation, Shape, TaskState, world_uniform
+from .physics import Body, BodyState, Physics, WorldConfig
+
+Uniform = Callable[..., Tensor]
+"""``uniform(name, shape, counter=-1)``: ``[B, *shape]`` numbers in [0, 1) from each world's seed."""
+
+
+@dataclass(frozen=True, eq=False)
+class VmasStep(Rule):
+    """Advance the bodies by one VMAS step (all its sub-steps) from the start-of-step state, with
+    the action forces of the ``force`` input ``[B, E, 2]`` (position stage: it sets the final
+    positions, velocities, rotations and angular velocities)."""
+
+    registered: ClassVar[bool] = False
+    physics: Physics = None  # type: ignore[assignment]
+    force: Input = None  # type: ignore[assignment]
+
+    def requires(self) -> frozenset[str]:
+        return frozenset({"rot", "ang_vel"})
+
+    def constrain(self, ctx) -> None:
+        start = ctx.state
+        s = BodyState(start.pos, start.vel, start.get("rot"), start.get("ang_vel"))
+        new = self.physics.step(s, ctx.inputs[self.force.name])
+        ctx.pos, ctx.vel = new.pos, new.vel
+        ctx.set("rot", new.rot)
+        ctx.set("ang_vel", new.ang_vel)
+
+
+def body_state(sim: Simulation) -> BodyState:
+    """The bodies' state of a :class:`VmasTask` simulation (views, no copy)."""
+    st = sim.state
+    return BodyState(st.pos, st.vel, st.get("rot"), st.get("ang_vel"))
+
+
+def with_body_state(sim: Simulation, s: BodyState):
+    """``sim.state`` with the bodies' state replaced (a new :class:`~rdpe_torch.ParticleState`)."""
+    st = sim.state
+    return st.replace(pos=s.pos.to(st.dtype), vel=s.vel.to(st.dtype),
+                      channels={**st.channels, "rot": s.rot.to(st.dtype), "ang_vel": s.ang_vel.to(st.dtype)})
+
+
+def spawn_apart(uniform: Uniform, name: str, n: int, min_dist: float, x_bounds: tuple[float, float],
+                y_bounds: tuple[float, float], occupied: Tensor | None = None, tries: int = 64) -> Tensor:
+    """``[B, n, 2]`` positions uniform in the box, each at least ``min_dist`` from the ones before
+    and from ``occupied`` ``[B, K, 2]`` (VMAS's ``spawn_entities_randomly``, by rejection: the first
+    of ``tries`` candidates that fits; the last candidate if none does)."""
+    cand = uniform(name, (n, tries, 2)).to(torch.float32)
+    lo = torch.tensor([x_bounds[0], y_bounds[0]], dtype=cand.dtype, device=cand.device)
+    hi = torch.tensor([x_bounds[1], y_bounds[1]], dtype=cand.dtype, device=cand.device)
+    cand = lo + cand * (hi - lo)
+    placed = [] if occupied is None else list(occupied.unbind(1))
+    out = []
+    for k in range(n):
+        c = cand[:, k]  # [B, T, 2]
+        if placed:
+            others = torch.stack(placed, 1)  # [B, P, 2]
+            ok = ((c[:, :, None] - others[:, None]).norm(dim=-1) >= min_dist).all(-1)  # [B, T]
+        else:
+            ok = torch.ones(c.shape[:2], dtype=torch.bool, device=c.device)
+        ok[:, -1] = True
+        first = ok.to(torch.int8).argmax(1)
+        pos = c[torch.arange(c.shape[0], device=c.device), first]
+        placed.append(pos)
+        out.append(pos)
+    return torch.stack(out, 1)
+
+
+@dataclass
+class VmasTask(AgentTask):
+    """Base of the VMAS scenarios (see the module docstring).
+
+    Attributes:
+        n_agents: VMAS's ``n_agents`` (the policy agents).
+        max_episode_steps: VMAS's ``max_steps`` (100).
+    """
+
+    n_agents: int = 4
+    max_episode_steps: int = 100
+    vmas_scenario: ClassVar[str] = ""
+    """VMAS's scenario name (``vmas.make_env(vmas_scenario, ...)``)."""
+
+    def __post_init__(self) -> None:
+        if isinstance(self.n_agents, bool) or not isinstance(self.n_agents, int) or self.n_agents < 1:
+            raise ValueError(f"n_agents: expected an int >= 1, got {self.n_agents!r}")
+        self._bodies = list(self.bodies())
+        self.num_particles = len(self._bodies)
+        agents = [b for b in self._bodies if b.agent and not b.scripted]
+        ranges = {b.u_range for b in agents}
+        if len(ranges) != 1:
+            raise ValueError(f"bodies: the agents must share one u_range, got {sorted(ranges)}")
+        u = ranges.pop()
+        self.action_low, self.action_high = (-u, -u), (u, u)
+        self.action_names = ("force[0]", "force[1]")
+
+    # ------------------------------------------------------------------ the scenario
+    def bodies(self) -> list[Body]:
+        """The entities (VMAS's ``make_world``); the policy agents have ``agent=True``."""
+        raise NotImplementedError
+
+    def world_config(self) -> WorldConfig:
+        raise NotImplementedError
+
+    def no_contact(self) -> tuple[tuple[str, str], ...]:
+        """Name pairs that never collide."""
+        return ()
+
+    def spawn(self, uniform: Uniform, num_worlds: int, device: torch.device) -> tuple[BodyState, TaskState]:
+        """A fresh episode in every world: the bodies' state and the scenario's state."""
+        raise NotImplementedError
+
+    def script(self, s: BodyState, ts: TaskState) -> tuple[Tensor | None, TaskState]:
+        """Forces ``[B, E, 2]`` of scripted bodies for this step (None: none), and the task state."""
+        return None, ts
+
+    def score(self, physics: Physics, s: BodyState, ts: TaskState,
+              fresh: Tensor) -> tuple[Tensor, Tensor, Tensor, TaskState, dict[str, Tensor]]:
+        """After a step: observations ``[B, M, O]``, rewards ``[B, M]``, done ``[B]``, the new task
+        state and metrics ``[B]``. ``fresh`` ``[B]``: worlds just reset (VMAS computes no reward
+        there: state a reward changes, such as eaten food, must stay as spawned)."""
+        raise NotImplementedError
+
+    def obs_size(self) -> int:
+        """The per-agent observation length."""
+        raise NotImplementedError
+
+    # ------------------------------------------------------------------ AgentTask
+    @property
+    def num_agents(self) -> int:
+        return len(self.agent_indices)
+
+    @property
+    def agent_indices(self) -> list[int]:
+        return [i for i, b in enumerate(self._bodies) if b.agent and not b.scripted]
+
+    def index(self, name: str) -> int:
+        for i, b in enumerate(self._bodies):
+            if b.name == name:
+                return i
+        raise KeyError(f"name: no body {name!r} in {type(self).__name__}")
+
+    def to_params(self, action: Tensor) -> Tensor:
+        u = self.action_high[0]
+        return action.clamp(-1, 1) * u if u != 1 else action.clamp(-1, 1)
+
+    def observation_bounds(self):
+        n = self.obs_size()
+        return [-float("inf")] * n, [float("inf")] * n
+
+    def clip_obs(self, obs: Tensor) -> Tensor:
+        return obs.to(torch.float32)
+
+    def physics(self, sim: Simulation) -> Physics:
+        return sim.rules[0].physics
+
+    def build(self, num_worlds, device, seed, world_offset=0):
+        physics = Physics(self._bodies, self.world_config(), self.no_contact(), device=device)
+        rule = VmasStep(physics=physics, force=Input("force", per_particle=2), name="vmas")
+        return Simulation(self.num_particles, [rule], num_worlds=num_worlds, dim=2, bounds=1.0,
+                          spawn=rt.Spawn(rt.Box(), speed=0.0), dt=physics.config.dt, seed=seed,
+                          world_offset=world_offset, device=device, channels={"rot": 0, "ang_vel": 0},
+                          neighbor_method=self.neighbor_method)
+
+    def initial(self, sim):
+        prefix = type(self).__name__
+
+        def uniform(name: str, shape: tuple[int, ...], counter: int = -1) -> Tensor:
+            return world_uniform(sim.state, f"{prefix}.{name}", shape, counter).to(sim.scene.dtype)
+
+        s, ts = self.spawn(uniform, sim.num_worlds, sim.device)
+        ts = {**ts, "fresh": torch.ones(sim.num_worlds, dtype=torch.bool, device=sim.device)}
+        return ts, with_body_state(sim, s)
+
+    def act(self, sim, ts, params):
+        physics = self.physics(sim)
+        force = physics.action_force(params)
+        extra, ts = self.script(body_state(sim), ts)
+        if extra is not None:
+            force = force + extra
+        sim.set_inputs(check=False, force=force)
+        return ts
+
+    def evaluate(self, sim, ts, params):
+        fresh = ts["fresh"]
+        obs, reward, done, state, metrics = self.score(self.physics(sim), body_state(sim), ts, fresh)
+        state = {**state, "fresh": torch.zeros_like(fresh)}
+        metrics = {k: v.float() for k, v in metrics.items()}
+        return Evaluation(obs.to(torch.float32), reward.to(torch.float32), done, done, metrics, state)
+
+    def shapes(self, sim, ts):
+        s = body_state(sim)
+        return [Shape(s.pos[:, i], b.radius, (80, 220, 120)) for i, b in enumerate(self._bodies)
+                if not b.agent and b.shape == "sphere" and not b.collide]
+
+
+def load_bodies(core, s: BodyState) -> Tensor:
+    """Start every world of ``core`` (an :class:`~rdpe_envs.core.EnvCore` of a :class:`VmasTask`,
+    just reset) from the bodies' state ``s`` (e.g. copied from VMAS), the scenario's shaping terms
+    derived from it as at a reset; returns the new observation ``[B, M, O]``."""
+    task = core.task
+    if not isinstance(task, VmasTask):
+        raise TypeError(f"core: expected an EnvCore of a VmasTask, got {type(task).__name__}")
+    core.sim.set_state(with_body_state(core.sim, s))
+    ts = {**core.task_state, "fresh": torch.ones(core.num_worlds, dtype=torch.bool, device=core.device)}
+    ev = task.evaluate(core.sim, ts, core._neutral())
+    core.task_state, core.obs = ev.state, ev.obs
+    return ev.obs
