@@ -81,7 +81,10 @@ class VmasNavigation(VmasTask):
         final = torch.where(on_goal.all(1), self.final_reward, 0.0)[:, None]
         gap = (agents[:, :, None] - agents[:, None]).norm(dim=-1)  # [B, M, M]
         reach = 2 * self.agent_radius
-        hit = (gap <= reach) & (gap - reach <= 0.005)  # VMAS: counted where the pair collides
+        near = gap <= reach  # VMAS counts a pair's collision only where it can collide (its cull)
+        if self.vmas_batch_cull:
+            near = near.any(0, keepdim=True)
+        hit = near & (gap - reach <= 0.005)
         hit = hit & ~torch.eye(n, dtype=torch.bool, device=hit.device)
         collision = self.agent_collision_penalty * hit.to(s.pos.dtype).sum(2)
         reward = pos_rew + final + collision

@@ -21,10 +21,13 @@ point of the segment, ``d_min = r + LINE_MIN_DIST``; sphere-box, to the closest 
 box's outline, moved inward for a solid box (``d_min`` grows by that depth); line-box, between the
 closest points of the line and the box's four edges, ``d_min = LINE_MIN_DIST`` (+ the depth).
 
-One difference from VMAS, by design: VMAS skips a pair in every world when no world of the batch
-has it within the sum of the two circumscribed radii (a batch-wide cull, so a world's step depends
-on the other worlds in a thin band where a line's or box's corner touches a sphere); here the
-cull is per world. For two spheres the two rules are the same.
+Pair culling: VMAS skips a pair in every world when no world of its batch has the two centers
+within the sum of their circumscribed radii. That cull is not neutral: a sphere within
+``LINE_MIN_DIST`` of a box's corner or a line's end lies beyond that sum and yet inside the contact
+formula's ``d_min``, so VMAS's step of a world depends on the other worlds of its batch. By default
+the cull is made per world here, which is VMAS's step with ``num_envs=1`` for every world (a world's
+step depends on it alone); ``WorldConfig(batch_cull=True)`` culls across the batch as VMAS does
+(bitwise VMAS's step for the same batch). For two spheres the cull changes nothing.
 
 Lidar (:func:`cast_rays`): rays from a point at given angles against spheres, boxes and lines,
 the distance to the first hit or ``max_range`` (VMAS's ``World.cast_rays``).
@@ -111,7 +114,8 @@ def landmark(name: str, shape: str = SPHERE, **kw) -> Body:
 class WorldConfig:
     """VMAS ``World`` constants: ``dt`` (s), ``substeps``, ``drag`` (fraction of the velocity
     removed per step), ``collision_force`` (N per unit penetration), ``contact_margin`` (k, scene
-    units), ``gravity`` (m/s^2), ``x_semidim``/``y_semidim`` (half-extents, None: unbounded)."""
+    units), ``gravity`` (m/s^2), ``x_semidim``/``y_semidim`` (half-extents, None: unbounded), ``batch_cull`` (VMAS's batch-wide
+    pair cull instead of the per-world one: see the module docstring)."""
 
     dt: float = 0.1
     substeps: int = 1
@@ -121,6 +125,7 @@ class WorldConfig:
     gravity: tuple[float, float] = (0.0, 0.0)
     x_semidim: float | None = None
     y_semidim: float | None = None
+    batch_cull: bool = False
 
 
 @dataclass
@@ -240,7 +245,7 @@ def contact_force(pos_a: Tensor, pos_b: Tensor, dist_min: Tensor, strength: floa
 class _Pairs:
     a: Tensor  # [P] entity index (for sphere-line: the line; sphere-box: the box; box-line: the box)
     b: Tensor  # [P] (the sphere or the line)
-    reach: Tensor  # [P] circumscribed radius sum (the per-world cull)
+    reach: Tensor  # [P] the circumscribed radii's sum (the cull)
     both: Tensor  # [2P] a0, b0, a1, b1, ...: VMAS's order of adding the pairs' forces
 
 
@@ -304,8 +309,7 @@ class Physics:
                 groups[kinds].append((first, second))
         circ = [b.circumscribed_radius for b in bodies]
         self.pairs = {kinds: _Pairs(t([p[0] for p in ps], torch.long), t([p[1] for p in ps], torch.long),
-                                    t([circ[p[0]] + circ[p[1]] for p in ps]),
-                                    t([i for p in ps for i in p], torch.long))
+                                    t([circ[p[0]] + circ[p[1]] for p in ps]), t([i for p in ps for i in p], torch.long))
                       for kinds, ps in groups.items() if ps}
 
     @property
@@ -336,6 +340,12 @@ class Physics:
 
         def add(p: _Pairs, fa: Tensor, fb: Tensor, ta: Tensor | None = None, tb: Tensor | None = None) -> None:
             nonlocal force, torque  # pair by pair, a then b, as VMAS adds them
+            near = (s.pos[:, p.a] - s.pos[:, p.b]).norm(dim=-1) <= p.reach  # the cull, [B, P]
+            if cfg.batch_cull:
+                near = near.any(0, keepdim=True)
+            fa, fb = torch.where(near[..., None], fa, 0.0), torch.where(near[..., None], fb, 0.0)
+            ta = None if ta is None else torch.where(near, ta, 0.0)
+            tb = None if tb is None else torch.where(near, tb, 0.0)
             force = force.index_add(1, p.both, torch.stack([fa, fb], 2).flatten(1, 2))
             if ta is not None or tb is not None:
                 ta = torch.zeros_like(fa[..., 0]) if ta is None else ta
@@ -345,15 +355,12 @@ class Physics:
         for kinds, p in self.pairs.items():
             pa, ra = gather(p.a)
             pb, rb = gather(p.b)
-            near = ((pa - pb).norm(dim=-1) <= p.reach)[..., None]  # the per-world cull
             if kinds == (SPHERE, SPHERE):
                 fa = contact_force(pa, pb, self.radius[p.a] + self.radius[p.b], cfg.collision_force, cfg.contact_margin)
-                fa = torch.where(near, fa, 0.0)
                 add(p, fa, -fa)
             elif kinds == (LINE, SPHERE):
                 point = closest_point_on_line(pa, ra, self.length[p.a], pb)
                 fs = contact_force(pb, point, self.radius[p.b] + LINE_MIN_DIST, cfg.collision_force, cfg.contact_margin)
-                fs = torch.where(near, fs, 0.0)
                 add(p, -fs, fs, cross(point - pa, -fs))
             elif kinds == (BOX, SPHERE):
                 surface = closest_point_on_box(pa, ra, self.length[p.a], self.width[p.a], pb)
@@ -363,7 +370,6 @@ class Physics:
                 depth = torch.where(solid, depth, 0.0)
                 fs = contact_force(pb, inner, self.radius[p.b] + LINE_MIN_DIST + depth, cfg.collision_force,
                                    cfg.contact_margin)
-                fs = torch.where(near, fs, 0.0)
                 add(p, -fs, fs, cross(surface - pa, -fs))
             else:  # (BOX, LINE)
                 on_box, on_line = closest_points_box_line(pa, ra, self.length[p.a], self.width[p.a], pb, rb,
@@ -373,7 +379,6 @@ class Physics:
                 inner = torch.where(solid[:, None], inner, on_box)
                 depth = torch.where(solid, depth, 0.0)
                 fb = contact_force(inner, on_line, LINE_MIN_DIST + depth, cfg.collision_force, cfg.contact_margin)
-                fb = torch.where(near, fb, 0.0)
                 add(p, fb, -fb, cross(on_box - pa, fb), cross(on_line - pb, -fb))
         return force, torque
 
@@ -411,36 +416,51 @@ class Physics:
         return s
 
     # ------------------------------------------------------------------ queries
-    def distance(self, s: BodyState, i: int, j: int) -> Tensor:
-        """VMAS's ``World.get_distance`` for two spheres, ``[B]``: center distance minus radii."""
-        if self.bodies[i].shape != SPHERE or self.bodies[j].shape != SPHERE:
-            raise NotImplementedError("distance: implemented for two spheres")
-        return (s.pos[:, i] - s.pos[:, j]).norm(dim=-1) - self.bodies[i].radius - self.bodies[j].radius
+    def _indices(self, i, j) -> tuple[Tensor, Tensor, str, str, bool]:
+        one = isinstance(i, int) and isinstance(j, int)
+        ii, jj = ([i], [j]) if one else (list(i), list(j))
+        if len(ii) != len(jj):
+            raise ValueError(f"j: expected as many bodies as i ({len(ii)}), got {len(jj)}")
+        kinds = {(self.bodies[a].shape, self.bodies[b].shape) for a, b in zip(ii, jj)}
+        if len(kinds) != 1:
+            raise ValueError(f"i, j: expected pairs of one kind of shapes, got {sorted(kinds)}")
+        (ka, kb), = kinds
+        t = lambda v: torch.as_tensor(v, dtype=torch.long, device=self.device)  # noqa: E731
+        return t(ii), t(jj), ka, kb, one
 
-    def overlapping(self, s: BodyState, i: int, j: int) -> Tensor:
-        """VMAS's ``World.is_overlapping`` ``[B]`` bool (sphere-sphere, sphere-line, box-sphere, box-line)."""
-        a, b = self.bodies[i], self.bodies[j]
-        if a.shape == SPHERE and b.shape == SPHERE:
-            return self.distance(s, i, j) < 0
-        if {a.shape, b.shape} == {SPHERE, BOX}:
-            box, sph = (i, j) if a.shape == BOX else (j, i)
-            bb, sb = self.bodies[box], self.bodies[sph]
-            point = closest_point_on_box(s.pos[:, box], s.rot[:, box], bb.length, bb.width, s.pos[:, sph])
-            to_point = (s.pos[:, sph] - point).norm(dim=-1)
-            to_center = (s.pos[:, sph] - s.pos[:, box]).norm(dim=-1)
-            point_center = (s.pos[:, box] - point).norm(dim=-1)
-            return (to_center < point_center) | (to_point < sb.radius + LINE_MIN_DIST)
-        if {a.shape, b.shape} == {SPHERE, LINE}:
-            line, sph = (i, j) if a.shape == LINE else (j, i)
-            point = closest_point_on_line(s.pos[:, line], s.rot[:, line], self.bodies[line].length, s.pos[:, sph])
-            return (s.pos[:, sph] - point).norm(dim=-1) - LINE_MIN_DIST - self.bodies[sph].radius < 0
-        if {a.shape, b.shape} == {BOX, LINE}:
-            box, line = (i, j) if a.shape == BOX else (j, i)
-            bb, lb = self.bodies[box], self.bodies[line]
-            pb, pl = closest_points_box_line(s.pos[:, box], s.rot[:, box], bb.length, bb.width, s.pos[:, line],
-                                             s.rot[:, line], torch.full_like(s.rot[:, line], lb.length))
-            return (pb - pl).norm(dim=-1) - LINE_MIN_DIST < 0
-        raise NotImplementedError(f"overlapping: {a.shape}-{b.shape}")
+    def distance(self, s: BodyState, i, j) -> Tensor:
+        """VMAS's ``World.get_distance`` for spheres: center distance minus radii, ``[B]`` for two
+        bodies ``i``, ``j``, ``[B, K]`` for two equally long index lists."""
+        ii, jj, ka, kb, one = self._indices(i, j)
+        if (ka, kb) != (SPHERE, SPHERE):
+            raise NotImplementedError("distance: implemented for two spheres")
+        d = (s.pos[:, ii] - s.pos[:, jj]).norm(dim=-1) - self.radius[ii] - self.radius[jj]
+        return d[:, 0] if one else d
+
+    def overlapping(self, s: BodyState, i, j) -> Tensor:
+        """VMAS's ``World.is_overlapping``: ``[B]`` bool for two bodies, ``[B, K]`` for two equally
+        long index lists of one kind of pair (sphere-sphere, sphere-line, box-sphere, box-line)."""
+        ii, jj, ka, kb, one = self._indices(i, j)
+        if {ka, kb} == {SPHERE}:
+            out = self.distance(s, ii.tolist(), jj.tolist()) < 0
+        elif {ka, kb} == {SPHERE, BOX}:
+            box, sph = (ii, jj) if ka == BOX else (jj, ii)
+            bp, sp = s.pos[:, box], s.pos[:, sph]
+            point = closest_point_on_box(bp, s.rot[:, box], self.length[box], self.width[box], sp)
+            to_point, to_center = (sp - point).norm(dim=-1), (sp - bp).norm(dim=-1)
+            out = (to_center < (bp - point).norm(dim=-1)) | (to_point < self.radius[sph] + LINE_MIN_DIST)
+        elif {ka, kb} == {SPHERE, LINE}:
+            line, sph = (ii, jj) if ka == LINE else (jj, ii)
+            point = closest_point_on_line(s.pos[:, line], s.rot[:, line], self.length[line], s.pos[:, sph])
+            out = (s.pos[:, sph] - point).norm(dim=-1) - LINE_MIN_DIST - self.radius[sph] < 0
+        elif {ka, kb} == {BOX, LINE}:
+            box, line = (ii, jj) if ka == BOX else (jj, ii)
+            pb, pl = closest_points_box_line(s.pos[:, box], s.rot[:, box], self.length[box], self.width[box],
+                                             s.pos[:, line], s.rot[:, line], self.length[line].expand(s.rot[:, line].shape))
+            out = (pb - pl).norm(dim=-1) - LINE_MIN_DIST < 0
+        else:
+            raise NotImplementedError(f"overlapping: {ka}-{kb}")
+        return out[:, 0] if one else out
 
 
 # ---------------------------------------------------------------------- lidar

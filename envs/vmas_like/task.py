@@ -21,6 +21,7 @@ VMAS's spaces); ``terminated`` ``[B]`` is VMAS's ``done()``; truncation after
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 from typing import Callable, ClassVar
 
@@ -107,10 +108,13 @@ class VmasTask(AgentTask):
     Attributes:
         n_agents: VMAS's ``n_agents`` (the policy agents).
         max_episode_steps: VMAS's ``max_steps`` (100).
+        vmas_batch_cull: cull contact pairs across the batch as VMAS does (False: per world,
+            VMAS's step with ``num_envs=1`` for each world; see :mod:`.physics`).
     """
 
     n_agents: int = 4
     max_episode_steps: int = 100
+    vmas_batch_cull: bool = False
     vmas_scenario: ClassVar[str] = ""
     """VMAS's scenario name (``vmas.make_env(vmas_scenario, ...)``)."""
 
@@ -188,7 +192,8 @@ class VmasTask(AgentTask):
         return sim.rules[0].physics
 
     def build(self, num_worlds, device, seed, world_offset=0):
-        physics = Physics(self._bodies, self.world_config(), self.no_contact(), device=device)
+        config = dataclasses.replace(self.world_config(), batch_cull=self.vmas_batch_cull)
+        physics = Physics(self._bodies, config, self.no_contact(), device=device)
         rule = VmasStep(physics=physics, force=Input("force", per_particle=2), name="vmas")
         return Simulation(self.num_particles, [rule], num_worlds=num_worlds, dim=2, bounds=1.0,
                           spawn=rt.Spawn(rt.Box(), speed=0.0), dt=physics.config.dt, seed=seed,

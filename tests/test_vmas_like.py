@@ -1,0 +1,156 @@
+"""VMAS's scenarios like for like: each of ``rdpe_envs.vmas_like``'s tasks against VMAS 1.5.2's
+scenario of the same name, on the same initial state (VMAS's reset copied into our worlds) and
+the same actions, step by step: observations, rewards and dones.
+
+Tolerance: VMAS computes in float32 and so do we; on the CPU the two agree bitwise on these runs
+(the contact forces are summed in VMAS's order for that), and the tolerance below (1e-5 absolute
+on observations, 1e-4 on rewards, which scale distances by up to 100) leaves room only for float32
+rounding that a different torch build's kernels might order differently; a physics or reward
+difference shows up orders of magnitude above it (``test_a_broken_physics_fails_the_comparison``).
+
+The actions are random (seeded) plus a push toward what the scenario is about (goals, food, the
+package, the bar), read from VMAS's own observation, so that the runs reach contacts, eating,
+pushing and termination; each case checks that its event happened. Two modes: with
+``vmas_batch_cull=True`` three worlds match VMAS's batch of three; by default (contact pairs culled
+per world) each world matches VMAS run with ``num_envs=1``. Skipped without vmas (the ``bench``
+extra).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import pytest
+import torch
+
+vmas = pytest.importorskip("vmas")
+
+from rdpe_envs.core import EnvCore  # noqa: E402
+from rdpe_envs.vmas_like import VMAS_TASKS, load_bodies  # noqa: E402
+from rdpe_envs.vmas_like.navigation import VmasNavigation  # noqa: E402
+from rdpe_envs.vmas_like.physics import BodyState  # noqa: E402
+
+OBS_ATOL, REWARD_ATOL = 1e-5, 1e-4
+WORLDS, STEPS = 3, 50
+
+
+def vmas_bodies(env, task) -> BodyState:
+    """VMAS's entity states, in our task's body order (matched by name)."""
+    entities = {e.name: e for e in env.world.entities}
+    es = [entities[b.name].state for b in task._bodies]
+    return BodyState(torch.stack([e.pos for e in es], 1), torch.stack([e.vel for e in es], 1),
+                     torch.stack([e.rot[:, 0] for e in es], 1), torch.stack([e.ang_vel[:, 0] for e in es], 1))
+
+
+def _toward(rel: torch.Tensor) -> torch.Tensor:
+    return rel / rel.norm(dim=-1, keepdim=True).clamp(min=1e-3)
+
+
+def _nearest_food(obs: torch.Tensor) -> torch.Tensor:
+    foods = obs[..., 4:].unflatten(-1, (-1, 3))  # relative position, eaten flag
+    dist = foods[..., :2].norm(dim=-1) + 10 * foods[..., 2]
+    pick = dist.argmin(-1)
+    return torch.gather(foods[..., :2], -2, pick[..., None, None].expand(*pick.shape, 1, 2))[..., 0, :]
+
+
+# scenario: (our task, VMAS kwargs (the same for both), a push from VMAS's observation, a probe
+# (VMAS's observation, reward, done) -> the number of agent-steps where the scenario's event occurred)
+CASES = {
+    "navigation": ("VmasNavigation", {"n_agents": 6}, lambda o: _toward(-o[..., 4:6]),
+                   lambda o, r, d: (r < -0.5).sum()),  # a collision penalty
+    "dispersion": ("VmasDispersion", {}, lambda o: _toward(_nearest_food(o)), lambda o, r, d: (r > 0).sum()),  # food eaten
+    "flocking": ("VmasFlocking", {}, lambda o: _toward(-o[..., 4:6]), lambda o, r, d: (o[..., 6:] < 0.2).sum()),  # lidar hits
+    "transport": ("VmasTransport", {}, lambda o: _toward(o[..., 6:8]),
+                  lambda o, r, d: (o[..., 8:10].abs() > 0).sum()),  # the package pushed
+    "wheel": ("VmasWheel", {}, lambda o: _toward(o[..., 6:8]), lambda o, r, d: (o[..., 11] > 0).sum()),  # the bar turns
+    "balance": ("VmasBalance", {}, lambda o: torch.tensor([1.0, 0.0]).expand(*o.shape[:-1], 2),
+                lambda o, r, d: d.sum()),  # the agents walk out from under the bar: a fall
+    "passage": ("VmasPassage", {}, lambda o: _toward(o[..., 4:6]), lambda o, r, d: (r < -5).sum()),  # a wall hit
+}
+
+
+def compare(task, scenario: str, kwargs: dict, push, probe, seed: int = 0, worlds: int = WORLDS, steps: int = STEPS):
+    """Run VMAS's scenario and ``task`` side by side; returns the largest differences and the probe's count."""
+    env = vmas.make_env(scenario, num_envs=worlds, device="cpu", continuous_actions=True, seed=seed, max_steps=None,
+                        **kwargs)
+    first = torch.stack(env.reset(), 1)
+    core = EnvCore(task, worlds, seed=seed)
+    ours = load_bodies(core, vmas_bodies(env, task))
+    worst = {"obs": (first - ours).abs().max().item(), "reward": 0.0, "done": 0, "events": 0}
+    gen = torch.Generator().manual_seed(seed)
+    obs = first
+    m = task.num_agents
+    for _ in range(steps):
+        noise = torch.rand(worlds, m, 2, generator=gen) * 2 - 1
+        action = (0.5 * noise + push(obs)).clamp(-1, 1)
+        v_obs, v_rew, v_done, _ = env.step([action[:, i].clone() for i in range(m)])
+        obs = torch.stack(v_obs, 1)
+        v_rew = torch.stack([r.reshape(worlds) for r in v_rew], 1)
+        o, r, terminated, _ = core.step(action)
+        worst["obs"] = max(worst["obs"], (obs - o).abs().max().item())
+        worst["reward"] = max(worst["reward"], (v_rew - r).abs().max().item())
+        worst["done"] += int((v_done != terminated).sum())
+        worst["events"] += int(probe(obs, v_rew, v_done))
+    return worst
+
+
+def _check(scenario: str, worst: dict) -> None:
+    assert worst["obs"] <= OBS_ATOL, (scenario, worst)
+    assert worst["reward"] <= REWARD_ATOL, (scenario, worst)
+    assert worst["done"] == 0, (scenario, worst)
+    assert worst["events"] > 0, (scenario, worst)  # the run exercised the scenario
+
+
+@pytest.mark.parametrize("scenario", sorted(CASES))
+def test_matches_vmas_step_by_step(scenario):
+    """Three worlds against VMAS's batch of three, with VMAS's batch-wide pair cull."""
+    torch.set_num_threads(1)
+    name, kwargs, push, probe = CASES[scenario]
+    task = VMAS_TASKS[name](**kwargs, max_episode_steps=10 ** 6, vmas_batch_cull=True)
+    assert task.vmas_scenario == scenario
+    _check(scenario, compare(task, scenario, kwargs, push, probe))
+
+
+@pytest.mark.parametrize("scenario", sorted(CASES))
+def test_default_matches_single_world_vmas(scenario):
+    """The default (per-world cull): each world steps as VMAS with ``num_envs=1``."""
+    torch.set_num_threads(1)
+    name, kwargs, push, probe = CASES[scenario]
+    task = VMAS_TASKS[name](**kwargs, max_episode_steps=10 ** 6)
+    worst = {"obs": 0.0, "reward": 0.0, "done": 0, "events": 0}
+    for seed in (0, 1, 2):
+        found = compare(task, scenario, kwargs, push, probe, seed=seed, worlds=1)
+        worst = {k: max(v, found[k]) if k != "events" else v + found[k] for k, v in worst.items()}
+    _check(scenario, worst)
+
+
+@dataclasses.dataclass
+class _NoDrag(VmasNavigation):
+    def world_config(self):
+        return dataclasses.replace(super().world_config(), drag=0.0)
+
+
+@dataclasses.dataclass
+class _FlippedReward(VmasNavigation):
+    def score(self, physics, s, ts, fresh):
+        obs, reward, done, state, metrics = super().score(physics, s, ts, fresh)
+        return obs, -reward, done, state, metrics
+
+
+@pytest.mark.parametrize("broken", [_NoDrag, _FlippedReward])
+def test_a_broken_physics_fails_the_comparison(broken):
+    """The comparison earns its place: without drag, or with the reward's sign flipped, our
+    navigation leaves the tolerance at once."""
+    torch.set_num_threads(1)
+    worst = compare(broken(n_agents=6, max_episode_steps=10 ** 6), "navigation", {"n_agents": 6},
+                    *CASES["navigation"][2:], steps=5)
+    assert worst["obs"] > 100 * OBS_ATOL or worst["reward"] > 100 * REWARD_ATOL, worst
+
+
+def test_seeded_spawns_depend_on_the_seed_alone():
+    """Our own resets (not VMAS's): a world's start is a function of its seed, whatever its slot."""
+    for name in sorted(VMAS_TASKS):
+        core = EnvCore(VMAS_TASKS[name](), 3, seed=0)
+        core.reset(seed=[5, 6, 5])
+        pos = core.sim.state.pos
+        assert torch.equal(pos[0], pos[2]) and not torch.equal(pos[0], pos[1]), name
