@@ -2,11 +2,14 @@
 scenario of the same name, on the same initial state (VMAS's reset copied into our worlds) and
 the same actions, step by step: observations, rewards and dones.
 
-Tolerance: VMAS computes in float32 and so do we; on the CPU the two agree bitwise on these runs
-(the contact forces are summed in VMAS's order for that), and the tolerance below (1e-5 absolute
-on observations, 1e-4 on rewards, which scale distances by up to 100) leaves room only for float32
-rounding that a different torch build's kernels might order differently; a physics or reward
-difference shows up orders of magnitude above it (``test_a_broken_physics_fails_the_comparison``).
+Tolerance: VMAS computes in float32 and so do we, with the same operations in the same order
+(contact forces are even summed in VMAS's order). On the CPU seven of the eight scenarios agree
+bitwise on these runs; give_way differs by a few float32 ulps (at most 1.4e-7 in an observation)
+because torch's vectorized kernels (log, exp) round differently for tensors of different sizes, and
+VMAS stacks fewer contact pairs than we do. The tolerance (1e-5 absolute on observations, 1e-4 on
+rewards, which scale distances by up to 100) leaves room for such rounding over 50 steps of
+contacts; a physics or reward difference shows up orders of magnitude above it
+(``test_a_broken_physics_fails_the_comparison``).
 
 The actions are random (seeded) plus a push toward what the scenario is about (goals, food, the
 package, the bar), read from VMAS's own observation, so that the runs reach contacts, eating,
@@ -66,6 +69,8 @@ CASES = {
     "balance": ("VmasBalance", {}, lambda o: torch.tensor([1.0, 0.0]).expand(*o.shape[:-1], 2),
                 lambda o, r, d: d.sum()),  # the agents walk out from under the bar: a fall
     "passage": ("VmasPassage", {}, lambda o: _toward(o[..., 4:6]), lambda o, r, d: (r < -5).sum()),  # a wall hit
+    "give_way": ("VmasGiveWay", {}, lambda o: torch.tensor([[1.0, 0.3], [-1.0, -0.3]]).expand(*o.shape[:-2], 2, 2),
+                 lambda o, r, d: (o[..., 1].abs() > 0.2 - 0.16 - 4 / 600).sum()),  # pressed into the corridor walls
 }
 
 
@@ -83,7 +88,8 @@ def compare(task, scenario: str, kwargs: dict, push, probe, seed: int = 0, world
     for _ in range(steps):
         noise = torch.rand(worlds, m, 2, generator=gen) * 2 - 1
         action = (0.5 * noise + push(obs)).clamp(-1, 1)
-        v_obs, v_rew, v_done, _ = env.step([action[:, i].clone() for i in range(m)])
+        # VMAS takes the physical action (ours maps [-1, 1] onto [-u_range, u_range]: exact for u_range 0.5, 1)
+        v_obs, v_rew, v_done, _ = env.step([action[:, i] * task.action_high[0] for i in range(m)])
         obs = torch.stack(v_obs, 1)
         v_rew = torch.stack([r.reshape(worlds) for r in v_rew], 1)
         o, r, terminated, _ = core.step(action)

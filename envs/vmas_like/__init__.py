@@ -6,14 +6,16 @@ from __future__ import annotations
 from .balance import VmasBalance
 from .dispersion import VmasDispersion
 from .flocking import VmasFlocking
+from .give_way import VmasGiveWay
 from .navigation import VmasNavigation
 from .passage import VmasPassage
+from .task import VmasTask, load_bodies
 from .transport import VmasTransport
 from .wheel import VmasWheel
-from .task import VmasTask, load_bodies
 
-VMAS_TASKS = {"VmasNavigation": VmasNavigation, "VmasDispersion": VmasDispersion, "VmasFlocking": VmasFlocking,
-              "VmasTransport": VmasTransport, "VmasWheel": VmasWheel, "VmasBalance": VmasBalance,
-              "VmasPassage": VmasPassage}
+VMAS_TASKS = {cls.__name__: cls for cls in (VmasNavigation, VmasDispersion, VmasFlocking, VmasTransport, VmasWheel,
+                                             VmasBalance, VmasPassage, VmasGiveWay)}
+"""The VMAS scenarios by task name; ``VMAS_TASKS[name].vmas_scenario`` is VMAS's name."""
 
-__all__ = ["VMAS_TASKS", "VmasBalance", "VmasTransport", "VmasWheel", "VmasDispersion", "VmasFlocking", "VmasNavigation", "VmasPassage", "VmasTask", "load_bodies"]
+__all__ = ["VMAS_TASKS", "VmasBalance", "VmasDispersion", "VmasFlocking", "VmasGiveWay", "VmasNavigation", "VmasPassage",
+           "VmasTask", "VmasTransport", "VmasWheel", "load_bodies"]

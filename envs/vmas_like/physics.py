@@ -63,7 +63,10 @@ class Body:
             the policy agents (``agent and not scripted``) take the actions ``[B, M, 2]``.
         u_multiplier: action scale (VMAS: action in ``[-u_range, u_range]`` times this).
         u_range: the action's bound per component (clamped).
-        max_speed: the speed clamp (units/s), None: none. drag: None: the world's.
+        max_speed: the speed clamp (units/s), None: none. v_range: a clamp of each velocity
+            component, after ``max_speed``. f_range: a clamp of each action-force component.
+        drag: None: the world's. linear_friction: None: the world's (a force opposing the
+            velocity, ``coeff * mass`` per component at most, never reversing it in a sub-step).
     """
 
     name: str
@@ -81,7 +84,10 @@ class Body:
     u_multiplier: float = 1.0
     u_range: float = 1.0
     max_speed: float | None = None
+    v_range: float | None = None
+    f_range: float | None = None
     drag: float | None = None
+    linear_friction: float | None = None
 
     @property
     def circumscribed_radius(self) -> float:
@@ -102,7 +108,7 @@ class Body:
 
 def agent(name: str, radius: float = 0.05, **kw) -> Body:
     """A VMAS ``Agent`` with a sphere shape (movable and rotatable, as VMAS's default)."""
-    return Body(name, SPHERE, radius=radius, movable=True, rotatable=True, agent=True, **kw)
+    return Body(name, SPHERE, radius=radius, **{"movable": True, "rotatable": True, "agent": True, **kw})
 
 
 def landmark(name: str, shape: str = SPHERE, **kw) -> Body:
@@ -114,7 +120,8 @@ def landmark(name: str, shape: str = SPHERE, **kw) -> Body:
 class WorldConfig:
     """VMAS ``World`` constants: ``dt`` (s), ``substeps``, ``drag`` (fraction of the velocity
     removed per step), ``collision_force`` (N per unit penetration), ``contact_margin`` (k, scene
-    units), ``gravity`` (m/s^2), ``x_semidim``/``y_semidim`` (half-extents, None: unbounded), ``batch_cull`` (VMAS's batch-wide
+    units), ``gravity`` (m/s^2), ``linear_friction`` (N per kg, for bodies without their own),
+    ``x_semidim``/``y_semidim`` (half-extents, None: unbounded), ``batch_cull`` (VMAS's batch-wide
     pair cull instead of the per-world one: see the module docstring)."""
 
     dt: float = 0.1
@@ -123,6 +130,7 @@ class WorldConfig:
     collision_force: float = 100.0
     contact_margin: float = 1e-3
     gravity: tuple[float, float] = (0.0, 0.0)
+    linear_friction: float = 0.0
     x_semidim: float | None = None
     y_semidim: float | None = None
     batch_cull: bool = False
@@ -289,6 +297,12 @@ class Physics:
         self.u_multiplier = t([bodies[i].u_multiplier for i in self.agents])
         self.u_range = t([bodies[i].u_range for i in self.agents])
         self.gravity = t(list(config.gravity))
+        limit = lambda vals: None if all(v is None for v in vals) else t([math.inf if v is None else v for v in vals])  # noqa: E731
+        self.v_range = limit([b.v_range for b in bodies])
+        self.f_range = limit([b.f_range if b.agent else None for b in bodies])
+        friction = [config.linear_friction if b.linear_friction is None else b.linear_friction for b in bodies]
+        # VMAS applies the world's friction only where it is > 0; a body's own always
+        self.friction = None if all(f == 0 for f in friction) else t(friction)
         banned = {frozenset(p) for p in no_contact}
         # VMAS's entity order (landmarks, then agents) sets the order of the pairs, and so the
         # order in which contact forces are summed: kept, so that the sums round as VMAS's do
@@ -382,6 +396,14 @@ class Physics:
                 add(p, fb, -fb, cross(on_box - pa, fb), cross(on_line - pb, -fb))
         return force, torque
 
+    def _friction(self, vel: Tensor, dt: float) -> Tensor:
+        """VMAS's linear friction force ``[B, E, 2]`` (zero at rest)."""
+        speed = vel.norm(dim=-1)
+        mass = self.mass[None, :, None]
+        most = (self.friction[None, :, None] * mass).expand_as(vel)
+        f = -(vel / torch.where(speed == 0, 1e-8, speed)[..., None]) * torch.minimum(most, vel.abs() / dt * mass)
+        return torch.where((speed == 0)[..., None], 0.0, f)
+
     def step(self, s: BodyState, force: Tensor) -> BodyState:
         """One environment step: ``force`` ``[B, E, 2]`` (action forces, zero for non-agents), held
         over the sub-steps. Returns the new state."""
@@ -390,8 +412,16 @@ class Physics:
         movable, rotatable = self.movable[None, :, None], self.rotatable[None, :]
         mass, inertia = self.mass[None, :, None], self.inertia[None, :]
         gravity = torch.where(movable, mass * self.gravity, 0.0) if bool((self.gravity != 0).any()) else None
+        if self.f_range is not None:
+            cap = self.f_range[None, :, None]
+            force = torch.maximum(torch.minimum(force, cap), -cap)
         for sub in range(cfg.substeps):
-            total, torque = self._contacts(s, force if gravity is None else force + gravity)
+            total = force
+            if self.friction is not None:
+                total = total + self._friction(s.vel, dt)
+            if gravity is not None:
+                total = total + gravity
+            total, torque = self._contacts(s, total)
             vel, ang = s.vel, s.ang_vel
             if sub == 0:
                 vel = vel * (1 - self.drag[None, :, None])
@@ -401,6 +431,9 @@ class Physics:
                 speed = vel.norm(dim=-1, keepdim=True)
                 cap = self.max_speed[None, :, None]
                 vel = torch.where(speed > cap, vel / speed * cap, vel)
+            if self.v_range is not None:
+                cap = self.v_range[None, :, None]
+                vel = torch.maximum(torch.minimum(vel, cap), -cap)
             pos = s.pos + vel * dt
             if cfg.x_semidim is not None or cfg.y_semidim is not None:
                 x, y = pos.unbind(-1)
