@@ -8,7 +8,9 @@ Single-agent tasks (``TASKS``; Gymnasium ids from :func:`gym_id`): ``rdpe/FlockS
 ``MultiNavigation``, ``Dispersion``; one agent per particle) run as
 :class:`rdpe_envs.torchrl_agents.AgentTorchRLEnv` (TorchRL's multi-agent keys),
 :class:`rdpe_envs.pettingzoo_env.ParticleParallelEnv` (PettingZoo), or centralized under the ids
-``rdpe/<Name>-v0`` (one controller for the team).
+``rdpe/<Name>-v0`` (one controller for the team). VMAS's own scenarios with VMAS's physics,
+observations and rewards (``Vmas<Scenario>``, matched step by step against VMAS) are in
+:mod:`rdpe_envs.vmas_like` (``VMAS_TASKS``; by name in the TorchRL and PettingZoo envs).
 
 Front ends: :class:`ParticleVectorEnv` / :class:`ParticleEnv` (Gymnasium), :mod:`rdpe_envs.sb3`
 (a Stable-Baselines3 ``VecEnv``), :class:`ParticleTorchRLEnv` (TorchRL), :mod:`rdpe_envs.wrappers`
@@ -45,7 +47,7 @@ _LAZY = {"ParticleTorchRLEnv": ("torchrl_env", "ParticleTorchRLEnv"),
 # submodules reachable as attributes (``rdpe_envs.wrappers.RecordEpisodeStatistics``) after ``import rdpe_envs``
 _SUBMODULES = ("agent_tasks", "bench", "core", "evaluation", "functional", "gym_env", "neighborhoods",
                "observations", "pettingzoo_env", "scaling", "sb3", "sharded", "tasks", "torchrl_agents",
-               "torchrl_env", "training", "wrappers")
+               "torchrl_env", "training", "vmas_like", "wrappers")
 
 
 def __getattr__(name: str):

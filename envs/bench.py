@@ -3,10 +3,13 @@ VMAS's flocking scenario on the same device at equal entity count (zero actions 
 agents VMAS's spawn spacing is scaled so that they fit its arena); and, with ``--agents``, the
 multi-agent tasks against their VMAS counterparts (Flocking/flocking, MultiNavigation/navigation,
 Dispersion/dispersion) at equal agents: env-steps/s and agent-steps/s (:func:`time_agents`,
-:func:`time_vmas_agents`, :func:`compare_agents`).
+:func:`time_vmas_agents`, :func:`compare_agents`). Those scenes differ in their sensing and
+physics; with ``--like``, the like-for-like comparison: each :mod:`rdpe_envs.vmas_like` task (VMAS's
+scenario with VMAS's physics, observations and rewards; ``tests/test_vmas_like.py`` matches them
+step by step) against VMAS's own scenario, same worlds, same random actions (:func:`compare_like`).
 
-Run: ``python -m rdpe_envs.bench [--device cpu|cuda] [--quick] [--agents] [--out DIR]``. CPU rows
-state the torch thread count.
+Run: ``python -m rdpe_envs.bench [--device cpu|cuda] [--quick] [--agents | --like] [--out DIR]
+[--threads N]``. CPU rows state the torch thread count.
 """
 
 from __future__ import annotations
@@ -154,6 +157,81 @@ def _agents_markdown(machine, rows) -> str:
                               "ratio"], table))
 
 
+LIKE_GRID = [1, 64, 1024]
+LIKE_QUICK = [1, 16]
+
+
+def _like_pair(name: str, worlds: int, device: str, steps: int, seed: int = 0):
+    """``steps`` env steps of our task and of VMAS's scenario (one call each), from the same
+    pre-drawn uniform random actions (in the task's action range). Raises ImportError without vmas."""
+    import vmas  # noqa: PLC0415
+
+    from .core import EnvCore  # noqa: PLC0415
+    from .vmas_like import VMAS_TASKS  # noqa: PLC0415
+
+    task = VMAS_TASKS[name](max_episode_steps=10 ** 9)
+    core = EnvCore(task, worlds, device=device, seed=seed)
+    env = vmas.make_env(task.vmas_scenario, num_envs=worlds, device=device, continuous_actions=True, seed=seed,
+                        max_steps=None)
+    gen = torch.Generator(device=device).manual_seed(seed)
+    m, u = task.num_agents, task.action_high[0]
+    actions = [torch.rand(worlds, m, 2, generator=gen, device=device) * 2 - 1 for _ in range(steps)]
+    per_agent = [[a[:, i] * u for i in range(m)] for a in actions]
+
+    def ours() -> None:
+        for a in actions:
+            core.step(a)
+
+    def theirs() -> None:
+        for a in per_agent:
+            env.step(a)
+
+    return task, ours, theirs
+
+
+def compare_like(names, worlds_grid, device: str, steps: int, repeats: int = 5) -> list[dict]:
+    """Rows: env-steps/s of every :mod:`rdpe_envs.vmas_like` task and its VMAS scenario, the median of
+    ``repeats`` timed blocks of ``steps`` steps, interleaved (rdpe, VMAS, rdpe, ...: a slow spell of a
+    shared machine hits both), warm-up blocks excluded; uniform random actions, no resets."""
+    from rdpe_torch.bench.timing import time_interleaved  # noqa: PLC0415
+
+    rows = []
+    for name in names:
+        for worlds in worlds_grid:
+            try:
+                task, ours, theirs = _like_pair(name, worlds, device, steps)
+            except ImportError:
+                print("VMAS: not installed (pip install vmas)", flush=True)
+                return rows
+            timings, _ = time_interleaved({"rdpe": ours, "VMAS": theirs}, repeats=repeats, warmup=1, device=device)
+            row = {"task": name, "scenario": task.vmas_scenario, "num_envs": worlds, "agents": task.num_agents,
+                   "entities": task.num_particles, "steps_per_block": steps, "repeats": repeats,
+                   "threads": torch.get_num_threads(), "actions": "uniform random"}
+            for who, t in timings.items():
+                row[f"{who}_env_steps_per_s"] = worlds * steps / t.median
+                row[f"{who}_env_steps_per_s_range"] = (worlds * steps / t.maximum, worlds * steps / t.minimum)
+            rows.append(row)
+            print(f"{name} / VMAS {task.vmas_scenario}, {worlds} worlds: rdpe {row['rdpe_env_steps_per_s']:,.0f}, "
+                  f"VMAS {row['VMAS_env_steps_per_s']:,.0f} env-steps/s "
+                  f"({row['rdpe_env_steps_per_s'] / row['VMAS_env_steps_per_s']:.1f}x)", flush=True)
+    return rows
+
+
+def _like_markdown(machine, rows) -> str:
+    table = [[f"{r['task']} / `{r['scenario']}`", r["entities"], f"{r['num_envs']:,}",
+              f"{r['rdpe_env_steps_per_s']:,.0f}", f"{r['VMAS_env_steps_per_s']:,.0f}",
+              f"{r['rdpe_env_steps_per_s'] / r['VMAS_env_steps_per_s']:.1f}×"] for r in rows]
+    where = machine.get("gpu", machine["cpu"])
+    threads = rows[0]["threads"] if rows else "?"
+    steps, repeats = (rows[0]["steps_per_block"], rows[0]["repeats"]) if rows else ("?", "?")
+    return (f"Like-for-like env-steps per second (VMAS's scenarios, VMAS's physics on both sides), uniform random "
+            f"actions, {where}, torch {machine['torch']}, {threads} thread(s); median of {repeats} interleaved "
+            f"blocks of {steps} steps, warm-up excluded; both steps include every agent's observation and "
+            f"reward.\n\n"
+            + markdown_table(["task / VMAS scenario", "entities", "num_envs", "rdpe env-steps/s", "VMAS env-steps/s",
+                              "ratio"], table))
+
+
 def run(grid, device: str, steps: int):
     rows = []
     for worlds, particles in grid:
@@ -196,12 +274,28 @@ def main(argv=None) -> None:
     parser.add_argument("--steps", type=int, default=20)
     parser.add_argument("--out", default="benchmarks/results")
     parser.add_argument("--agents", action="store_true", help="the multi-agent tasks against VMAS instead")
+    parser.add_argument("--like", action="store_true",
+                        help="the like-for-like VMAS scenarios (rdpe_envs.vmas_like) against VMAS instead")
+    parser.add_argument("--tasks", default=None, help="with --like: comma-separated task names (default: all)")
+    parser.add_argument("--worlds", default=None, help="with --like: comma-separated world counts")
+    parser.add_argument("--repeats", type=int, default=5)
     parser.add_argument("--threads", type=int, default=None, help="torch threads on the CPU (default: torch's)")
     args = parser.parse_args(argv)
     if args.threads:  # the engine's policy (it sets torch's count per call) and torch's
         set_threads(args.threads)
         torch.set_num_threads(args.threads)
     machine = machine_description(args.device)
+    if args.like:
+        from .vmas_like import VMAS_TASKS  # noqa: PLC0415
+
+        names = args.tasks.split(",") if args.tasks else list(VMAS_TASKS)
+        grid = [int(w) for w in args.worlds.split(",")] if args.worlds else (LIKE_QUICK if args.quick else LIKE_GRID)
+        rows = compare_like(names, grid, args.device, 4 if args.quick else args.steps, args.repeats)
+        md = _like_markdown(machine, rows)
+        path = write_report(args.out, f"vmas_like_{args.device}", machine, rows, md)
+        print(md)
+        print(f"wrote {path}")
+        return
     if args.agents:
         rows = compare_agents(AGENT_QUICK if args.quick else AGENT_GRID, args.device, 4 if args.quick else args.steps)
         md = _agents_markdown(machine, rows)

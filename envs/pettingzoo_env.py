@@ -24,7 +24,8 @@ class ParticleParallelEnv(ParallelEnv):
     """One world of a multi-agent particle task as a PettingZoo ``ParallelEnv``.
 
     Args:
-        task: a name from ``rdpe_envs.AGENT_TASKS`` or an :class:`AgentTask`.
+        task: a name from ``rdpe_envs.AGENT_TASKS`` or ``rdpe_envs.vmas_like.VMAS_TASKS``, or an
+            :class:`AgentTask`.
         seed: the base seed (None: fresh entropy); ``reset(seed=...)`` reseeds.
         render_mode: None or ``"rgb_array"``.
         **task_kwargs: the task's arguments.

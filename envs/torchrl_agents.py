@@ -33,16 +33,20 @@ def make_agent_task(task: str | AgentTask, kwargs: dict) -> AgentTask:
         if kwargs:
             raise ValueError("task: pass task arguments to the AgentTask itself when giving an instance")
         return task
-    if task not in AGENT_TASKS:
-        raise ValueError(f"task: unknown multi-agent task {task!r}; choose from {', '.join(AGENT_TASKS)}")
-    return AGENT_TASKS[task](**kwargs)
+    from .vmas_like import VMAS_TASKS  # noqa: PLC0415
+
+    known = {**AGENT_TASKS, **VMAS_TASKS}
+    if task not in known:
+        raise ValueError(f"task: unknown multi-agent task {task!r}; choose from {', '.join(known)}")
+    return known[task](**kwargs)
 
 
 class AgentTorchRLEnv(EnvBase):
     """B worlds of a multi-agent particle task (one agent per particle) as a TorchRL environment.
 
     Args:
-        task: a name from ``rdpe_envs.AGENT_TASKS`` or an :class:`AgentTask`.
+        task: a name from ``rdpe_envs.AGENT_TASKS`` or ``rdpe_envs.vmas_like.VMAS_TASKS``, or an
+            :class:`AgentTask`.
         num_envs: B. device, seed (None: fresh entropy), world_offset: as :class:`ParticleTorchRLEnv`.
         group_map: ``MarlGroupMapType.ALL_IN_ONE_GROUP`` (default) or ``ONE_GROUP_PER_AGENT``.
         render_size: pixels per side of :meth:`render`.

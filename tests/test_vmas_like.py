@@ -160,3 +160,12 @@ def test_seeded_spawns_depend_on_the_seed_alone():
         core.reset(seed=[5, 6, 5])
         pos = core.sim.state.pos
         assert torch.equal(pos[0], pos[2]) and not torch.equal(pos[0], pos[1]), name
+
+
+def test_the_like_for_like_benchmark_runs():
+    from rdpe_envs.bench import compare_like
+
+    torch.set_num_threads(1)
+    rows = compare_like(["VmasWheel"], [2], "cpu", steps=2, repeats=1)
+    assert len(rows) == 1 and rows[0]["rdpe_env_steps_per_s"] > 0 and rows[0]["VMAS_env_steps_per_s"] > 0
+    assert rows[0]["threads"] == 1

@@ -1,0 +1,76 @@
+"""The VMAS scenarios (``rdpe_envs.vmas_like``) as this project's tasks, without VMAS installed:
+seeds, NEXT_STEP autoreset against a manual reset, the TorchRL and PettingZoo front ends, argument
+errors. (``tests/test_vmas_like.py`` compares them with VMAS itself.)"""
+
+from __future__ import annotations
+
+import pytest
+import torch
+
+from rdpe_envs.core import EnvCore
+from rdpe_envs.vmas_like import VMAS_TASKS
+from rdpe_envs.vmas_like.physics import Body, Physics, WorldConfig
+
+NAMES = sorted(VMAS_TASKS)
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_a_worlds_start_depends_on_its_seed_alone(name):
+    torch.set_num_threads(1)
+    core = EnvCore(VMAS_TASKS[name](), 3, seed=0)
+    core.reset(seed=[5, 6, 5])
+    pos, obs = core.sim.state.pos, core.obs
+    assert torch.equal(pos[0], pos[2]) and torch.equal(obs[0], obs[2]), name
+    assert not torch.equal(pos[0], pos[1]), name
+    alone = EnvCore(VMAS_TASKS[name](), 1, seed=0)
+    alone.reset(seed=[5])
+    assert torch.equal(alone.obs[0], obs[0]), name
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_next_step_restart_equals_a_manual_reset(name):
+    """A world restarted inside ``step`` (NEXT_STEP) starts the episode a manual reset gives it."""
+    torch.set_num_threads(1)
+    task = VMAS_TASKS[name]()
+    core = EnvCore(task, 2, seed=3)
+    gen = torch.Generator().manual_seed(0)
+    for _ in range(4):
+        core.step(torch.rand(2, task.num_agents, 2, generator=gen) * 2 - 1)
+    restart = torch.tensor([True, False])
+    obs, reward, terminated, truncated = core.step(torch.zeros(2, task.num_agents, 2), restart=restart)
+    assert torch.equal(reward[0], torch.zeros_like(reward[0])) and not terminated[0] and not truncated[0]
+    manual = EnvCore(task, 2, seed=3)
+    for _ in range(4):
+        manual.step(torch.zeros(2, task.num_agents, 2))
+    manual.reset(mask=torch.tensor([True, False]))
+    assert torch.equal(obs[0], manual.obs[0]), name  # the world's second episode, either way
+    # and the next step from there rewards as from a fresh episode (shaping terms restarted)
+    a = torch.rand(2, task.num_agents, 2, generator=gen) * 2 - 1
+    assert torch.equal(core.step(a)[1][0], manual.step(a)[1][0]), name
+
+
+def test_torchrl_and_pettingzoo_front_ends_run_them_by_name():
+    torchrl = pytest.importorskip("torchrl")
+    pytest.importorskip("pettingzoo")
+    import rdpe_envs
+    from pettingzoo.test import parallel_api_test
+    from torchrl.envs.utils import check_env_specs
+
+    torch.set_num_threads(1)
+    del torchrl
+    for name in NAMES:
+        env = rdpe_envs.AgentTorchRLEnv(name, num_envs=2, seed=0)
+        check_env_specs(env)
+        assert env.n_agents == VMAS_TASKS[name]().num_agents
+    parallel_api_test(rdpe_envs.ParticleParallelEnv("VmasNavigation", seed=0), num_cycles=10)
+
+
+def test_errors_name_the_argument():
+    with pytest.raises(ValueError, match="n_agents"):
+        VMAS_TASKS["VmasNavigation"](n_agents=0)
+    with pytest.raises(ValueError, match="n_agents"):
+        VMAS_TASKS["VmasPassage"](n_agents=4)
+    with pytest.raises(ValueError, match="bodies"):
+        Physics([Body("a"), Body("a")], WorldConfig())
+    with pytest.raises(NotImplementedError, match="box-box"):
+        Physics([Body("a", "box", length=1, width=1, movable=True), Body("b", "box", length=1, width=1)], WorldConfig())
