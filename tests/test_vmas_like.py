@@ -3,10 +3,11 @@ scenario of the same name, on the same initial state (VMAS's reset copied into o
 the same actions, step by step: observations, rewards and dones.
 
 Tolerance: VMAS computes in float32 and so do we, with the same operations in the same order
-(contact forces are even summed in VMAS's order). On the CPU seven of the eight scenarios agree
+(contact forces are even summed in VMAS's order). On the CPU seven of the nine scenarios agree
 bitwise on these runs; give_way differs by a few float32 ulps (at most 1.4e-7 in an observation)
 because torch's vectorized kernels (log, exp) round differently for tensors of different sizes, and
-VMAS stacks fewer contact pairs than we do. The tolerance (1e-5 absolute on observations, 1e-4 on
+VMAS stacks fewer contact pairs than we do; sampling (at most 3e-7) because we evaluate the
+Gaussians' log-density in closed form where VMAS calls ``MultivariateNormal.log_prob``. The tolerance (1e-5 absolute on observations, 1e-4 on
 rewards, which scale distances by up to 100) leaves room for such rounding over 50 steps of
 contacts; a physics or reward difference shows up orders of magnitude above it
 (``test_a_broken_physics_fails_the_comparison``).
@@ -71,7 +72,12 @@ CASES = {
     "passage": ("VmasPassage", {}, lambda o: _toward(o[..., 4:6]), lambda o, r, d: (r < -5).sum()),  # a wall hit
     "give_way": ("VmasGiveWay", {}, lambda o: torch.tensor([[1.0, 0.3], [-1.0, -0.3]]).expand(*o.shape[:-2], 2, 2),
                  lambda o, r, d: (o[..., 1].abs() > 0.2 - 0.16 - 4 / 600).sum()),  # pressed into the corridor walls
+    "sampling": ("VmasSampling", {}, lambda o: torch.zeros(*o.shape[:-1], 2),
+                 lambda o, r, d: (r > 0).sum() * (o[..., 16:] == 0).any()),  # cells paid, sampled cells seen
 }
+
+# the scenario state VMAS keeps outside its entities, copied into ours with the entities
+HIDDEN = {"sampling": lambda env: {"locs": torch.stack(env.scenario.locs, 1), "max_pdf": env.scenario.max_pdf.clone()}}
 
 
 def compare(task, scenario: str, kwargs: dict, push, probe, seed: int = 0, worlds: int = WORLDS, steps: int = STEPS):
@@ -80,7 +86,7 @@ def compare(task, scenario: str, kwargs: dict, push, probe, seed: int = 0, world
                         **kwargs)
     first = torch.stack(env.reset(), 1)
     core = EnvCore(task, worlds, seed=seed)
-    ours = load_bodies(core, vmas_bodies(env, task))
+    ours = load_bodies(core, vmas_bodies(env, task), HIDDEN[scenario](env) if scenario in HIDDEN else None)
     worst = {"obs": (first - ours).abs().max().item(), "reward": 0.0, "done": 0, "events": 0}
     gen = torch.Generator().manual_seed(seed)
     obs = first

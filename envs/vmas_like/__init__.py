@@ -9,13 +9,14 @@ from .flocking import VmasFlocking
 from .give_way import VmasGiveWay
 from .navigation import VmasNavigation
 from .passage import VmasPassage
+from .sampling import VmasSampling
 from .task import VmasTask, load_bodies
 from .transport import VmasTransport
 from .wheel import VmasWheel
 
 VMAS_TASKS = {cls.__name__: cls for cls in (VmasNavigation, VmasDispersion, VmasFlocking, VmasTransport, VmasWheel,
-                                             VmasBalance, VmasPassage, VmasGiveWay)}
+                                             VmasBalance, VmasPassage, VmasGiveWay, VmasSampling)}
 """The VMAS scenarios by task name; ``VMAS_TASKS[name].vmas_scenario`` is VMAS's name."""
 
 __all__ = ["VMAS_TASKS", "VmasBalance", "VmasDispersion", "VmasFlocking", "VmasGiveWay", "VmasNavigation", "VmasPassage",
-           "VmasTask", "VmasTransport", "VmasWheel", "load_bodies"]
+           "VmasSampling", "VmasTask", "VmasTransport", "VmasWheel", "load_bodies"]

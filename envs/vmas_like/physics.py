@@ -497,13 +497,13 @@ class Physics:
 
 
 # ---------------------------------------------------------------------- lidar
-def ray_angles(n_rays: int, device=None, dtype=torch.float32) -> Tensor:
-    """VMAS's ``Lidar`` angles over a full turn: ``n_rays`` evenly from 0 (the end excluded)."""
-    return torch.linspace(0.0, 2 * torch.pi, n_rays + 1, device=device, dtype=dtype)[:n_rays]
+def ray_angles(n_rays: int, device=None, dtype=torch.float32, start: float = 0.0) -> Tensor:
+    """VMAS's ``Lidar`` angles over a full turn: ``n_rays`` evenly from ``start`` (rad; the end excluded)."""
+    return torch.linspace(start, start + 2 * torch.pi, n_rays + 1, device=device, dtype=dtype)[:n_rays]
 
 
 def cast_rays(physics: Physics, s: BodyState, observers: Sequence[int], targets: Sequence[int], n_rays: int,
-              max_range: float) -> Tensor:
+              max_range: float, start: float = 0.0) -> Tensor:
     """``[B, M, n_rays]`` distance along each ray (angles :func:`ray_angles` plus the observer's
     rotation) from each observer's center to the first sphere, box or line of ``targets`` it hits
     (an observer never sees itself), ``max_range`` where none is hit (VMAS's ``World.cast_rays``:
@@ -511,7 +511,7 @@ def cast_rays(physics: Physics, s: BodyState, observers: Sequence[int], targets:
     lines within their segment and in front)."""
     obs = torch.as_tensor(list(observers), dtype=torch.long, device=s.pos.device)
     origin = s.pos[:, obs]  # [B, M, 2]
-    angles = ray_angles(n_rays, s.pos.device, s.pos.dtype)[None, None] + s.rot[:, obs, None]  # [B, M, R]
+    angles = ray_angles(n_rays, s.pos.device, s.pos.dtype, start)[None, None] + s.rot[:, obs, None]  # [B, M, R]
     dirs = _unit(angles)  # [B, M, R, 2]
     b, m = origin.shape[:2]
     best = torch.full((b, m, n_rays), float(max_range), dtype=s.pos.dtype, device=s.pos.device)

@@ -232,15 +232,20 @@ class VmasTask(AgentTask):
                 if not b.agent and b.shape == "sphere" and not b.collide]
 
 
-def load_bodies(core, s: BodyState) -> Tensor:
+def load_bodies(core, s: BodyState, task_state: TaskState | None = None) -> Tensor:
     """Start every world of ``core`` (an :class:`~rdpe_envs.core.EnvCore` of a :class:`VmasTask`,
-    just reset) from the bodies' state ``s`` (e.g. copied from VMAS), the scenario's shaping terms
-    derived from it as at a reset; returns the new observation ``[B, M, O]``."""
+    just reset) from the bodies' state ``s`` (e.g. copied from VMAS) and the entries of
+    ``task_state`` given (a scenario's hidden state, e.g. sampling's Gaussians), the shaping terms
+    derived from them as at a reset; returns the new observation ``[B, M, O]``."""
     task = core.task
     if not isinstance(task, VmasTask):
         raise TypeError(f"core: expected an EnvCore of a VmasTask, got {type(task).__name__}")
+    unknown = set(task_state or {}) - set(core.task_state)
+    if unknown:
+        raise KeyError(f"task_state: {sorted(unknown)} are not {type(task).__name__}'s (it has {sorted(core.task_state)})")
     core.sim.set_state(with_body_state(core.sim, s))
-    ts = {**core.task_state, "fresh": torch.ones(core.num_worlds, dtype=torch.bool, device=core.device)}
+    ts = {**core.task_state, **(task_state or {}),
+          "fresh": torch.ones(core.num_worlds, dtype=torch.bool, device=core.device)}
     ev = task.evaluate(core.sim, ts, core._neutral())
     core.task_state, core.obs = ev.state, ev.obs
     return ev.obs
