@@ -136,6 +136,25 @@ def test_default_matches_single_world_vmas(scenario):
     _check(scenario, worst)
 
 
+# scenario options other than VMAS's defaults (the same keyword on both sides)
+VARIANTS = [("navigation", {"n_agents": 3, "shared_rew": False, "agent_collision_penalty": -0.5}),
+            ("dispersion", {"n_agents": 3, "n_food": 5, "share_reward": True, "penalise_by_time": True}),
+            ("flocking", {"n_agents": 6, "n_obstacles": 3, "collision_reward": -1.0}),
+            ("transport", {"n_agents": 3, "n_packages": 2, "package_mass": 5.0}),
+            ("passage", {"shared_reward": True}),
+            ("sampling", {"n_agents": 2, "shared_rew": False, "n_gaussians": 2})]
+
+
+@pytest.mark.parametrize("scenario, kwargs", VARIANTS, ids=[v[0] for v in VARIANTS])
+def test_options_match_vmas(scenario, kwargs):
+    torch.set_num_threads(1)
+    name, _, push, probe = CASES[scenario]
+    task = VMAS_TASKS[name](**kwargs, max_episode_steps=10 ** 6, vmas_batch_cull=True)
+    worst = compare(task, scenario, kwargs, push, probe, steps=30)
+    worst["events"] = 1  # the defaults' probes need not fire with other options
+    _check(scenario, worst)
+
+
 @dataclasses.dataclass
 class _NoDrag(VmasNavigation):
     def world_config(self):
@@ -175,3 +194,58 @@ def test_the_like_for_like_benchmark_runs():
     rows = compare_like(["VmasWheel"], [2], "cpu", steps=2, repeats=1)
     assert len(rows) == 1 and rows[0]["rdpe_env_steps_per_s"] > 0 and rows[0]["VMAS_env_steps_per_s"] > 0
     assert rows[0]["threads"] == 1
+
+
+def test_box_box_contacts_match_vmas():
+    """Two packages of transport started 0.002 to 0.004 apart (set on VMAS's side), within the
+    contact range: box-box contacts push them apart, as in VMAS. (Boxes whose outlines cross get
+    no force in VMAS: the two contact points coincide; nor here.)"""
+    torch.set_num_threads(1)
+    kwargs = {"n_agents": 2, "n_packages": 2}
+    task = VMAS_TASKS["VmasTransport"](**kwargs, max_episode_steps=10 ** 6, vmas_batch_cull=True)
+    env = vmas.make_env("transport", num_envs=3, device="cpu", continuous_actions=True, seed=0, max_steps=None,
+                        **kwargs)
+    env.reset()
+    first, second = (e for e in env.world.landmarks if e.name.startswith("package"))
+    second.set_pos(first.state.pos + torch.tensor([[0.152, 0.03], [0.05, 0.153], [-0.154, -0.1]]), batch_index=None)
+    core = EnvCore(task, 3, seed=0)
+    load_bodies(core, vmas_bodies(env, task))
+    moved = 0.0
+    for t in range(10):
+        v_obs, v_rew, _, _ = env.step([torch.zeros(3, 2)] * 2)
+        obs, reward, _, _ = core.step(torch.zeros(3, 2, 2))
+        assert (torch.stack(v_obs, 1) - obs).abs().max() <= OBS_ATOL
+        if t > 0:  # VMAS's first shaping term is the one of its reset, from before the move
+            assert (torch.stack(v_rew, 1) - reward).abs().max() <= REWARD_ATOL
+        moved = max(moved, obs[..., 8:10].abs().max().item())  # the first package's velocity
+    assert moved > 1e-3  # they pushed each other apart (50 kg each)
+
+
+@pytest.mark.parametrize("scenario, shape", [("passage", "box"), ("give_way", "line")])
+def test_lidar_against_boxes_and_lines_matches_vmas(scenario, shape):
+    """Our rays against VMAS's ``World.cast_rays`` on the walls of a scenario whose own sensors
+    see only spheres, from random agent positions near them (rotated rays, 24 per agent)."""
+    from rdpe_envs.vmas_like.physics import cast_rays, ray_angles
+
+    torch.set_num_threads(1)
+    name = CASES[scenario][0]
+    task = VMAS_TASKS[name](vmas_batch_cull=True)
+    env = vmas.make_env(scenario, num_envs=4, device="cpu", continuous_actions=True, seed=0, max_steps=None)
+    env.reset()
+    gen = torch.Generator().manual_seed(1)
+    walls = [e for e in env.world.landmarks if e.shape.__class__.__name__.lower() == shape and e.collide]
+    for agent in env.world.agents:
+        agent.set_pos((torch.rand(4, 2, generator=gen) * 2 - 1) * torch.tensor([2.4 if shape == "line" else 0.9, 0.3]),
+                      batch_index=None)
+        agent.set_rot(torch.rand(4, 1, generator=gen) * 6.28, batch_index=None)
+    core = EnvCore(task, 4, seed=0)
+    load_bodies(core, vmas_bodies(env, task))
+    s = vmas_bodies(env, task)
+    physics = task.physics(core.sim)
+    targets = [task.index(w.name) for w in walls]
+    ours = cast_rays(physics, s, task.agent_indices, targets, 24, 0.5)
+    for k, agent in enumerate(env.world.agents):
+        theirs = env.world.cast_rays(agent, ray_angles(24)[None] + agent.state.rot, max_range=0.5,
+                                     entity_filter=lambda e: e in walls)
+        assert (theirs - ours[:, k]).abs().max() <= OBS_ATOL
+    assert (ours < 0.5).sum() > 10  # the rays hit walls

@@ -72,5 +72,7 @@ def test_errors_name_the_argument():
         VMAS_TASKS["VmasPassage"](n_agents=4)
     with pytest.raises(ValueError, match="bodies"):
         Physics([Body("a"), Body("a")], WorldConfig())
-    with pytest.raises(NotImplementedError, match="box-box"):
-        Physics([Body("a", "box", length=1, width=1, movable=True), Body("b", "box", length=1, width=1)], WorldConfig())
+    with pytest.raises(NotImplementedError, match="line-line"):
+        Physics([Body("a", "line", length=1, movable=True), Body("b", "line", length=1)], WorldConfig())
+    with pytest.raises(ValueError, match="j"):
+        Physics([Body("a", movable=True), Body("b")], WorldConfig()).overlapping(None, [0], [1, 0])

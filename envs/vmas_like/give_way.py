@@ -62,6 +62,7 @@ class VmasGiveWay(VmasTask):
         if self.n_agents != 2:
             raise ValueError(f"n_agents: VMAS's give_way has 2 agents, got {self.n_agents}")
         super().__post_init__()
+        self.action_names = ("desired_velocity[0]", "desired_velocity[1]")
 
     def bodies(self):
         f_range = self.a_range + self.linear_friction

@@ -234,6 +234,20 @@ def closest_points_box_line(box_pos, box_rot, length, width, line_pos, line_rot,
     return _pick_nearest(list(zip(pb.unbind(0), pl.unbind(0))))
 
 
+def closest_points_box_box(pos_a, rot_a, len_a, wid_a, pos_b, rot_b, len_b, wid_b) -> tuple[Tensor, Tensor]:
+    """The closest points of two boxes' outlines (on a, on b): VMAS's candidates, each edge of a
+    against b's outline, then each edge of b against a's, the nearest pair (the first on ties)."""
+    edges_a, edges_b = box_edges(pos_a, rot_a, len_a, wid_a), box_edges(pos_b, rot_b, len_b, wid_b)
+    pairs = []
+    for c, r, n in zip(*edges_a):
+        on_b, on_a = closest_points_box_line(pos_b, rot_b, len_b, wid_b, c, r, n)
+        pairs.append((on_a, on_b))
+    for c, r, n in zip(*edges_b):
+        on_a, on_b = closest_points_box_line(pos_a, rot_a, len_a, wid_a, c, r, n)
+        pairs.append((on_a, on_b))
+    return _pick_nearest(pairs)
+
+
 def contact_force(pos_a: Tensor, pos_b: Tensor, dist_min: Tensor, strength: float, margin: float,
                   attractive: bool = False) -> Tensor:
     """VMAS's penetration force on a (``-F`` on b), ``[..., 2]``: ``strength * n * k *
@@ -257,8 +271,9 @@ class _Pairs:
     both: Tensor  # [2P] a0, b0, a1, b1, ...: VMAS's order of adding the pairs' forces
 
 
-_GROUP_ORDER = ((SPHERE, SPHERE), (LINE, SPHERE), (BOX, SPHERE), (BOX, LINE))
-"""VMAS's order of the contact kinds in a sub-step (its line-line and box-box come between and last)."""
+_GROUP_ORDER = ((SPHERE, SPHERE), (LINE, SPHERE), (BOX, SPHERE), (BOX, LINE), (BOX, BOX))
+"""VMAS's order of the contact kinds in a sub-step (its line-line contacts, not implemented here,
+come after line-sphere)."""
 
 
 class Physics:
@@ -385,6 +400,17 @@ class Physics:
                 fs = contact_force(pb, inner, self.radius[p.b] + LINE_MIN_DIST + depth, cfg.collision_force,
                                    cfg.contact_margin)
                 add(p, -fs, fs, cross(surface - pa, -fs))
+            elif kinds == (BOX, BOX):
+                la, wa, lb, wb = self.length[p.a], self.width[p.a], self.length[p.b], self.width[p.b]
+                on_a, on_b = closest_points_box_box(pa, ra, la, wa, pb, rb, lb, wb)
+                inner_a, depth_a = inner_point_of_box(on_b, on_a, pa)
+                inner_b, depth_b = inner_point_of_box(on_a, on_b, pb)
+                solid_a, solid_b = ~self.hollow[p.a], ~self.hollow[p.b]
+                inner_a = torch.where(solid_a[:, None], inner_a, on_a)
+                inner_b = torch.where(solid_b[:, None], inner_b, on_b)
+                reach = torch.where(solid_a, depth_a, 0.0) + torch.where(solid_b, depth_b, 0.0) + LINE_MIN_DIST
+                fa = contact_force(inner_a, inner_b, reach, cfg.collision_force, cfg.contact_margin)
+                add(p, fa, -fa, cross(on_a - pa, fa), cross(on_b - pb, -fa))
             else:  # (BOX, LINE)
                 on_box, on_line = closest_points_box_line(pa, ra, self.length[p.a], self.width[p.a], pb, rb,
                                                           self.length[p.b])

@@ -22,7 +22,7 @@ VMAS's spaces); ``terminated`` ``[B]`` is VMAS's ``done()``; truncation after
 from __future__ import annotations
 
 import dataclasses
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Callable, ClassVar
 
 import torch
@@ -115,6 +115,13 @@ class VmasTask(AgentTask):
     n_agents: int = 4
     max_episode_steps: int = 100
     vmas_batch_cull: bool = False
+    # AgentTask's own sensing and contact settings mean nothing here (VMAS's are the scenario's)
+    num_particles: int = field(default=0, init=False, repr=False)  # the bodies, set from them
+    k: int = field(default=0, init=False, repr=False)
+    sense_radius: float = field(default=0.0, init=False, repr=False)
+    thrust: float = field(default=1.0, init=False, repr=False)
+    contact_radius: float = field(default=0.0, init=False, repr=False)
+    contact_penalty: float = field(default=0.0, init=False, repr=False)
     vmas_scenario: ClassVar[str] = ""
     """VMAS's scenario name (``vmas.make_env(vmas_scenario, ...)``)."""
 
