@@ -3,7 +3,7 @@ scenario of the same name, on the same initial state (VMAS's reset copied into o
 the same actions, step by step: observations, rewards and dones.
 
 Tolerance: VMAS computes in float32 and so do we, with the same operations in the same order
-(contact forces are even summed in VMAS's order). On the CPU seven of the nine scenarios agree
+(contact forces are even summed in VMAS's order). On the CPU eight of the ten scenarios agree
 bitwise on these runs; give_way differs by a few float32 ulps (at most 1.4e-7 in an observation)
 because torch's vectorized kernels (log, exp) round differently for tensors of different sizes, and
 VMAS stacks fewer contact pairs than we do; sampling (at most 3e-7) because we evaluate the
@@ -14,7 +14,8 @@ contacts; a physics or reward difference shows up orders of magnitude above it
 
 The actions are random (seeded) plus a push toward what the scenario is about (goals, food, the
 package, the bar), read from VMAS's own observation, so that the runs reach contacts, eating,
-pushing and termination; each case checks that its event happened. Two modes: with
+pushing and termination; each case checks that its event happened. Discovery's covered targets
+move to random places drawn from VMAS's global RNG: there ours take VMAS's new places. Two modes: with
 ``vmas_batch_cull=True`` three worlds match VMAS's batch of three; by default (contact pairs culled
 per world) each world matches VMAS run with ``num_envs=1``. Skipped without vmas (the ``bench``
 extra).
@@ -76,6 +77,30 @@ CASES = {
                  lambda o, r, d: (r > 0).sum() * (o[..., 16:] == 0).any()),  # cells paid, sampled cells seen
 }
 
+@dataclasses.dataclass
+class _DiscoveryWithVmasRespawns(VMAS_TASKS["VmasDiscovery"]):
+    """Our discovery, its covered targets moved where VMAS's own RNG moved them (VMAS steps first)."""
+
+    vmas_env: object = None
+
+    def respawn(self, agents, targets, covered, draw):
+        theirs = torch.stack([t.state.pos for t in self.vmas_env.scenario._targets], 1)
+        return torch.where(covered[..., None], theirs, targets)
+
+
+def _seek_targets(obs: torch.Tensor) -> torch.Tensor:
+    """Toward the LIDAR's nearest target if it sees one, else toward the team's centroid."""
+    rays = obs[..., 4:]
+    angle = rays.argmin(-1).to(obs.dtype) * (2 * torch.pi / rays.shape[-1])
+    seen = rays.min(-1).values < 0.35
+    home = obs[..., :2].mean(-2, keepdim=True) - obs[..., :2]
+    return torch.where(seen[..., None], torch.stack([angle.cos(), angle.sin()], -1), _toward(home))
+
+
+CASES["discovery"] = ("_DiscoveryWithVmasRespawns", {}, _seek_targets,
+                      lambda o, r, d: (r > 0).sum())  # targets covered (and moved)
+TASK_CLASSES = {**VMAS_TASKS, "_DiscoveryWithVmasRespawns": _DiscoveryWithVmasRespawns}
+
 # the scenario state VMAS keeps outside its entities, copied into ours with the entities
 HIDDEN = {"sampling": lambda env: {"locs": torch.stack(env.scenario.locs, 1), "max_pdf": env.scenario.max_pdf.clone()}}
 
@@ -85,6 +110,8 @@ def compare(task, scenario: str, kwargs: dict, push, probe, seed: int = 0, world
     env = vmas.make_env(scenario, num_envs=worlds, device="cpu", continuous_actions=True, seed=seed, max_steps=None,
                         **kwargs)
     first = torch.stack(env.reset(), 1)
+    if hasattr(task, "vmas_env"):
+        task.vmas_env = env
     core = EnvCore(task, worlds, seed=seed)
     ours = load_bodies(core, vmas_bodies(env, task), HIDDEN[scenario](env) if scenario in HIDDEN else None)
     worst = {"obs": (first - ours).abs().max().item(), "reward": 0.0, "done": 0, "events": 0}
@@ -118,7 +145,7 @@ def test_matches_vmas_step_by_step(scenario):
     """Three worlds against VMAS's batch of three, with VMAS's batch-wide pair cull."""
     torch.set_num_threads(1)
     name, kwargs, push, probe = CASES[scenario]
-    task = VMAS_TASKS[name](**kwargs, max_episode_steps=10 ** 6, vmas_batch_cull=True)
+    task = TASK_CLASSES[name](**kwargs, max_episode_steps=10 ** 6, vmas_batch_cull=True)
     assert task.vmas_scenario == scenario
     _check(scenario, compare(task, scenario, kwargs, push, probe))
 
@@ -128,7 +155,7 @@ def test_default_matches_single_world_vmas(scenario):
     """The default (per-world cull): each world steps as VMAS with ``num_envs=1``."""
     torch.set_num_threads(1)
     name, kwargs, push, probe = CASES[scenario]
-    task = VMAS_TASKS[name](**kwargs, max_episode_steps=10 ** 6)
+    task = TASK_CLASSES[name](**kwargs, max_episode_steps=10 ** 6)
     worst = {"obs": 0.0, "reward": 0.0, "done": 0, "events": 0}
     for seed in (0, 1, 2):
         found = compare(task, scenario, kwargs, push, probe, seed=seed, worlds=1)
@@ -163,8 +190,8 @@ class _NoDrag(VmasNavigation):
 
 @dataclasses.dataclass
 class _FlippedReward(VmasNavigation):
-    def score(self, physics, s, ts, fresh):
-        obs, reward, done, state, metrics = super().score(physics, s, ts, fresh)
+    def score(self, physics, s, ts, fresh, draw):
+        obs, reward, done, state, metrics = super().score(physics, s, ts, fresh, draw)
         return obs, -reward, done, state, metrics
 
 

@@ -76,3 +76,19 @@ def test_errors_name_the_argument():
         Physics([Body("a", "line", length=1, movable=True), Body("b", "line", length=1)], WorldConfig())
     with pytest.raises(ValueError, match="j"):
         Physics([Body("a", movable=True), Body("b")], WorldConfig()).overlapping(None, [0], [1, 0])
+
+
+def test_discovery_moves_covered_targets_to_free_places():
+    torch.set_num_threads(1)
+    task = VMAS_TASKS["VmasDiscovery"]()
+    core = EnvCore(task, 4, seed=0)
+    agents, targets = core.sim.state.pos[:, :5], core.task_state["targets"]
+    covered = torch.zeros(4, 7, dtype=torch.bool)
+    covered[:, ::2] = True
+    gen = torch.Generator().manual_seed(0)
+    moved = task.respawn(agents, targets, covered, lambda name, shape: torch.rand(4, *shape, generator=gen))
+    assert torch.equal(moved[:, 1::2], targets[:, 1::2]) and not torch.equal(moved[:, ::2], targets[:, ::2])
+    assert moved.abs().max() <= 1
+    everyone = torch.cat([agents, moved], 1)
+    gaps = (everyone[:, :, None] - everyone[:, None]).norm(dim=-1) + torch.eye(12) * 9
+    assert (gaps[:, 5::2] >= task.min_dist_between_entities).all()  # each moved target is clear of all

@@ -4,6 +4,7 @@ project's multi-agent tasks (see ``docs/environments.md``, "VMAS's scenarios, li
 from __future__ import annotations
 
 from .balance import VmasBalance
+from .discovery import VmasDiscovery
 from .dispersion import VmasDispersion
 from .flocking import VmasFlocking
 from .give_way import VmasGiveWay
@@ -15,8 +16,9 @@ from .transport import VmasTransport
 from .wheel import VmasWheel
 
 VMAS_TASKS = {cls.__name__: cls for cls in (VmasNavigation, VmasDispersion, VmasFlocking, VmasTransport, VmasWheel,
-                                             VmasBalance, VmasPassage, VmasGiveWay, VmasSampling)}
+                                             VmasBalance, VmasPassage, VmasGiveWay, VmasSampling,
+                                             VmasDiscovery)}
 """The VMAS scenarios by task name; ``VMAS_TASKS[name].vmas_scenario`` is VMAS's name."""
 
-__all__ = ["VMAS_TASKS", "VmasBalance", "VmasDispersion", "VmasFlocking", "VmasGiveWay", "VmasNavigation", "VmasPassage",
+__all__ = ["VMAS_TASKS", "VmasBalance", "VmasDiscovery", "VmasDispersion", "VmasFlocking", "VmasGiveWay", "VmasNavigation", "VmasPassage",
            "VmasSampling", "VmasTask", "VmasTransport", "VmasWheel", "load_bodies"]

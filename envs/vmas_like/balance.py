@@ -86,7 +86,7 @@ class VmasBalance(VmasTask):
         zero = torch.zeros(pos.shape[:2], device=device)
         return BodyState(pos, torch.zeros_like(pos), zero, zero.clone()), {}
 
-    def score(self, physics, s, ts, fresh):
+    def score(self, physics, s, ts, fresh, draw):
         n = self.n_agents
         goal, package, line, floor = n, n + 1, n + 2, n + 3
         ground = physics.overlapping(s, line, floor) | physics.overlapping(s, package, floor)

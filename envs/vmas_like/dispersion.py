@@ -65,7 +65,7 @@ class VmasDispersion(VmasTask):
         return BodyState(pos, torch.zeros_like(pos), zero, zero.clone()), {
             "eaten": torch.zeros(num_worlds, self.foods, dtype=torch.bool, device=device)}
 
-    def score(self, physics, s, ts, fresh):
+    def score(self, physics, s, ts, fresh, draw):
         n = self.n_agents
         agents, food = s.pos[:, :n], s.pos[:, n:]
         rel = food[:, None] - agents[:, :, None]  # [B, M, L, 2]

@@ -83,7 +83,7 @@ class VmasFlocking(VmasTask):
         gap = torch.gather(gap, 2, others[None].expand(gap.shape[0], -1, -1))  # [B, k, k - 1]
         return (gap - 0.1).pow(2).mean(-1) * self.dist_shaping_factor
 
-    def score(self, physics, s, ts, fresh):
+    def score(self, physics, s, ts, fresh, draw):
         n = self.n_agents
         team = s.pos[:, :n + 1]  # the target, then the agents
         gap = (team[:, :, None] - team[:, None]).norm(dim=-1) - 0.1  # radii 0.05 + 0.05

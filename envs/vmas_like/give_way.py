@@ -118,7 +118,7 @@ class VmasGiveWay(VmasTask):
         sim.set_inputs(check=False, force=full.index_copy(1, self.physics(sim).agent_index, force))
         return {**ts, "accum": accum, "prev": err}
 
-    def score(self, physics, s, ts, fresh):
+    def score(self, physics, s, ts, fresh, draw):
         agents, goals = s.pos[:, :2], s.pos[:, 2:4]
         distance = (agents - goals).norm(dim=-1)  # [B, 2]
         shaping = distance * self.pos_shaping_factor

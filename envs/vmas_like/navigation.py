@@ -70,7 +70,7 @@ class VmasNavigation(VmasTask):
         s = BodyState(pos, torch.zeros_like(pos), zero, zero.clone())
         return s, {"shaping": (agents - goals).norm(dim=-1) * self.pos_shaping_factor}
 
-    def score(self, physics, s, ts, fresh):
+    def score(self, physics, s, ts, fresh, draw):
         n = self.n_agents
         agents, goals = s.pos[:, :n], s.pos[:, n:2 * n]
         distance = (agents - goals).norm(dim=-1)  # [B, M]

@@ -99,7 +99,7 @@ class VmasPassage(VmasTask):
         zero = torch.zeros(pos.shape[:2], device=device)
         return BodyState(pos, torch.zeros_like(pos), zero, zero.clone()), {}
 
-    def score(self, physics, s, ts, fresh):
+    def score(self, physics, s, ts, fresh, draw):
         agents, goals = s.pos[:, :5], s.pos[:, 5:10]
         distance = (agents - goals).norm(dim=-1)
         shaping = distance * self.shaping_factor

@@ -111,7 +111,7 @@ class VmasSampling(VmasTask):
         return BodyState(agents, torch.zeros_like(agents), zero, zero.clone()), {
             "locs": locs, "max_pdf": max_pdf, "sampled": sampled}
 
-    def score(self, physics, s, ts, fresh):
+    def score(self, physics, s, ts, fresh, draw):
         n = self.n_agents
         flags = ts["sampled"].flatten(1)  # [B, cells^2]
         own, cells = self._sample(ts, s.pos, ts["sampled"])  # [B, M]: the density where each stands

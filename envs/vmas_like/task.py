@@ -158,11 +158,12 @@ class VmasTask(AgentTask):
         """Forces ``[B, E, 2]`` of scripted bodies for this step (None: none), and the task state."""
         return None, ts
 
-    def score(self, physics: Physics, s: BodyState, ts: TaskState,
-              fresh: Tensor) -> tuple[Tensor, Tensor, Tensor, TaskState, dict[str, Tensor]]:
+    def score(self, physics: Physics, s: BodyState, ts: TaskState, fresh: Tensor,
+              draw: Uniform) -> tuple[Tensor, Tensor, Tensor, TaskState, dict[str, Tensor]]:
         """After a step: observations ``[B, M, O]``, rewards ``[B, M]``, done ``[B]``, the new task
         state and metrics ``[B]``. ``fresh`` ``[B]``: worlds just reset (VMAS computes no reward
-        there: state a reward changes, such as eaten food, must stay as spawned)."""
+        there: state a reward changes, such as eaten food, must stay as spawned). ``draw(name,
+        shape)``: uniform numbers ``[B, *shape]`` for this step (a world's own, new every step)."""
         raise NotImplementedError
 
     def obs_size(self) -> int:
@@ -214,7 +215,8 @@ class VmasTask(AgentTask):
             return world_uniform(sim.state, f"{prefix}.{name}", shape, counter).to(sim.scene.dtype)
 
         s, ts = self.spawn(uniform, sim.num_worlds, sim.device)
-        ts = {**ts, "fresh": torch.ones(sim.num_worlds, dtype=torch.bool, device=sim.device)}
+        ts = {**ts, "fresh": torch.ones(sim.num_worlds, dtype=torch.bool, device=sim.device),
+              "draws": torch.zeros(sim.num_worlds, dtype=torch.int64, device=sim.device)}
         return ts, with_body_state(sim, s)
 
     def act(self, sim, ts, params):
@@ -227,9 +229,14 @@ class VmasTask(AgentTask):
         return ts
 
     def evaluate(self, sim, ts, params):
-        fresh = ts["fresh"]
-        obs, reward, done, state, metrics = self.score(self.physics(sim), body_state(sim), ts, fresh)
-        state = {**state, "fresh": torch.zeros_like(fresh)}
+        fresh, count = ts["fresh"], ts["draws"]
+        name = f"{type(self).__name__}.step"
+
+        def draw(what: str, shape: tuple[int, ...]) -> Tensor:
+            return world_uniform(sim.state, f"{name}.{what}", shape, count).to(sim.scene.dtype)
+
+        obs, reward, done, state, metrics = self.score(self.physics(sim), body_state(sim), ts, fresh, draw)
+        state = {**state, "fresh": torch.zeros_like(fresh), "draws": count + 1}
         metrics = {k: v.float() for k, v in metrics.items()}
         return Evaluation(obs.to(torch.float32), reward.to(torch.float32), done, done, metrics, state)
 

@@ -69,7 +69,7 @@ class VmasTransport(VmasTask):
         zero = torch.zeros(pos.shape[:2], device=device)
         return BodyState(pos, torch.zeros_like(pos), zero, zero.clone()), {}
 
-    def score(self, physics, s, ts, fresh):
+    def score(self, physics, s, ts, fresh, draw):
         n, g = self.n_agents, self.n_agents
         packages = list(range(n + 1, n + 1 + self.n_packages))
         goal = s.pos[:, g]

@@ -60,7 +60,7 @@ class VmasWheel(VmasTask):
         rot[:, self.n_agents] = (uniform("line", ()) * 2 - 1) * (torch.pi / 2)
         return BodyState(pos, torch.zeros_like(pos), rot, torch.zeros_like(rot)), {}
 
-    def score(self, physics, s, ts, fresh):
+    def score(self, physics, s, ts, fresh, draw):
         n, line = self.n_agents, self.n_agents
         rot, w = s.rot[:, line:line + 1], s.ang_vel[:, line:line + 1]  # [B, 1]
         miss = (w.abs() - self.desired_velocity).abs()
