@@ -86,12 +86,15 @@ class VmasDiscovery(VmasTask):
 
     def respawn(self, agents: Tensor, targets: Tensor, covered: Tensor, draw: Uniform) -> Tensor:
         """New target positions ``[B, T, 2]``: each covered target, in order, moved to a uniform
-        place at least ``min_dist_between_entities`` from the agents and the other targets."""
+        place at least ``min_dist_between_entities`` from the agents and the other targets (the first
+        of 16 uniform candidates that fits: all 16 miss with a probability below 1e-7 at the defaults)."""
+        if covered.device.type == "cpu" and not bool(covered.any()):  # nothing to move (no host sync elsewhere)
+            return targets
         targets = targets.clone()
         for i in range(self.n_targets):
             others = torch.cat([agents, targets[:, :i], targets[:, i + 1:]], 1)
-            new = spawn_apart(lambda name, shape, counter=-1: draw(f"{name}{i}", shape), "respawn", 1,
-                              self.min_dist_between_entities, (-1, 1), (-1, 1), occupied=others)[:, 0]
+            new = spawn_apart(lambda name, shape, counter=-1, i=i: draw(f"{name}{i}", shape), "respawn", 1,
+                              self.min_dist_between_entities, (-1, 1), (-1, 1), occupied=others, tries=16)[:, 0]
             targets[:, i] = torch.where(covered[:, i, None], new, targets[:, i])
         return targets
 

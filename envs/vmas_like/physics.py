@@ -36,7 +36,7 @@ the distance to the first hit or ``max_range`` (VMAS's ``World.cast_rays``).
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Literal, Sequence
 
 import torch
@@ -523,6 +523,12 @@ class Physics:
 
 
 # ---------------------------------------------------------------------- lidar
+def _to_frame(v: Tensor, rot: Tensor) -> Tensor:
+    """``v`` rotated by ``-rot`` (into a body's frame)."""
+    c, sn = rot.cos(), rot.sin()
+    return torch.stack([v[..., 0] * c + v[..., 1] * sn, -v[..., 0] * sn + v[..., 1] * c], -1)
+
+
 def ray_angles(n_rays: int, device=None, dtype=torch.float32, start: float = 0.0) -> Tensor:
     """VMAS's ``Lidar`` angles over a full turn: ``n_rays`` evenly from ``start`` (rad; the end excluded)."""
     return torch.linspace(start, start + 2 * torch.pi, n_rays + 1, device=device, dtype=dtype)[:n_rays]
@@ -564,9 +570,7 @@ def cast_rays(physics: Physics, s: BodyState, observers: Sequence[int], targets:
             dist = torch.where((off < radius) & ahead, dist, max_range)
         elif kind == BOX:
             rot = s.rot[:, it][:, None, :, None]  # [B, 1, T, 1]
-            c, sn = rot.cos(), rot.sin()
-            local = lambda v: torch.stack([v[..., 0] * c + v[..., 1] * sn, -v[..., 0] * sn + v[..., 1] * c], -1)  # noqa: E731
-            p, q = local(-rel), local(d)  # origin and direction in the box's frame
+            p, q = _to_frame(-rel, rot), _to_frame(d, rot)  # origin and direction in the box's frame
             hl = (physics.length[it] / 2)[None, None, :, None]
             hw = (physics.width[it] / 2)[None, None, :, None]
             tx1, tx2 = (-hl - p[..., 0]) / q[..., 0], (hl - p[..., 0]) / q[..., 0]
