@@ -92,3 +92,23 @@ def test_discovery_moves_covered_targets_to_free_places():
     everyone = torch.cat([agents, moved], 1)
     gaps = (everyone[:, :, None] - everyone[:, None]).norm(dim=-1) + torch.eye(12) * 9
     assert (gaps[:, 5::2] >= task.min_dist_between_entities).all()  # each moved target is clear of all
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_functional_step_is_the_env_step_with_finite_gradients(name):
+    """``EnvCore.functional()``: the same observations as the env's step, and a return
+    backpropagated through 5 steps of VMAS's physics has finite gradients (no 0/0 in the unused
+    branch of a clamp or a contact point)."""
+    torch.set_num_threads(1)
+    task = VMAS_TASKS[name]()
+    fenv = EnvCore(task, 2, seed=0).functional()
+    state = fenv.initial()
+    actions = torch.full((5, 2, task.num_agents, 2), 0.3, requires_grad=True)
+    ref = EnvCore(task, 2, seed=0)
+    total = 0
+    for k in range(5):
+        state, obs, reward, _ = fenv.step(state, actions[k])
+        assert torch.equal(obs, ref.step(actions[k].detach())[0]), name
+        total = total + reward.sum() + obs.sum()
+    total.backward()
+    assert torch.isfinite(actions.grad).all(), name

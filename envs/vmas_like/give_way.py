@@ -105,7 +105,8 @@ class VmasGiveWay(VmasTask):
         dt = self.world_config().dt
         u = params.to(sim.scene.dtype)
         norm = u.norm(dim=-1, keepdim=True)
-        u = torch.where(norm > self.v_range, (u / norm) * self.v_range, u)
+        # (the unused branch divides by 1, not by a zero norm: no NaN gradient through torch.where)
+        u = torch.where(norm > self.v_range, (u / torch.where(norm > self.v_range, norm, 1.0)) * self.v_range, u)
         u = torch.where(u.norm(dim=-1, keepdim=True) < self.min_input_norm, 0.0, u)
         idle = u.norm(dim=-1, keepdim=True) < 1e-3
         accum, prev = torch.where(idle, 0.0, ts["accum"]), torch.where(idle, 0.0, ts["prev"])

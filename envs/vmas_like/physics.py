@@ -200,9 +200,10 @@ def inner_point_of_box(outside: Tensor, surface: Tensor, center: Tensor) -> tupl
     the projection of ``center - surface`` on it; returns the point and that depth ``|x|``."""
     v = surface - outside
     norm = v.norm(dim=-1, keepdim=True)
+    flat = norm == 0
+    norm = torch.where(flat, 1.0, norm)  # unused there: no NaN gradient
     depth = (v * (center - surface)).sum(-1, keepdim=True) / norm
     step = v / norm * depth
-    flat = norm == 0
     step = torch.where(flat, surface, step)  # VMAS's value where the point lies on the outline
     depth = torch.where(flat, 0.0, depth)
     return surface + step, depth[..., 0].abs()
@@ -214,8 +215,10 @@ def closest_points_line_line(pos_a, rot_a, len_a, pos_b, rot_b, len_b) -> tuple[
     a1, a2, b1, b2 = pos_a + ua, pos_a - ua, pos_b + ub, pos_b - ub
     r, s = a2 - a1, b2 - b1
     rxs = cross(r, s)
+    parallel = rxs == 0
+    rxs = torch.where(parallel, 1.0, rxs)  # parallel segments never cross: no inf (nor NaN gradient)
     u, t = cross(b1 - a1, r) / rxs, cross(b1 - a1, s) / rxs
-    crosses = (rxs != 0) & (t >= 0) & (t <= 1) & (u >= 0) & (u <= 1)
+    crosses = ~parallel & (t >= 0) & (t <= 1) & (u >= 0) & (u <= 1)
     point = a1 + t[..., None] * r
     on_b1 = closest_point_on_line(pos_b, rot_b, len_b, a1)
     on_b2 = closest_point_on_line(pos_b, rot_b, len_b, a2)
@@ -456,7 +459,7 @@ class Physics:
             if self.max_speed is not None:
                 speed = vel.norm(dim=-1, keepdim=True)
                 cap = self.max_speed[None, :, None]
-                vel = torch.where(speed > cap, vel / speed * cap, vel)
+                vel = torch.where(speed > cap, vel / torch.where(speed > cap, speed, 1.0) * cap, vel)
             if self.v_range is not None:
                 cap = self.v_range[None, :, None]
                 vel = torch.maximum(torch.minimum(vel, cap), -cap)
