@@ -252,7 +252,7 @@ def test_box_box_contacts_match_vmas():
 def test_lidar_against_boxes_and_lines_matches_vmas(scenario, shape):
     """Our rays against VMAS's ``World.cast_rays`` on the walls of a scenario whose own sensors
     see only spheres, from random agent positions near them (rotated rays, 24 per agent)."""
-    from rdpe_envs.vmas_like.physics import cast_rays, ray_angles
+    from rdpe_envs.vmas_like.lidar import cast_rays, ray_angles
 
     torch.set_num_threads(1)
     name = CASES[scenario][0]

@@ -1,5 +1,8 @@
 """VMAS's scenarios with VMAS's physics, observations, rewards and terminations, as this
-project's multi-agent tasks (see ``docs/environments.md``, "VMAS's scenarios, like for like")."""
+project's multi-agent tasks (see ``docs/environments.md``, "VMAS's scenarios, like for like").
+
+Modules: :mod:`.physics` (bodies, world constants, the step), :mod:`.geometry` (contact points and
+force), :mod:`.lidar` (rays), :mod:`.task` (the task base), one module per scenario."""
 
 from __future__ import annotations
 
@@ -20,5 +23,5 @@ VMAS_TASKS = {cls.__name__: cls for cls in (VmasNavigation, VmasDispersion, Vmas
                                              VmasDiscovery)}
 """The VMAS scenarios by task name; ``VMAS_TASKS[name].vmas_scenario`` is VMAS's name."""
 
-__all__ = ["VMAS_TASKS", "VmasBalance", "VmasDiscovery", "VmasDispersion", "VmasFlocking", "VmasGiveWay", "VmasNavigation", "VmasPassage",
-           "VmasSampling", "VmasTask", "VmasTransport", "VmasWheel", "load_bodies"]
+__all__ = ["VMAS_TASKS", "VmasBalance", "VmasDiscovery", "VmasDispersion", "VmasFlocking", "VmasGiveWay",
+           "VmasNavigation", "VmasPassage", "VmasSampling", "VmasTask", "VmasTransport", "VmasWheel", "load_bodies"]

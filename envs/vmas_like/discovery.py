@@ -7,7 +7,8 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor
 
-from .physics import BodyState, WorldConfig, agent, cast_rays, landmark
+from .lidar import cast_rays
+from .physics import BodyState, WorldConfig, agent, landmark
 from .task import Uniform, VmasTask, spawn_apart
 
 

@@ -6,7 +6,8 @@ from dataclasses import dataclass
 
 import torch
 
-from .physics import Body, BodyState, WorldConfig, agent, cast_rays, landmark
+from .lidar import cast_rays
+from .physics import Body, BodyState, WorldConfig, agent, landmark
 from .task import VmasTask, spawn_apart
 
 

@@ -29,21 +29,29 @@ the cull is made per world here, which is VMAS's step with ``num_envs=1`` for ev
 step depends on it alone); ``WorldConfig(batch_cull=True)`` culls across the batch as VMAS does
 (bitwise VMAS's step for the same batch). For two spheres the cull changes nothing.
 
-Lidar (:func:`cast_rays`): rays from a point at given angles against spheres, boxes and lines,
-the distance to the first hit or ``max_range`` (VMAS's ``World.cast_rays``).
+The geometry is in :mod:`.geometry`, the LIDAR in :mod:`.lidar`.
 """
 
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Literal, Sequence
+from typing import Literal
 
 import torch
 from torch import Tensor
 
-LINE_MIN_DIST = 4 / 6e2
-"""VMAS's thickness of lines and box outlines in contacts (scene units)."""
+from .geometry import (
+    LINE_MIN_DIST,
+    closest_point_on_box,
+    closest_point_on_line,
+    closest_points_box_box,
+    closest_points_box_line,
+    contact_force,
+    cross,
+    inner_point_of_box,
+)
 
 SPHERE, BOX, LINE = "sphere", "box", "line"
 
@@ -146,126 +154,6 @@ class BodyState:
     ang_vel: Tensor
 
 
-# ---------------------------------------------------------------------- geometry (VMAS's definitions)
-def _unit(angle: Tensor) -> Tensor:
-    return torch.stack([angle.cos(), angle.sin()], -1)
-
-
-def cross(a: Tensor, b: Tensor) -> Tensor:
-    """z of the 2D cross product, ``[...]``."""
-    return a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]
-
-
-def closest_point_on_line(center: Tensor, rot: Tensor, length: Tensor | float, point: Tensor) -> Tensor:
-    """The point of the segment (``center``, direction ``rot``, ``length``) nearest ``point``."""
-    axis = _unit(rot)
-    along = ((center - point) * axis).sum(-1, keepdim=True)
-    half = torch.as_tensor(length, dtype=center.dtype, device=center.device).expand(rot.shape)[..., None] / 2
-    return center - along.sign() * torch.minimum(along.abs(), half) * axis
-
-
-def box_edges(center: Tensor, rot: Tensor, length, width) -> tuple[Tensor, Tensor, Tensor]:
-    """The box's four edges as lines ``[4, ...]``: centers, rotations, lengths (VMAS's order:
-    the two ends of the length axis, then the two of the width axis)."""
-    length = torch.as_tensor(length, dtype=center.dtype, device=center.device).expand(rot.shape)
-    width = torch.as_tensor(width, dtype=center.dtype, device=center.device).expand(rot.shape)
-    along, across = _unit(rot), _unit(rot + torch.pi / 2)
-    centers = torch.stack([center + along * (length / 2)[..., None], center - along * (length / 2)[..., None],
-                           center + across * (width / 2)[..., None], center - across * (width / 2)[..., None]])
-    rots = torch.stack([rot + torch.pi / 2, rot + torch.pi / 2, rot, rot])
-    lengths = torch.stack([width, width, length, length])
-    return centers, rots, lengths
-
-
-def _pick_nearest(pairs: Sequence[tuple[Tensor, Tensor]]) -> tuple[Tensor, Tensor]:
-    """Of candidate point pairs, the one at the smallest distance (the first on ties)."""
-    best_a, best_b = pairs[0]
-    best = (best_a - best_b).norm(dim=-1)
-    for a, b in pairs[1:]:
-        d = (a - b).norm(dim=-1)
-        closer = (d < best)[..., None]
-        best_a, best_b, best = torch.where(closer, a, best_a), torch.where(closer, b, best_b), torch.minimum(d, best)
-    return best_a, best_b
-
-
-def closest_point_on_box(center: Tensor, rot: Tensor, length, width, point: Tensor) -> Tensor:
-    """The point of the box's outline nearest ``point``."""
-    centers, rots, lengths = box_edges(center, rot, length, width)
-    candidates = closest_point_on_line(centers, rots, lengths, point.expand_as(centers))
-    return _pick_nearest([(point.expand_as(c), c) for c in candidates.unbind(0)])[1]
-
-
-def inner_point_of_box(outside: Tensor, surface: Tensor, center: Tensor) -> tuple[Tensor, Tensor]:
-    """VMAS's contact point inside a solid box: ``surface`` moved along ``surface - outside`` by
-    the projection of ``center - surface`` on it; returns the point and that depth ``|x|``."""
-    v = surface - outside
-    norm = v.norm(dim=-1, keepdim=True)
-    flat = norm == 0
-    norm = torch.where(flat, 1.0, norm)  # unused there: no NaN gradient
-    depth = (v * (center - surface)).sum(-1, keepdim=True) / norm
-    step = v / norm * depth
-    step = torch.where(flat, surface, step)  # VMAS's value where the point lies on the outline
-    depth = torch.where(flat, 0.0, depth)
-    return surface + step, depth[..., 0].abs()
-
-
-def closest_points_line_line(pos_a, rot_a, len_a, pos_b, rot_b, len_b) -> tuple[Tensor, Tensor]:
-    """The closest points of two segments (on a, on b); the crossing point when they cross."""
-    ua, ub = _unit(rot_a) * (len_a / 2)[..., None], _unit(rot_b) * (len_b / 2)[..., None]
-    a1, a2, b1, b2 = pos_a + ua, pos_a - ua, pos_b + ub, pos_b - ub
-    r, s = a2 - a1, b2 - b1
-    rxs = cross(r, s)
-    parallel = rxs == 0
-    rxs = torch.where(parallel, 1.0, rxs)  # parallel segments never cross: no inf (nor NaN gradient)
-    u, t = cross(b1 - a1, r) / rxs, cross(b1 - a1, s) / rxs
-    crosses = ~parallel & (t >= 0) & (t <= 1) & (u >= 0) & (u <= 1)
-    point = a1 + t[..., None] * r
-    on_b1 = closest_point_on_line(pos_b, rot_b, len_b, a1)
-    on_b2 = closest_point_on_line(pos_b, rot_b, len_b, a2)
-    on_a1 = closest_point_on_line(pos_a, rot_a, len_a, b1)
-    on_a2 = closest_point_on_line(pos_a, rot_a, len_a, b2)
-    pa, pb = _pick_nearest([(a1, on_b1), (a2, on_b2), (on_a1, b1), (on_a2, b2)])
-    crosses = crosses[..., None]
-    return torch.where(crosses, point, pa), torch.where(crosses, point, pb)
-
-
-def closest_points_box_line(box_pos, box_rot, length, width, line_pos, line_rot, line_len) -> tuple[Tensor, Tensor]:
-    """The closest points of a box's outline and a segment (on the box, on the line)."""
-    centers, rots, lengths = box_edges(box_pos, box_rot, length, width)
-    pb, pl = closest_points_line_line(centers, rots, lengths, line_pos.expand_as(centers), line_rot.expand_as(rots),
-                                      torch.as_tensor(line_len, dtype=box_pos.dtype).expand_as(lengths))
-    return _pick_nearest(list(zip(pb.unbind(0), pl.unbind(0))))
-
-
-def closest_points_box_box(pos_a, rot_a, len_a, wid_a, pos_b, rot_b, len_b, wid_b) -> tuple[Tensor, Tensor]:
-    """The closest points of two boxes' outlines (on a, on b): VMAS's candidates, each edge of a
-    against b's outline, then each edge of b against a's, the nearest pair (the first on ties)."""
-    edges_a, edges_b = box_edges(pos_a, rot_a, len_a, wid_a), box_edges(pos_b, rot_b, len_b, wid_b)
-    pairs = []
-    for c, r, n in zip(*edges_a):
-        on_b, on_a = closest_points_box_line(pos_b, rot_b, len_b, wid_b, c, r, n)
-        pairs.append((on_a, on_b))
-    for c, r, n in zip(*edges_b):
-        on_a, on_b = closest_points_box_line(pos_a, rot_a, len_a, wid_a, c, r, n)
-        pairs.append((on_a, on_b))
-    return _pick_nearest(pairs)
-
-
-def contact_force(pos_a: Tensor, pos_b: Tensor, dist_min: Tensor, strength: float, margin: float,
-                  attractive: bool = False) -> Tensor:
-    """VMAS's penetration force on a (``-F`` on b), ``[..., 2]``: ``strength * n * k *
-    softplus((d_min - d) / k)`` for ``1e-6 <= d <= d_min`` (repulsive), else 0."""
-    delta = pos_a - pos_b
-    dist = delta.norm(dim=-1)
-    sign = -1.0 if attractive else 1.0
-    penetration = torch.logaddexp(torch.zeros((), dtype=delta.dtype, device=delta.device),
-                                  (dist_min - dist) * sign / margin) * margin
-    force = sign * strength * delta / torch.where(dist > 0, dist, 1e-8)[..., None] * penetration[..., None]
-    off = (dist < 1e-6) | ((dist < dist_min) if attractive else (dist > dist_min))
-    return torch.where(off[..., None], 0.0, force)
-
-
-# ---------------------------------------------------------------------- the world
 @dataclass
 class _Pairs:
     a: Tensor  # [P] entity index (for sphere-line: the line; sphere-box: the box; box-line: the box)
@@ -523,74 +411,3 @@ class Physics:
         else:
             raise NotImplementedError(f"overlapping: {ka}-{kb}")
         return out[:, 0] if one else out
-
-
-# ---------------------------------------------------------------------- lidar
-def _to_frame(v: Tensor, rot: Tensor) -> Tensor:
-    """``v`` rotated by ``-rot`` (into a body's frame)."""
-    c, sn = rot.cos(), rot.sin()
-    return torch.stack([v[..., 0] * c + v[..., 1] * sn, -v[..., 0] * sn + v[..., 1] * c], -1)
-
-
-def ray_angles(n_rays: int, device=None, dtype=torch.float32, start: float = 0.0) -> Tensor:
-    """VMAS's ``Lidar`` angles over a full turn: ``n_rays`` evenly from ``start`` (rad; the end excluded)."""
-    return torch.linspace(start, start + 2 * torch.pi, n_rays + 1, device=device, dtype=dtype)[:n_rays]
-
-
-def cast_rays(physics: Physics, s: BodyState, observers: Sequence[int], targets: Sequence[int], n_rays: int,
-              max_range: float, start: float = 0.0) -> Tensor:
-    """``[B, M, n_rays]`` distance along each ray (angles :func:`ray_angles` plus the observer's
-    rotation) from each observer's center to the first sphere, box or line of ``targets`` it hits
-    (an observer never sees itself), ``max_range`` where none is hit (VMAS's ``World.cast_rays``:
-    spheres in front of the ray's origin, boxes by the slab method with the hit point in front,
-    lines within their segment and in front)."""
-    obs = torch.as_tensor(list(observers), dtype=torch.long, device=s.pos.device)
-    origin = s.pos[:, obs]  # [B, M, 2]
-    angles = ray_angles(n_rays, s.pos.device, s.pos.dtype, start)[None, None] + s.rot[:, obs, None]  # [B, M, R]
-    dirs = _unit(angles)  # [B, M, R, 2]
-    b, m = origin.shape[:2]
-    best = torch.full((b, m, n_rays), float(max_range), dtype=s.pos.dtype, device=s.pos.device)
-    by_kind: dict[str, list[int]] = {}
-    for t in targets:
-        by_kind.setdefault(physics.bodies[t].shape, []).append(t)
-    for kind, idx in by_kind.items():
-        it = torch.as_tensor(idx, dtype=torch.long, device=s.pos.device)
-        center = s.pos[:, it][:, None, :, None]  # [B, 1, T, 1, 2]
-        o, d = origin[:, :, None, None], dirs[:, :, None]  # [B, M, 1, 1, 2], [B, M, 1, R, 2]
-        rel = center - o  # [B, M, T, 1, 2]
-        if kind == SPHERE:
-            # the foot of the center on the ray's line, reached from the ray's midpoint (VMAS's
-            # order of operations: a tangent ray's hit is decided at rounding level)
-            radius = physics.radius[it][None, None, :, None]
-            mid = o + d * (max_range / 2)
-            along = ((mid - center) * d).sum(-1, keepdim=True)
-            foot = mid - along.sign() * along.abs() * d  # [B, M, T, R, 2]
-            off = (center - foot).norm(dim=-1)
-            chord2 = radius ** 2 - off ** 2
-            half_chord = torch.sqrt(torch.where(chord2 > 0, chord2, 1e-8))
-            ahead = (rel * d).sum(-1) > 0
-            dist = (foot - o).norm(dim=-1) - half_chord
-            dist = torch.where((off < radius) & ahead, dist, max_range)
-        elif kind == BOX:
-            rot = s.rot[:, it][:, None, :, None]  # [B, 1, T, 1]
-            p, q = _to_frame(-rel, rot), _to_frame(d, rot)  # origin and direction in the box's frame
-            hl = (physics.length[it] / 2)[None, None, :, None]
-            hw = (physics.width[it] / 2)[None, None, :, None]
-            tx1, tx2 = (-hl - p[..., 0]) / q[..., 0], (hl - p[..., 0]) / q[..., 0]
-            ty1, ty2 = (-hw - p[..., 1]) / q[..., 1], (hw - p[..., 1]) / q[..., 1]
-            tmin = torch.maximum(torch.minimum(tx1, tx2), torch.minimum(ty1, ty2))
-            tmax = torch.minimum(torch.maximum(tx1, tx2), torch.maximum(ty1, ty2))
-            dist = torch.where((tmax >= tmin) & (tmin > 0), tmin, max_range)
-        else:  # LINE
-            rot = s.rot[:, it][:, None, :, None]
-            r = _unit(rot) * physics.length[it][None, None, :, None, None]
-            rxs = cross(r, d)
-            qp = -rel
-            t = cross(qp, d / rxs[..., None])
-            u = cross(qp, r / rxs[..., None])
-            dist = (u[..., None] * d).norm(dim=-1)
-            dist = torch.where((rxs == 0) | (t > 0.5) | (t < -0.5) | (u < 0), max_range, dist)
-        own = (it[None, :] == obs[:, None])[None, :, :, None]  # [1, M, T, 1]
-        dist = torch.where(own, max_range, dist)
-        best = torch.minimum(best, dist.min(2).values)
-    return best

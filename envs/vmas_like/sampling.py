@@ -2,13 +2,13 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import math
+from dataclasses import dataclass
 
 import torch
 
-from .physics import BodyState, WorldConfig, agent, cast_rays
+from .lidar import cast_rays
+from .physics import BodyState, WorldConfig, agent
 from .task import VmasTask
 
 _NEIGHBORS = ((1, 0), (-1, 0), (0, 1), (0, -1), (-1, -1), (1, -1), (-1, 1), (1, 1))
