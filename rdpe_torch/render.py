@@ -34,6 +34,10 @@ VIRIDIS = torch.tensor(
 )
 
 
+BLENDS = ("opaque", "additive")
+"""The renderer's blend modes (see :class:`Renderer`)."""
+
+
 def colormap(values: Tensor) -> Tensor:
     """Viridis colors ``[..., 3]`` uint8 of values in [0, 1] (clamped)."""
     t = values.clamp(0, 1) * (len(VIRIDIS) - 1)
@@ -84,6 +88,10 @@ class Renderer:
             :func:`rdpe_torch.visuals.bond_pairs`), in the mean colour of their two ends.
         legend: draw the colouring's legend in the top-left corner (type swatches with their
             numbers, or the colormap bar with its low and high values).
+        blend: ``"opaque"`` (the z-buffer: the nearest particle's colour wins each pixel) or
+            ``"additive"`` (glow: each pixel is the background, lines included, plus the sum of the
+            colours of every particle covering it, clipped to 255 per channel; integer sums, so
+            deterministic on every device and independent of the drawing order).
 
     ``color_by="index"`` colours particle ``i`` with palette entry ``i mod 10`` (agents).
     """
@@ -109,6 +117,7 @@ class Renderer:
     bonds: bool = True
     bond_rules: tuple = ()
     legend: bool = False
+    blend: Literal["opaque", "additive"] = "opaque"
     _cache: dict = field(default_factory=dict, repr=False)
 
     def __post_init__(self) -> None:
@@ -126,6 +135,8 @@ class Renderer:
         if isinstance(self.trails, bool) or not (isinstance(self.trails, int) and (self.trails == 0 or self.trails >= 2)):
             raise ValueError(f"trails: expected 0 (none) or an int >= 2 positions per trail, got {self.trails!r}")
         self.bond_rules = tuple(self.bond_rules)
+        if self.blend not in BLENDS:
+            raise ValueError(f"blend: expected one of {BLENDS}, got {self.blend!r}")
         if self.projection not in ("orthographic", "perspective"):
             raise ValueError(f"projection: expected 'orthographic' or 'perspective', got {self.projection!r}")
 
@@ -301,12 +312,17 @@ class Renderer:
         ok = (row >= 0) & (row < h) & (col >= 0) & (col < w) & alive[..., None] & inside
         world = torch.arange(b, device=device)[:, None, None].expand_as(row)
         slot = (world * (h * w) + row * w + col)[ok]
+        flat = image.reshape(b * h * w, 3)
+        if self.blend == "additive":
+            glow = torch.zeros(b * h * w, 3, dtype=torch.int32, device=device)
+            glow.index_add_(0, slot, colors[..., None, :].expand(*row.shape, 3)[ok].to(torch.int32))
+            flat = (flat.to(torch.int32) + glow).clamp_(max=255).to(torch.uint8)
+            return flat.reshape(b, h, w, 3)
         zbuf = torch.full((b * h * w,), -1, dtype=torch.int64, device=device)
         zbuf.scatter_reduce_(0, slot, key[..., None].expand_as(row)[ok], reduce="amax")
         hit = zbuf >= 0
         winner = torch.remainder(zbuf[hit], n)
         hit_world = torch.div(hit.nonzero().squeeze(1), h * w, rounding_mode="floor")
-        flat = image.reshape(b * h * w, 3)
         flat[hit] = colors[hit_world, winner]
         return flat.reshape(b, h, w, 3)
 

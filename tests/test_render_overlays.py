@@ -3,6 +3,7 @@ palette colours, goals in their agent's colour)."""
 
 from __future__ import annotations
 
+import pytest
 import torch
 
 import rdpe_torch as rt
@@ -64,3 +65,27 @@ def test_multi_agent_frames_draw_agents_in_palette_colours_and_goals_to_match():
         assert hits >= 12, (a, hits)  # the agent's disc (radius 2.5 px) and its goal ring
     shapes = core.task.shapes(core.sim, core.task_state)
     assert [s.color for s in shapes] == [tuple(int(c) for c in TYPE_PALETTE[a]) for a in range(len(shapes))]
+
+
+def test_additive_blend_sums_overlapping_particles_and_clips():
+    from rdpe_torch import ParticleState  # noqa: PLC0415
+
+    def image(points, blend):
+        pos = torch.tensor(points, dtype=torch.float32)[None]
+        state = ParticleState(pos, torch.zeros_like(pos))
+        r = Renderer((-1, -1), (1, 1), size=(32, 32), radius=2.0, color_by=None, color=(100, 60, 200),
+                     background=(10, 10, 10), box_color=None, blend=blend)
+        return r(state)[0].to(torch.int32)
+
+    one = image([[0.0, 0.0]], "additive")
+    two = image([[0.0, 0.0], [0.0, 0.0]], "additive")
+    four = image([[0.0, 0.0]] * 4, "additive")
+    center = (16, 16)
+    assert one[center].tolist() == [110, 70, 210]  # the background plus one colour
+    assert two[center].tolist() == [210, 130, 255]  # plus two, blue clipped at 255
+    assert four[center].tolist() == [255, 250, 255]
+    assert (two >= one).all() and int((two > one).any(-1).sum()) >= 9  # the whole overlap is brighter
+    opaque = image([[0.0, 0.0], [0.0, 0.0]], "opaque")
+    assert opaque[center].tolist() == [100, 60, 200]  # the z-buffer: one colour wins
+    with pytest.raises(ValueError, match="blend"):
+        Renderer((-1, -1), (1, 1), blend="screen")
