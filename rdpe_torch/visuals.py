@@ -160,3 +160,110 @@ def legend(renderer, state: ParticleState) -> Legend:
         low = 0.0 if by == "speed" else renderer._cache.get("color_low", 0.0)
         high = renderer._cache.get("color_top", 1.0)
     return Legend("scale", by, (), float(low), float(high))
+
+
+# ----------------------------------------------------------------------------- palettes
+PALETTES: dict[str, tuple[tuple[int, int, int], ...]] = {
+    "viridis": ((68, 1, 84), (72, 40, 120), (62, 74, 137), (49, 104, 142), (38, 130, 142),
+                (31, 158, 137), (53, 183, 121), (109, 205, 89), (180, 222, 44), (253, 231, 37)),
+    "magma": ((0, 0, 4), (28, 16, 68), (79, 18, 123), (129, 37, 129), (181, 54, 122),
+              (229, 80, 100), (251, 135, 97), (254, 194, 135), (252, 253, 191)),
+    "gray": ((0, 0, 0), (255, 255, 255)),
+    "coolwarm": ((59, 76, 192), (221, 221, 221), (180, 4, 38)),
+}
+"""Colormaps as RGB control points (low to high), linearly interpolated by :func:`palette`."""
+
+
+def palette(values: Tensor, name: str = "viridis") -> Tensor:
+    """Colours ``[..., 3]`` uint8 of ``values`` in [0, 1] (clamped; NaN reads as 0) under palette
+    ``name`` (a key of :data:`PALETTES`)."""
+    if name not in PALETTES:
+        raise ValueError(f"palette: expected one of {sorted(PALETTES)}, got {name!r}")
+    stops = torch.tensor(PALETTES[name], dtype=torch.float32, device=values.device)
+    t = torch.nan_to_num(values.to(torch.float32), nan=0.0).clamp(0, 1) * (len(stops) - 1)
+    lo = t.floor().long().clamp(max=len(stops) - 2)
+    frac = (t - lo)[..., None]
+    return (stops[lo] * (1 - frac) + stops[lo + 1] * frac).round().to(torch.uint8)
+
+
+# ----------------------------------------------------------------------------- field backdrops
+AXES = "xyz"
+
+
+def field_plane(values: Tensor, axis: int | None = None, index: int = 0) -> tuple[Tensor, tuple[int, int]]:
+    """The 2D plane of one field component to draw: ``values`` ``[*resolution]`` (x first, as
+    :mod:`rdpe_torch.fields` stores them). 2D: the field itself; 3D: the slice ``index`` along
+    ``axis`` (0, 1, 2 = x, y, z). Returns ``(plane [n_a, n_b], (a, b))``, the plane's two axes
+    in increasing order."""
+    if values.dim() == 2:
+        return values, (0, 1)
+    if values.dim() != 3:
+        raise ValueError(f"values: expected a 2D or 3D field component, got shape {tuple(values.shape)}")
+    if axis not in (0, 1, 2):
+        raise ValueError(f"axis: expected 0, 1 or 2 (x, y, z) for a 3D field, got {axis!r}")
+    n = values.shape[axis]
+    if not (isinstance(index, int) and 0 <= index < n):
+        raise ValueError(f"index: expected 0 <= index < {n} along {AXES[axis]}, got {index!r}")
+    plane = values.select(axis, index)
+    return plane, tuple(a for a in range(3) if a != axis)  # type: ignore[return-value]
+
+
+def field_image(plane: Tensor, value_range: tuple[float, float] | None = None, name: str = "viridis") -> Tensor:
+    """An RGB image ``[H, W, 3]`` uint8 of a field plane ``[n_a, n_b]``: one pixel per cell,
+    columns along axis ``a`` (increasing to the right), rows along ``b`` (increasing upward, so
+    row 0 is the highest ``b``), coloured by palette ``name`` over ``value_range`` (None: the
+    plane's min to max)."""
+    plane = plane.detach().to(torch.float32)
+    low, high = value_range if value_range is not None else (float(plane.min()), float(plane.max()))
+    unit = (plane - low) / max(high - low, 1e-12)
+    return palette(unit.T.flip(0), name)
+
+
+# ----------------------------------------------------------------------------- the spatial hash
+def occupied_cells(grid, pos: Tensor, alive: Tensor | None = None) -> Tensor:
+    """The cells of ``grid`` (a :class:`~rdpe_torch.spatial.Grid`) that hold at least one living
+    particle of ``pos`` ``[N, D]``: integer cell coordinates ``[C, D]`` (int64, unique, sorted),
+    as the spatial hash assigns them (:meth:`Grid.cell_coords`: open axes clamp, periodic wrap)."""
+    if alive is not None:
+        pos = pos[alive]
+    if pos.shape[0] == 0:
+        return torch.zeros(0, grid.dim, dtype=torch.long)
+    return torch.unique(grid.cell_coords(pos.detach()).cpu(), dim=0)
+
+
+def cell_segments(grid, cells: Tensor) -> Tensor:
+    """The outlines of ``cells`` ``[C, D]`` as line segments ``[C * E, 2, 3]`` float32 (scene
+    units; E = 4 edges a square in 2D, drawn at z = 0, or 12 a cube in 3D), the ``E`` edges of
+    cell ``c`` at rows ``c E`` to ``c E + E - 1``."""
+    dim = grid.dim
+    origin = torch.tensor(grid.origin, dtype=torch.float64)
+    size = torch.tensor(grid.cell_size, dtype=torch.float64)
+    low = origin + cells.to(torch.float64) * size  # [C, D]
+    edges = []
+    for c in range(1 << dim):
+        for a in range(dim):
+            if not (c >> a) & 1:
+                edges.append(([(c >> k) & 1 for k in range(dim)], [((c | (1 << a)) >> k) & 1 for k in range(dim)]))
+    corner = torch.tensor(edges, dtype=torch.float64)  # [E, 2, D] of 0/1
+    seg = low[:, None, None, :] + corner[None] * size  # [C, E, 2, D]
+    if dim == 2:
+        seg = torch.cat([seg, torch.zeros_like(seg[..., :1])], -1)
+    return seg.reshape(-1, 2, 3).to(torch.float32)
+
+
+# ----------------------------------------------------------------------------- additive blending (emulated)
+def additive_colors(pos: Tensor, colors: Tensor, cell: float) -> Tensor:
+    """The viewer's emulation of additive blending (viser 1.1 draws points opaque): every point
+    takes the sum, clipped to 255, of the colours ``[N, 3]`` uint8 of the points ``[N, D]`` that
+    share its cube of side ``cell`` (scene units; the point size), so a pile of k points shows k
+    times one colour. Overlaps across cube faces are not summed; the offline renderer's
+    ``blend="additive"`` is exact per pixel."""
+    if not cell > 0:
+        raise ValueError(f"cell: expected a positive size in scene units, got {cell!r}")
+    if pos.shape[0] == 0:
+        return colors
+    keys = torch.floor(pos.detach().to(torch.float64) / cell).to(torch.int64)
+    _, inverse = torch.unique(keys, dim=0, return_inverse=True)
+    sums = torch.zeros(int(inverse.max()) + 1, 3, dtype=torch.int32, device=colors.device)
+    sums.index_add_(0, inverse, colors.to(torch.int32))
+    return sums[inverse].clamp_(max=255).to(torch.uint8)

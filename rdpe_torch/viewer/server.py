@@ -18,6 +18,7 @@ from __future__ import annotations
 import socket
 import threading
 import time
+from pathlib import Path
 from typing import Any, Callable
 
 import numpy as np
@@ -25,8 +26,9 @@ import torch
 from torch import Tensor
 
 from .. import visuals
-from ..render import Renderer, VIRIDIS
-from . import panel
+from ..render import BLENDS, Renderer, VIRIDIS
+from . import overlays, panel
+from .recording import Recording, camera_angles
 
 SHAPES = {"disc": "circle", "sphere": "rounded", "sprite": "sparkle", "square": "square"}
 SCALE_LEVELS = 4  # point clouds of different point sizes stand for the scale channel
@@ -89,6 +91,15 @@ class Viewer:
         point_size: scene units (default 1/150 of the box's largest side).
         driver: an object with ``advance(steps)``, ``reset(seed)``, ``shapes()`` and ``sim``.
         presets: preset names offered in a "scene" dropdown, and ``make_preset(name) -> sim``.
+        blend: ``"opaque"`` or ``"additive"`` (glow). viser 1.1 draws points opaque with a depth
+            test and exposes no blend mode, so the viewer emulates it: each point shows the sum of
+            the colours of the points sharing its cube of side ``point_size``
+            (:func:`rdpe_torch.visuals.additive_colors`); recordings use the offline renderer's
+            exact per-pixel sum.
+        show_grid: draw the spatial hash's occupied cells (the panel toggles it).
+        field: the field drawn as a backdrop (default: the scene's first field; ``""``: none);
+            ``palette`` its colormap (a key of :data:`rdpe_torch.visuals.PALETTES`).
+        record_dir: where the panel's Record button writes its files.
         verbose: print the URL.
     """
 
@@ -96,7 +107,9 @@ class Viewer:
                  max_fps: float = 30.0, color_by: str | None = None, trails: int = 0, trail_limit: int = 5000,
                  point_size: float | None = None, shape: str = "disc", driver: Any = None,
                  presets: tuple[str, ...] = (), make_preset: Callable[[str], Any] | None = None,
-                 preset: str | None = None, max_overhead: float = 0.1, verbose: bool = True) -> None:
+                 preset: str | None = None, max_overhead: float = 0.1, blend: str = "opaque",
+                 show_grid: bool = False, field: str | None = None, palette: str = "viridis",
+                 record_dir: str = "recordings", verbose: bool = True) -> None:
         viser = _viser()
         for name, value, low in (("steps_per_frame", steps_per_frame, 1), ("trails", trails, 0),
                                  ("trail_limit", trail_limit, 1), ("port", port, 0)):
@@ -108,6 +121,17 @@ class Viewer:
             raise ValueError(f"max_fps: expected a positive number of frames per second, got {max_fps!r}")
         if shape not in SHAPES:
             raise ValueError(f"shape: expected one of {sorted(SHAPES)}, got {shape!r}")
+        if blend not in BLENDS:
+            raise ValueError(f"blend: expected one of {BLENDS}, got {blend!r}")
+        if palette not in visuals.PALETTES:
+            raise ValueError(f"palette: expected one of {sorted(visuals.PALETTES)}, got {palette!r}")
+        if field and field not in sim.scene.fields:
+            raise ValueError(f"field: the scene has no field {field!r}; it has {sorted(sim.scene.fields)}")
+        self.blend, self.show_grid, self.palette = blend, bool(show_grid), palette
+        self._field_choice = field
+        self.record_dir = record_dir
+        self.recording: Recording | None = None
+        self.last_recording: Recording | None = None
         self.driver = driver or SimDriver(sim)
         self.world, self.steps_per_frame, self.max_fps = world, steps_per_frame, float(max_fps)
         self.trail_length, self.trail_limit, self.shape = trails, trail_limit, shape
@@ -222,6 +246,11 @@ class Viewer:
         self.server.initial_camera.up = (0.0, 1.0, 0.0)
         self._clouds = [None] * SCALE_LEVELS
         self._lines: dict[str, Any] = {}
+        self._backdrop_handle = None
+        self.grid_cells: Tensor | None = None
+        names = list(sim.scene.fields)
+        choice = self._field_choice if self._field_choice is not None else (names[0] if names else "")
+        self.backdrop = overlays.Backdrop(choice, palette=self.palette) if choice else None
         self._box = self._add_lines("/box", *self._box_segments(), width=1.0)
         catcher = np.maximum(self._hi3 - self._lo3, extent * 1e-3) * 1.02
         self._catcher = scene.add_box("/mouse_plane", color=(0, 0, 0), dimensions=tuple(catcher), opacity=0.0,
@@ -307,6 +336,22 @@ class Viewer:
             bonds.on_update(lambda e: setattr(self, "show_bonds", bool(bonds.value)))
             box = gui.add_checkbox("box", self.show_box)
             box.on_update(lambda e: self.submit(lambda: self._set_box(bool(box.value))))
+            blend = gui.add_dropdown("blend", BLENDS, initial_value=self.blend,
+                                     hint="additive: glow (emulated in the browser, exact in recordings)")
+            blend.on_update(lambda e: setattr(self, "blend", blend.value))
+            has_hash = overlays.grid_of(sim) is not None
+            grid = gui.add_checkbox("hash grid cells", self.show_grid and has_hash, disabled=not has_hash,
+                                    hint="the spatial hash's occupied cells" if has_hash else "no rule reads neighbors: no hash")
+            grid.on_update(lambda e: self.submit(lambda: self._set_grid(bool(grid.value))))
+            if sim.scene.fields:
+                self._build_field_gui(gui)
+        with gui.add_folder("Record", expand_by_default=False):
+            self.record_frames = gui.add_number("frames (0: until Stop)", 90, min=0, step=1)
+            self.record_every = gui.add_number("every k steps", 1, min=1, step=1)
+            self.record_traj = gui.add_checkbox("trajectory (.npz)", False)
+            self.record_button = gui.add_button("Record")
+            self.record_button.on_click(lambda e: self.submit(self._record_button))
+            self.record_status = gui.add_markdown(f"GIF (and MP4 with imageio-ffmpeg) into `{self.record_dir}/`")
         self.sliders: dict[str, Any] = {}
         with gui.add_folder("Rules"):
             for p in panel.rule_params(sim, self.world):
@@ -324,6 +369,156 @@ class Viewer:
             clear.on_click(lambda e: self.submit(self._clear_selection))
             gui.add_markdown("Drag: orbit · right-drag: pan · wheel: zoom · click: inspect · "
                              "shift-drag / ctrl-drag: mouse left / right button (the scene's mouse inputs)")
+
+    def _build_field_gui(self, gui) -> None:
+        sim = self.sim
+        names = ("",) + tuple(sim.scene.fields)
+        current = self.backdrop.name if self.backdrop else ""
+        drop = gui.add_dropdown("field backdrop", names, initial_value=current)
+        drop.on_update(lambda e: self.submit(lambda: self._set_backdrop(name=drop.value)))
+        pal = gui.add_dropdown("palette", tuple(visuals.PALETTES), initial_value=self.palette)
+        pal.on_update(lambda e: self.submit(lambda: self._set_backdrop(palette=pal.value)))
+        if any(g.dim == 3 for g in sim.scene.fields.values()):
+            grid = sim.scene.fields[current] if current else next(iter(sim.scene.fields.values()))
+            axis = gui.add_dropdown("slice axis", ("x", "y", "z"), initial_value="z")
+            index = gui.add_slider("slice index", 0, max(max(grid.shape) - 1, 1), 1, grid.shape[-1] // 2)
+            axis.on_update(lambda e: self.submit(lambda: self._set_backdrop(axis="xyz".index(axis.value))))
+            index.on_update(lambda e: self.submit(lambda: self._set_backdrop(index=int(index.value))))
+
+    def _set_backdrop(self, **changes: Any) -> None:
+        """Change the field backdrop (``name`` "" removes it; ``palette``, ``axis``, ``index``)."""
+        name = changes.pop("name", self.backdrop.name if self.backdrop else "")
+        if "palette" in changes:
+            self.palette = changes["palette"]
+        if not name:
+            self.backdrop = None
+        else:
+            old = self.backdrop if self.backdrop and self.backdrop.name == name else overlays.Backdrop(name)
+            grid = self.sim.scene.fields[name]
+            spec = overlays.Backdrop(name, old.component, changes.get("axis", old.axis), changes.get("index", old.index),
+                                     self.palette, old.value_range)
+            if grid.dim == 3 and spec.index is not None:
+                spec.index = min(spec.index, grid.shape[spec.axis] - 1)
+            self.backdrop = spec
+        if self._backdrop_handle is not None:
+            self._backdrop_handle.remove()
+            self._backdrop_handle = None
+
+    def _set_grid(self, on: bool) -> None:
+        self.show_grid = on
+        if not on and "/hash_grid" in self._lines:
+            self._lines.pop("/hash_grid").remove()
+            self.grid_cells = None
+
+    # ------------------------------------------------------------------ recording
+    def record(self, path: str, frames: int | None = 90, *, every: int = 1, trajectory: bool = False,
+               video: bool = True, mp4: bool = True, size: tuple[int, int] = (360, 360), fps: int = 30) -> Recording:
+        """Record what the viewer shows: ``frames`` frames (None: until :meth:`stop_recording`), one
+        every ``every`` steps, drawn by the offline renderer with the viewer's current colouring,
+        trails, connection lines, blend mode, field backdrop and camera direction, written to
+        ``STEM.gif`` (and ``STEM.mp4`` where imageio-ffmpeg is installed: else the recording's
+        ``notes`` say so) and, with ``trajectory``, ``STEM.npz`` (see
+        :mod:`rdpe_torch.viewer.recording`). The viewer's loop captures the frames (start it with
+        :meth:`start` or :meth:`run`); ``recording.wait()`` blocks until the files are written.
+        ``size`` is ``(height, width)`` in pixels."""
+        if self.recording is not None and not self.recording.done.is_set():
+            raise RuntimeError("record: a recording is already running; stop_recording() ends it")
+        renderer = self.recording_renderer(size) if video or trajectory else None
+        rec = Recording(path, frames=frames, every=every, world=self.world, renderer=renderer, video=video, mp4=mp4,
+                        trajectory=trajectory, fps=fps)
+        Path(rec.stem).parent.mkdir(parents=True, exist_ok=True)
+        self.recording = self.last_recording = rec
+        return rec
+
+    def stop_recording(self) -> list[str]:
+        """End the recording in progress (if any) and write its files; returns their paths."""
+        rec, self.recording = self.recording, None
+        if rec is None:
+            return []
+        written = rec.finish()
+        self._show_recording(rec)
+        return written
+
+    def recording_renderer(self, size: tuple[int, int] = (360, 360)) -> Renderer:
+        """An offline renderer drawing what the viewer shows now (see :meth:`record`)."""
+        sim = self.sim
+        h, w = size
+        field = self.backdrop.name if self.backdrop else None
+        kw: dict[str, Any] = {"size": (int(h), int(w)), "color_by": self.renderer.color_by,
+                              "trails": self.trail_length if self.trail_length >= 2 else 0,
+                              "trail_limit": self.trail_limit, "bonds": self.show_bonds, "blend": self.blend,
+                              "legend": True, "scale_by": self.renderer.scale_by, "value_range": self.renderer.value_range}
+        if not self.show_box:
+            kw["box_color"] = None
+        if self.dim == 3:
+            position, look_at = self.server.initial_camera.position, self.server.initial_camera.look_at
+            clients = list(self.server.get_clients().values())
+            if clients:
+                position, look_at = clients[0].camera.position, clients[0].camera.look_at
+            kw["azimuth"], kw["elevation"] = camera_angles(position, look_at)
+            kw["projection"] = "perspective"
+        fit = 0.95 if self.dim == 2 else 0.8
+        kw["radius"] = max(1.0, 0.5 * self.point_size * min(h, w) * fit / self.extent)
+        renderer = Renderer.for_scene(sim, field=field, **kw)
+        if field is None:
+            renderer.field_grid = None
+        else:
+            renderer.field_component = self.backdrop.component
+        return renderer
+
+    def _record_button(self) -> None:
+        if self.recording is not None and not self.recording.done.is_set():
+            self.stop_recording()
+            return
+        frames = int(self.record_frames.value) or None
+        stamp = time.strftime("%Y%m%d-%H%M%S")
+        path = Path(self.record_dir) / f"{self.preset or 'scene'}-{stamp}.gif"
+        try:
+            self.record(str(path), frames, every=max(1, int(self.record_every.value)),
+                        trajectory=bool(self.record_traj.value))
+        except (ValueError, ImportError, RuntimeError) as err:
+            self.record_status.content = f"**not recording**: {err}"
+            return
+        self.record_button.label = "Stop"
+        self.record_status.content = "recording..."
+
+    def _capture(self) -> None:
+        """One frame of the recording in progress, when it is due (called after each advance)."""
+        rec = self.recording
+        if rec is None or not rec.due(self.steps_done):
+            return
+        rec.capture(self.sim, self.steps_done)
+        if rec.done.is_set():
+            self.recording = None
+            self._show_recording(rec)
+        elif rec.count % 10 == 1:
+            self.record_status.content = rec.describe()
+
+    def _show_recording(self, rec: Recording) -> None:
+        self.record_status.content = rec.describe()
+        self.record_button.label = "Record"
+
+    # ------------------------------------------------------------------ notebooks
+    def _repr_html_(self) -> str:
+        """The viewer inline in a Jupyter cell: an iframe on its URL."""
+        return self.iframe_html()
+
+    def iframe_html(self, height: int = 600) -> str:
+        """An ``<iframe>`` of the viewer (``height`` in pixels, the cell's full width)."""
+        if isinstance(height, bool) or not isinstance(height, int) or height < 50:
+            raise ValueError(f"height: expected an int of at least 50 pixels, got {height!r}")
+        return (f'<iframe src="{self.url}" width="100%" height="{height}" frameborder="0" '
+                f'allow="fullscreen" style="border:0"></iframe>'
+                f'<div style="font-size:11px">rdpe-torch viewer at <a href="{self.url}" target="_blank">{self.url}</a>'
+                f' (remote: ssh -N -L {self.port}:localhost:{self.port} USER@HOST)</div>')
+
+    def show_in_notebook(self, height: int = 600):
+        """Display the viewer in the current Jupyter cell (and return the HTML object)."""
+        from IPython.display import HTML, display  # noqa: PLC0415
+
+        html = HTML(self.iframe_html(height))
+        display(html)
+        return html
 
     def _python_text(self) -> str:
         return "```python\n" + (panel.python_snippet(self.sim, self.world) or "# no parameters") + "\n```"
@@ -368,7 +563,7 @@ class Viewer:
         sim = self.make_preset(name)
         self.driver = SimDriver(sim)
         self.preset, self.selected = name, None
-        self._color_by = None
+        self._color_by, self._field_choice = None, None
         self._lines = {}
         self._setup_scene()
 
@@ -435,6 +630,8 @@ class Viewer:
                 self.driver.advance(steps)
                 stepping += time.perf_counter() - t0
                 self.steps_done += steps
+                if self.recording is not None:
+                    self._capture()
                 # the frame budget: frames take at most `max_overhead` of the time (a frame costs
                 # `frame_cost`), so the simulation runs at least (1 - max_overhead) of its bare speed
                 if self.running and stepping < self.frame_cost * (1 - self.max_overhead) / self.max_overhead:
@@ -481,6 +678,8 @@ class Viewer:
         index = visible.nonzero().squeeze(1)
         pos_cpu, col_cpu = pos3[index].cpu(), colors[index].cpu()
         lvl_cpu = level[index].cpu()
+        if self.blend == "additive":
+            col_cpu = visuals.additive_colors(pos_cpu, col_cpu, self.point_size)
         self._shown_points, self._shown_index = pos_cpu, index.cpu()
         with self.server.atomic():
             for k in range(SCALE_LEVELS):
@@ -491,6 +690,10 @@ class Viewer:
                 self._cloud(k, pts, cols, size)
             self._send_lines(pos3.cpu(), colors.cpu(), alive.cpu(), one)
             self._send_shapes()
+            if self.show_grid:
+                self._send_grid()
+            if self.backdrop is not None and (self._backdrop_handle is None or self.frames_sent % 3 == 0):
+                self._send_backdrop()
             if self.selected is not None:
                 self._update_inspector()
         self.frames_sent += 1
@@ -532,6 +735,34 @@ class Viewer:
                 c = (base * fade + 12.0 * (1 - fade)).round().clamp(0, 255).to(torch.uint8)
                 pts = torch.stack([start, end], 1).numpy()
                 self._add_lines("/trails", pts, torch.stack([c, c], 1).numpy(), width=1.0)
+
+    def _send_grid(self) -> None:
+        """The spatial hash's occupied cells of the shown world, as box outlines."""
+        got = overlays.hash_cells(self.sim, self.world)
+        if got is None:
+            return
+        self.grid_cells, segments = got
+        if len(segments):
+            self._add_lines("/hash_grid", segments, np.full(segments.shape, (70, 150, 90), dtype=np.uint8)[..., :3],
+                            width=1.0)
+        elif "/hash_grid" in self._lines:
+            self._lines.pop("/hash_grid").remove()
+
+    def _send_backdrop(self) -> None:
+        """The field backdrop (a 2D field under the particles, or a 3D field's slice)."""
+        spec = self.backdrop
+        self.backdrop_image = img = overlays.backdrop_image(self.sim, self.world, spec, behind=self.extent * 1e-3)
+        handle = self._backdrop_handle
+        if handle is not None and getattr(handle, "_pose", None) == (img.position, img.wxyz, img.image.shape):
+            handle.image = img.image
+            return
+        if handle is not None:
+            handle.remove()
+        handle = self.server.scene.add_image("/backdrop", img.image, img.width, img.height, format="png",
+                                             position=img.position, wxyz=img.wxyz, cast_shadow=False,
+                                             receive_shadow=False)
+        handle._pose = (img.position, img.wxyz, img.image.shape)
+        self._backdrop_handle = handle
 
     def _send_shapes(self) -> None:
         for k, shape in enumerate(self.driver.shapes()):

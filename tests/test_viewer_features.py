@@ -1,0 +1,233 @@
+"""The viewer's recording, additive blending, hash-grid view, field backdrops and notebook form,
+without a browser (viser's server runs; nothing connects)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+import rdpe_torch as rt
+from rdpe_torch import visuals
+from rdpe_torch.render import Renderer
+from rdpe_torch.viewer import overlays
+from rdpe_torch.viewer.recording import Recording, camera_angles
+
+
+def _viewer(sim, port, **kw):
+    pytest.importorskip("viser", reason="the view extra is not installed (pip install 'rdpe-torch[view]')")
+    from rdpe_torch.viewer import Viewer  # noqa: PLC0415
+
+    return Viewer(sim, port=port, verbose=False, **kw)
+
+
+# ----------------------------------------------------------------------------- recording
+def test_record_from_the_viewer_writes_gif_mp4_and_a_trajectory(tmp_path):
+    imageio = pytest.importorskip("imageio.v2")
+    sim = rt.make("bouncing", 40, seed=1)
+    viewer = _viewer(sim, 8330, trails=4, color_by="type")
+    try:
+        viewer.start()
+        rec = viewer.record(str(tmp_path / "clip.gif"), frames=6, every=2, trajectory=True, size=(48, 64))
+        assert rec.wait(120), "the recording did not finish"
+    finally:
+        viewer.stop()
+    assert rec.renderer.trails == 4 and rec.renderer.size == (48, 64)  # the viewer's settings
+    gif = imageio.mimread(str(tmp_path / "clip.gif"))
+    assert len(gif) == 6 and gif[0].shape[:2] == (48, 64)
+    assert any(not np.array_equal(gif[0], g) for g in gif[1:])  # the balls move
+    mp4_ok = (tmp_path / "clip.mp4").exists()
+    assert mp4_ok or any("imageio-ffmpeg" in n for n in rec.notes)
+    traj = np.load(tmp_path / "clip.npz")
+    b, n, d = sim.state.pos.shape
+    assert traj["pos"].shape == (6, b, n, d) and traj["alive"].shape == (6, b, n)
+    assert traj["colors"].shape == (6, b, n, 3) and traj["colors"].dtype == np.uint8
+    assert np.all(np.diff(traj["step"]) == 2)
+    assert not np.allclose(traj["pos"][0], traj["pos"][-1])
+    # the video frames are the offline renderer's drawing of the recorded positions
+    plain = Renderer.for_scene(sim, size=(48, 64), color_by=rec.renderer.color_by, azimuth=rec.renderer.azimuth,
+                               elevation=rec.renderer.elevation, radius=rec.renderer.radius, legend=True,
+                               value_range=rec.renderer.value_range)
+    state = sim.state.replace(pos=torch.as_tensor(traj["pos"][0]), vel=sim.state.vel)
+    first = plain(state, [0])[0]
+    assert torch.equal(first, rec.images[0])  # the first frame has no trail yet
+
+
+def test_a_recording_says_when_mp4_cannot_be_written(tmp_path, monkeypatch):
+    pytest.importorskip("imageio.v2")
+    from rdpe_torch.viewer import recording  # noqa: PLC0415
+
+    real = recording.writer_modules
+
+    def no_ffmpeg(suffix=".gif"):
+        if suffix.lstrip(".") == "mp4":
+            raise ImportError("MP4 output needs imageio-ffmpeg: pip install 'rdpe-torch[viz]'")
+        return real(suffix)
+
+    monkeypatch.setattr(recording, "writer_modules", no_ffmpeg)
+    sim = rt.make("boids", 30, seed=0)
+    rec = Recording(tmp_path / "x.gif", frames=3, renderer=Renderer.for_scene(sim, size=(32, 32)))
+    for step in range(3):
+        sim.step()
+        rec.capture(sim, step)
+    assert rec.done.is_set() and rec.written == [f"{tmp_path / 'x'}.gif"]
+    assert not (tmp_path / "x.mp4").exists() and "imageio-ffmpeg" in rec.describe()
+    with pytest.raises(ValueError, match="path"):
+        Recording(tmp_path / "x.avi", frames=3, renderer=Renderer.for_scene(sim))
+    with pytest.raises(ValueError, match="frames"):
+        Recording(tmp_path / "x.gif", frames=0, renderer=Renderer.for_scene(sim))
+
+
+def test_camera_angles_invert_the_renderers_view_direction():
+    for az, el in ((30.0, 20.0), (-120.0, 45.0), (0.0, -10.0)):
+        a, e = np.radians(az), np.radians(el)
+        direction = (np.sin(a) * np.cos(e), np.sin(e), np.cos(a) * np.cos(e))
+        got = camera_angles(tuple(2 + 5 * np.asarray(direction)), (2.0, 2.0, 2.0))
+        assert got == pytest.approx((az, el))
+
+
+# ----------------------------------------------------------------------------- additive blending in the viewer
+def test_additive_emulation_sums_colours_of_points_in_one_cube():
+    pos = torch.tensor([[0.01, 0.01, 0.0], [0.02, 0.015, 0.0], [0.5, 0.5, 0.0]])
+    colors = torch.tensor([[100, 20, 200], [100, 20, 200], [100, 20, 200]], dtype=torch.uint8)
+    out = visuals.additive_colors(pos, colors, cell=0.05)
+    assert out.tolist() == [[200, 40, 255], [200, 40, 255], [100, 20, 200]]
+
+
+def test_viewer_sends_additive_colours_when_blend_is_additive():
+    sim = rt.Simulation(3, [], dim=2, bounds=1.0)
+    sim.set_state(sim.state.replace(pos=torch.tensor([[[0.0, 0.0], [0.001, 0.0], [0.6, 0.6]]])))
+    viewer = _viewer(sim, 8331, color_by="type", point_size=0.05)
+    try:
+        viewer.send_frame()
+        opaque = viewer._clouds[0].colors.copy()
+        viewer.blend = "additive"
+        viewer.send_frame()
+        glow = viewer._clouds[0].colors
+    finally:
+        viewer.stop()
+    assert (glow[:2].astype(int) > opaque[:2].astype(int)).any(-1).all()  # the overlapping pair is brighter
+    assert np.array_equal(glow[2], opaque[2])
+
+
+# ----------------------------------------------------------------------------- the hash grid's cells
+def _drawn_cells(viewer, grid):
+    edges = 4 if grid.dim == 2 else 12
+    pts = np.asarray(viewer._lines["/hash_grid"].points, dtype=np.float64).reshape(-1, edges * 2, 3)[..., : grid.dim]
+    low = pts.min(1)
+    return {tuple(c) for c in np.round((low - np.asarray(grid.origin)) / np.asarray(grid.cell_size)).astype(int).tolist()}
+
+
+@pytest.mark.parametrize("preset, dim", [("boids", 3), ("particle_life", 2)])
+def test_hash_grid_view_draws_exactly_the_occupied_cells(preset, dim):
+    sim = rt.make(preset, 300, seed=4, dim=dim)
+    sim.run(3)
+    grid = sim.search.grid
+    viewer = _viewer(sim, 8332)
+    try:
+        viewer.send_frame()
+        assert "/hash_grid" not in viewer._lines  # off by default
+        viewer._set_grid(True)
+        viewer.send_frame()
+        drawn = _drawn_cells(viewer, grid)
+    finally:
+        viewer.stop()
+    # independently: floor((x - origin) / cell), wrapped on periodic axes, clamped on open ones
+    pos = sim.state.pos[0][sim.state.alive_mask()[0]].to(torch.float64).numpy()
+    u = np.floor((pos - np.asarray(grid.origin)) / np.asarray(grid.cell_size))
+    shape = np.asarray(grid.shape)
+    u = np.where(np.asarray(grid.periodic), np.mod(u, shape), u)
+    u = np.clip(u, 0, shape - 1).astype(int)
+    expected = {tuple(c) for c in u.tolist()}
+    assert drawn == expected and len(expected) > 5
+
+
+def test_occupied_cells_skip_the_dead():
+    grid = rt.spatial.Grid.covering(0.25, -1.0, 1.0, dim=2)
+    pos = torch.tensor([[-0.9, -0.9], [0.1, 0.1], [0.12, 0.13], [0.9, 0.9]])
+    alive = torch.tensor([True, True, True, False])
+    cells = visuals.occupied_cells(grid, pos, alive)
+    assert [tuple(c) for c in cells.tolist()] == sorted({tuple(c) for c in grid.cell_coords(pos[:3]).tolist()})
+    assert len(cells) == 2
+
+
+def test_hash_grid_of_a_scene_without_neighbor_rules_is_none():
+    assert overlays.hash_cells(rt.Simulation(10, [], dim=2), 0) is None
+
+
+# ----------------------------------------------------------------------------- field backdrops
+def test_field_image_is_oriented_and_coloured_by_the_palette():
+    plane = torch.arange(12, dtype=torch.float32).reshape(4, 3)  # [x 4, y 3]: value = 3 x + y
+    image = visuals.field_image(plane, (0.0, 11.0), "gray")
+    assert image.shape == (3, 4, 3)
+    # columns along x, row 0 the highest y
+    expected = np.round(255 * (3 * np.arange(4)[None, :] + np.arange(3)[::-1, None]) / 11).astype(np.uint8)
+    assert np.array_equal(image[..., 0].numpy(), expected)
+    with pytest.raises(ValueError, match="palette"):
+        visuals.palette(torch.zeros(2), "rainbow")
+
+
+def test_backdrop_of_a_2d_field_lies_under_the_particles():
+    sim = rt.make("slime_mold", 50, seed=0)
+    grid = sim.scene.fields["trail"]
+    nx, ny = grid.shape
+    ramp = torch.linspace(0, 1, nx)[:, None].expand(nx, ny)  # grows along x
+    fields = {"trail": ramp[None, None].clone()}
+    sim.set_state(sim.state.replace(fields=fields))
+    viewer = _viewer(sim, 8333)
+    try:
+        viewer.send_frame()
+        img = viewer.backdrop_image
+        sent = viewer._backdrop_handle._image
+    finally:
+        viewer.stop()
+    assert np.array_equal(sent, img.image) and img.image.shape == (ny, nx, 3)
+    viridis = visuals.palette(torch.tensor([0.0, 1.0])).numpy()
+    assert np.array_equal(img.image[0, 0], viridis[0]) and np.array_equal(img.image[0, -1], viridis[1])
+    assert img.position[2] < 0 and (img.width, img.height) == (2.0, 2.0)
+    # viser's image plane: local x (columns) -> world +x, local y (rows, downward) -> world -y
+    rot = _matrix(img.wxyz)
+    assert np.allclose(rot[:, 0], [1, 0, 0]) and np.allclose(rot[:, 1], [0, -1, 0])
+
+
+def test_backdrop_of_a_3d_field_is_the_chosen_slice():
+    sim = rt.make("pheromone_trails", 40, seed=0, dim=3)
+    grid = sim.scene.fields["pheromone"]
+    n = grid.shape
+    x, y, z = torch.meshgrid(*(torch.arange(k, dtype=torch.float32) for k in n), indexing="ij")
+    sim.set_state(sim.state.replace(fields={"pheromone": (x + 1000 * y + 1e6 * z)[None, None]}))
+    spec = overlays.Backdrop("pheromone", axis=1, index=7, palette="gray", value_range=(0.0, 1e6 * n[2]))
+    img = overlays.backdrop_image(sim, 0, spec)
+    assert img.axes == (0, 2) and img.image.shape == (n[2], n[0], 3)
+    expected = visuals.field_image((x + 1000 * y + 1e6 * z)[:, 7, :], spec.value_range, "gray").numpy()
+    assert np.array_equal(img.image, expected)
+    assert img.image[0, 0, 0] > img.image[-1, 0, 0]  # row 0 is the highest z
+    cell = (grid.upper[1] - grid.lower[1]) / n[1]
+    assert img.position[1] == pytest.approx(grid.lower[1] + 7.5 * cell)
+    rot = _matrix(img.wxyz)
+    assert np.allclose(rot[:, 0], [1, 0, 0]) and np.allclose(rot[:, 1], [0, 0, -1])
+    with pytest.raises(ValueError, match="index"):
+        overlays.backdrop_image(sim, 0, overlays.Backdrop("pheromone", axis=0, index=n[0]))
+
+
+def _matrix(wxyz):
+    w, x, y, z = wxyz
+    return np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+                     [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+                     [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]])
+
+
+# ----------------------------------------------------------------------------- notebooks
+def test_notebook_form_is_an_iframe_on_the_viewer_url():
+    viewer = _viewer(rt.make("boids", 20), 8334)
+    try:
+        html = viewer._repr_html_()
+        assert f'<iframe src="{viewer.url}"' in html and 'width="100%"' in html and 'height="600"' in html
+        assert f"ssh -N -L {viewer.port}:localhost:{viewer.port}" in html
+        assert 'height="300"' in viewer.iframe_html(300)
+        with pytest.raises(ValueError, match="height"):
+            viewer.iframe_html(0)
+        pytest.importorskip("IPython")
+        assert viewer.show_in_notebook(400).data == viewer.iframe_html(400)
+    finally:
+        viewer.stop()
