@@ -1,13 +1,25 @@
-"""How much the live viewer costs the simulation it shows, and the frame rate it reaches.
+"""How much the live viewer slows the simulation it shows, and the frame rate it reaches.
 
-For a preset at N particles on one device: (1) bare ``sim.run(1)`` steps per second; (2) the
-viewer's loop with a frame sent after every step (no frame cap): steps = frames per second;
-(3) the viewer at its default cap (30 frames/s) with the steps per frame that the bare rate
-allows. With ``--browser`` a headless Chromium (Debian's chromium + chromium-driver) is
-connected, so the frames are really serialized and sent; without one viser still builds and
-buffers every message.
+For a preset at N particles on one device, alternating segments of ``--seconds`` each,
+``--repeats`` times:
 
-    python benchmarks/viewer_fps.py --device cpu --n 10000 --seconds 10 [--browser]
+- **bare**: ``sim.run(1)`` in a loop (the viewer's server is up, its loop is not running);
+- **viewed**: the viewer's own loop (free-running: ``max_fps`` frames/s at most, frames within
+  its ``max_overhead`` budget, steps_per_frame 1), with a client receiving every frame.
+
+The client (``--client``): ``ws`` (default) is a separate process that connects to viser's
+websocket like a browser and reads every message (a remote browser: the frames are serialized,
+compressed and sent, but nothing is drawn on this machine); ``browser`` is headless Chromium
+(Debian's chromium + chromium-driver) on this machine, whose software WebGL then competes with
+the simulation for the CPU; ``none`` connects nothing (viser still builds every message).
+
+The slowdown is ``1 - viewed / bare`` steps per second per pair of neighbouring segments; the
+report gives the median over the pairs (and the medians of each). On a shared machine the
+wall-clock rates swing with the other jobs, so the report also gives the CPU overhead: the
+process's CPU time per step viewed over bare, minus 1 (every thread of the process, viser's
+included; the ws client's own process is not counted). Run it with one torch thread on a CPU:
+
+    python benchmarks/viewer_fps.py --preset bouncing --n 10000 --seconds 4 --repeats 5
     python benchmarks/viewer_fps.py --device cuda --n 100000 --out DIR
 """
 
@@ -16,8 +28,9 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import statistics
+import subprocess
 import sys
-import threading
 import time
 from pathlib import Path
 
@@ -26,78 +39,157 @@ import torch
 import rdpe_torch as rt
 from rdpe_torch.viewer import Viewer
 
+WS_CLIENT = r"""
+import sys, time
+from websockets.sync.client import connect
+url, proto = sys.argv[1], sys.argv[2]
+frames = nbytes = 0
+import msgspec
+camera = {"type": "ViewerCameraMessage", "wxyz": [1.0, 0.0, 0.0, 0.0], "position": [0.0, 0.0, 3.0], "fov": 1.0,
+          "near": 0.01, "far": 100.0, "image_height": 700, "image_width": 1000, "look_at": [0.0, 0.0, 0.0],
+          "up_direction": [0.0, 1.0, 0.0]}
+with connect(url, subprotocols=[proto], max_size=None, open_timeout=30) as ws:
+    ws.send(msgspec.msgpack.encode(camera))  # viser counts a client once it reports its camera
+    print("connected", flush=True)
+    try:
+        while True:
+            msg = ws.recv()
+            frames += 1
+            nbytes += len(msg)
+    except Exception:
+        pass
+print(f"received {frames} messages, {nbytes} bytes", flush=True)
+"""
+
 
 def _sync(device: torch.device) -> None:
     if device.type == "cuda":
         torch.cuda.synchronize()
 
 
-def bare(sim, seconds: float) -> float:
-    sim.run(5)
+def bare(sim, seconds: float) -> dict:
+    """Steps per second of ``sim.run(1)``, and process CPU milliseconds per step."""
+    sim.run(2)
     _sync(sim.device)
-    t0, steps = time.perf_counter(), 0
+    t0, c0, steps = time.perf_counter(), time.process_time(), 0
     while time.perf_counter() - t0 < seconds:
         sim.run(1)
         steps += 1
     _sync(sim.device)
-    return steps / (time.perf_counter() - t0)
+    return {"steps_per_s": steps / (time.perf_counter() - t0), "cpu_ms_per_step": (time.process_time() - c0) / steps * 1e3}
 
 
-def viewed(sim, seconds: float, max_fps: float, steps_per_frame: int, browser: bool, port: int) -> dict:
-    viewer = Viewer(sim, port=port, verbose=False, max_fps=max_fps, steps_per_frame=steps_per_frame)
-    driver = None
-    if browser:
+def viewed(viewer: Viewer, seconds: float, warmup: float = 0.5) -> dict:
+    """Steps and frames per second of the viewer's loop over ``seconds`` (after ``warmup``)."""
+    viewer.start()
+    time.sleep(warmup)
+
+    def mark():
+        return (viewer.steps_done, viewer.frames_sent, time.perf_counter(), time.process_time(),
+                viewer.stepping_seconds, viewer.frame_seconds, viewer.sender_cpu_seconds)
+
+    s0, f0, t0, c0, st0, fr0, se0 = mark()
+    time.sleep(seconds)
+    s1, f1, t1, c1, st1, fr1, se1 = mark()
+    viewer.stop_loop()
+    wall = t1 - t0
+    return {"steps_per_s": (s1 - s0) / wall, "frames_per_s": (f1 - f0) / wall,
+            "cpu_ms_per_step": (c1 - c0) / max(s1 - s0, 1) * 1e3,
+            # the loop's own split of its time: stepping, frames, and viser's sender (CPU)
+            "loop_share_frames": (fr1 - fr0) / wall, "sender_cpu_share": (se1 - se0) / wall,
+            "frame_ms": (fr1 - fr0) / max(f1 - f0, 1) * 1e3, "sender_cpu_ms_per_frame": (se1 - se0) / max(f1 - f0, 1) * 1e3}
+
+
+def connect(viewer: Viewer, kind: str):
+    """Connect a client of ``kind`` (see the module docstring); returns a closer."""
+    if kind == "none":
+        return lambda: None
+    if kind == "ws":
+        import viser  # noqa: PLC0415
+
+        proc = subprocess.Popen([sys.executable, "-c", WS_CLIENT, f"ws://127.0.0.1:{viewer.port}",
+                                 f"viser-v{viser.__version__}"], stdout=subprocess.PIPE, text=True,
+                                env={**os.environ, "OMP_NUM_THREADS": "1"})
+        assert proc.stdout.readline().strip() == "connected"
+        _wait(lambda: len(viewer.server.get_clients()) == 1)
+
+        def close() -> None:
+            proc.terminate()
+            proc.wait(timeout=10)
+        return close
+    if kind == "browser":
         sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
-        from browser import open_browser, wait_for  # noqa: PLC0415
+        from browser import open_browser  # noqa: PLC0415
 
         driver = open_browser(viewer.url, 1000, 700)
-        viewer.start()
-        wait_for(lambda: len(viewer.server.get_clients()) == 1, timeout=60)
-        time.sleep(2)
-        s0, f0, t0 = viewer.steps_done, viewer.frames_sent, time.perf_counter()
-        time.sleep(seconds)
-        s1, f1, t1 = viewer.steps_done, viewer.frames_sent, time.perf_counter()
-    else:
-        viewer.start()
-        time.sleep(1)
-        s0, f0, t0 = viewer.steps_done, viewer.frames_sent, time.perf_counter()
-        time.sleep(seconds)
-        s1, f1, t1 = viewer.steps_done, viewer.frames_sent, time.perf_counter()
-    if driver is not None:
-        driver.quit()
-    viewer.stop()
-    return {"steps_per_s": (s1 - s0) / (t1 - t0), "frames_per_s": (f1 - f0) / (t1 - t0)}
+        _wait(lambda: len(viewer.server.get_clients()) == 1, 60)
+        return driver.quit
+    raise ValueError(f"--client: expected none, ws or browser, got {kind!r}")
+
+
+def _wait(predicate, timeout: float = 30.0) -> None:
+    end = time.monotonic() + timeout
+    while not predicate():
+        if time.monotonic() > end:
+            raise TimeoutError("the client did not connect")
+        time.sleep(0.05)
 
 
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--preset", default="boids")
+    parser.add_argument("--preset", default="bouncing")
     parser.add_argument("--n", type=int, default=10000)
     parser.add_argument("--device", default="cpu")
     parser.add_argument("--threads", type=int, default=1)
-    parser.add_argument("--seconds", type=float, default=10.0)
-    parser.add_argument("--browser", action="store_true")
+    parser.add_argument("--seconds", type=float, default=4.0)
+    parser.add_argument("--repeats", type=int, default=5)
+    parser.add_argument("--client", default="ws", choices=("none", "ws", "browser"))
+    parser.add_argument("--max-fps", type=float, default=30.0)
+    parser.add_argument("--max-overhead", type=float, default=0.1)
+    parser.add_argument("--color-by", default=None)
     parser.add_argument("--port", type=int, default=8700)
     parser.add_argument("--out", default=None)
     args = parser.parse_args(argv)
     torch.set_num_threads(args.threads)
     sim = rt.make(args.preset, args.n, seed=0, device=args.device)
-    base = bare(sim, args.seconds)
-    every = viewed(sim, args.seconds, 1e6, 1, args.browser, args.port)
-    k = max(1, round(base / 30))
-    capped = viewed(sim, args.seconds, 30.0, k, args.browser, args.port)
+    viewer = Viewer(sim, port=args.port, verbose=False, max_fps=args.max_fps, max_overhead=args.max_overhead,
+                    color_by=args.color_by)
+    close = connect(viewer, args.client)
+    rows = []
+    try:
+        bare(sim, 1.0)  # warm up
+        for _ in range(args.repeats):
+            b = bare(sim, args.seconds)
+            v = viewed(viewer, args.seconds)
+            rows.append({"bare_steps_per_s": b["steps_per_s"], "bare_cpu_ms_per_step": b["cpu_ms_per_step"], **v,
+                         "slowdown": 1 - v["steps_per_s"] / b["steps_per_s"],
+                         "cpu_overhead": v["cpu_ms_per_step"] / b["cpu_ms_per_step"] - 1})
+            print(json.dumps(rows[-1]), flush=True)
+    finally:
+        close()
+        viewer.stop()
     result = {
         "preset": args.preset, "n": args.n, "device": str(sim.device), "threads": args.threads,
         "gpu": torch.cuda.get_device_name() if sim.device.type == "cuda" else None,
-        "load": os.getloadavg(), "browser": args.browser,
-        "bare_steps_per_s": base,
-        "frame_every_step": every, "frame_every_step_slowdown": 1 - every["steps_per_s"] / base,
-        "capped_30fps": {**capped, "steps_per_frame": k}, "capped_slowdown": 1 - capped["steps_per_s"] / base,
+        "cpu_count": os.cpu_count(), "load_before_after": os.getloadavg(), "client": args.client,
+        "max_fps": args.max_fps, "max_overhead": args.max_overhead, "color_by": viewer.renderer.color_by,
+        "seconds": args.seconds, "repeats": args.repeats,
+        "median_bare_steps_per_s": statistics.median(r["bare_steps_per_s"] for r in rows),
+        "median_viewed_steps_per_s": statistics.median(r["steps_per_s"] for r in rows),
+        "median_frames_per_s": statistics.median(r["frames_per_s"] for r in rows),
+        "median_slowdown": statistics.median(r["slowdown"] for r in rows),
+        "median_cpu_overhead": statistics.median(r["cpu_overhead"] for r in rows),
+        "median_loop_share_frames": statistics.median(r["loop_share_frames"] for r in rows),
+        "median_sender_cpu_share": statistics.median(r["sender_cpu_share"] for r in rows),
+        "median_frame_ms": statistics.median(r["frame_ms"] for r in rows),
+        "median_sender_cpu_ms_per_frame": statistics.median(r["sender_cpu_ms_per_frame"] for r in rows),
+        "rows": rows,
     }
-    print(json.dumps(result, indent=1))
+    print(json.dumps({k: v for k, v in result.items() if k != "rows"}, indent=1))
     if args.out:
         Path(args.out).mkdir(parents=True, exist_ok=True)
-        (Path(args.out) / f"viewer_fps_{sim.device.type}_{args.n}.json").write_text(json.dumps(result, indent=1))
+        (Path(args.out) / f"viewer_fps_{sim.device.type}_{args.preset}_{args.n}_{args.client}.json").write_text(
+            json.dumps(result, indent=1))
     return 0
 
 

@@ -47,6 +47,21 @@ def colormap(values: Tensor) -> Tensor:
     return (cmap[lo] * (1 - frac) + cmap[lo + 1] * frac).round().to(torch.uint8)
 
 
+_TABLES: dict[str, Tensor] = {}
+
+
+def colormap_table(values: Tensor) -> Tensor:
+    """:func:`colormap` through a 256-entry table: each value is rounded to the nearest of 256
+    levels (colours within one table step, at most 3 of 255 per channel, of the interpolated
+    ones; NaN reads as 0), about twice as fast."""
+    key = str(values.device)
+    table = _TABLES.get(key)
+    if table is None:
+        table = _TABLES[key] = colormap(torch.linspace(0, 1, 256, device=values.device))
+    index = (values * 255).nan_to_num_(nan=0.0).clamp_(0, 255).round_().long()
+    return table[index]
+
+
 def _rotation(azimuth: float, elevation: float) -> Tensor:
     """World -> camera rotation (float64 [3, 3]): turn about +y by azimuth, then tilt by elevation."""
     a, e = math.radians(azimuth), math.radians(elevation)
@@ -88,6 +103,7 @@ class Renderer:
             :func:`rdpe_torch.visuals.bond_pairs`), in the mean colour of their two ends.
         legend: draw the colouring's legend in the top-left corner (type swatches with their
             numbers, or the colormap bar with its low and high values).
+        fast_colors: colour scales through :func:`colormap_table` (256 levels; the live viewer).
         blend: ``"opaque"`` (the z-buffer: the nearest particle's colour wins each pixel) or
             ``"additive"`` (glow: each pixel is the background, lines included, plus the sum of the
             colours of every particle covering it, clipped to 255 per channel; integer sums, so
@@ -118,6 +134,7 @@ class Renderer:
     bond_rules: tuple = ()
     legend: bool = False
     blend: Literal["opaque", "additive"] = "opaque"
+    fast_colors: bool = False
     _cache: dict = field(default_factory=dict, repr=False)
 
     def __post_init__(self) -> None:
@@ -236,7 +253,7 @@ class Renderer:
             low, high = self.value_range
         else:
             low, high = self._robust_range(values, low)
-        return colormap((values - low) / max(high - low, 1e-12))
+        return (colormap_table if self.fast_colors else colormap)((values - low) / max(high - low, 1e-12))
 
     def _robust_range(self, values: Tensor, low: float | None) -> tuple[float, float]:
         """A colour scale that one outlier cannot set and that does not flicker: the 1st and 99th

@@ -59,6 +59,13 @@ def bond_pairs(rules: Sequence, state: ParticleState, world: int = 0) -> Tensor:
     return pairs[alive[pairs[:, 0]] & alive[pairs[:, 1]]]
 
 
+def has_bonds(rules: Sequence) -> bool:
+    """Whether any of ``rules`` (nested ones included) is a bond rule :func:`bond_pairs` reads."""
+    from .rules import bonds as B  # noqa: PLC0415
+
+    return any(isinstance(r, (B.BondSprings, B.Bond, B.ChainSprings, B.RadialSprings)) for r in _walk(rules))
+
+
 def _walk(rules: Sequence):
     """Every rule, and the rules nested in rule fields (``Typed(rule=...)``, lists of rules)."""
     import dataclasses  # noqa: PLC0415

@@ -89,3 +89,12 @@ def test_additive_blend_sums_overlapping_particles_and_clips():
     assert opaque[center].tolist() == [100, 60, 200]  # the z-buffer: one colour wins
     with pytest.raises(ValueError, match="blend"):
         Renderer((-1, -1), (1, 1), blend="screen")
+
+
+def test_colormap_table_is_within_one_step_of_the_colormap():
+    from rdpe_torch.render import colormap, colormap_table  # noqa: PLC0415
+
+    x = torch.rand(5000, generator=torch.Generator().manual_seed(0)) * 1.2 - 0.1
+    assert int((colormap_table(x).int() - colormap(x).int()).abs().max()) <= 3
+    assert torch.equal(colormap_table(torch.tensor([0.0, 1.0])), colormap(torch.tensor([0.0, 1.0])))
+    assert colormap_table(torch.tensor([float("nan")])).tolist() == [[68, 1, 84]]

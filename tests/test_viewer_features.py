@@ -3,6 +3,8 @@ without a browser (viser's server runs; nothing connects)."""
 
 from __future__ import annotations
 
+import time
+
 import numpy as np
 import pytest
 import torch
@@ -231,3 +233,76 @@ def test_notebook_form_is_an_iframe_on_the_viewer_url():
         assert viewer.show_in_notebook(400).data == viewer.iframe_html(400)
     finally:
         viewer.stop()
+
+
+# ----------------------------------------------------------------------------- frames and their cost
+def test_frames_show_only_living_scaled_particles_and_clicks_map_back():
+    sim = rt.make("fire", 300, seed=1)
+    sim.run(5)
+    alive = sim.state.alive_mask().clone()
+    alive[0, ::3] = False  # a third of the slots dead
+    sim.set_state(sim.state.replace(alive=alive))
+    viewer = _viewer(sim, 8335)
+    try:
+        viewer.send_frame()
+        shown = alive[0] & (sim.state.get("scale")[0] > 0)
+        sent = sum(len(c.points) for c in viewer._clouds if c is not None)
+        assert sent == int(shown.sum()) and viewer._shown_index.tolist() == shown.nonzero().squeeze(1).tolist()
+        target = int(shown.nonzero()[5])
+        p = sim.state.pos[0, target].tolist()
+        click = type("Click", (), {"ray_origin": (p[0], p[1], p[2] + 3.0), "ray_direction": (0.0, 0.0, -1.0)})()
+        viewer._on_click(click)
+        viewer._commands.pop(0)()
+        assert viewer.selected is not None and bool(shown[viewer.selected])
+        got = sim.state.pos[0, viewer.selected]
+        assert float((got[:2] - sim.state.pos[0, target, :2]).norm()) < 0.02  # the particle on that ray
+    finally:
+        viewer.stop()
+
+
+def test_other_threads_cpu_sees_a_busy_thread():
+    import threading  # noqa: PLC0415
+
+    from rdpe_torch.viewer.server import _other_threads_cpu  # noqa: PLC0415
+
+    stop = threading.Event()
+
+    def busy():
+        while not stop.is_set():
+            pass
+
+    t0 = _other_threads_cpu()
+    worker = threading.Thread(target=busy, daemon=True)
+    worker.start()
+    time.sleep(0.4)
+    t1 = _other_threads_cpu()
+    stop.set()
+    worker.join(timeout=5)
+    assert t1 - t0 > 0.1  # the busy thread's CPU time (it shares the GIL with this one)
+
+
+def test_the_frame_budget_counts_the_cpu_of_the_sending_threads():
+    import threading  # noqa: PLC0415
+
+    sim = rt.make("boids", 50, seed=0)
+    viewer = _viewer(sim, 8336)
+    stop = threading.Event()
+
+    def sender():  # stands for viser's thread serializing and sending frames
+        while not stop.is_set():
+            pass
+
+    worker = threading.Thread(target=sender, daemon=True)
+    try:
+        viewer.start()
+        time.sleep(0.3)
+        worker.start()
+        time.sleep(0.8)
+        viewer.stop_loop()
+    finally:
+        stop.set()
+        worker.join(timeout=5)
+        viewer.stop()
+    assert viewer.sender_cpu_seconds > 0.1
+    wall_per_frame = viewer.frame_seconds / viewer.frames_sent
+    assert viewer.frame_cost > 2 * wall_per_frame  # the budget charges the sender's CPU to the frames

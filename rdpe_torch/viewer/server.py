@@ -84,7 +84,10 @@ class Viewer:
         max_overhead: the share of the loop's time that frames may take (default 0.1): after a
             frame that cost ``c`` seconds the loop steps for at least ``c (1 - s) / s`` seconds
             before the next, so the simulation keeps ``1 - s`` of its speed however slow frames
-            are (on a busy CPU frames then come less often). 1 sends every ``steps_per_frame``.
+            are (on a busy CPU frames then come less often). ``c`` is the frame's time in the loop
+            plus the CPU time viser's threads spent serializing and sending since the previous
+            frame (on a CPU they share the cores with the simulation). 1 sends every
+            ``steps_per_frame``.
         color_by: as :class:`~rdpe_torch.render.Renderer` (default: the scene's colours, else type,
             else speed).
         trails: positions per trail (0: none); ``trail_limit`` particles get one.
@@ -144,6 +147,9 @@ class Viewer:
         self.frames_sent = 0
         self.steps_done = 0
         self.frame_cost = 0.0
+        self.stepping_seconds = 0.0  # wall time in driver.advance, in all
+        self.frame_seconds = 0.0  # wall time building and queueing frames, in all
+        self.sender_cpu_seconds = 0.0  # CPU time of the process's other threads (viser's sender), in all
         if not 0 < max_overhead <= 1:
             raise ValueError(f"max_overhead: expected a fraction in (0, 1], got {max_overhead!r}")
         self.max_overhead = float(max_overhead)
@@ -192,10 +198,23 @@ class Viewer:
         return self
 
     def stop(self) -> None:
+        """Stop stepping and serving (a recording in progress is written first)."""
         self._stop.set()
         if self._thread is not None:
             self._thread.join(timeout=10)
+        if self.recording is not None:
+            self.stop_recording()
         self.server.stop()
+
+    def stop_loop(self) -> None:
+        """Stop the background loop that :meth:`start` began, keeping the server up (``start``
+        resumes it)."""
+        if self._thread is None:
+            return
+        self._stop.set()
+        self._thread.join(timeout=10)
+        self._thread = None
+        self._stop.clear()
 
     def submit(self, fn: Callable[[], None]) -> None:
         """Run ``fn`` in the loop's thread, between steps."""
@@ -218,7 +237,7 @@ class Viewer:
     # ------------------------------------------------------------------ scene setup
     def _setup_scene(self) -> None:
         sim = self.sim
-        self.renderer = Renderer.for_scene(sim)
+        self.renderer = Renderer.for_scene(sim, fast_colors=True)
         self.renderer.field_grid = None
         if self._color_by is not None:
             self.renderer.color_by = self._color_by
@@ -248,6 +267,7 @@ class Viewer:
         self._lines: dict[str, Any] = {}
         self._backdrop_handle = None
         self.grid_cells: Tensor | None = None
+        self._has_bonds = visuals.has_bonds(sim.rules)
         names = list(sim.scene.fields)
         choice = self._field_choice if self._field_choice is not None else (names[0] if names else "")
         self.backdrop = overlays.Backdrop(choice, palette=self.palette) if choice else None
@@ -595,7 +615,7 @@ class Viewer:
     def _on_click(self, event) -> None:
         index = panel.pick(self._shown_points, torch.tensor(event.ray_origin), torch.tensor(event.ray_direction))
         if index is not None:
-            chosen = int(self._shown_index[index])
+            chosen = index if self._shown_index is None else int(self._shown_index[index])
             self.submit(lambda: self._select(chosen))
 
     def _select(self, index: int) -> None:
@@ -619,6 +639,7 @@ class Viewer:
     def _loop(self) -> None:
         next_frame = 0.0
         stepping = 0.0  # seconds spent stepping since the last frame
+        other = _other_threads_cpu()
         while not self._stop.is_set():
             while self._commands:
                 self._commands.pop(0)()
@@ -628,12 +649,15 @@ class Viewer:
                 self._step_once = max(0, self._step_once - 1)
                 t0 = time.perf_counter()
                 self.driver.advance(steps)
-                stepping += time.perf_counter() - t0
+                spent = time.perf_counter() - t0
+                stepping += spent
+                self.stepping_seconds += spent
                 self.steps_done += steps
                 if self.recording is not None:
                     self._capture()
                 # the frame budget: frames take at most `max_overhead` of the time (a frame costs
-                # `frame_cost`), so the simulation runs at least (1 - max_overhead) of its bare speed
+                # `frame_cost`: its wall time here plus the CPU time viser's threads spent since the
+                # previous frame), so the simulation runs at least (1 - max_overhead) of its bare speed
                 if self.running and stepping < self.frame_cost * (1 - self.max_overhead) / self.max_overhead:
                     continue
             now = time.monotonic()
@@ -645,50 +669,65 @@ class Viewer:
             t0 = time.perf_counter()
             self.send_frame()
             cost = time.perf_counter() - t0
+            self.frame_seconds += cost
+            now_other = _other_threads_cpu()
+            sender = max(0.0, now_other - other)  # serializing and sending the previous frames
+            other = now_other
+            self.sender_cpu_seconds += sender
+            cost += sender
             self.frame_cost = cost if self.frames_sent <= 2 else 0.8 * self.frame_cost + 0.2 * cost
             stepping = 0.0
             next_frame = max(now, next_frame) + period
 
     def send_frame(self) -> None:
-        """Send the current state of the shown world (particles, lines, inspector, status)."""
+        """Send the current state of the shown world (particles, lines, inspector, status).
+
+        Per frame the particles cost one device-to-host copy: float16 positions and uint8 colours
+        packed into one ``[M, 9]`` byte buffer (M = the particles shown; every slot where the
+        scene has no ``alive`` or ``scale`` channel, so no mask and no sync is needed to choose
+        them). Lines copy what they need only when they are drawn; viser skips arrays that did not
+        change (type colours of a still scene)."""
         sim = self.sim
         w = self.world
         state = sim.state
-        one = state.select_worlds(torch.tensor([w], device=state.device))
+        one = state if state.pos.shape[0] == 1 else state.select_worlds(torch.tensor([w], device=state.device))
         pos = one.pos[0].detach()
-        alive = one.alive_mask()[0]
-        if self.frames_sent % 10 and self.renderer.value_range is None and "color_top" in self.renderer._cache:
-            self.renderer.value_range = (self.renderer._cache.get("color_low", 0.0), self.renderer._cache["color_top"])
-            colors = self.renderer.colors(one)[0]  # the last robust range, kept for 10 frames
-            self.renderer.value_range = None
-        else:
-            colors = self.renderer.colors(one)[0]
+        colors = self._frame_colors(one)
         scale = one.get("scale") if self.renderer.scale_by == "scale" else None
-        visible = alive.clone()
-        level = torch.ones_like(alive, dtype=torch.long)
-        top = 1.0
-        if scale is not None and scale.dim() == 2:
-            s = scale[0].detach().to(torch.float32)
-            visible &= s > 0
-            top = max(float(s.max()), 1e-12) if s.numel() else 1.0
-            level = (s / top * SCALE_LEVELS).ceil().long().clamp(1, SCALE_LEVELS)
+        scaled = scale is not None and scale.dim() == 2
         pos3 = pos.to(torch.float32)
         if self.dim == 2:
             pos3 = torch.cat([pos3, torch.zeros_like(pos3[:, :1])], 1)
-        index = visible.nonzero().squeeze(1)
-        pos_cpu, col_cpu = pos3[index].cpu(), colors[index].cpu()
-        lvl_cpu = level[index].cpu()
+        index = None  # every slot is shown
+        level_cpu = None
+        top = 1.0
+        if one.alive is not None or scaled:
+            visible = one.alive_mask()[0].clone()
+            if scaled:
+                size = scale[0].detach().to(torch.float32)
+                visible &= size > 0
+                top = max(float(size.max()), 1e-12) if size.numel() else 1.0
+            index = visible.nonzero().squeeze(1)
+        shown_pos, shown_col = (pos3, colors) if index is None else (pos3[index], colors[index])
+        packed = torch.cat([shown_pos.to(torch.float16).view(torch.uint8).reshape(-1, 6), shown_col], 1).cpu()
+        pts16 = packed[:, :6].contiguous().view(torch.float16)  # [M, 3]
+        col_cpu = packed[:, 6:]
+        if scaled:
+            size = scale[0].detach().to(torch.float32)[index]
+            level_cpu = (size / top * SCALE_LEVELS).ceil().long().clamp(1, SCALE_LEVELS).cpu()
         if self.blend == "additive":
-            col_cpu = visuals.additive_colors(pos_cpu, col_cpu, self.point_size)
-        self._shown_points, self._shown_index = pos_cpu, index.cpu()
+            col_cpu = visuals.additive_colors(pts16.to(torch.float32), col_cpu, self.point_size)
+        self._shown_points, self._shown_index = pts16, (None if index is None else index.cpu())
         with self.server.atomic():
-            for k in range(SCALE_LEVELS):
-                mask = lvl_cpu == k + 1
-                pts = pos_cpu[mask].numpy().astype(np.float16)
-                cols = col_cpu[mask].numpy()
-                size = self.point_size * (top * (k + 1) / SCALE_LEVELS if scale is not None else 1.0)
-                self._cloud(k, pts, cols, size)
-            self._send_lines(pos3.cpu(), colors.cpu(), alive.cpu(), one)
+            if level_cpu is None:
+                self._cloud(0, pts16.numpy(), col_cpu.numpy(), self.point_size)
+                for k in range(1, SCALE_LEVELS):
+                    self._cloud(k, pts16[:0].numpy(), col_cpu[:0].numpy(), self.point_size)
+            else:
+                for k in range(SCALE_LEVELS):
+                    mask = level_cpu == k + 1
+                    self._cloud(k, pts16[mask].numpy(), col_cpu[mask].numpy(), self.point_size * top * (k + 1) / SCALE_LEVELS)
+            self._send_lines(pos3, colors, one)
             self._send_shapes()
             if self.show_grid:
                 self._send_grid()
@@ -700,6 +739,18 @@ class Viewer:
         self._update_status()
         if self.frames_sent % 10 == 0:
             self._update_legend(one)
+
+    def _frame_colors(self, one) -> Tensor:
+        """``[N, 3]`` uint8 colours of the shown world; a colour scale's robust range (a quantile)
+        is recomputed every 10th frame and kept in between."""
+        r = self.renderer
+        if self.frames_sent % 10 and r.value_range is None and "color_top" in r._cache:
+            r.value_range = (r._cache.get("color_low", 0.0), r._cache["color_top"])
+            try:
+                return r.colors(one)[0]
+            finally:
+                r.value_range = None
+        return r.colors(one)[0]
 
     def _cloud(self, k: int, pts: np.ndarray, cols: np.ndarray, size: float) -> None:
         cloud = self._clouds[k]
@@ -715,23 +766,23 @@ class Viewer:
         if cloud.point_size != size:
             cloud.point_size = size
 
-    def _send_lines(self, pos3: Tensor, colors: Tensor, alive: Tensor, one) -> None:
-        if self.show_bonds:
-            pairs = visuals.bond_pairs(self.sim.rules, one, 0).cpu()
-            if len(pairs):
-                pts = pos3[pairs].numpy()
-                cols = colors[pairs].numpy()
-                self._add_lines("/bonds", pts, cols, width=1.5)
-        if "/bonds" in self._lines and (not self.show_bonds or not len(visuals.bond_pairs(self.sim.rules, one, 0))):
+    def _send_lines(self, pos3: Tensor, colors: Tensor, one) -> None:
+        """Bond lines and trails (positions ``[N, 3]`` and colours ``[N, 3]`` on the sim's device)."""
+        pairs = visuals.bond_pairs(self.sim.rules, one, 0) if self.show_bonds and self._has_bonds else None
+        if pairs is not None and len(pairs):
+            pairs = pairs.cpu()
+            self._add_lines("/bonds", pos3.cpu()[pairs].numpy(), colors.cpu()[pairs].numpy(), width=1.5)
+        elif "/bonds" in self._lines:
             self._lines.pop("/bonds").remove()
         if self.trails is not None:
+            pos_cpu, col_cpu = pos3.cpu(), colors.cpu()
             if getattr(self, "_trail_step", None) != self.steps_done:  # paused: the trails stay as they are
-                self.trails.push(pos3, alive)
+                self.trails.push(pos_cpu, one.alive_mask()[0].cpu())
                 self._trail_step = self.steps_done
             start, end, age = self.trails.segments(torch.cat([self._half_box, torch.tensor([1.0])])[:3])
             if len(start):
                 fade = (1.0 - age / self.trail_length)[:, None]
-                base = colors[self.trails.last_index].to(torch.float32)
+                base = col_cpu[self.trails.last_index].to(torch.float32)
                 c = (base * fade + 12.0 * (1 - fade)).round().clamp(0, 255).to(torch.uint8)
                 pts = torch.stack([start, end], 1).numpy()
                 self._add_lines("/trails", pts, torch.stack([c, c], 1).numpy(), width=1.0)
@@ -828,6 +879,22 @@ class Viewer:
             html = f'<div style="font-size:12px">{lg.title}</div>'
         if self.legend_html.content != html:
             self.legend_html.content = html
+
+
+def _other_threads_cpu() -> float:
+    """CPU seconds used so far by the process's Python threads other than this one and the main
+    thread: viser's event loop (which serializes, compresses and sends the frames) and its
+    callback workers. torch's own worker threads are not Python threads and are not counted."""
+    total = 0.0
+    skip = {threading.get_ident(), threading.main_thread().ident}
+    for thread in threading.enumerate():
+        if thread.ident is None or thread.ident in skip:
+            continue
+        try:
+            total += time.clock_gettime(time.pthread_getcpuclockid(thread.ident))
+        except (AttributeError, OSError, ValueError):  # not on this platform, or the thread ended
+            continue
+    return total
 
 
 def view(sim, *, block: bool = True, **kw: Any) -> Viewer:
