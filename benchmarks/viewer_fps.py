@@ -17,7 +17,9 @@ The slowdown is ``1 - viewed / bare`` steps per second per pair of neighbouring 
 report gives the median over the pairs (and the medians of each). On a shared machine the
 wall-clock rates swing with the other jobs, so the report also gives the CPU overhead: the
 process's CPU time per step viewed over bare, minus 1 (every thread of the process, viser's
-included; the ws client's own process is not counted). Run it with one torch thread on a CPU:
+included; the ws client's own process is not counted), and splits the viewed loop's time:
+the share spent building frames, the CPU share of viser's sending thread, and how much slower
+each step ran while viewed (``step_inflation``). Run it with one torch thread on a CPU:
 
     python benchmarks/viewer_fps.py --preset bouncing --n 10000 --seconds 4 --repeats 5
     python benchmarks/viewer_fps.py --device cuda --n 100000 --out DIR
@@ -79,31 +81,48 @@ def bare(sim, seconds: float) -> dict:
     return {"steps_per_s": steps / (time.perf_counter() - t0), "cpu_ms_per_step": (time.process_time() - c0) / steps * 1e3}
 
 
-def viewed(viewer: Viewer, seconds: float, warmup: float = 0.5) -> dict:
+def _proc_cpu(pid: int | None) -> float:
+    """CPU seconds (user + system) of process ``pid`` so far, from /proc (0 where unreadable)."""
+    if pid is None:
+        return 0.0
+    try:
+        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+        return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+    except (OSError, IndexError, ValueError):
+        return 0.0
+
+
+def viewed(viewer: Viewer, seconds: float, warmup: float = 0.2, client_pid: int | None = None) -> dict:
     """Steps and frames per second of the viewer's loop over ``seconds`` (after ``warmup``)."""
     viewer.start()
     time.sleep(warmup)
 
     def mark():
         return (viewer.steps_done, viewer.frames_sent, time.perf_counter(), time.process_time(),
-                viewer.stepping_seconds, viewer.frame_seconds, viewer.sender_cpu_seconds)
+                *(getattr(viewer, k, 0.0) for k in ("stepping_seconds", "frame_seconds", "sender_cpu_seconds")))
 
     s0, f0, t0, c0, st0, fr0, se0 = mark()
+    k0 = _proc_cpu(client_pid)
     time.sleep(seconds)
     s1, f1, t1, c1, st1, fr1, se1 = mark()
+    k1 = _proc_cpu(client_pid)
     viewer.stop_loop()
     wall = t1 - t0
     return {"steps_per_s": (s1 - s0) / wall, "frames_per_s": (f1 - f0) / wall,
             "cpu_ms_per_step": (c1 - c0) / max(s1 - s0, 1) * 1e3,
             # the loop's own split of its time: stepping, frames, and viser's sender (CPU)
             "loop_share_frames": (fr1 - fr0) / wall, "sender_cpu_share": (se1 - se0) / wall,
-            "frame_ms": (fr1 - fr0) / max(f1 - f0, 1) * 1e3, "sender_cpu_ms_per_frame": (se1 - se0) / max(f1 - f0, 1) * 1e3}
+            "step_ms": (st1 - st0) / max(s1 - s0, 1) * 1e3,
+            "frame_ms": (fr1 - fr0) / max(f1 - f0, 1) * 1e3, "sender_cpu_ms_per_frame": (se1 - se0) / max(f1 - f0, 1) * 1e3,
+            # the ws client's own CPU (it receives on this machine; a remote browser would not)
+            "client_cpu_share": (k1 - k0) / wall}
 
 
 def connect(viewer: Viewer, kind: str):
-    """Connect a client of ``kind`` (see the module docstring); returns a closer."""
+    """Connect a client of ``kind`` (see the module docstring); returns ``(close, pid)``: a
+    closer and the client process's id where it is a process of this machine's (else None)."""
     if kind == "none":
-        return lambda: None
+        return (lambda: None), None
     if kind == "ws":
         import viser  # noqa: PLC0415
 
@@ -116,14 +135,14 @@ def connect(viewer: Viewer, kind: str):
         def close() -> None:
             proc.terminate()
             proc.wait(timeout=10)
-        return close
+        return close, proc.pid
     if kind == "browser":
         sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
         from browser import open_browser  # noqa: PLC0415
 
         driver = open_browser(viewer.url, 1000, 700)
         _wait(lambda: len(viewer.server.get_clients()) == 1, 60)
-        return driver.quit
+        return driver.quit, None
     raise ValueError(f"--client: expected none, ws or browser, got {kind!r}")
 
 
@@ -154,16 +173,18 @@ def main(argv=None) -> int:
     sim = rt.make(args.preset, args.n, seed=0, device=args.device)
     viewer = Viewer(sim, port=args.port, verbose=False, max_fps=args.max_fps, max_overhead=args.max_overhead,
                     color_by=args.color_by)
-    close = connect(viewer, args.client)
+    close, client_pid = connect(viewer, args.client)
     rows = []
     try:
         bare(sim, 1.0)  # warm up
         for _ in range(args.repeats):
             b = bare(sim, args.seconds)
-            v = viewed(viewer, args.seconds)
+            v = viewed(viewer, args.seconds, client_pid=client_pid)
             rows.append({"bare_steps_per_s": b["steps_per_s"], "bare_cpu_ms_per_step": b["cpu_ms_per_step"], **v,
                          "slowdown": 1 - v["steps_per_s"] / b["steps_per_s"],
-                         "cpu_overhead": v["cpu_ms_per_step"] / b["cpu_ms_per_step"] - 1})
+                         "cpu_overhead": v["cpu_ms_per_step"] / b["cpu_ms_per_step"] - 1,
+                         # how much slower one step ran while viewed (GIL and cores shared with viser)
+                         "step_inflation": v["step_ms"] / (1e3 / b["steps_per_s"]) - 1})
             print(json.dumps(rows[-1]), flush=True)
     finally:
         close()
@@ -183,6 +204,8 @@ def main(argv=None) -> int:
         "median_sender_cpu_share": statistics.median(r["sender_cpu_share"] for r in rows),
         "median_frame_ms": statistics.median(r["frame_ms"] for r in rows),
         "median_sender_cpu_ms_per_frame": statistics.median(r["sender_cpu_ms_per_frame"] for r in rows),
+        "median_client_cpu_share": statistics.median(r["client_cpu_share"] for r in rows),
+        "median_step_inflation": statistics.median(r["step_inflation"] for r in rows),
         "rows": rows,
     }
     print(json.dumps({k: v for k, v in result.items() if k != "rows"}, indent=1))

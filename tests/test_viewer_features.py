@@ -306,3 +306,39 @@ def test_the_frame_budget_counts_the_cpu_of_the_sending_threads():
     assert viewer.sender_cpu_seconds > 0.1
     wall_per_frame = viewer.frame_seconds / viewer.frames_sent
     assert viewer.frame_cost > 2 * wall_per_frame  # the budget charges the sender's CPU to the frames
+
+
+def test_scale_colours_are_recomputed_every_color_every_frames():
+    sim = rt.make("bouncing", 100, seed=0)
+    viewer = _viewer(sim, 8337, color_by="speed")
+    calls = []
+    real = viewer.renderer.colors
+    viewer.renderer.colors = lambda state: calls.append(1) or real(state)
+    try:
+        for _ in range(6):
+            sim.step()
+            viewer.send_frame()
+        assert len(calls) == 3  # frames 0, 2, 4
+        viewer.color_every = 1
+        viewer._set_color("type")
+        for _ in range(2):
+            viewer.send_frame()
+        assert len(calls) == 5  # type colours (and color_every 1) every frame
+    finally:
+        viewer.stop()
+
+
+def test_the_running_loop_never_idles_between_frames():
+    sim = rt.make("boids", 50, seed=0)  # cheap steps and cheap frames: the frame rate cap binds
+    viewer = _viewer(sim, 8338, max_fps=10)
+    try:
+        viewer.start()
+        time.sleep(0.3)
+        s0, f0, t0 = viewer.stepping_seconds, viewer.frame_seconds, time.perf_counter()
+        time.sleep(1.0)
+        busy = (viewer.stepping_seconds - s0 + viewer.frame_seconds - f0) / (time.perf_counter() - t0)
+        frames = viewer.frames_sent
+    finally:
+        viewer.stop()
+    assert busy > 0.8, busy  # stepping or drawing, not waiting for the frame time
+    assert frames <= 10 * 1.6 + 3  # still at most max_fps frames a second

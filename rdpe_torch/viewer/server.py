@@ -1,11 +1,14 @@
 """The live browser viewer: a viser server (three.js in the browser) showing a running
 simulation, with a control panel generated from its rules.
 
-One loop owns the simulation: it applies the panel's queued changes, runs ``steps_per_frame``
-steps, and sends a frame (world ``world``'s living particles as float16 positions and uint8
-colours, plus trails, bond lines and the box) at most ``max_fps`` times a second. viser drops a
-frame the browser has not taken yet when a newer one replaces it, so a slow browser never
-holds the simulation back. GUI callbacks (viser's threads) only queue work for the loop.
+One loop owns the simulation: it applies the panel's queued changes and, while running, steps
+(``steps_per_frame`` at a time) until a frame is due (at most ``max_fps`` a second) and the
+frame budget allows one (frames, and viser's sending of them, take at most ``max_overhead`` of
+the time), then sends a frame: world ``world``'s living particles as float16 positions and
+uint8 colours, plus trails, bond lines, the box and the overlays. It never idles while running.
+viser drops a frame the browser has not taken yet when a newer one replaces it, so a slow
+browser never holds the simulation back. GUI callbacks (viser's threads) only queue work for
+the loop.
 
 Mouse: a click picks the particle nearest the ray (its channels show in the Inspector);
 shift-drag is the left button, ctrl-drag the right, at the pointer's position on a plane facing
@@ -147,6 +150,7 @@ class Viewer:
         self.frames_sent = 0
         self.steps_done = 0
         self.frame_cost = 0.0
+        self.color_every = 2
         self.stepping_seconds = 0.0  # wall time in driver.advance, in all
         self.frame_seconds = 0.0  # wall time building and queueing frames, in all
         self.sender_cpu_seconds = 0.0  # CPU time of the process's other threads (viser's sender), in all
@@ -268,6 +272,7 @@ class Viewer:
         self._backdrop_handle = None
         self.grid_cells: Tensor | None = None
         self._has_bonds = visuals.has_bonds(sim.rules)
+        self._colors_cache = None
         names = list(sim.scene.fields)
         choice = self._field_choice if self._field_choice is not None else (names[0] if names else "")
         self.backdrop = overlays.Backdrop(choice, palette=self.palette) if choice else None
@@ -657,12 +662,14 @@ class Viewer:
                     self._capture()
                 # the frame budget: frames take at most `max_overhead` of the time (a frame costs
                 # `frame_cost`: its wall time here plus the CPU time viser's threads spent since the
-                # previous frame), so the simulation runs at least (1 - max_overhead) of its bare speed
-                if self.running and stepping < self.frame_cost * (1 - self.max_overhead) / self.max_overhead:
+                # previous frame), so the simulation runs at least (1 - max_overhead) of its bare speed;
+                # while running, the loop steps until the next frame is due too (it never idles)
+                if self.running and (stepping < self.frame_cost * (1 - self.max_overhead) / self.max_overhead
+                                     or time.monotonic() < next_frame):
                     continue
             now = time.monotonic()
             period = 1.0 / self.max_fps if stepped else max(1.0 / self.max_fps, 0.25)
-            if now < next_frame:  # ahead of the frame rate: wait (steps are not run faster than frames)
+            if now < next_frame:  # paused, or one step: wait for the frame time
                 self._stop.wait(next_frame - now) if stepped else time.sleep(min(next_frame - now, 0.01))
                 if not stepped and time.monotonic() < next_frame:
                     continue
@@ -742,7 +749,20 @@ class Viewer:
 
     def _frame_colors(self, one) -> Tensor:
         """``[N, 3]`` uint8 colours of the shown world; a colour scale's robust range (a quantile)
-        is recomputed every 10th frame and kept in between."""
+        is recomputed every 10th frame and kept in between, and the colours of a scale (speed or
+        a channel) every ``color_every``-th frame (default 2: they lag the positions by at most one
+        frame; unchanged colours are not sent again)."""
+        r = self.renderer
+        key = (r.color_by, self.world, one.pos.shape[1], id(self.sim))
+        cached = self._colors_cache
+        if (cached is not None and cached[0] == key and r.color_by not in (None, "color", "type", "index")
+                and self.frames_sent - cached[1] < self.color_every):
+            return cached[2]
+        colors = self._compute_colors(one)
+        self._colors_cache = (key, self.frames_sent, colors)
+        return colors
+
+    def _compute_colors(self, one) -> Tensor:
         r = self.renderer
         if self.frames_sent % 10 and r.value_range is None and "color_top" in r._cache:
             r.value_range = (r._cache.get("color_low", 0.0), r._cache["color_top"])
