@@ -1,6 +1,7 @@
 """Screenshots of the live viewer in headless Chromium (Debian's chromium + chromium-driver, via
 selenium), for docs/media: the panel on a particle-life scene, a 3D scene with trails, a bonded
-cloth with its connection lines.
+cloth with its connection lines, a slime mold over its trail field (the field backdrop), the
+spatial hash's occupied cells.
 
     python examples/viewer_screenshots.py --out docs/media
 """
@@ -25,6 +26,9 @@ SHOTS = {
     "viewer_trails_3d.png": dict(preset="bouncing", n=150, kw={"trails": 30, "point_size": 0.04, "max_overhead": 0.5},
                                  settle=7.0),
     "viewer_bonds.png": dict(preset="cloth", n=400, kw={"point_size": 0.02}, settle=5.0),
+    "viewer_field_backdrop.png": dict(preset="slime_mold", n=3000, kw={"point_size": 0.008, "palette": "magma",
+                                                                       "max_overhead": 0.5}, settle=2.5),
+    "viewer_hash_grid.png": dict(preset="particle_life", n=150, kw={"point_size": 0.02, "show_grid": True}, settle=4.0),
 }
 
 

@@ -82,7 +82,7 @@ def test_viewer_in_chromium_moves_slides_and_picks():
         lonely = inside & (gap.min(1).values > 25)
         assert lonely.any(), "no particle stands alone on the screen"
         k = int(torch.nonzero(lonely)[0])
-        target = int(viewer._shown_index[k])
+        target = int(viewer.shown_slots()[k])
         x, y = float(px[k, 0]), float(px[k, 1])
         ActionChains(driver).move_to_element_with_offset(canvas, x - width / 2, y - height / 2).click().perform()
         assert wait_for(lambda: viewer.selected is not None, timeout=10), "the click picked nothing"

@@ -247,7 +247,7 @@ def test_frames_show_only_living_scaled_particles_and_clicks_map_back():
         viewer.send_frame()
         shown = alive[0] & (sim.state.get("scale")[0] > 0)
         sent = sum(len(c.points) for c in viewer._clouds if c is not None)
-        assert sent == int(shown.sum()) and viewer._shown_index.tolist() == shown.nonzero().squeeze(1).tolist()
+        assert sent == int(shown.sum()) and viewer.shown_slots().tolist() == shown.nonzero().squeeze(1).tolist()
         target = int(shown.nonzero()[5])
         p = sim.state.pos[0, target].tolist()
         click = type("Click", (), {"ray_origin": (p[0], p[1], p[2] + 3.0), "ray_direction": (0.0, 0.0, -1.0)})()

@@ -620,8 +620,15 @@ class Viewer:
     def _on_click(self, event) -> None:
         index = panel.pick(self._shown_points, torch.tensor(event.ray_origin), torch.tensor(event.ray_direction))
         if index is not None:
-            chosen = index if self._shown_index is None else int(self._shown_index[index])
+            chosen = int(self.shown_slots()[index])
             self.submit(lambda: self._select(chosen))
+
+    def shown_slots(self) -> Tensor:
+        """The slot (particle index) of each point of the last frame, ``[M]`` int64 on the CPU
+        (``arange(M)`` where every slot was shown)."""
+        if self._shown_index is None:
+            return torch.arange(len(self._shown_points))
+        return self._shown_index
 
     def _select(self, index: int) -> None:
         self.selected = index
