@@ -30,11 +30,15 @@ def test_record_from_the_viewer_writes_gif_mp4_and_a_trajectory(tmp_path):
     viewer = _viewer(sim, 8330, trails=4, color_by="type")
     try:
         viewer.start()
+        viewer.show_bonds = False
         rec = viewer.record(str(tmp_path / "clip.gif"), frames=6, every=2, trajectory=True, size=(48, 64))
         assert rec.wait(120), "the recording did not finish"
     finally:
         viewer.stop()
     assert rec.renderer.trails == 4 and rec.renderer.size == (48, 64)  # the viewer's settings
+    assert not rec.renderer.bonds and rec.renderer.color_by == "type" and rec.renderer.blend == "opaque"
+    viewer.blend = "additive"
+    assert viewer.recording_renderer().blend == "additive"
     gif = imageio.mimread(str(tmp_path / "clip.gif"))
     assert len(gif) == 6 and gif[0].shape[:2] == (48, 64)
     assert any(not np.array_equal(gif[0], g) for g in gif[1:])  # the balls move
@@ -342,3 +346,58 @@ def test_the_running_loop_never_idles_between_frames():
         viewer.stop()
     assert busy > 0.8, busy  # stepping or drawing, not waiting for the frame time
     assert frames <= 10 * 1.6 + 3  # still at most max_fps frames a second
+
+
+def test_a_recording_of_a_3d_field_says_its_slice_is_not_drawn(tmp_path):
+    pytest.importorskip("imageio.v2")
+    sim = rt.make("pheromone_trails", 30, seed=0, dim=3)
+    viewer = _viewer(sim, 8339)
+    try:
+        assert viewer.backdrop is not None and viewer.backdrop.name == "pheromone"
+        rec = viewer.record(str(tmp_path / "p.gif"), frames=2)
+        assert rec.renderer.field_grid is None and any("not drawn" in n for n in rec.notes)
+        viewer.send_frame()
+        assert viewer.backdrop_image.image.shape[:2] == sim.scene.fields["pheromone"].shape[:2][::-1]
+    finally:
+        viewer.stop()
+
+
+def test_panel_backdrop_controls_change_the_slice_and_remove_it():
+    sim = rt.make("pheromone_trails", 30, seed=0, dim=3)
+    n = sim.scene.fields["pheromone"].shape
+    viewer = _viewer(sim, 8340)
+    try:
+        viewer.send_frame()
+        assert viewer.backdrop_image.axes == (0, 1)  # default: the middle z slice
+        viewer._set_backdrop(axis=0, index=3, palette="gray")
+        viewer.send_frame()
+        img = viewer.backdrop_image
+        assert img.axes == (1, 2) and img.image.shape[:2] == (n[2], n[1])
+        plane = sim.state.fields["pheromone"][0, 0, 3]
+        assert np.array_equal(img.image, visuals.field_image(plane, None, "gray").numpy())
+        assert np.array_equal(viewer._backdrop_handle._image, img.image)
+        viewer._set_backdrop(name="")
+        viewer.send_frame()
+        assert viewer.backdrop is None and viewer._backdrop_handle is None
+    finally:
+        viewer.stop()
+
+
+def test_the_record_button_records_into_record_dir_and_stops(tmp_path):
+    pytest.importorskip("imageio.v2")
+    sim = rt.make("boids", 40, seed=0)
+    viewer = _viewer(sim, 8341, record_dir=str(tmp_path / "rec"))
+    try:
+        viewer.record_frames.value = 0  # until Stop
+        viewer.record_traj.value = True
+        viewer._record_button()
+        assert viewer.record_button.label == "Stop" and viewer.recording is not None
+        viewer.start()
+        assert viewer.wait(lambda: viewer.recording.count >= 3, timeout=60)
+        viewer.submit(viewer._record_button)  # Stop, from the loop's thread as the panel does
+        assert viewer.wait(lambda: viewer.last_recording.done.is_set(), timeout=60)
+    finally:
+        viewer.stop()
+    written = sorted(p.suffix for p in (tmp_path / "rec").iterdir())
+    assert ".gif" in written and ".npz" in written
+    assert viewer.record_button.label == "Record" and "wrote" in viewer.record_status.content

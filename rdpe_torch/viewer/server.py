@@ -445,12 +445,16 @@ class Viewer:
         ``notes`` say so) and, with ``trajectory``, ``STEM.npz`` (see
         :mod:`rdpe_torch.viewer.recording`). The viewer's loop captures the frames (start it with
         :meth:`start` or :meth:`run`); ``recording.wait()`` blocks until the files are written.
-        ``size`` is ``(height, width)`` in pixels."""
+        ``size`` is ``(height, width)`` in pixels. A 3D field's slice is not drawn in the video
+        (the offline renderer has no slices; the notes say so)."""
         if self.recording is not None and not self.recording.done.is_set():
             raise RuntimeError("record: a recording is already running; stop_recording() ends it")
         renderer = self.recording_renderer(size) if video or trajectory else None
         rec = Recording(path, frames=frames, every=every, world=self.world, renderer=renderer, video=video, mp4=mp4,
                         trajectory=trajectory, fps=fps)
+        if video and self.backdrop is not None and renderer.field_grid is None:
+            rec.notes.append(f"the 3D field {self.backdrop.name!r} is not drawn in the video (the offline renderer "
+                             "has no slices)")
         Path(rec.stem).parent.mkdir(parents=True, exist_ok=True)
         self.recording = self.last_recording = rec
         return rec
@@ -484,6 +488,8 @@ class Viewer:
             kw["projection"] = "perspective"
         fit = 0.95 if self.dim == 2 else 0.8
         kw["radius"] = max(1.0, 0.5 * self.point_size * min(h, w) * fit / self.extent)
+        if field is not None and sim.scene.fields[field].dim == 3:
+            field = None  # the offline renderer draws a 3D field only as its z-mean from the front
         renderer = Renderer.for_scene(sim, field=field, **kw)
         if field is None:
             renderer.field_grid = None
