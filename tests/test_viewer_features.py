@@ -401,3 +401,21 @@ def test_the_record_button_records_into_record_dir_and_stops(tmp_path):
     written = sorted(p.suffix for p in (tmp_path / "rec").iterdir())
     assert ".gif" in written and ".npz" in written
     assert viewer.record_button.label == "Record" and "wrote" in viewer.record_status.content
+
+
+@pytest.mark.parametrize("task", ["Navigation", "MultiNavigation"])
+def test_view_env_steps_single_and_multi_agent_tasks(task):
+    pytest.importorskip("viser", reason="the view extra is not installed (pip install 'rdpe-torch[view]')")
+    import rdpe_envs  # noqa: PLC0415
+
+    from rdpe_torch.viewer import view_env  # noqa: PLC0415
+
+    tasks = {**rdpe_envs.TASKS, **rdpe_envs.AGENT_TASKS}
+    core = rdpe_envs.EnvCore(tasks[task](), 2, seed=0)
+    viewer = view_env(core, block=False, port=8342, verbose=False)
+    try:
+        assert viewer.wait(lambda: viewer.frames_sent >= 3 and viewer.steps_done >= 3, timeout=60)
+    finally:
+        viewer.stop()
+    assert viewer.driver.episode_return.shape[0] == 2
+    assert any(k.startswith("/shapes/") for k in viewer._lines) == bool(core.task.shapes(core.sim, core.task_state))

@@ -30,7 +30,8 @@ def env_core(env: Any):
 class EnvDriver:
     """Advances an environment: one viewer step is one environment step (``task.sim_steps``
     simulation steps), actions from ``policy(obs [B, O]) -> [B, A]`` or uniform in [-1, 1];
-    worlds that ended restart on the next step."""
+    worlds that ended restart on the next step. ``episode_return`` is the running return per world
+    (``[B]``, or ``[B, A]`` per agent of a multi-agent task)."""
 
     def __init__(self, env: Any, policy: Callable[[Tensor], Tensor] | None = None, seed: int = 0) -> None:
         self.core = env_core(env)
@@ -58,7 +59,11 @@ class EnvDriver:
         for _ in range(steps):
             obs, reward, terminated, truncated = self.core.step(self.action(), self.done)
             self.done = terminated | truncated
-            self.episode_return = torch.where(self.done.cpu(), 0.0, self.episode_return + reward.detach().cpu())
+            r = reward.detach().cpu()  # [B] or, for multi-agent tasks, [B, A]
+            if self.episode_return.shape != r.shape:
+                self.episode_return = torch.zeros_like(r)
+            done = self.done.cpu().reshape(r.shape[:1] + (1,) * (r.dim() - 1))
+            self.episode_return = torch.where(done, 0.0, self.episode_return + r)
 
     def reset(self, seed: int | None = None) -> None:
         self.core.reset(seed=seed)
