@@ -233,8 +233,29 @@ def test_notebook_form_is_an_iframe_on_the_viewer_url():
         assert 'height="300"' in viewer.iframe_html(300)
         with pytest.raises(ValueError, match="height"):
             viewer.iframe_html(0)
-        pytest.importorskip("IPython")
-        assert viewer.show_in_notebook(400).data == viewer.iframe_html(400)
+    finally:
+        viewer.stop()
+
+
+def test_show_in_notebook_displays_the_iframe(monkeypatch):
+    import sys  # noqa: PLC0415
+    import types  # noqa: PLC0415
+
+    shown = []
+    display = types.ModuleType("IPython.display")
+    display.HTML = type("HTML", (), {"__init__": lambda self, data: setattr(self, "data", data)})
+    display.display = shown.append
+    ipython = types.ModuleType("IPython")
+    ipython.display = display
+    if "IPython" not in sys.modules:  # a stand-in where IPython is not installed
+        monkeypatch.setitem(sys.modules, "IPython", ipython)
+        monkeypatch.setitem(sys.modules, "IPython.display", display)
+    viewer = _viewer(rt.make("boids", 20), 8343)
+    try:
+        html = viewer.show_in_notebook(400)
+        assert html.data == viewer.iframe_html(400) and 'height="400"' in html.data
+        if shown:
+            assert shown == [html]
     finally:
         viewer.stop()
 
