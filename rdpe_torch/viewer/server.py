@@ -29,7 +29,7 @@ import torch
 from torch import Tensor
 
 from .. import visuals
-from ..render import BLENDS, Renderer, VIRIDIS
+from ..render import BLENDS, VIRIDIS, Renderer
 from . import overlays, panel
 from .recording import Recording, camera_angles
 
