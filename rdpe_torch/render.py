@@ -34,6 +34,10 @@ VIRIDIS = torch.tensor(
 )
 
 
+BLENDS = ("opaque", "additive")
+"""The renderer's blend modes (see :class:`Renderer`)."""
+
+
 def colormap(values: Tensor) -> Tensor:
     """Viridis colors ``[..., 3]`` uint8 of values in [0, 1] (clamped)."""
     t = values.clamp(0, 1) * (len(VIRIDIS) - 1)
@@ -41,6 +45,21 @@ def colormap(values: Tensor) -> Tensor:
     frac = (t - lo)[..., None]
     cmap = VIRIDIS.to(values.device)
     return (cmap[lo] * (1 - frac) + cmap[lo + 1] * frac).round().to(torch.uint8)
+
+
+_TABLES: dict[str, Tensor] = {}
+
+
+def colormap_table(values: Tensor) -> Tensor:
+    """:func:`colormap` through a 256-entry table: each value is rounded to the nearest of 256
+    levels (colours within one table step, at most 3 of 255 per channel, of the interpolated
+    ones; NaN reads as 0), about twice as fast."""
+    key = str(values.device)
+    table = _TABLES.get(key)
+    if table is None:
+        table = _TABLES[key] = colormap(torch.linspace(0, 1, 256, device=values.device))
+    index = (values * 255).nan_to_num_(nan=0.0).clamp_(0, 255).round_().long()
+    return table[index]
 
 
 def _rotation(azimuth: float, elevation: float) -> Tensor:
@@ -84,6 +103,11 @@ class Renderer:
             :func:`rdpe_torch.visuals.bond_pairs`), in the mean colour of their two ends.
         legend: draw the colouring's legend in the top-left corner (type swatches with their
             numbers, or the colormap bar with its low and high values).
+        fast_colors: colour scales through :func:`colormap_table` (256 levels; the live viewer).
+        blend: ``"opaque"`` (the z-buffer: the nearest particle's colour wins each pixel) or
+            ``"additive"`` (glow: each pixel is the background, lines included, plus the sum of the
+            colours of every particle covering it, clipped to 255 per channel; integer sums, so
+            deterministic on every device and independent of the drawing order).
 
     ``color_by="index"`` colours particle ``i`` with palette entry ``i mod 10`` (agents).
     """
@@ -109,6 +133,8 @@ class Renderer:
     bonds: bool = True
     bond_rules: tuple = ()
     legend: bool = False
+    blend: Literal["opaque", "additive"] = "opaque"
+    fast_colors: bool = False
     _cache: dict = field(default_factory=dict, repr=False)
 
     def __post_init__(self) -> None:
@@ -126,6 +152,8 @@ class Renderer:
         if isinstance(self.trails, bool) or not (isinstance(self.trails, int) and (self.trails == 0 or self.trails >= 2)):
             raise ValueError(f"trails: expected 0 (none) or an int >= 2 positions per trail, got {self.trails!r}")
         self.bond_rules = tuple(self.bond_rules)
+        if self.blend not in BLENDS:
+            raise ValueError(f"blend: expected one of {BLENDS}, got {self.blend!r}")
         if self.projection not in ("orthographic", "perspective"):
             raise ValueError(f"projection: expected 'orthographic' or 'perspective', got {self.projection!r}")
 
@@ -225,7 +253,7 @@ class Renderer:
             low, high = self.value_range
         else:
             low, high = self._robust_range(values, low)
-        return colormap((values - low) / max(high - low, 1e-12))
+        return (colormap_table if self.fast_colors else colormap)((values - low) / max(high - low, 1e-12))
 
     def _robust_range(self, values: Tensor, low: float | None) -> tuple[float, float]:
         """A colour scale that one outlier cannot set and that does not flicker: the 1st and 99th
@@ -301,12 +329,17 @@ class Renderer:
         ok = (row >= 0) & (row < h) & (col >= 0) & (col < w) & alive[..., None] & inside
         world = torch.arange(b, device=device)[:, None, None].expand_as(row)
         slot = (world * (h * w) + row * w + col)[ok]
+        flat = image.reshape(b * h * w, 3)
+        if self.blend == "additive":
+            glow = torch.zeros(b * h * w, 3, dtype=torch.int32, device=device)
+            glow.index_add_(0, slot, colors[..., None, :].expand(*row.shape, 3)[ok].to(torch.int32))
+            flat = (flat.to(torch.int32) + glow).clamp_(max=255).to(torch.uint8)
+            return flat.reshape(b, h, w, 3)
         zbuf = torch.full((b * h * w,), -1, dtype=torch.int64, device=device)
         zbuf.scatter_reduce_(0, slot, key[..., None].expand_as(row)[ok], reduce="amax")
         hit = zbuf >= 0
         winner = torch.remainder(zbuf[hit], n)
         hit_world = torch.div(hit.nonzero().squeeze(1), h * w, rounding_mode="floor")
-        flat = image.reshape(b * h * w, 3)
         flat[hit] = colors[hit_world, winner]
         return flat.reshape(b, h, w, 3)
 

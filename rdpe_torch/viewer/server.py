@@ -1,11 +1,14 @@
 """The live browser viewer: a viser server (three.js in the browser) showing a running
 simulation, with a control panel generated from its rules.
 
-One loop owns the simulation: it applies the panel's queued changes, runs ``steps_per_frame``
-steps, and sends a frame (world ``world``'s living particles as float16 positions and uint8
-colours, plus trails, bond lines and the box) at most ``max_fps`` times a second. viser drops a
-frame the browser has not taken yet when a newer one replaces it, so a slow browser never
-holds the simulation back. GUI callbacks (viser's threads) only queue work for the loop.
+One loop owns the simulation: it applies the panel's queued changes and, while running, steps
+(``steps_per_frame`` at a time) until a frame is due (at most ``max_fps`` a second) and the
+frame budget allows one (frames, and viser's sending of them, take at most ``max_overhead`` of
+the time), then sends a frame: world ``world``'s living particles as float16 positions and
+uint8 colours, plus trails, bond lines, the box and the overlays. It never idles while running.
+viser drops a frame the browser has not taken yet when a newer one replaces it, so a slow
+browser never holds the simulation back. GUI callbacks (viser's threads) only queue work for
+the loop.
 
 Mouse: a click picks the particle nearest the ray (its channels show in the Inspector);
 shift-drag is the left button, ctrl-drag the right, at the pointer's position on a plane facing
@@ -18,6 +21,7 @@ from __future__ import annotations
 import socket
 import threading
 import time
+from pathlib import Path
 from typing import Any, Callable
 
 import numpy as np
@@ -25,8 +29,9 @@ import torch
 from torch import Tensor
 
 from .. import visuals
-from ..render import Renderer, VIRIDIS
-from . import panel
+from ..render import BLENDS, VIRIDIS, Renderer
+from . import overlays, panel
+from .recording import Recording, camera_angles
 
 SHAPES = {"disc": "circle", "sphere": "rounded", "sprite": "sparkle", "square": "square"}
 SCALE_LEVELS = 4  # point clouds of different point sizes stand for the scale channel
@@ -82,13 +87,25 @@ class Viewer:
         max_overhead: the share of the loop's time that frames may take (default 0.1): after a
             frame that cost ``c`` seconds the loop steps for at least ``c (1 - s) / s`` seconds
             before the next, so the simulation keeps ``1 - s`` of its speed however slow frames
-            are (on a busy CPU frames then come less often). 1 sends every ``steps_per_frame``.
+            are (on a busy CPU frames then come less often). ``c`` is the frame's time in the loop
+            plus the CPU time viser's threads spent serializing and sending since the previous
+            frame (on a CPU they share the cores with the simulation). 1 sends every
+            ``steps_per_frame``.
         color_by: as :class:`~rdpe_torch.render.Renderer` (default: the scene's colours, else type,
             else speed).
         trails: positions per trail (0: none); ``trail_limit`` particles get one.
         point_size: scene units (default 1/150 of the box's largest side).
         driver: an object with ``advance(steps)``, ``reset(seed)``, ``shapes()`` and ``sim``.
         presets: preset names offered in a "scene" dropdown, and ``make_preset(name) -> sim``.
+        blend: ``"opaque"`` or ``"additive"`` (glow). viser 1.1 draws points opaque with a depth
+            test and exposes no blend mode, so the viewer emulates it: each point shows the sum of
+            the colours of the points sharing its cube of side ``point_size``
+            (:func:`rdpe_torch.visuals.additive_colors`); recordings use the offline renderer's
+            exact per-pixel sum.
+        show_grid: draw the spatial hash's occupied cells (the panel toggles it).
+        field: the field drawn as a backdrop (default: the scene's first field; ``""``: none);
+            ``palette`` its colormap (a key of :data:`rdpe_torch.visuals.PALETTES`).
+        record_dir: where the panel's Record button writes its files.
         verbose: print the URL.
     """
 
@@ -96,7 +113,9 @@ class Viewer:
                  max_fps: float = 30.0, color_by: str | None = None, trails: int = 0, trail_limit: int = 5000,
                  point_size: float | None = None, shape: str = "disc", driver: Any = None,
                  presets: tuple[str, ...] = (), make_preset: Callable[[str], Any] | None = None,
-                 preset: str | None = None, max_overhead: float = 0.1, verbose: bool = True) -> None:
+                 preset: str | None = None, max_overhead: float = 0.1, blend: str = "opaque",
+                 show_grid: bool = False, field: str | None = None, palette: str = "viridis",
+                 record_dir: str = "recordings", verbose: bool = True) -> None:
         viser = _viser()
         for name, value, low in (("steps_per_frame", steps_per_frame, 1), ("trails", trails, 0),
                                  ("trail_limit", trail_limit, 1), ("port", port, 0)):
@@ -108,6 +127,17 @@ class Viewer:
             raise ValueError(f"max_fps: expected a positive number of frames per second, got {max_fps!r}")
         if shape not in SHAPES:
             raise ValueError(f"shape: expected one of {sorted(SHAPES)}, got {shape!r}")
+        if blend not in BLENDS:
+            raise ValueError(f"blend: expected one of {BLENDS}, got {blend!r}")
+        if palette not in visuals.PALETTES:
+            raise ValueError(f"palette: expected one of {sorted(visuals.PALETTES)}, got {palette!r}")
+        if field and field not in sim.scene.fields:
+            raise ValueError(f"field: the scene has no field {field!r}; it has {sorted(sim.scene.fields)}")
+        self.blend, self.show_grid, self.palette = blend, bool(show_grid), palette
+        self._field_choice = field
+        self.record_dir = record_dir
+        self.recording: Recording | None = None
+        self.last_recording: Recording | None = None
         self.driver = driver or SimDriver(sim)
         self.world, self.steps_per_frame, self.max_fps = world, steps_per_frame, float(max_fps)
         self.trail_length, self.trail_limit, self.shape = trails, trail_limit, shape
@@ -120,6 +150,10 @@ class Viewer:
         self.frames_sent = 0
         self.steps_done = 0
         self.frame_cost = 0.0
+        self.color_every = 2
+        self.stepping_seconds = 0.0  # wall time in driver.advance, in all
+        self.frame_seconds = 0.0  # wall time building and queueing frames, in all
+        self.sender_cpu_seconds = 0.0  # CPU time of the process's other threads (viser's sender), in all
         if not 0 < max_overhead <= 1:
             raise ValueError(f"max_overhead: expected a fraction in (0, 1], got {max_overhead!r}")
         self.max_overhead = float(max_overhead)
@@ -168,10 +202,23 @@ class Viewer:
         return self
 
     def stop(self) -> None:
+        """Stop stepping and serving (a recording in progress is written first)."""
         self._stop.set()
         if self._thread is not None:
             self._thread.join(timeout=10)
+        if self.recording is not None:
+            self.stop_recording()
         self.server.stop()
+
+    def stop_loop(self) -> None:
+        """Stop the background loop that :meth:`start` began, keeping the server up (``start``
+        resumes it)."""
+        if self._thread is None:
+            return
+        self._stop.set()
+        self._thread.join(timeout=10)
+        self._thread = None
+        self._stop.clear()
 
     def submit(self, fn: Callable[[], None]) -> None:
         """Run ``fn`` in the loop's thread, between steps."""
@@ -194,7 +241,7 @@ class Viewer:
     # ------------------------------------------------------------------ scene setup
     def _setup_scene(self) -> None:
         sim = self.sim
-        self.renderer = Renderer.for_scene(sim)
+        self.renderer = Renderer.for_scene(sim, fast_colors=True)
         self.renderer.field_grid = None
         if self._color_by is not None:
             self.renderer.color_by = self._color_by
@@ -222,6 +269,13 @@ class Viewer:
         self.server.initial_camera.up = (0.0, 1.0, 0.0)
         self._clouds = [None] * SCALE_LEVELS
         self._lines: dict[str, Any] = {}
+        self._backdrop_handle = None
+        self.grid_cells: Tensor | None = None
+        self._has_bonds = visuals.has_bonds(sim.rules)
+        self._colors_cache = None
+        names = list(sim.scene.fields)
+        choice = self._field_choice if self._field_choice is not None else (names[0] if names else "")
+        self.backdrop = overlays.Backdrop(choice, palette=self.palette) if choice else None
         self._box = self._add_lines("/box", *self._box_segments(), width=1.0)
         catcher = np.maximum(self._hi3 - self._lo3, extent * 1e-3) * 1.02
         self._catcher = scene.add_box("/mouse_plane", color=(0, 0, 0), dimensions=tuple(catcher), opacity=0.0,
@@ -307,6 +361,22 @@ class Viewer:
             bonds.on_update(lambda e: setattr(self, "show_bonds", bool(bonds.value)))
             box = gui.add_checkbox("box", self.show_box)
             box.on_update(lambda e: self.submit(lambda: self._set_box(bool(box.value))))
+            blend = gui.add_dropdown("blend", BLENDS, initial_value=self.blend,
+                                     hint="additive: glow (emulated in the browser, exact in recordings)")
+            blend.on_update(lambda e: setattr(self, "blend", blend.value))
+            has_hash = overlays.grid_of(sim) is not None
+            grid = gui.add_checkbox("hash grid cells", self.show_grid and has_hash, disabled=not has_hash,
+                                    hint="the spatial hash's occupied cells" if has_hash else "no rule reads neighbors: no hash")
+            grid.on_update(lambda e: self.submit(lambda: self._set_grid(bool(grid.value))))
+            if sim.scene.fields:
+                self._build_field_gui(gui)
+        with gui.add_folder("Record", expand_by_default=False):
+            self.record_frames = gui.add_number("frames (0: until Stop)", 90, min=0, step=1)
+            self.record_every = gui.add_number("every k steps", 1, min=1, step=1)
+            self.record_traj = gui.add_checkbox("trajectory (.npz)", False)
+            self.record_button = gui.add_button("Record")
+            self.record_button.on_click(lambda e: self.submit(self._record_button))
+            self.record_status = gui.add_markdown(f"GIF (and MP4 with imageio-ffmpeg) into `{self.record_dir}/`")
         self.sliders: dict[str, Any] = {}
         with gui.add_folder("Rules"):
             for p in panel.rule_params(sim, self.world):
@@ -324,6 +394,162 @@ class Viewer:
             clear.on_click(lambda e: self.submit(self._clear_selection))
             gui.add_markdown("Drag: orbit · right-drag: pan · wheel: zoom · click: inspect · "
                              "shift-drag / ctrl-drag: mouse left / right button (the scene's mouse inputs)")
+
+    def _build_field_gui(self, gui) -> None:
+        sim = self.sim
+        names = ("",) + tuple(sim.scene.fields)
+        current = self.backdrop.name if self.backdrop else ""
+        drop = gui.add_dropdown("field backdrop", names, initial_value=current)
+        drop.on_update(lambda e: self.submit(lambda: self._set_backdrop(name=drop.value)))
+        pal = gui.add_dropdown("palette", tuple(visuals.PALETTES), initial_value=self.palette)
+        pal.on_update(lambda e: self.submit(lambda: self._set_backdrop(palette=pal.value)))
+        if any(g.dim == 3 for g in sim.scene.fields.values()):
+            grid = sim.scene.fields[current] if current else next(iter(sim.scene.fields.values()))
+            axis = gui.add_dropdown("slice axis", ("x", "y", "z"), initial_value="z")
+            index = gui.add_slider("slice index", 0, max(max(grid.shape) - 1, 1), 1, grid.shape[-1] // 2)
+            axis.on_update(lambda e: self.submit(lambda: self._set_backdrop(axis="xyz".index(axis.value))))
+            index.on_update(lambda e: self.submit(lambda: self._set_backdrop(index=int(index.value))))
+
+    def _set_backdrop(self, **changes: Any) -> None:
+        """Change the field backdrop (``name`` "" removes it; ``palette``, ``axis``, ``index``)."""
+        name = changes.pop("name", self.backdrop.name if self.backdrop else "")
+        if "palette" in changes:
+            self.palette = changes["palette"]
+        if not name:
+            self.backdrop = None
+        else:
+            old = self.backdrop if self.backdrop and self.backdrop.name == name else overlays.Backdrop(name)
+            grid = self.sim.scene.fields[name]
+            spec = overlays.Backdrop(name, old.component, changes.get("axis", old.axis), changes.get("index", old.index),
+                                     self.palette, old.value_range)
+            if grid.dim == 3 and spec.index is not None:
+                spec.index = min(spec.index, grid.shape[spec.axis] - 1)
+            self.backdrop = spec
+        if self._backdrop_handle is not None:
+            self._backdrop_handle.remove()
+            self._backdrop_handle = None
+
+    def _set_grid(self, on: bool) -> None:
+        self.show_grid = on
+        if not on and "/hash_grid" in self._lines:
+            self._lines.pop("/hash_grid").remove()
+            self.grid_cells = None
+
+    # ------------------------------------------------------------------ recording
+    def record(self, path: str, frames: int | None = 90, *, every: int = 1, trajectory: bool = False,
+               video: bool = True, mp4: bool = True, size: tuple[int, int] = (360, 360), fps: int = 30) -> Recording:
+        """Record what the viewer shows: ``frames`` frames (None: until :meth:`stop_recording`), one
+        every ``every`` steps, drawn by the offline renderer with the viewer's current colouring,
+        trails, connection lines, blend mode, field backdrop and camera direction, written to
+        ``STEM.gif`` (and ``STEM.mp4`` where imageio-ffmpeg is installed: else the recording's
+        ``notes`` say so) and, with ``trajectory``, ``STEM.npz`` (see
+        :mod:`rdpe_torch.viewer.recording`). The viewer's loop captures the frames (start it with
+        :meth:`start` or :meth:`run`); ``recording.wait()`` blocks until the files are written.
+        ``size`` is ``(height, width)`` in pixels. A 3D field's slice is not drawn in the video
+        (the offline renderer has no slices; the notes say so)."""
+        if self.recording is not None and not self.recording.done.is_set():
+            raise RuntimeError("record: a recording is already running; stop_recording() ends it")
+        renderer = self.recording_renderer(size) if video or trajectory else None
+        rec = Recording(path, frames=frames, every=every, world=self.world, renderer=renderer, video=video, mp4=mp4,
+                        trajectory=trajectory, fps=fps)
+        if video and self.backdrop is not None and renderer.field_grid is None:
+            rec.notes.append(f"the 3D field {self.backdrop.name!r} is not drawn in the video (the offline renderer "
+                             "has no slices)")
+        Path(rec.stem).parent.mkdir(parents=True, exist_ok=True)
+        self.recording = self.last_recording = rec
+        return rec
+
+    def stop_recording(self) -> list[str]:
+        """End the recording in progress (if any) and write its files; returns their paths."""
+        rec, self.recording = self.recording, None
+        if rec is None:
+            return []
+        written = rec.finish()
+        self._show_recording(rec)
+        return written
+
+    def recording_renderer(self, size: tuple[int, int] = (360, 360)) -> Renderer:
+        """An offline renderer drawing what the viewer shows now (see :meth:`record`)."""
+        sim = self.sim
+        h, w = size
+        field = self.backdrop.name if self.backdrop else None
+        kw: dict[str, Any] = {"size": (int(h), int(w)), "color_by": self.renderer.color_by,
+                              "trails": self.trail_length if self.trail_length >= 2 else 0,
+                              "trail_limit": self.trail_limit, "bonds": self.show_bonds, "blend": self.blend,
+                              "legend": True, "scale_by": self.renderer.scale_by, "value_range": self.renderer.value_range}
+        if not self.show_box:
+            kw["box_color"] = None
+        if self.dim == 3:
+            position, look_at = self.server.initial_camera.position, self.server.initial_camera.look_at
+            clients = list(self.server.get_clients().values())
+            if clients:
+                position, look_at = clients[0].camera.position, clients[0].camera.look_at
+            kw["azimuth"], kw["elevation"] = camera_angles(position, look_at)
+            kw["projection"] = "perspective"
+        fit = 0.95 if self.dim == 2 else 0.8
+        kw["radius"] = max(1.0, 0.5 * self.point_size * min(h, w) * fit / self.extent)
+        if field is not None and sim.scene.fields[field].dim == 3:
+            field = None  # the offline renderer draws a 3D field only as its z-mean from the front
+        renderer = Renderer.for_scene(sim, field=field, **kw)
+        if field is None:
+            renderer.field_grid = None
+        else:
+            renderer.field_component = self.backdrop.component
+        return renderer
+
+    def _record_button(self) -> None:
+        if self.recording is not None and not self.recording.done.is_set():
+            self.stop_recording()
+            return
+        frames = int(self.record_frames.value) or None
+        stamp = time.strftime("%Y%m%d-%H%M%S")
+        path = Path(self.record_dir) / f"{self.preset or 'scene'}-{stamp}.gif"
+        try:
+            self.record(str(path), frames, every=max(1, int(self.record_every.value)),
+                        trajectory=bool(self.record_traj.value))
+        except (ValueError, ImportError, RuntimeError) as err:
+            self.record_status.content = f"**not recording**: {err}"
+            return
+        self.record_button.label = "Stop"
+        self.record_status.content = "recording..."
+
+    def _capture(self) -> None:
+        """One frame of the recording in progress, when it is due (called after each advance)."""
+        rec = self.recording
+        if rec is None or not rec.due(self.steps_done):
+            return
+        rec.capture(self.sim, self.steps_done)
+        if rec.done.is_set():
+            self.recording = None
+            self._show_recording(rec)
+        elif rec.count % 10 == 1:
+            self.record_status.content = rec.describe()
+
+    def _show_recording(self, rec: Recording) -> None:
+        self.record_status.content = rec.describe()
+        self.record_button.label = "Record"
+
+    # ------------------------------------------------------------------ notebooks
+    def _repr_html_(self) -> str:
+        """The viewer inline in a Jupyter cell: an iframe on its URL."""
+        return self.iframe_html()
+
+    def iframe_html(self, height: int = 600) -> str:
+        """An ``<iframe>`` of the viewer (``height`` in pixels, the cell's full width)."""
+        if isinstance(height, bool) or not isinstance(height, int) or height < 50:
+            raise ValueError(f"height: expected an int of at least 50 pixels, got {height!r}")
+        return (f'<iframe src="{self.url}" width="100%" height="{height}" frameborder="0" '
+                f'allow="fullscreen" style="border:0"></iframe>'
+                f'<div style="font-size:11px">rdpe-torch viewer at <a href="{self.url}" target="_blank">{self.url}</a>'
+                f' (remote: ssh -N -L {self.port}:localhost:{self.port} USER@HOST)</div>')
+
+    def show_in_notebook(self, height: int = 600):
+        """Display the viewer in the current Jupyter cell (and return the HTML object)."""
+        from IPython.display import HTML, display  # noqa: PLC0415
+
+        html = HTML(self.iframe_html(height))
+        display(html)
+        return html
 
     def _python_text(self) -> str:
         return "```python\n" + (panel.python_snippet(self.sim, self.world) or "# no parameters") + "\n```"
@@ -368,7 +594,7 @@ class Viewer:
         sim = self.make_preset(name)
         self.driver = SimDriver(sim)
         self.preset, self.selected = name, None
-        self._color_by = None
+        self._color_by, self._field_choice = None, None
         self._lines = {}
         self._setup_scene()
 
@@ -400,8 +626,15 @@ class Viewer:
     def _on_click(self, event) -> None:
         index = panel.pick(self._shown_points, torch.tensor(event.ray_origin), torch.tensor(event.ray_direction))
         if index is not None:
-            chosen = int(self._shown_index[index])
+            chosen = int(self.shown_slots()[index])
             self.submit(lambda: self._select(chosen))
+
+    def shown_slots(self) -> Tensor:
+        """The slot (particle index) of each point of the last frame, ``[M]`` int64 on the CPU
+        (``arange(M)`` where every slot was shown)."""
+        if self._shown_index is None:
+            return torch.arange(len(self._shown_points))
+        return self._shown_index
 
     def _select(self, index: int) -> None:
         self.selected = index
@@ -424,6 +657,7 @@ class Viewer:
     def _loop(self) -> None:
         next_frame = 0.0
         stepping = 0.0  # seconds spent stepping since the last frame
+        other = _other_threads_cpu()
         while not self._stop.is_set():
             while self._commands:
                 self._commands.pop(0)()
@@ -433,70 +667,123 @@ class Viewer:
                 self._step_once = max(0, self._step_once - 1)
                 t0 = time.perf_counter()
                 self.driver.advance(steps)
-                stepping += time.perf_counter() - t0
+                spent = time.perf_counter() - t0
+                stepping += spent
+                self.stepping_seconds += spent
                 self.steps_done += steps
+                if self.recording is not None:
+                    self._capture()
                 # the frame budget: frames take at most `max_overhead` of the time (a frame costs
-                # `frame_cost`), so the simulation runs at least (1 - max_overhead) of its bare speed
-                if self.running and stepping < self.frame_cost * (1 - self.max_overhead) / self.max_overhead:
+                # `frame_cost`: its wall time here plus the CPU time viser's threads spent since the
+                # previous frame), so the simulation runs at least (1 - max_overhead) of its bare speed;
+                # while running, the loop steps until the next frame is due too (it never idles)
+                if self.running and (stepping < self.frame_cost * (1 - self.max_overhead) / self.max_overhead
+                                     or time.monotonic() < next_frame):
                     continue
             now = time.monotonic()
             period = 1.0 / self.max_fps if stepped else max(1.0 / self.max_fps, 0.25)
-            if now < next_frame:  # ahead of the frame rate: wait (steps are not run faster than frames)
+            if now < next_frame:  # paused, or one step: wait for the frame time
                 self._stop.wait(next_frame - now) if stepped else time.sleep(min(next_frame - now, 0.01))
                 if not stepped and time.monotonic() < next_frame:
                     continue
             t0 = time.perf_counter()
             self.send_frame()
             cost = time.perf_counter() - t0
+            self.frame_seconds += cost
+            now_other = _other_threads_cpu()
+            sender = max(0.0, now_other - other)  # serializing and sending the previous frames
+            other = now_other
+            self.sender_cpu_seconds += sender
+            cost += sender
             self.frame_cost = cost if self.frames_sent <= 2 else 0.8 * self.frame_cost + 0.2 * cost
             stepping = 0.0
             next_frame = max(now, next_frame) + period
 
     def send_frame(self) -> None:
-        """Send the current state of the shown world (particles, lines, inspector, status)."""
+        """Send the current state of the shown world (particles, lines, inspector, status).
+
+        Per frame the particles cost one device-to-host copy: float16 positions and uint8 colours
+        packed into one ``[M, 9]`` byte buffer (M = the particles shown; every slot where the
+        scene has no ``alive`` or ``scale`` channel, so no mask and no sync is needed to choose
+        them). Lines copy what they need only when they are drawn; viser skips arrays that did not
+        change (type colours of a still scene)."""
         sim = self.sim
         w = self.world
         state = sim.state
-        one = state.select_worlds(torch.tensor([w], device=state.device))
+        one = state if state.pos.shape[0] == 1 else state.select_worlds(torch.tensor([w], device=state.device))
         pos = one.pos[0].detach()
-        alive = one.alive_mask()[0]
-        if self.frames_sent % 10 and self.renderer.value_range is None and "color_top" in self.renderer._cache:
-            self.renderer.value_range = (self.renderer._cache.get("color_low", 0.0), self.renderer._cache["color_top"])
-            colors = self.renderer.colors(one)[0]  # the last robust range, kept for 10 frames
-            self.renderer.value_range = None
-        else:
-            colors = self.renderer.colors(one)[0]
+        colors = self._frame_colors(one)
         scale = one.get("scale") if self.renderer.scale_by == "scale" else None
-        visible = alive.clone()
-        level = torch.ones_like(alive, dtype=torch.long)
-        top = 1.0
-        if scale is not None and scale.dim() == 2:
-            s = scale[0].detach().to(torch.float32)
-            visible &= s > 0
-            top = max(float(s.max()), 1e-12) if s.numel() else 1.0
-            level = (s / top * SCALE_LEVELS).ceil().long().clamp(1, SCALE_LEVELS)
+        scaled = scale is not None and scale.dim() == 2
         pos3 = pos.to(torch.float32)
         if self.dim == 2:
             pos3 = torch.cat([pos3, torch.zeros_like(pos3[:, :1])], 1)
-        index = visible.nonzero().squeeze(1)
-        pos_cpu, col_cpu = pos3[index].cpu(), colors[index].cpu()
-        lvl_cpu = level[index].cpu()
-        self._shown_points, self._shown_index = pos_cpu, index.cpu()
+        index = None  # every slot is shown
+        level_cpu = None
+        top = 1.0
+        if one.alive is not None or scaled:
+            visible = one.alive_mask()[0].clone()
+            if scaled:
+                size = scale[0].detach().to(torch.float32)
+                visible &= size > 0
+                top = max(float(size.max()), 1e-12) if size.numel() else 1.0
+            index = visible.nonzero().squeeze(1)
+        shown_pos, shown_col = (pos3, colors) if index is None else (pos3[index], colors[index])
+        packed = torch.cat([shown_pos.to(torch.float16).view(torch.uint8).reshape(-1, 6), shown_col], 1).cpu()
+        pts16 = packed[:, :6].contiguous().view(torch.float16)  # [M, 3]
+        col_cpu = packed[:, 6:]
+        if scaled:
+            size = scale[0].detach().to(torch.float32)[index]
+            level_cpu = (size / top * SCALE_LEVELS).ceil().long().clamp(1, SCALE_LEVELS).cpu()
+        if self.blend == "additive":
+            col_cpu = visuals.additive_colors(pts16.to(torch.float32), col_cpu, self.point_size)
+        self._shown_points, self._shown_index = pts16, (None if index is None else index.cpu())
         with self.server.atomic():
-            for k in range(SCALE_LEVELS):
-                mask = lvl_cpu == k + 1
-                pts = pos_cpu[mask].numpy().astype(np.float16)
-                cols = col_cpu[mask].numpy()
-                size = self.point_size * (top * (k + 1) / SCALE_LEVELS if scale is not None else 1.0)
-                self._cloud(k, pts, cols, size)
-            self._send_lines(pos3.cpu(), colors.cpu(), alive.cpu(), one)
+            if level_cpu is None:
+                self._cloud(0, pts16.numpy(), col_cpu.numpy(), self.point_size)
+                for k in range(1, SCALE_LEVELS):
+                    self._cloud(k, pts16[:0].numpy(), col_cpu[:0].numpy(), self.point_size)
+            else:
+                for k in range(SCALE_LEVELS):
+                    mask = level_cpu == k + 1
+                    self._cloud(k, pts16[mask].numpy(), col_cpu[mask].numpy(), self.point_size * top * (k + 1) / SCALE_LEVELS)
+            self._send_lines(pos3, colors, one)
             self._send_shapes()
+            if self.show_grid:
+                self._send_grid()
+            if self.backdrop is not None and (self._backdrop_handle is None or self.frames_sent % 3 == 0):
+                self._send_backdrop()
             if self.selected is not None:
                 self._update_inspector()
         self.frames_sent += 1
         self._update_status()
         if self.frames_sent % 10 == 0:
             self._update_legend(one)
+
+    def _frame_colors(self, one) -> Tensor:
+        """``[N, 3]`` uint8 colours of the shown world; a colour scale's robust range (a quantile)
+        is recomputed every 10th frame and kept in between, and the colours of a scale (speed or
+        a channel) every ``color_every``-th frame (default 2: they lag the positions by at most one
+        frame; unchanged colours are not sent again)."""
+        r = self.renderer
+        key = (r.color_by, self.world, one.pos.shape[1], id(self.sim))
+        cached = self._colors_cache
+        if (cached is not None and cached[0] == key and r.color_by not in (None, "color", "type", "index")
+                and self.frames_sent - cached[1] < self.color_every):
+            return cached[2]
+        colors = self._compute_colors(one)
+        self._colors_cache = (key, self.frames_sent, colors)
+        return colors
+
+    def _compute_colors(self, one) -> Tensor:
+        r = self.renderer
+        if self.frames_sent % 10 and r.value_range is None and "color_top" in r._cache:
+            r.value_range = (r._cache.get("color_low", 0.0), r._cache["color_top"])
+            try:
+                return r.colors(one)[0]
+            finally:
+                r.value_range = None
+        return r.colors(one)[0]
 
     def _cloud(self, k: int, pts: np.ndarray, cols: np.ndarray, size: float) -> None:
         cloud = self._clouds[k]
@@ -512,26 +799,54 @@ class Viewer:
         if cloud.point_size != size:
             cloud.point_size = size
 
-    def _send_lines(self, pos3: Tensor, colors: Tensor, alive: Tensor, one) -> None:
-        if self.show_bonds:
-            pairs = visuals.bond_pairs(self.sim.rules, one, 0).cpu()
-            if len(pairs):
-                pts = pos3[pairs].numpy()
-                cols = colors[pairs].numpy()
-                self._add_lines("/bonds", pts, cols, width=1.5)
-        if "/bonds" in self._lines and (not self.show_bonds or not len(visuals.bond_pairs(self.sim.rules, one, 0))):
+    def _send_lines(self, pos3: Tensor, colors: Tensor, one) -> None:
+        """Bond lines and trails (positions ``[N, 3]`` and colours ``[N, 3]`` on the sim's device)."""
+        pairs = visuals.bond_pairs(self.sim.rules, one, 0) if self.show_bonds and self._has_bonds else None
+        if pairs is not None and len(pairs):
+            pairs = pairs.cpu()
+            self._add_lines("/bonds", pos3.cpu()[pairs].numpy(), colors.cpu()[pairs].numpy(), width=1.5)
+        elif "/bonds" in self._lines:
             self._lines.pop("/bonds").remove()
         if self.trails is not None:
+            pos_cpu, col_cpu = pos3.cpu(), colors.cpu()
             if getattr(self, "_trail_step", None) != self.steps_done:  # paused: the trails stay as they are
-                self.trails.push(pos3, alive)
+                self.trails.push(pos_cpu, one.alive_mask()[0].cpu())
                 self._trail_step = self.steps_done
             start, end, age = self.trails.segments(torch.cat([self._half_box, torch.tensor([1.0])])[:3])
             if len(start):
                 fade = (1.0 - age / self.trail_length)[:, None]
-                base = colors[self.trails.last_index].to(torch.float32)
+                base = col_cpu[self.trails.last_index].to(torch.float32)
                 c = (base * fade + 12.0 * (1 - fade)).round().clamp(0, 255).to(torch.uint8)
                 pts = torch.stack([start, end], 1).numpy()
                 self._add_lines("/trails", pts, torch.stack([c, c], 1).numpy(), width=1.0)
+
+    def _send_grid(self) -> None:
+        """The spatial hash's occupied cells of the shown world, as box outlines."""
+        got = overlays.hash_cells(self.sim, self.world)
+        if got is None:
+            return
+        self.grid_cells, segments = got
+        if len(segments):
+            self._add_lines("/hash_grid", segments, np.full(segments.shape, (70, 150, 90), dtype=np.uint8)[..., :3],
+                            width=1.0)
+        elif "/hash_grid" in self._lines:
+            self._lines.pop("/hash_grid").remove()
+
+    def _send_backdrop(self) -> None:
+        """The field backdrop (a 2D field under the particles, or a 3D field's slice)."""
+        spec = self.backdrop
+        self.backdrop_image = img = overlays.backdrop_image(self.sim, self.world, spec, behind=self.extent * 1e-3)
+        handle = self._backdrop_handle
+        if handle is not None and getattr(handle, "_pose", None) == (img.position, img.wxyz, img.image.shape):
+            handle.image = img.image
+            return
+        if handle is not None:
+            handle.remove()
+        handle = self.server.scene.add_image("/backdrop", img.image, img.width, img.height, format="png",
+                                             position=img.position, wxyz=img.wxyz, cast_shadow=False,
+                                             receive_shadow=False)
+        handle._pose = (img.position, img.wxyz, img.image.shape)
+        self._backdrop_handle = handle
 
     def _send_shapes(self) -> None:
         for k, shape in enumerate(self.driver.shapes()):
@@ -597,6 +912,22 @@ class Viewer:
             html = f'<div style="font-size:12px">{lg.title}</div>'
         if self.legend_html.content != html:
             self.legend_html.content = html
+
+
+def _other_threads_cpu() -> float:
+    """CPU seconds used so far by the process's Python threads other than this one and the main
+    thread: viser's event loop (which serializes, compresses and sends the frames) and its
+    callback workers. torch's own worker threads are not Python threads and are not counted."""
+    total = 0.0
+    skip = {threading.get_ident(), threading.main_thread().ident}
+    for thread in threading.enumerate():
+        if thread.ident is None or thread.ident in skip:
+            continue
+        try:
+            total += time.clock_gettime(time.pthread_getcpuclockid(thread.ident))
+        except (AttributeError, OSError, ValueError):  # not on this platform, or the thread ended
+            continue
+    return total
 
 
 def view(sim, *, block: bool = True, **kw: Any) -> Viewer:
