@@ -36,6 +36,7 @@ from .pairwise.backends import pair_inputs
 from .pairwise.terms import resolve_terms
 from .pairwise.torch_pairs import DenseLayout, evaluate_dense
 from .program import collect_terms
+from .rules import thermostats
 from .state import ParticleState
 
 if TYPE_CHECKING:
@@ -58,12 +59,9 @@ def kinetic_energy(state: ParticleState) -> Tensor:
 
 def degrees_of_freedom(state: ParticleState, removed: int | None = None) -> Tensor:
     """``[B]`` ``N_f = D * N_alive - removed`` (default ``removed = D``, the centre-of-mass momentum)."""
-    d = state.pos.shape[-1]
-    removed = d if removed is None else removed
-    if not (isinstance(removed, int) and not isinstance(removed, bool) and removed >= 0):
+    if removed is not None and not (isinstance(removed, int) and not isinstance(removed, bool) and removed >= 0):
         raise ValueError(f"removed: expected None or a non-negative int, got {removed!r}")
-    count = state.alive_mask().sum(1)
-    return (count * d - removed).clamp(min=1).to(state.pos.dtype)
+    return thermostats.degrees_of_freedom(state.alive_mask(), state.pos.shape[-1], removed, state.pos.dtype)
 
 
 def temperature(state: ParticleState, removed: int | None = None) -> Tensor:

@@ -91,6 +91,21 @@ class Langevin(Rule):
         _half_drift_back(ctx, c * ctx.vel + spread * noise, ctx.alive())
 
 
+def degrees_of_freedom(alive: Tensor, dim: int, removed: int | None, dtype: torch.dtype) -> Tensor:
+    """``[B]`` ``N_f = D * N_alive - removed`` (at least 1; ``removed`` None means D, the
+    centre-of-mass momentum) from the ``[B, N]`` alive mask: the one count of the thermostats and
+    of :func:`rdpe_torch.observables.degrees_of_freedom`."""
+    removed = dim if removed is None else removed
+    return (alive.sum(1) * dim - removed).clamp(min=1).to(dtype)
+
+
+def _check_removed(rule: Rule, scene: Scene) -> None:
+    removed = rule.removed  # type: ignore[attr-defined]
+    if removed is not None and not (isinstance(removed, int) and not isinstance(removed, bool)
+                                    and 0 <= removed < scene.dim * max(scene.num_particles, 1)):
+        raise ValueError(f"{type(rule).__name__}.removed: expected None or an int in [0, D N), got {removed!r}")
+
+
 @dataclass(frozen=True, eq=False)
 class VelocityRescale(Rule):
     """Bussi, Donadio & Parrinello's canonical stochastic velocity rescaling (J. Chem. Phys. 126,
@@ -120,15 +135,12 @@ class VelocityRescale(Rule):
 
     def validate(self, scene: Scene) -> None:
         super().validate(scene)
-        if self.removed is not None and not (isinstance(self.removed, int) and not isinstance(self.removed, bool)
-                                             and 0 <= self.removed < scene.dim * max(scene.num_particles, 1)):
-            raise ValueError(f"VelocityRescale.removed: expected None or an int in [0, D N), got {self.removed!r}")
+        _check_removed(self, scene)
 
     def constrain(self, ctx: StepContext) -> None:
         b, n, d = ctx.vel.shape
         alive = ctx.alive()
-        removed = d if self.removed is None else self.removed
-        dof = (alive.sum(1) * d - removed).clamp(min=1).to(ctx.dtype)  # [B]
+        dof = degrees_of_freedom(alive, d, self.removed, ctx.dtype)
         v = torch.where(alive[..., None], ctx.vel, 0.0)
         kinetic = 0.5 * (v * v).sum((1, 2))
         target = 0.5 * dof * ctx.param(self.temperature, 1)
@@ -236,8 +248,7 @@ class NoseHooverChain(Rule):
     channel: str = "nhc"
 
     def declared_channels(self) -> dict[str, Channel]:
-        if not (isinstance(self.chain, int) and not isinstance(self.chain, bool) and self.chain >= 1):
-            raise ValueError(f"NoseHooverChain.chain: expected an int >= 1, got {self.chain!r}")
+        _int_at_least(self, "chain", self.chain, 1)  # before validate: the channel's width depends on it
         return {self.channel: Channel("float", 2 * self.chain, 0.0)}
 
     def requires(self) -> frozenset[str]:
@@ -249,18 +260,11 @@ class NoseHooverChain(Rule):
         _int_at_least(self, "loops", self.loops, 1)
         if self.yoshida not in _YOSHIDA or isinstance(self.yoshida, bool):
             raise ValueError(f"NoseHooverChain.yoshida: expected one of {sorted(_YOSHIDA)}, got {self.yoshida!r}")
-        if self.removed is not None and not (isinstance(self.removed, int) and not isinstance(self.removed, bool)
-                                             and 0 <= self.removed < scene.dim * max(scene.num_particles, 1)):
-            raise ValueError(f"NoseHooverChain.removed: expected None or an int in [0, D N), got {self.removed!r}")
+        _check_removed(self, scene)
         check_channel(self, "channel", self.channel, scene, kinds=("float",), components=(2 * self.chain,),
                       builtin=False)
 
     # ------------------------------------------------------------------ helpers
-    def degrees_of_freedom(self, alive: Tensor, dim: int, dtype: torch.dtype) -> Tensor:
-        """``[B]`` ``N_f = D * N_alive - removed`` (at least 1) from the ``[B, N]`` alive mask."""
-        removed = dim if self.removed is None else self.removed
-        return (alive.sum(1) * dim - removed).clamp(min=1).to(dtype)
-
     def _masses(self, dof: Tensor, kt: Tensor, tau: Tensor) -> list[Tensor]:
         """The chain masses ``[Q_1 = N_f T tau^2, Q_j = T tau^2]``, each ``[B]``."""
         base = kt * tau * tau
@@ -275,7 +279,7 @@ class NoseHooverChain(Rule):
         dtype, device = state.pos.dtype, state.pos.device
         kt = torch.as_tensor(resolve(self.temperature, inputs), dtype=dtype, device=device).expand(b)
         tau = torch.as_tensor(resolve(self.tau, inputs), dtype=dtype, device=device).expand(b)
-        dof = self.degrees_of_freedom(state.alive_mask(), d, dtype)
+        dof = degrees_of_freedom(state.alive_mask(), d, self.removed, dtype)
         values = state.channels[self.channel][:, 0, :]
         m = self.chain
         q = self._masses(dof, kt, tau)
@@ -325,7 +329,7 @@ class NoseHooverChain(Rule):
             return
         m = self.chain
         alive = ctx.alive()
-        dof = self.degrees_of_freedom(alive, d, ctx.dtype)
+        dof = degrees_of_freedom(alive, d, self.removed, ctx.dtype)
         kt = ctx.param(self.temperature, 1).expand(b)
         tau = ctx.param(self.tau, 1).expand(b)
         values = ctx.state.channels[self.channel][:, 0, :].to(ctx.dtype)  # [B, 2M]
