@@ -210,7 +210,8 @@ class SimModule(nn.Module):
                 self._step, self._step_key = self._step_function(), key
             final, frames, infos = self._roll(state, steps, trajectory, every)
             report = combine(infos)
-            if self.sim.fix(report, state=state, rules=self.bound_rules()) is not None:
+            reported = report is not None and report.radius is not None  # else fix reads no radius
+            if self.sim.fix(report, state=state, rules=self.bound_rules() if reported else None) is not None:
                 # a radius outgrew the search or a list overflowed: the search now fits; rebuild
                 # (and recompile) the step with it and redo the pass
                 self._step, self._capacity = None, None
