@@ -26,13 +26,8 @@ from __future__ import annotations
 import contextlib
 import ctypes
 import functools
-import hashlib
 import os
-import platform
-import shutil
-import subprocess
-import sys
-import tempfile
+import shutil  # noqa: F401  (tests replace shutil.which through this module)
 import threading
 from pathlib import Path
 from typing import Iterator
@@ -40,10 +35,11 @@ from typing import Iterator
 import torch
 from torch import Tensor
 
+from ..expr.c_compile import build_library, cache_dir, compiler  # noqa: F401  (cache_dir: re-exported)
+
 _SOURCE = Path(__file__).with_name("cpu_loop.c")
 _VERSION = 3
-_FLAGS = ["-O3", "-march=native", "-ffp-contract=off", "-fno-fast-math", "-fPIC", "-shared", "-std=c99"]
-_PORTABLE_FLAGS = [f for f in _FLAGS if f != "-march=native"]
+_compiler = compiler  # the compiler the loop is built with (None: none found)
 
 _lock = threading.Lock()
 _library: ctypes.CDLL | None = None
@@ -70,89 +66,32 @@ class _Output(ctypes.Structure):
     )]
 
 
-def _compiler() -> str | None:
-    for name in ([os.environ["CC"]] if os.environ.get("CC") else []) + ["cc", "gcc", "clang"]:
-        path = shutil.which(name)
-        if path:
-            return path
+def _bind(library: ctypes.CDLL) -> str | None:
+    """Checks the interface version and sets the functions' signatures (an error, or None)."""
+    library.rdpe_cpu_loop_version.restype = ctypes.c_int64
+    if library.rdpe_cpu_loop_version() != _VERSION:
+        return f"interface version {library.rdpe_cpu_loop_version()}, expected {_VERSION}"
+    for name in ("rdpe_pairs_f32", "rdpe_pairs_f64"):
+        fn = getattr(library, name)
+        fn.restype = ctypes.c_int64
+        fn.argtypes = [ctypes.POINTER(_Query), ctypes.c_void_p, ctypes.c_double, ctypes.POINTER(_Output)]
+    for name in ("rdpe_run_pairs_f32", "rdpe_run_pairs_f64"):
+        fn = getattr(library, name)
+        fn.restype = ctypes.c_int64
+        fn.argtypes = ([ctypes.c_int64] * 2 + [ctypes.c_void_p] * 3 + [ctypes.c_int64] + [ctypes.c_void_p] * 3
+                       + [ctypes.c_double, ctypes.c_int64, ctypes.c_int64, ctypes.c_void_p, ctypes.c_int64]
+                       + [ctypes.c_void_p] * 4)
+    library.rdpe_place_rows.restype = ctypes.c_int64
+    library.rdpe_place_rows.argtypes = [ctypes.c_int64] + [ctypes.c_void_p] * 5
     return None
 
 
-def _cpu_signature() -> str:
-    """What -march=native depends on: the CPU's feature flags (Linux), else the machine name."""
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith(("flags", "Features")):
-                return line
-    except OSError:
-        pass
-    return platform.machine() + platform.processor()
-
-
-def cache_dir() -> Path:
-    """Where built libraries are kept: ``$RDPE_TORCH_CACHE``, else ``$XDG_CACHE_HOME/rdpe_torch``,
-    else ``~/.cache/rdpe_torch``."""
-    if os.environ.get("RDPE_TORCH_CACHE"):
-        return Path(os.environ["RDPE_TORCH_CACHE"])
-    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
-    return Path(base) / "rdpe_torch"
-
-
-def _build(compiler: str, target: Path, flags: list[str]) -> None:
-    import time  # noqa: PLC0415
-
-    global build_seconds
-    target.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(suffix=".so", dir=target.parent)
-    os.close(fd)
-    try:
-        began = time.perf_counter()
-        done = subprocess.run([compiler, *flags, str(_SOURCE), "-o", tmp, "-lm"], capture_output=True, text=True,
-                              timeout=120)
-        if done.returncode != 0:
-            raise RuntimeError(f"{compiler} failed: {done.stderr.strip()[-800:]}")
-        build_seconds = time.perf_counter() - began
-        os.replace(tmp, target)  # atomic: concurrent builders leave one complete library
-    finally:
-        if os.path.exists(tmp):
-            os.remove(tmp)
-
-
 def _load() -> ctypes.CDLL:
-    compiler = _compiler()
-    if compiler is None:
-        raise RuntimeError("no C compiler found ($CC, cc, gcc or clang)")
-    source = _SOURCE.read_bytes()
-    errors = []
-    for flags in (_FLAGS, _PORTABLE_FLAGS):
-        tag = hashlib.sha256(b"\0".join([source, compiler.encode(), " ".join(flags).encode(),
-                                         _cpu_signature().encode(), sys.platform.encode()])).hexdigest()[:16]
-        target = cache_dir() / f"cpu_loop_{tag}.so"
-        try:
-            if not target.exists():
-                _build(compiler, target, flags)
-            library = ctypes.CDLL(str(target))
-        except (OSError, RuntimeError, subprocess.SubprocessError) as error:
-            errors.append(str(error))
-            continue
-        library.rdpe_cpu_loop_version.restype = ctypes.c_int64
-        if library.rdpe_cpu_loop_version() != _VERSION:
-            errors.append(f"{target}: interface version {library.rdpe_cpu_loop_version()}, expected {_VERSION}")
-            continue
-        for name in ("rdpe_pairs_f32", "rdpe_pairs_f64"):
-            fn = getattr(library, name)
-            fn.restype = ctypes.c_int64
-            fn.argtypes = [ctypes.POINTER(_Query), ctypes.c_void_p, ctypes.c_double, ctypes.POINTER(_Output)]
-        for name in ("rdpe_run_pairs_f32", "rdpe_run_pairs_f64"):
-            fn = getattr(library, name)
-            fn.restype = ctypes.c_int64
-            fn.argtypes = ([ctypes.c_int64] * 2 + [ctypes.c_void_p] * 3 + [ctypes.c_int64] + [ctypes.c_void_p] * 3
-                           + [ctypes.c_double, ctypes.c_int64, ctypes.c_int64, ctypes.c_void_p, ctypes.c_int64]
-                           + [ctypes.c_void_p] * 4)
-        library.rdpe_place_rows.restype = ctypes.c_int64
-        library.rdpe_place_rows.argtypes = [ctypes.c_int64] + [ctypes.c_void_p] * 5
-        return library
-    raise RuntimeError("; ".join(errors))
+    global build_seconds
+    library, seconds = build_library(_SOURCE.read_bytes(), "cpu_loop", check=_bind)
+    if seconds is not None:
+        build_seconds = seconds
+    return library
 
 
 def library() -> ctypes.CDLL | None:
