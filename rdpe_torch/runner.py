@@ -417,6 +417,8 @@ class Runner:
             return
         why = "; ".join(f"{self.rules[b.key[0][0]].label} term {b.key[1]!r}: {self.backend.reasons.get(b.key, '?')}"
                         for b in rest)
+        if self.backend.rest_on_edges:  # the CPU kernel: the rest run on the CPU's usual edge lists
+            return
         if self.neighbor_method in ("fused", "triton"):
             raise ValueError(f"neighbor_method: {self.neighbor_method!r}, but these pair terms cannot be fused: {why} "
                              f"(use neighbor_method='auto' to run them on lists beside the kernel)")
@@ -431,7 +433,7 @@ def _needs_lists(program: StepProgram) -> bool:
     backend = program.backend
     if program.reads_lists or isinstance(backend, DenseBackend):
         return True
-    if isinstance(backend, FusedBackend):
+    if isinstance(backend, FusedBackend) and not backend.rest_on_edges:
         return bool(backend.split(program.terms)[1]) or bool(backend.split(program.conservative_terms)[1])
     return False
 

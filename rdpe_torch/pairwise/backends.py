@@ -1,13 +1,16 @@
 """The pair backends: one object per simulation evaluates every declared pair term of a step.
 
 * :class:`EdgeBackend` (``"torch-edges"``): exact edge lists from the cell table, terms
-  evaluated on ``[E]`` edges. The CPU default; it synchronizes with the host (edge counts).
+  evaluated on ``[E]`` edges. The reference, and the CPU's where the C kernel is unavailable;
+  it synchronizes with the host (edge counts).
 * :class:`DenseBackend` (``"torch-dense"``): padded ``[B, N, K]`` lists of a fixed capacity;
   no host synchronization, so it runs under ``torch.compile`` and in CUDA graphs. A list
   longer than the capacity is reported (``overflow``, ``needed``), never truncated silently.
 * :class:`FusedBackend` (``"fused"``): one generated Triton kernel for all terms, no lists
   (CUDA, or Triton's interpreter); its gradients come from the edge backend. Terms the code
   generator cannot express go to a dense fallback, named in ``unfused``.
+* :class:`CBackend` (``"c-fused"``): the same kernel generated in C for the CPU (the default
+  there where it builds); unfused terms run on exact edge lists beside it.
 
 :func:`choose_backend` picks one from the scene, once.
 """
@@ -25,8 +28,11 @@ from ..spatial.cells import CellTable
 from ..spatial.grid import Grid
 from ..spatial.neighbors import NeighborCapacity, NeighborPlan, find_neighbors
 from ..spatial.pairs import pair_list
-from .codegen import kernel_source
 from ..expr.triton import interpreting
+from .c_kernel import c_kernel_source
+from .c_program import CProgram
+from .c_program import available as c_available
+from .codegen import kernel_source
 from .fused import FusedProgram, fused_columns, triton_available
 from .terms import BoundTerm, resolve_terms
 from .torch_pairs import DenseLayout, EdgeLayout, PairInputs, evaluate_dense, evaluate_edges
@@ -149,6 +155,9 @@ class FusedBackend:
 
     name = "fused"
     syncs = False
+    program_type: type = FusedProgram
+    rest_on_edges = False  # True: unfused terms always on exact edge lists (never padded ones)
+    fused_as, rest_as = "fused", "on padded lists beside the kernel"
 
     def __init__(self, dim: int, dtype: torch.dtype, block: int | None = None, tile: int | None = None,
                  channel_kinds: Mapping[str, str] | None = None) -> None:
@@ -166,7 +175,7 @@ class FusedBackend:
         fused, rest = [], []
         for bound in terms:
             try:
-                kernel_source([bound], self.dim, "float32", self.channel_kinds)  # every op must have code
+                self.source([bound], "float32")  # every op must have code
             except Unsupported as err:
                 self.reasons[bound.key] = str(err) or type(err).__name__
                 rest.append(bound)
@@ -177,15 +186,18 @@ class FusedBackend:
     def explain(self, terms: Sequence[BoundTerm], labels: Sequence[str] = ()) -> str:
         """Per term: fused or on lists, and why not fused; then the generated kernel's source."""
         fused, rest = self.split(terms)
-        lines = [f"backend: fused ({getattr(self, 'reason', '')})"]
-        lines += [f"  {_label(b, labels)}: fused" for b in fused]
-        lines += [f"  {_label(b, labels)}: on padded lists beside the kernel, because "
+        lines = [f"backend: {self.name} ({getattr(self, 'reason', '')})"]
+        lines += [f"  {_label(b, labels)}: {self.fused_as}" for b in fused]
+        lines += [f"  {_label(b, labels)}: {self.rest_as}, because "
                   f"{self.reasons.get(b.key, '?')}" for b in rest]
         if fused:
             lines.append("kernel source:")
-            lines.append(kernel_source(fused, self.dim, "float32" if self.dtype == torch.float32 else "float64",
-                                       self.channel_kinds).text)
+            lines.append(self.source(fused, "float32" if self.dtype == torch.float32 else "float64").text)
         return "\n".join(lines)
+
+    def source(self, terms: Sequence[BoundTerm], dtype_name: str):
+        """The generated kernel's source for ``terms`` (raises ``Unsupported`` where a term has no code)."""
+        return kernel_source(terms, self.dim, dtype_name, self.channel_kinds)
 
     def _program(self, terms: Sequence[BoundTerm]):
         """The kernel for ``terms`` (one per distinct terms tuple: the step's, Verlet's, counts)."""
@@ -193,14 +205,17 @@ class FusedBackend:
         if entry is None or entry[0] is not terms:
             fused, rest = self.split(terms)
             options = {k: v for k, v in (("block", self.block), ("tile", self.tile)) if v is not None}
-            program = (FusedProgram.build(fused, self.dim, self.dtype, self.channel_kinds, **options)
-                       if fused else None)
+            program = self.build(fused, rest, options) if fused else None
             entry = (terms, program, fused, rest)
             if len(self._programs) >= 32:
                 self._programs.clear()
             self._programs[id(terms)] = entry
             self.unfused = tuple(sorted(set(self.unfused) | {b.key for b in rest}))
         return entry[1], entry[3]
+
+    def build(self, fused: list[BoundTerm], rest: list[BoundTerm], options: dict):
+        """The program of ``fused`` (a subclass may move terms to ``rest`` where its build fails)."""
+        return self.program_type.build(fused, self.dim, self.dtype, self.channel_kinds, **options)
 
     def evaluate(self, terms: Sequence[BoundTerm], table: CellTable, state, inputs, plan: NeighborPlan) -> PairResult:
         if not terms:
@@ -223,11 +238,47 @@ class FusedBackend:
         if rest:
             # padded lists where the step allocated them (its own unfused terms); exact edge lists
             # for terms outside the step (energy, diagnostics), which run uncaptured
-            fallback = self.fallback if plan.capacity is not None else self.exact
+            fallback = self.fallback if plan.capacity is not None and not self.rest_on_edges else self.exact
             other = fallback.evaluate(rest, table, state, inputs, plan)
             sums.update(other.sums)
             result.overflow, result.needed = other.overflow, other.needed
         return result
+
+
+class CBackend(FusedBackend):
+    """Pair terms in one generated C kernel on the CPU (:mod:`.c_program`), no lists; gradients
+    through the edge backend. Terms the generator cannot express, and every term where the
+    kernel failed to build (``build_failure``), run on exact edge lists beside it."""
+
+    name = "c-fused"
+    syncs = True  # a ctypes call: no torch.compile, no CUDA graph
+    program_type = CProgram
+    rest_on_edges = True
+    fused_as, rest_as = "fused (C kernel)", "on exact edge lists beside the kernel"
+
+    def __init__(self, dim: int, dtype: torch.dtype, channel_kinds: Mapping[str, str] | None = None) -> None:
+        super().__init__(dim, dtype, channel_kinds=channel_kinds)
+        self.build_failure: str | None = None
+
+    def source(self, terms: Sequence[BoundTerm], dtype_name: str):
+        return c_kernel_source(terms, self.dim, dtype_name, self.channel_kinds)
+
+    def split(self, terms: Sequence[BoundTerm]) -> tuple[list[BoundTerm], list[BoundTerm]]:
+        if self.build_failure is None:
+            return super().split(terms)
+        for bound in terms:
+            self.reasons[bound.key] = self.build_failure
+        return [], list(terms)
+
+    def build(self, fused: list[BoundTerm], rest: list[BoundTerm], options: dict):
+        try:
+            return CProgram.build(fused, self.dim, self.dtype, self.channel_kinds)
+        except RuntimeError as error:
+            self.build_failure = str(error)
+            for bound in fused:
+                self.reasons[bound.key] = self.build_failure
+            rest.extend(fused)
+            return None
 
 
 def _label(bound: BoundTerm, labels: Sequence[str]) -> str:
@@ -270,8 +321,19 @@ def choose_backend(method: str, device: torch.device, dtype: torch.dtype, dim: i
             backend.reason = "CUDA with Triton: one fused kernel"
             return backend, "triton" if dtype == torch.float32 else "padded"
         if device.type == "cpu":
+            c_ok, c_why = c_available()
+            if dtype not in (torch.float32, torch.float64):
+                c_ok, c_why = False, f"the C kernel computes in float32 or float64, not {dtype}"
+            if not dense_table:
+                c_ok, c_why = False, "the cell table is sparse (a region much larger than the particles)"
+            if capped:
+                c_ok, c_why = False, "a neighbor cap (max_neighbors) selects lists, which the C kernel has none of"
+            if c_ok:
+                backend = CBackend(dim, dtype, channel_kinds=channel_kinds)
+                backend.reason = "CPU: one generated C kernel"
+                return backend, "compact"
             backend = EdgeBackend()
-            backend.reason = "CPU: exact edge lists"
+            backend.reason = f"CPU: exact edge lists ({c_why})"
             return backend, "compact"
         backend = DenseBackend()
         backend.reason = f"padded lists ({why})"
