@@ -45,6 +45,8 @@ _openmp: bool | None = None  # whether -fopenmp builds here (tried once)
 _forced_off = 0
 last_failure: str | None = None
 """Why the last build failed (None: none did)."""
+build_seconds: float | None = None
+"""Seconds the last compile in this process took (None: the last kernel came from the disk cache)."""
 
 
 def _env_off() -> bool:
@@ -75,7 +77,7 @@ def disabled() -> Iterator[None]:
 
 def _load(source: Source) -> Any:
     """The kernel function of ``source`` (built or loaded once per process)."""
-    global _openmp, last_failure
+    global _openmp, last_failure, build_seconds
     name = f"rdpe_pair_sums_{source.key}"
     with _lock:
         library = _libraries.get(source.key)
@@ -84,7 +86,7 @@ def _load(source: Source) -> Any:
             errors = []
             for extra in attempts:
                 try:
-                    library, _ = build_library(source.text, "pair_sums", extra)
+                    library, build_seconds = build_library(source.text, "pair_sums", extra)
                 except RuntimeError as error:
                     errors.append(str(error))
                     if extra:
