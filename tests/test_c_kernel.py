@@ -226,7 +226,7 @@ def test_broken_kernels_are_caught(monkeypatch, what):
 
         def broken_lines(axis, real):
             lines = original(axis, real)
-            return [line.replace(f"d{axis} = mi", f"d{axis} = -mi") for line in lines]
+            return [line.replace(f"p{axis} ? mi", f"p{axis} ? -mi") for line in lines]
 
         monkeypatch.setattr(c_kernel, "_minimum_image_lines", broken_lines)
         make_source = c_kernel.c_kernel_source

@@ -69,6 +69,7 @@ class CEmitter:
         self.kinds: dict[int, str] = {}
         self.outer: list[str] = []
         self.inner: list[str] = []
+        self.inner_nodes: list[int] = []  # the node of each line of ``inner``
 
     def ref(self, node: Any, kind: str | None = None) -> str:
         """The code that reads ``node`` (a node or a number), converted to ``kind`` if given."""
@@ -95,7 +96,7 @@ class CEmitter:
         if node.op == "leaf":
             name, level, load = self.leaf(node.args[0])
             if load is not None:
-                (self.inner if level == PAIR else self.outer).append(f"const {_CTYPE[node.kind]} {name} = {load};")
+                self._line(level == PAIR, node, f"const {_CTYPE[node.kind]} {name} = {load};")
             self.names[node.index], self.level[node.index] = name, level
             return name
         args = node.args[1:] if node.op == "lookup" else node.args
@@ -104,10 +105,17 @@ class CEmitter:
         inside = max([QUERY] + [self.level[a.index] for a in args]) == PAIR
         code = self._code(node, args, inside)
         name = f"{self.prefix}{node.index}"
-        (self.inner if inside else self.outer).append(f"const {_CTYPE[node.kind]} {name} = {code};")
+        self._line(inside, node, f"const {_CTYPE[node.kind]} {name} = {code};")
         self.names[node.index] = name
         self.level[node.index] = PAIR if inside else QUERY
         return name
+
+    def _line(self, inside: bool, node: Expr, line: str) -> None:
+        if inside:
+            self.inner.append(line)
+            self.inner_nodes.append(node.index)
+        else:
+            self.outer.append(line)
 
     def _fn(self, name: str) -> str:
         if name == "abs":

@@ -25,6 +25,7 @@ from torch import Tensor
 
 from ..expr.nodes import Unsupported
 from ..spatial.cells import CellTable
+from ..spatial.cpu_loop import torch_fuses
 from ..spatial.grid import Grid
 from ..spatial.neighbors import NeighborCapacity, NeighborPlan, find_neighbors
 from ..spatial.pairs import pair_list
@@ -261,7 +262,7 @@ class CBackend(FusedBackend):
         self.build_failure: str | None = None
 
     def source(self, terms: Sequence[BoundTerm], dtype_name: str):
-        return c_kernel_source(terms, self.dim, dtype_name, self.channel_kinds)
+        return c_kernel_source(terms, self.dim, dtype_name, self.channel_kinds, fuse_d2=torch_fuses())
 
     def split(self, terms: Sequence[BoundTerm]) -> tuple[list[BoundTerm], list[BoundTerm]]:
         if self.build_failure is None:

@@ -29,17 +29,17 @@ import hashlib
 from collections.abc import Mapping, Sequence
 
 from ..expr.c import PAIR, PRELUDE, QUERY, CEmitter, emit_lines
-from ..expr.nodes import Tracer, Unsupported, VecExpr
+from ..expr.nodes import Expr, Tracer, Unsupported, VecExpr
 from ..spatial.geometry import minimum_image
 from .codegen import Plan, Source, trace_terms
 from .terms import BoundTerm
 
-INTS = ("num", "num_worlds", "nx", "ny", "nz", "num_cells", "num_offsets", "px", "py", "pz", "threads")
-"""The int64 arguments: alive (sorted) particles A, worlds B, cells per axis, cells per world,
+INTS = ("num", "rows", "num_worlds", "nx", "ny", "nz", "num_cells", "num_offsets", "px", "py", "pz", "threads")
+"""The int64 arguments: alive (sorted) particles A, rows M of ``pos`` (alive or not), worlds B, cells per axis, cells per world,
 cell offsets O, periodic flags, OpenMP threads."""
 PTRS = ("pos", "vel", "type", "order", "cells", "world", "start", "end", "offsets", "params", "box", "out")
 """The pointer arguments, then one per channel (``plan.channels``), then one per table
-(``plan.tables``): sorted ``pos``/``vel [M, D]`` and ``type [M]`` (int64), ``order``, ``cells
+(``plan.tables``): sorted ``pos [D, M]`` (one row per axis), ``vel [M, D]`` and ``type [M]`` (int64), ``order``, ``cells
 [M, D]``, ``world [M]``, the dense table's ``start``/``end [B * C]`` and ``offsets [O, D]`` (int64),
 ``params [P, B]``, ``box [3]`` periodic lengths, ``out [M, C]``; sorted channels ``[M]``, tables
 ``[T * T]`` or ``[B * T * T]`` (all floats in the kernel's dtype)."""
@@ -83,11 +83,56 @@ def _lookup(plan: Plan):
 
 
 def _minimum_image_lines(axis: str, real: str) -> list[str]:
-    """C that sets ``d{axis}`` from ``r{axis}`` and the period ``l{axis}``: the one minimum image."""
+    """C that sets ``d{axis}`` from ``r{axis}`` and the period ``l{axis}``: the one minimum image
+    where the axis wraps (computed on every axis, kept on periodic ones: the loop vectorizes)."""
     tracer = Tracer()
     d, period = tracer.leaf("raw"), tracer.leaf("length")
     lines, result = emit_lines(minimum_image(d, period), {d: f"r{axis}", period: f"l{axis}"}, real, f"mi{axis}")
-    return [f"real d{axis};", f"if (p{axis}) {{ " + " ".join(lines) + f" d{axis} = {result}; }} else d{axis} = r{axis};"]
+    return lines + [f"const real d{axis} = p{axis} ? {result} : r{axis};"]
+
+
+def _radius_bound(mask, em: CEmitter, plan: Plan) -> str | None:
+    """C for a query-level ``B`` with ``mask => d2 < B``, or None where none is found: the mask of
+    :func:`~.terms.term_mask` is ``d2 < X`` and-ed with more; ``X`` query-level (a number or a
+    per-world radius, squared) gives ``B = X``, ``X = R * R`` with ``R`` a table lookup gives the
+    square of the table's largest magnitude (``tabmax``, per world where the table is)."""
+    node = mask
+    while node.op == "and":
+        node = node.args[0]
+    if node.op != "lt" or node.args[0].op != "leaf" or node.args[0].args[0] != "d2":
+        return None
+    bound = node.args[1]
+    em.emit(bound)
+    if em.level[bound.index] != PAIR:
+        return em.ref(bound, "f")
+    a, b = bound.args if bound.op == "mul" else (None, None)
+    if a is b and a is not None and a.op == "lookup":
+        slot = a.args[0].args[0]
+        m = f"tabmax{slot}[{'wq' if plan.tables[slot].per_world else '0'}]"
+        return f"({m} * {m})"
+    return None
+
+
+def _owners(em: CEmitter, first: int, values: list) -> tuple[list[str], list[list[str]]]:
+    """The pair-level lines from ``first`` on split into those several terms' values need (computed
+    once a candidate passes any mask) and, per term, those only its value needs (computed only
+    where its own mask holds). Each part keeps the emission order, a valid evaluation order: a
+    node several terms need depends only on nodes they all need."""
+    reach: list[set[int]] = []
+    for comps in values:
+        seen: set[int] = set()
+        stack = [c for c in comps if isinstance(c, Expr)]
+        while stack:
+            node = stack.pop()
+            if node.index not in seen:
+                seen.add(node.index)
+                stack += [a for a in node.args if isinstance(a, Expr)]
+        reach.append(seen)
+    shared, own = [], [[] for _ in values]
+    for line, index in zip(em.inner[first:], em.inner_nodes[first:]):
+        users = tuple(k for k, seen in enumerate(reach) if index in seen)
+        (own[users[0]] if len(users) == 1 else shared).append((users, line))
+    return shared, [[line for _, line in lines] for lines in own]
 
 
 def c_kernel_source(terms: Sequence[BoundTerm], dim: int, dtype_name: str,
@@ -100,47 +145,70 @@ def c_kernel_source(terms: Sequence[BoundTerm], dim: int, dtype_name: str,
     real = "float" if dtype_name == "float32" else "double"
     tracer, plan, traced = trace_terms(terms, dim, channel_kinds)
     em = CEmitter(_leaf(dim, plan), _lookup(plan), real)
+    bounds = [_radius_bound(t.mask, em, plan) for t in traced]
     masks = [em.ref(t.mask) for t in traced]
     mask_lines = len(em.inner)
+    if traced and all(b is not None for b in bounds):  # candidates beyond every term's radius: skipped first
+        bounds = list(dict.fromkeys(bounds))
+        em.outer.append("real reach2 = " + bounds[0] + ";")
+        em.outer += [f"reach2 = {'fmaxf' if real == 'float' else 'fmax'}(reach2, {b});" for b in bounds[1:]]
+        reach = ["if (!(d2 < reach2)) continue;"]
+    else:
+        reach = []
+    values = []
+    for t in traced:
+        comps = t.value.components if isinstance(t.value, VecExpr) else (t.value,)
+        values.append((comps, [em.ref(c, "f") for c in comps]))
+    shared, own = _owners(em, mask_lines, [comps for comps, _ in values])
+    # a value several terms need: declared, then computed where one of their masks holds
+    lazy = []
+    for users, line in shared:
+        _, ctype, assign = line.split(" ", 2)
+        name = assign.split(" = ", 1)[0]
+        condition = " | ".join(dict.fromkeys(masks[k] for k in users)) or "1"
+        lazy += [f"{ctype} {name} = 0;", f"if ({condition}) {assign}"]
     acc, update, store = [], [], []
     col = 0
-    for k, t in enumerate(traced):
-        comps = t.value.components if isinstance(t.value, VecExpr) else (t.value,)
-        refs = [em.ref(c, "f") for c in comps]
+    for k, (t, (comps, refs)) in enumerate(zip(traced, values)):
         width = len(comps)
         plan.columns[t.key] = (col, width, t.reduce)
         acc += [f"real a{k}_{c} = 0;" for c in range(width)]
+        body = " ".join(own[k])
         if t.reduce == "sum":
-            update.append(f"if ({masks[k]}) {{ " + " ".join(f"a{k}_{c} += {r};" for c, r in enumerate(refs)) + " }")
+            update.append(f"if ({masks[k]}) {{ {body} " + " ".join(f"a{k}_{c} += {r};" for c, r in enumerate(refs)) + " }")
         else:
             plan.reads_index = True
             acc += [f"real best{k} = (real)INFINITY;", f"int64_t besti{k} = INT64_MAX;"]
-            update.append(f"if ({masks[k]} && (d2 < best{k} || (d2 == best{k} && indexj < besti{k}))) {{ "
+            update.append(f"if ({masks[k]} && (d2 < best{k} || (d2 == best{k} && indexj < besti{k}))) {{ {body} "
                           f"best{k} = d2; besti{k} = indexj; "
                           + " ".join(f"a{k}_{c} = {r};" for c, r in enumerate(refs)) + " }")
             store.append((col + width, f"besti{k} != INT64_MAX ? (real)1 : (real)0"))
         store += [(col + c, f"a{k}_{c}") for c in range(width)]
         col += width + (1 if t.reduce == "nearest" else 0)
     plan.num_columns = col
-    any_mask = " | ".join(f"({m})" for m in masks) or "0"
-    text = _template(dim, real, plan, em.outer, em.inner[:mask_lines], any_mask, em.inner[mask_lines:], acc,
-                     update, store, fuse_d2)
+    any_mask = " | ".join(f"({m})" for m in dict.fromkeys(masks)) or "0"
+    text = _template(dim, real, plan, em.outer, reach, em.inner[:mask_lines], any_mask,
+                     lazy, acc, update, store, fuse_d2)
     key = hashlib.sha1(text.encode()).hexdigest()[:16]
     return Source(text.replace("KERNEL_NAME", f"rdpe_pair_sums_{key}"), key, plan)
 
 
-def _template(dim: int, real: str, plan: Plan, outer, mask_inner, any_mask, value_inner, acc, update, store,
+def _template(dim: int, real: str, plan: Plan, outer, reach, mask_inner, any_mask, value_inner, acc, update, store,
               fuse_d2: bool) -> str:
     axes = _AXES[:dim]
     fma = "fmaf" if real == "float" else "fma"
-    geometry = []
+    geometry = []  # the first pass over a chunk of a run: displacements and d^2 into buffers (vectorizable)
     for a in axes:
-        geometry.append(f"const real r{a} = pos[j * {dim} + {_AXES.index(a)}] - {a}q;")
+        geometry.append(f"const real r{a} = pos{a}[j0 + t] - {a}q;")
         geometry += _minimum_image_lines(a, real)
     d2 = f"d{axes[0]} * d{axes[0]}"
     for a in axes[1:]:
         d2 = f"{fma}(d{a}, d{a}, {d2})" if fuse_d2 else f"{d2} + d{a} * d{a}"
-    geometry.append(f"const real d2 = {d2};")
+    geometry.append(f"bd2[t] = {d2};")
+    geometry += [f"b{a}[t] = d{a};" for a in axes]
+    buffers = [f"real bd2[CHUNK]{''.join(f', b{a}[CHUNK]' for a in axes)};"]
+    unpack = ["const real d2 = bd2[t];", *reach, "const int64_t j = j0 + t;", "if (j == q) continue;"]
+    unpack += [f"const real d{a} = b{a}[t];" for a in axes]
     index = ["const int64_t indexj = order[j];"] if plan.reads_index else []
     wrap = []
     for k, a in enumerate(axes):
@@ -153,10 +221,17 @@ def _template(dim: int, real: str, plan: Plan, outer, mask_inner, any_mask, valu
     channels = [f"const real *restrict ch{c} = (const real *)ptrs[{len(PTRS) + c}];" for c in range(len(plan.channels))]
     tables = [f"const real *restrict tab{s} = (const real *)ptrs[{len(PTRS) + len(plan.channels) + s}];"
               for s in range(len(plan.tables))]
+    for s_, table in enumerate(plan.tables):  # the largest magnitude of each table (per world where it is)
+        t2 = table.num_types * table.num_types
+        count = "num_worlds" if table.per_world else "1"
+        tables += [f"real tabmax{s_}[{count} > 0 ? {count} : 1];",
+                   f"for (int64_t w = 0; w < {count}; ++w) {{ tabmax{s_}[w] = 0; for (int64_t k = 0; k < {t2}; ++k) "
+                   f"tabmax{s_}[w] = fmax(tabmax{s_}[w], fabs(tab{s_}[w * {t2} + k])); }}",
+                   f"(void)tabmax{s_};"]
     stores = [f"out[row + {c}] = {v};" for c, v in store]
     ints = [f"const int64_t {name} = ints[{i}];" for i, name in enumerate(INTS)]
     ptrs = [
-        "const real *restrict pos = (const real *)ptrs[0];",
+        *[f"const real *restrict pos{a} = (const real *)ptrs[0] + {k} * rows;" for k, a in enumerate(axes)],
         "const real *restrict vel = (const real *)ptrs[1];",
         "const int64_t *restrict type_ = (const int64_t *)ptrs[2];",
         "const int64_t *restrict order = (const int64_t *)ptrs[3];",
@@ -170,11 +245,11 @@ def _template(dim: int, real: str, plan: Plan, outer, mask_inner, any_mask, valu
         "real *restrict out = (real *)ptrs[11];",
         *channels, *tables,
     ]
-    i1, i2, i3, i4 = ("    " * n for n in (1, 2, 3, 4))
+    i1, i2, i3, i4, i5 = ("    " * n for n in (1, 2, 3, 4, 5))
     lines = [
         "/* Generated by rdpe_torch.pairwise.c_kernel: the fused pair kernel for the CPU. */",
         "#include <stdint.h>", "#include <stdlib.h>", "#include <math.h>", "",
-        f"typedef {real} real;", PRELUDE,
+        f"typedef {real} real;", "#define CHUNK 64", PRELUDE,
         "int64_t KERNEL_NAME(const int64_t *ints, void *const *ptrs) {",
         *[i1 + s for s in ints + ptrs],
         i1 + "const real lx = box[0], ly = box[1], lz = box[2];",
@@ -183,18 +258,24 @@ def _template(dim: int, real: str, plan: Plan, outer, mask_inner, any_mask, valu
         i1 + "for (int64_t q = 0; q < num; ++q) {",
         i2 + "const int64_t wq = world[q];",
         i2 + f"const int64_t *cq = cells + q * {dim};",
-        *[i2 + f"const real {a}q = pos[q * {dim} + {k}];" for k, a in enumerate(axes)],
+        *[i2 + f"const real {a}q = pos{a}[q];" for a in axes],
         *[i2 + s for s in outer + acc],
         i2 + "for (int64_t o = 0; o < num_offsets; ++o) {",
         i3 + f"const int64_t *off = offsets + o * {dim};",
         *[i3 + s for s in wrap],
         i3 + f"const int64_t slot = wq * num_cells + {lin};",
         i3 + "const int64_t s = tstart[slot], e = tend[slot];",
-        i3 + "for (int64_t j = s; j < e; ++j) {",
-        i4 + "if (j == q) continue;",
-        *[i4 + s for s in geometry + mask_inner],
-        i4 + f"if (!({any_mask})) continue;",
-        *[i4 + s for s in index + value_inner + update],
+        i3 + "for (int64_t j0 = s; j0 < e; j0 += CHUNK) {",
+        i4 + "const int64_t len = e - j0 < CHUNK ? e - j0 : CHUNK;",
+        i4 + buffers[0],
+        i4 + "for (int64_t t = 0; t < len; ++t) {",
+        *[i5 + s for s in geometry],
+        i4 + "}",
+        i4 + "for (int64_t t = 0; t < len; ++t) {",
+        *[i5 + s for s in unpack + mask_inner],
+        i5 + f"if (!({any_mask})) continue;",
+        *[i5 + s for s in index + value_inner + update],
+        i4 + "}",
         i3 + "}",
         i2 + "}",
         i2 + f"const int64_t row = order[q] * {max(plan.num_columns, 1)};",

@@ -7,7 +7,8 @@ reference, and gradients are the torch backend's.
 
 **How it is built.** The generated source goes through
 :func:`~rdpe_torch.expr.c_compile.build_library` (the system compiler at first use, ``-O3
--march=native -ffp-contract=off``, no fast-math; with ``-fopenmp`` where the compiler has it),
+-march=native -ffp-contract=off -fno-trapping-math``, no fast-math; with ``-fopenmp`` where the
+compiler has it),
 cached on disk by a hash of the source, loaded with :mod:`ctypes`. A scene's first step pays
 one compile (about a second); later processes load the cached library.
 
@@ -39,6 +40,9 @@ from .codegen import Source
 from .fused import FusedProgram
 from .terms import BoundTerm
 
+_FLAGS = ["-fno-trapping-math"]
+"""Beyond the shared flags: lets the first pass's ``floor`` vectorize (values unchanged: IEEE
+arithmetic with default exception handling, nothing reassociated or contracted)."""
 _lock = threading.Lock()
 _libraries: dict[str, ctypes.CDLL] = {}
 _openmp: bool | None = None  # whether -fopenmp builds here (tried once)
@@ -82,17 +86,17 @@ def _load(source: Source) -> Any:
     with _lock:
         library = _libraries.get(source.key)
         if library is None:
-            attempts = ([["-fopenmp"]] if _openmp is not False else []) + [[]]
+            attempts = ([["-fopenmp", *_FLAGS]] if _openmp is not False else []) + [_FLAGS]
             errors = []
             for extra in attempts:
                 try:
                     library, build_seconds = build_library(source.text, "pair_sums", extra)
                 except RuntimeError as error:
                     errors.append(str(error))
-                    if extra:
+                    if "-fopenmp" in extra:
                         _openmp = False
                     continue
-                if extra:
+                if "-fopenmp" in extra:
                     _openmp = True
                 break
             if library is None:
@@ -137,7 +141,7 @@ class CProgram(FusedProgram):
             flat = values.detach().reshape(num, -1) if width else values.detach().reshape(num)
             return flat.index_select(0, order).contiguous()
 
-        ptr = [sorted_rows(pos, dim).to(dtype)]
+        ptr = [sorted_rows(pos, dim).to(dtype).t().contiguous()]
         ptr.append(sorted_rows(vel, dim).to(dtype) if plan.reads_vel else None)
         ptr.append(sorted_rows(types, None).to(torch.int64) if plan.reads_type else None)
         ptr += [order.contiguous(), table.cells.contiguous(), table.world.contiguous(), table.start.contiguous(),
@@ -152,7 +156,7 @@ class CProgram(FusedProgram):
         keep += [t for t in ptr if t is not None]
         shape = list(grid.shape) + [1] * (3 - dim)
         periodic = [int(p) for p in grid.periodic] + [0] * (3 - dim)
-        ints = [alive, b, *shape, grid.num_cells, ptr[8].shape[0], *periodic, torch.get_num_threads()]
+        ints = [alive, num, b, *shape, grid.num_cells, ptr[8].shape[0], *periodic, torch.get_num_threads()]
         assert len(ints) == len(INTS)
         int_array = (ctypes.c_int64 * len(ints))(*ints)
         ptr_array = (ctypes.c_void_p * len(ptr))(*[None if t is None else t.data_ptr() for t in ptr])
