@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import hashlib
 from collections.abc import Mapping, Sequence
+from typing import Any
 
 from ..expr.c import PAIR, PRELUDE, QUERY, CEmitter, emit_lines
 from ..expr.nodes import Expr, Tracer, Unsupported, VecExpr
@@ -96,10 +97,8 @@ def _radius_bound(mask, em: CEmitter, plan: Plan) -> str | None:
     :func:`~.terms.term_mask` is ``d2 < X`` and-ed with more; ``X`` query-level (a number or a
     per-world radius, squared) gives ``B = X``, ``X = R * R`` with ``R`` a table lookup gives the
     square of the table's largest magnitude (``tabmax``, per world where the table is)."""
-    node = mask
-    while node.op == "and":
-        node = node.args[0]
-    if node.op != "lt" or node.args[0].op != "leaf" or node.args[0].args[0] != "d2":
+    node = _radius_test(mask)
+    if node is None:
         return None
     bound = node.args[1]
     em.emit(bound)
@@ -113,26 +112,51 @@ def _radius_bound(mask, em: CEmitter, plan: Plan) -> str | None:
     return None
 
 
-def _owners(em: CEmitter, first: int, values: list) -> tuple[list[str], list[list[str]]]:
+def _reached(roots) -> set[int]:
+    """The indices of the nodes ``roots`` (nodes or numbers) depend on, themselves included."""
+    seen: set[int] = set()
+    stack = [r for r in roots if isinstance(r, Expr)]
+    while stack:
+        node = stack.pop()
+        if node.index not in seen:
+            seen.add(node.index)
+            stack += [a for a in node.args if isinstance(a, Expr)]
+    return seen
+
+
+def _radius_test(mask) -> Any:
+    """The ``d2 < X`` node that heads ``mask``'s chain of ``and`` (None: none)."""
+    node = mask
+    while node.op == "and":
+        node = node.args[0]
+    if node.op == "lt" and node.args[0].op == "leaf" and node.args[0].args[0] == "d2":
+        return node
+    return None
+
+
+def _lazy(em: CEmitter, lines: list[tuple[str, int]], users_of, condition_of) -> list[str]:
+    """Each line as a declaration and an assignment guarded by the condition of its users."""
+    out = []
+    for line, index in lines:
+        _, ctype, assign = line.split(" ", 2)
+        name = assign.split(" = ", 1)[0]
+        conditions = [condition_of(k) for k in users_of(index)]
+        condition = "1" if not conditions or "1" in conditions else " | ".join(dict.fromkeys(conditions))
+        out += [f"{ctype} {name} = 0;", f"if ({condition}) {assign}"]
+    return out
+
+
+def _owners(em: CEmitter, first: int, values: list) -> tuple[list[tuple[str, int]], list[list[str]]]:
     """The pair-level lines from ``first`` on split into those several terms' values need (computed
     once a candidate passes any mask) and, per term, those only its value needs (computed only
     where its own mask holds). Each part keeps the emission order, a valid evaluation order: a
     node several terms need depends only on nodes they all need."""
-    reach: list[set[int]] = []
-    for comps in values:
-        seen: set[int] = set()
-        stack = [c for c in comps if isinstance(c, Expr)]
-        while stack:
-            node = stack.pop()
-            if node.index not in seen:
-                seen.add(node.index)
-                stack += [a for a in node.args if isinstance(a, Expr)]
-        reach.append(seen)
+    reach = [_reached(comps) for comps in values]
     shared, own = [], [[] for _ in values]
     for line, index in zip(em.inner[first:], em.inner_nodes[first:]):
-        users = tuple(k for k, seen in enumerate(reach) if index in seen)
-        (own[users[0]] if len(users) == 1 else shared).append((users, line))
-    return shared, [[line for _, line in lines] for lines in own]
+        users = [k for k, seen in enumerate(reach) if index in seen]
+        (own[users[0]] if len(users) == 1 else shared).append((line, index))
+    return shared, own
 
 
 def c_kernel_source(terms: Sequence[BoundTerm], dim: int, dtype_name: str,
@@ -152,28 +176,35 @@ def c_kernel_source(terms: Sequence[BoundTerm], dim: int, dtype_name: str,
         bounds = list(dict.fromkeys(bounds))
         em.outer.append("real reach2 = " + bounds[0] + ";")
         em.outer += [f"reach2 = {'fmaxf' if real == 'float' else 'fmax'}(reach2, {b});" for b in bounds[1:]]
-        reach = ["if (!(d2 < reach2)) continue;"]
+        reach = "(bd2[t] < reach2)"
     else:
-        reach = []
+        reach = "1"
     values = []
     for t in traced:
         comps = t.value.components if isinstance(t.value, VecExpr) else (t.value,)
         values.append((comps, [em.ref(c, "f") for c in comps]))
-    shared, own = _owners(em, mask_lines, [comps for comps, _ in values])
-    # a value several terms need: declared, then computed where one of their masks holds
-    lazy = []
-    for users, line in shared:
-        _, ctype, assign = line.split(" ", 2)
-        name = assign.split(" = ", 1)[0]
-        condition = " | ".join(dict.fromkeys(masks[k] for k in users)) or "1"
-        lazy += [f"{ctype} {name} = 0;", f"if ({condition}) {assign}"]
+    comps_of = [comps for comps, _ in values]
+    shared, own = _owners(em, mask_lines, comps_of)
+    value_reach = [_reached(comps) for comps in comps_of]
+    # a value several terms need: computed where one of their masks holds
+    lazy = _lazy(em, shared, lambda i: [k for k, seen in enumerate(value_reach) if i in seen], lambda k: masks[k])
+    # the masks: the radius tests (and what they need) first, the rest of a mask where a radius test
+    # of a term that needs it holds (a mask is its radius test and-ed with more)
+    tests = [_radius_test(t.mask) for t in traced]
+    first = _reached([x for x in tests if x is not None])
+    mask_reach = [_reached([t.mask]) | seen for t, seen in zip(traced, value_reach)]
+    head = [(line, i) for line, i in zip(em.inner[:mask_lines], em.inner_nodes[:mask_lines]) if i in first]
+    rest = [(line, i) for line, i in zip(em.inner[:mask_lines], em.inner_nodes[:mask_lines]) if i not in first]
+    mask_code = [line for line, _ in head] + _lazy(
+        em, rest, lambda i: [k for k, seen in enumerate(mask_reach) if i in seen],
+        lambda k: "1" if tests[k] is None else em.names[tests[k].index])
     acc, update, store = [], [], []
     col = 0
     for k, (t, (comps, refs)) in enumerate(zip(traced, values)):
         width = len(comps)
         plan.columns[t.key] = (col, width, t.reduce)
         acc += [f"real a{k}_{c} = 0;" for c in range(width)]
-        body = " ".join(own[k])
+        body = " ".join(line for line, _ in own[k])
         if t.reduce == "sum":
             update.append(f"if ({masks[k]}) {{ {body} " + " ".join(f"a{k}_{c} += {r};" for c, r in enumerate(refs)) + " }")
         else:
@@ -187,7 +218,7 @@ def c_kernel_source(terms: Sequence[BoundTerm], dim: int, dtype_name: str,
         col += width + (1 if t.reduce == "nearest" else 0)
     plan.num_columns = col
     any_mask = " | ".join(f"({m})" for m in dict.fromkeys(masks)) or "0"
-    text = _template(dim, real, plan, em.outer, reach, em.inner[:mask_lines], any_mask,
+    text = _template(dim, real, plan, em.outer, reach, mask_code, any_mask,
                      lazy, acc, update, store, fuse_d2)
     key = hashlib.sha1(text.encode()).hexdigest()[:16]
     return Source(text.replace("KERNEL_NAME", f"rdpe_pair_sums_{key}"), key, plan)
@@ -206,8 +237,10 @@ def _template(dim: int, real: str, plan: Plan, outer, reach, mask_inner, any_mas
         d2 = f"{fma}(d{a}, d{a}, {d2})" if fuse_d2 else f"{d2} + d{a} * d{a}"
     geometry.append(f"bd2[t] = {d2};")
     geometry += [f"b{a}[t] = d{a};" for a in axes]
-    buffers = [f"real bd2[CHUNK]{''.join(f', b{a}[CHUNK]' for a in axes)};"]
-    unpack = ["const real d2 = bd2[t];", *reach, "const int64_t j = j0 + t;", "if (j == q) continue;"]
+    buffers = [f"real bd2[CHUNK]{''.join(f', b{a}[CHUNK]' for a in axes)};", "int64_t hit[CHUNK], hits = 0;"]
+    # the candidates within reach, other than q, compacted without branches
+    compact = f"for (int64_t t = 0; t < len; ++t) {{ hit[hits] = t; hits += {reach} & (j0 + t != q); }}"
+    unpack = ["const int64_t t = hit[h];", "const real d2 = bd2[t];", "const int64_t j = j0 + t;"]
     unpack += [f"const real d{a} = b{a}[t];" for a in axes]
     index = ["const int64_t indexj = order[j];"] if plan.reads_index else []
     wrap = []
@@ -267,11 +300,12 @@ def _template(dim: int, real: str, plan: Plan, outer, reach, mask_inner, any_mas
         i3 + "const int64_t s = tstart[slot], e = tend[slot];",
         i3 + "for (int64_t j0 = s; j0 < e; j0 += CHUNK) {",
         i4 + "const int64_t len = e - j0 < CHUNK ? e - j0 : CHUNK;",
-        i4 + buffers[0],
+        *[i4 + s for s in buffers],
         i4 + "for (int64_t t = 0; t < len; ++t) {",
         *[i5 + s for s in geometry],
         i4 + "}",
-        i4 + "for (int64_t t = 0; t < len; ++t) {",
+        i4 + compact,
+        i4 + "for (int64_t h = 0; h < hits; ++h) {",
         *[i5 + s for s in unpack + mask_inner],
         i5 + f"if (!({any_mask})) continue;",
         *[i5 + s for s in index + value_inner + update],
