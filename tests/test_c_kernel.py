@@ -210,7 +210,7 @@ def test_the_kernel_is_cached_on_disk(monkeypatch, tmp_path):
 
 
 BREAKAGES = {
-    "j != q dropped": ("if (j == q) continue;", "if (0) continue;"),
+    "j != q dropped": ("& (j0 + t != q)", "& 1"),
     "minimum image sign flipped": ("d{axis} = {result};", "d{axis} = -{result};"),
     "an offset dropped": ("o < num_offsets", "o < num_offsets - 1"),
 }
