@@ -217,6 +217,27 @@ MUTANTS = [
     Mutant("a new episode keeps the old step count", "envs/core.py",
            "self.episode_step = torch.where(mask, 0, self.episode_step)", "self.episode_step = self.episode_step",
            tests=("tests/test_env_autoreset.py", "tests/test_envs.py")),
+    # ---- the generated CPU pair kernel (rdpe_torch/pairwise/c_kernel.py)
+    Mutant("the C kernel counts a particle as its own neighbor", "rdpe_torch/pairwise/c_kernel.py",
+           "hits += {reach} & (j0 + t != q);", "hits += {reach};", tests=("tests/test_c_kernel.py",)),
+    Mutant("the C kernel's minimum image flips its sign", "rdpe_torch/pairwise/c_kernel.py",
+           'f"const real d{axis} = p{axis} ? {result} : r{axis};"', 'f"const real d{axis} = p{axis} ? -{result} : r{axis};"',
+           tests=("tests/test_c_kernel.py",)),
+    Mutant("the C kernel skips the last cell offset", "rdpe_torch/pairwise/c_kernel.py",
+           '"for (int64_t o = 0; o < num_offsets; ++o) {"', '"for (int64_t o = 0; o < num_offsets - 1; ++o) {"',
+           tests=("tests/test_c_kernel.py",)),
+    Mutant("the C kernel's reach from a radius table halved", "rdpe_torch/pairwise/c_kernel.py",
+           'return f"({m} * {m})"', 'return f"(0.25 * {m} * {m})"', tests=("tests/test_c_kernel.py",)),
+    Mutant("the C kernel's nearest ties go to the largest index", "rdpe_torch/pairwise/c_kernel.py",
+           "(d2 == best{k} && indexj < besti{k})", "(d2 == best{k} && indexj > besti{k})",
+           tests=("tests/test_c_kernel.py",)),
+    Mutant("the C kernel's shared values computed for the first user only", "rdpe_torch/pairwise/c_kernel.py",
+           'else " | ".join(dict.fromkeys(conditions))', 'else conditions[0]', tests=("tests/test_c_kernel.py",)),
+    Mutant("the C kernel reads the own world's parameters from world 0", "rdpe_torch/pairwise/c_kernel.py",
+           'f"params[{k} * num_worlds + wq]"', 'f"params[{k} * num_worlds]"', tests=("tests/test_c_kernel.py",)),
+    Mutant("the C kernel takes max without NaN propagation", "rdpe_torch/expr/c.py",
+           "return a != a ? a : (b != b ? b : (a < b ? b : a));", "return a < b ? b : a;",
+           tests=("tests/test_c_kernel.py",)),
 ]
 
 

@@ -244,3 +244,74 @@ def test_broken_kernels_are_caught(monkeypatch, what):
     with pytest.raises(AssertionError):
         _assert_matches(sim)
     assert sim.backend.build_failure is None  # the broken kernel ran (not the edge fallback)
+
+
+def _ops_cases():
+    from rdpe_torch.expr import ops  # noqa: PLC0415
+
+    exact = {
+        "add": lambda x, y, i: x + y, "sub": lambda x, y, i: x - y, "mul": lambda x, y, i: x * y,
+        "div": lambda x, y, i: x / y, "neg": lambda x, y, i: -x, "abs": lambda x, y, i: ops.absolute(x),
+        "typed constants": lambda x, y, i: x * 0.1 + 0.3, "power": lambda x, y, i: x ** 3,
+        "where lt": lambda x, y, i: ops.where(x < y, x, y),
+        "and/gt": lambda x, y, i: ops.where((x > 0) & (y > 0), 1.0, 2.0),
+        "not/or/ge/eq": lambda x, y, i: ops.where(~(x >= y) | (x == y), x, 0.0),
+        "ne/le": lambda x, y, i: ops.where((x != y) & (x <= 1.0), y, x),
+        "max": lambda x, y, i: ops.maximum(x, y), "min": lambda x, y, i: ops.minimum(x, y),
+        "max number": lambda x, y, i: ops.maximum(x, 0.5), "clamp": lambda x, y, i: ops.clamp(x, -1.0, 1.0),
+        "floor": lambda x, y, i: ops.floor(x * 3.0),
+        "int arithmetic": lambda x, y, i: ops.as_float(i * 2 + 1 > 4), "int where": lambda x, y, i: ops.where(i == 1, x, y),
+        "int true division": lambda x, y, i: i / 2 + x, "int max/abs": lambda x, y, i: ops.where(
+            ops.maximum(ops.absolute(i - 2), 1) == 2, x, y),
+    }
+    approx = {"sqrt": lambda x, y, i: ops.sqrt(ops.absolute(x)), "exp": lambda x, y, i: ops.exp(x), "log": lambda x, y, i: ops.log(ops.absolute(x) + 1e-3),
+              "sin": lambda x, y, i: ops.sin(x), "cos": lambda x, y, i: ops.cos(x),
+              "tanh": lambda x, y, i: ops.tanh(x), "atan": lambda x, y, i: ops.atan(x)}
+    return exact, approx
+
+
+@pytest.mark.fast
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+def test_every_op_of_the_c_emitter_matches_torch(dtype, tmp_path, monkeypatch):
+    """Each op emitted as C against the same function on torch tensors: bitwise for arithmetic,
+    comparisons, where, max/min (with torch's NaN propagation), floor and the integer ops; within
+    a few ulps for sqrt and the transcendental functions (libm against torch's vectorized ones)."""
+    import ctypes  # noqa: PLC0415
+
+    from rdpe_torch.expr.c import PAIR, PRELUDE, CEmitter  # noqa: PLC0415
+    from rdpe_torch.expr.nodes import Tracer  # noqa: PLC0415
+
+    monkeypatch.setenv("RDPE_TORCH_CACHE", str(tmp_path))
+    exact, approx = _ops_cases()
+    cases = {**exact, **approx}
+    real = "float" if dtype == torch.float32 else "double"
+    tracer = Tracer()
+    leaves = {"x": tracer.leaf("x"), "y": tracer.leaf("y"), "i": tracer.leaf("i", "i")}
+    loads = {"x": "xs[t]", "y": "ys[t]", "i": "is[t]"}
+    em = CEmitter(lambda name: (f"v{name}", PAIR, loads[name]), real=real)
+    outs = [em.ref(fn(leaves["x"], leaves["y"], leaves["i"]), "f") for fn in cases.values()]
+    body = " ".join(em.inner) + " " + " ".join(f"out[{k} * n + t] = {r};" for k, r in enumerate(outs))
+    source = (f"#include <stdint.h>\n#include <stdlib.h>\n#include <math.h>\ntypedef {real} real;\n{PRELUDE}\n"
+              f"void run(int64_t n, const real *xs, const real *ys, const int64_t *is, real *out) "
+              f"{{ for (int64_t t = 0; t < n; ++t) {{ {body} }} }}\n")
+    library, _ = c_compile.build_library(source, "ops_test")
+    gen = torch.Generator().manual_seed(0)
+    x = torch.randn(400, generator=gen, dtype=torch.float64) * 2
+    y = torch.randn(400, generator=gen, dtype=torch.float64) * 2
+    special = torch.tensor([float("nan"), 0.0, -0.0, float("inf"), -float("inf"), 1.0, 0.5, -1.5, float("nan"), 2.0])
+    x[:10], y[:10] = special, special.flip(0)
+    y[10:20] = x[10:20]  # ties
+    x, y = x.to(dtype), y.to(dtype)
+    i = torch.randint(0, 4, (400,), generator=gen)
+    out = torch.zeros(len(cases), 400, dtype=dtype)
+    library.run(ctypes.c_int64(400), ctypes.c_void_p(x.data_ptr()), ctypes.c_void_p(y.data_ptr()),
+                ctypes.c_void_p(i.data_ptr()), ctypes.c_void_p(out.data_ptr()))
+    for k, (name, fn) in enumerate(cases.items()):
+        expected = torch.as_tensor(fn(x, y, i)).to(dtype).expand(400)
+        if name in exact:
+            assert torch.equal(out[k].isnan(), expected.isnan()), name
+            ok = out[k].isnan() | (out[k] == expected)
+            assert bool(ok.all()), (name, x[~ok][:4], y[~ok][:4], out[k][~ok][:4], expected[~ok][:4])
+        else:
+            torch.testing.assert_close(out[k], expected, rtol=4 * torch.finfo(dtype).eps, atol=0, equal_nan=True,
+                                       msg=name)
