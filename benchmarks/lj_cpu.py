@@ -96,6 +96,8 @@ def main(argv=None) -> None:
     parser.add_argument("--blocks", type=int, default=7)
     parser.add_argument("--steps", type=int, default=50)
     parser.add_argument("--out", default=None, help="write the figures as JSON here")
+    parser.add_argument("--edges", action="store_true",
+                        help="also time ours on torch edge lists (the CPU path before the C pair kernel), alternating")
     args = parser.parse_args(argv)
 
     import torch  # noqa: PLC0415
@@ -106,6 +108,12 @@ def main(argv=None) -> None:
     set_threads(1)
     torch.set_num_threads(1)
     sim = ours()
+    edges = None
+    if args.edges:
+        from rdpe_torch.pairwise import c_program  # noqa: PLC0415
+
+        with c_program.disabled():
+            edges = ours()
     child = None
     if args.jax_python:
         env = dict(os.environ, XLA_FLAGS="--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1",
@@ -114,9 +122,10 @@ def main(argv=None) -> None:
                                  stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True, env=env)
         print("jax-md:", child.stdout.readline().strip(), flush=True)
 
-    def block_ours() -> float:
+    def block_ours(which=None) -> float:
+        which = sim if which is None else which
         t = time.perf_counter()
-        sim.run(args.steps)
+        which.run(args.steps)
         return (time.perf_counter() - t) / args.steps * 1e3
 
     def block_jax() -> tuple[float, bool]:
@@ -130,11 +139,15 @@ def main(argv=None) -> None:
 
     energy0 = total_energy()
     block_ours()  # warm-up
+    if edges is not None:
+        block_ours(edges)
     if child:
         block_jax()
-    mine, theirs, overflowed = [], [], False
+    mine, theirs, on_edges, overflowed = [], [], [], False
     for _ in range(args.blocks):
         mine.append(block_ours())
+        if edges is not None:
+            on_edges.append(block_ours(edges))
         if child:
             ms, over = block_jax()
             theirs.append(ms)
@@ -144,7 +157,11 @@ def main(argv=None) -> None:
     result = {"atoms": sim.num_particles, "ours_ms_per_step": statistics.median(mine), "cpu_loop": cpu_loop.status(),
               "backend": sim.backend.name, "load_1min": load, "blocks": args.blocks, "steps_per_block": args.steps,
               "energy_start": energy0, "energy_end": energy1}
-    line = f"LJ {sim.num_particles} atoms fcc, float64, 1 thread: ours {result['ours_ms_per_step']:.2f} ms/step"
+    line = (f"LJ {sim.num_particles} atoms fcc, float64, 1 thread: ours ({sim.backend.name}) "
+            f"{result['ours_ms_per_step']:.2f} ms/step")
+    if edges is not None:
+        result["ours_on_edges_ms_per_step"] = statistics.median(on_edges)
+        line += f", ours on {edges.backend.name} {result['ours_on_edges_ms_per_step']:.2f} ms/step"
     if child:
         result["jax_md_ms_per_step"] = statistics.median(theirs)
         result["jax_md_overflow"] = overflowed

@@ -315,3 +315,30 @@ def test_every_op_of_the_c_emitter_matches_torch(dtype, tmp_path, monkeypatch):
         else:
             torch.testing.assert_close(out[k], expected, rtol=4 * torch.finfo(dtype).eps, atol=0, equal_nan=True,
                                        msg=name)
+
+
+@pytest.mark.fast
+@pytest.mark.parametrize("per_world", [False, True])
+def test_a_radius_table_alone_bounds_the_reach(per_world):
+    """The only term's radius is a table: the candidates skipped first are those beyond the
+    table's largest radius (per world where the table is)."""
+    from rdpe_torch.pairwise.backends import EdgeBackend  # noqa: PLC0415
+    from rdpe_torch.pairwise.terms import BoundTerm, PairTerm, Table  # noqa: PLC0415
+
+    radii = torch.tensor([[0.1, 0.12, 0.08], [0.12, 0.06, 0.09], [0.08, 0.09, 0.11]], dtype=torch.float64)
+    if per_world:
+        radii = torch.stack([radii * 0.5, radii])  # world 0's reach is half world 1's
+    sim = rt.Simulation(150, [R.Magnetism(radius=0.12), R.WrapWalls()], num_worlds=2, dim=2, bounds=0.35, num_types=3,
+                        dtype=torch.float64, seed=3)
+    assert sim.backend.name == "c-fused"
+    table_radius = Table(radii)
+    terms = [BoundTerm(((0,), "count"), PairTerm("count", 1.0, radius=table_radius)),
+             BoundTerm(((0,), "near"), PairTerm("near", lambda p: p.disp * p.dist, radius=table_radius))]
+    state, plan = sim.state, sim.program.neighbors
+    table = sim.program.hashing.build(state.pos, state.alive)
+    got = sim.backend.evaluate(terms, table, state, None, plan).sums
+    ref = EdgeBackend().evaluate(terms, table, state, None, plan).sums
+    assert not sim.backend.split(terms)[1]
+    for key in ref:
+        assert float(ref[key].abs().max()) > 0, key
+        torch.testing.assert_close(got[key], ref[key], rtol=1e-12, atol=1e-14)
