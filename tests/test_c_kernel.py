@@ -342,3 +342,29 @@ def test_a_radius_table_alone_bounds_the_reach(per_world):
     for key in ref:
         assert float(ref[key].abs().max()) > 0, key
         torch.testing.assert_close(got[key], ref[key], rtol=1e-12, atol=1e-14)
+
+
+@pytest.mark.fast
+def test_torch_only_terms_run_on_edges_and_the_backend_pickles():
+    import pickle  # noqa: PLC0415
+
+    def make(method):
+        rules = [R.Separate(radius=0.08),
+                 R.Send("inbox", lambda p: p.dist * 2.0, radius=0.1, component=0,
+                        where=lambda p: torch.ones_like(p.dist, dtype=torch.bool)),  # torch, not expr.ops
+                 R.WrapWalls()]
+        return rt.Simulation(150, rules, dim=2, bounds=0.35, channels={"inbox": 2}, dtype=torch.float64, seed=0,
+                             neighbor_method=method)
+
+    sim, ref = make("auto"), make("compact")
+    fused, rest = sim.backend.split(sim.program.terms)
+    assert len(fused) == 1 and len(rest) == 1 and "tracing it raised" in sim.backend.reasons[rest[0].key]
+    sim.run(3)
+    ref.run(3)
+    torch.testing.assert_close(sim.state.channels["inbox"], ref.state.channels["inbox"], rtol=1e-12, atol=1e-14)
+    preset = rt.make("boids", 300, seed=1)
+    preset.run(1)
+    copy = pickle.loads(pickle.dumps(preset))  # the loaded kernels stay behind, loaded again on first use
+    preset.run(2)
+    copy.run(2)
+    assert copy.backend.name == "c-fused" and torch.equal(copy.state.pos, preset.state.pos)

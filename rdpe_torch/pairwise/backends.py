@@ -159,6 +159,7 @@ class FusedBackend:
     program_type: type = FusedProgram
     rest_on_edges = False  # True: unfused terms always on exact edge lists (never padded ones)
     fused_as, rest_as = "fused", "on padded lists beside the kernel"
+    trace_errors: tuple = (Unsupported,)  # what tracing a term may raise for it to run beside the kernel
 
     def __init__(self, dim: int, dtype: torch.dtype, block: int | None = None, tile: int | None = None,
                  channel_kinds: Mapping[str, str] | None = None) -> None:
@@ -177,8 +178,9 @@ class FusedBackend:
         for bound in terms:
             try:
                 self.source([bound], "float32")  # every op must have code
-            except Unsupported as err:
-                self.reasons[bound.key] = str(err) or type(err).__name__
+            except self.trace_errors as err:
+                why = str(err) or type(err).__name__
+                self.reasons[bound.key] = why if isinstance(err, Unsupported) else f"tracing it raised {why!r}"
                 rest.append(bound)
             else:
                 fused.append(bound)
@@ -256,10 +258,16 @@ class CBackend(FusedBackend):
     program_type = CProgram
     rest_on_edges = True
     fused_as, rest_as = "fused (C kernel)", "on exact edge lists beside the kernel"
+    # the CPU default: a term written with torch functions (not expr.ops) runs on edges as it always did
+    trace_errors = (Exception,)
 
     def __init__(self, dim: int, dtype: torch.dtype, channel_kinds: Mapping[str, str] | None = None) -> None:
         super().__init__(dim, dtype, channel_kinds=channel_kinds)
         self.build_failure: str | None = None
+
+    def __getstate__(self) -> dict:
+        """Pickled without its loaded kernels (ctypes functions); they are loaded again on first use."""
+        return {**self.__dict__, "_programs": {}}
 
     def source(self, terms: Sequence[BoundTerm], dtype_name: str):
         return c_kernel_source(terms, self.dim, dtype_name, self.channel_kinds, fuse_d2=torch_fuses())
