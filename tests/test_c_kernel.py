@@ -368,3 +368,39 @@ def test_torch_only_terms_run_on_edges_and_the_backend_pickles():
     preset.run(2)
     copy.run(2)
     assert copy.backend.name == "c-fused" and torch.equal(copy.state.pos, preset.state.pos)
+
+
+@pytest.mark.fast
+def test_threads_give_the_same_sums():
+    """Each particle's sums run in one thread in candidate order: any thread count, the same bits."""
+    sim = catalog_scene("types", 3, True, "clustered", dtype=torch.float32, n=300)
+    state, program = sim.state, sim.program
+    table = program.hashing.build(state.pos, state.alive)
+    before = torch.get_num_threads()
+    out = []
+    try:
+        for threads in (1, 2, 3):
+            torch.set_num_threads(threads)
+            out.append(sim.backend.evaluate(program.terms, table, state, sim.inputs, program.neighbors).sums)
+    finally:
+        torch.set_num_threads(before)
+    for other in out[1:]:
+        for key, value in out[0].items():
+            a = value.value if hasattr(value, "found") else value
+            b = other[key].value if hasattr(other[key], "found") else other[key]
+            assert torch.equal(a, b), key
+
+
+@pytest.mark.fast
+@pytest.mark.parametrize("dim", [2, 3])
+def test_positions_outside_the_period_and_the_walls(dim):
+    """Periodic positions shifted by whole periods (not wrapped), and open-axis positions beyond
+    the grid (clamped into its edge cells): the cells skipped as out of reach stay the right ones."""
+    sim = _c_scene("boids", dim, True, "uniform", torch.float64)
+    side = 2 * (0.35 if dim == 2 else 0.22)
+    shift = torch.randint(-2, 3, sim.state.pos.shape, generator=torch.Generator().manual_seed(4)).to(torch.float64)
+    _assert_matches(sim, sim.state.replace(pos=sim.state.pos + shift * side))
+    walls = _c_scene("boids", dim, False, "uniform", torch.float64)
+    pos = walls.state.pos.clone()
+    pos[:, :10, 0] += side * 0.6  # out through the upper wall on x, into the last cells
+    _assert_matches(walls, walls.state.replace(pos=pos))

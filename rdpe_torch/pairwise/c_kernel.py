@@ -38,11 +38,12 @@ from .terms import BoundTerm
 INTS = ("num", "rows", "num_worlds", "nx", "ny", "nz", "num_cells", "num_offsets", "px", "py", "pz", "threads")
 """The int64 arguments: alive (sorted) particles A, rows M of ``pos`` (alive or not), worlds B, cells per axis, cells per world,
 cell offsets O, periodic flags, OpenMP threads."""
-PTRS = ("pos", "vel", "type", "order", "cells", "world", "start", "end", "offsets", "params", "box", "out")
+PTRS = ("pos", "vel", "type", "order", "cells", "world", "start", "end", "offsets", "params", "box", "out", "geometry")
 """The pointer arguments, then one per channel (``plan.channels``), then one per table
 (``plan.tables``): sorted ``pos [D, M]`` (one row per axis), ``vel [M, D]`` and ``type [M]`` (int64), ``order``, ``cells
 [M, D]``, ``world [M]``, the dense table's ``start``/``end [B * C]`` and ``offsets [O, D]`` (int64),
-``params [P, B]``, ``box [3]`` periodic lengths, ``out [M, C]``; sorted channels ``[M]``, tables
+``params [P, B]``, ``box [3]`` periodic lengths, ``out [M, C]``, ``geometry [9]`` (float64: the
+grid's origin, cell size and periodic lengths per axis, for skipping cells out of reach); sorted channels ``[M]``, tables
 ``[T * T]`` or ``[B * T * T]`` (all floats in the kernel's dtype)."""
 
 _AXES = "xyz"
@@ -227,6 +228,7 @@ def c_kernel_source(terms: Sequence[BoundTerm], dim: int, dtype_name: str,
 def _template(dim: int, real: str, plan: Plan, outer, reach, mask_inner, any_mask, value_inner, acc, update, store,
               fuse_d2: bool) -> str:
     axes = _AXES[:dim]
+    cull = reach != "1"  # a reach is known: cells wholly beyond it are skipped
     fma = "fmaf" if real == "float" else "fma"
     geometry = []  # the first pass over a chunk of a run: displacements and d^2 into buffers (vectorizable)
     for a in axes:
@@ -243,11 +245,20 @@ def _template(dim: int, real: str, plan: Plan, outer, reach, mask_inner, any_mas
     unpack = ["const int64_t t = hit[h];", "const real d2 = bd2[t];", "const int64_t j = j0 + t;"]
     unpack += [f"const real d{a} = b{a}[t];" for a in axes]
     index = ["const int64_t indexj = order[j];"] if plan.reads_index else []
-    wrap = []
+    wrap = ["double gap2 = 0;"] if cull else []
+    centre = []  # the query in its own cell's period (positions need not be wrapped), for the cell test
     for k, a in enumerate(axes):
         n = f"n{a}"
         wrap.append(f"int64_t g{a} = cq[{k}] + off[{k}];")
+        if cull:  # the distance from the query to the cell's box (unbounded where the cell reaches out)
+            centre.append(f"double c{a} = (double){a}q; if (p{a}) c{a} -= geo[{6 + k}] * floor((c{a} - geo[{k}]) / geo[{6 + k}]);")
+            wrap.append(f"{{ const int unbounded = p{a} && {n} <= 2; "
+                        f"const double lo = unbounded || (!p{a} && g{a} <= 0) ? -INFINITY : geo[{k}] + (double)g{a} * geo[{3 + k}]; "
+                        f"const double hi = unbounded || (!p{a} && g{a} >= {n} - 1) ? INFINITY : geo[{k}] + (double)(g{a} + 1) * geo[{3 + k}]; "
+                        f"const double gap = c{a} < lo ? lo - c{a} : (c{a} > hi ? c{a} - hi : 0.0); gap2 += gap * gap; }}")
         wrap.append(f"if (p{a}) {{ g{a} %= {n}; if (g{a} < 0) g{a} += {n}; }} else if (g{a} < 0 || g{a} >= {n}) continue;")
+    if cull:
+        wrap.append("if (gap2 > cull2) continue;")
     lin = f"g{axes[-1]}"
     for a in reversed(axes[:-1]):
         lin = f"({lin}) * n{a} + g{a}"
@@ -276,6 +287,7 @@ def _template(dim: int, real: str, plan: Plan, outer, reach, mask_inner, any_mas
         "const real *restrict params = (const real *)ptrs[9];",
         "const real *restrict box = (const real *)ptrs[10];",
         "real *restrict out = (real *)ptrs[11];",
+        "const double *restrict geo = (const double *)ptrs[12];",
         *channels, *tables,
     ]
     i1, i2, i3, i4, i5 = ("    " * n for n in (1, 2, 3, 4, 5))
@@ -292,7 +304,8 @@ def _template(dim: int, real: str, plan: Plan, outer, reach, mask_inner, any_mas
         i2 + "const int64_t wq = world[q];",
         i2 + f"const int64_t *cq = cells + q * {dim};",
         *[i2 + f"const real {a}q = pos{a}[q];" for a in axes],
-        *[i2 + s for s in outer + acc],
+        *[i2 + s for s in outer + acc + centre],
+        *([i2 + "const double cull2 = (double)reach2 * (1.0 + 1e-4); /* slack far above rounding */"] if cull else []),
         i2 + "for (int64_t o = 0; o < num_offsets; ++o) {",
         i3 + f"const int64_t *off = offsets + o * {dim};",
         *[i3 + s for s in wrap],

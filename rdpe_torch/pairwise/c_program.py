@@ -150,6 +150,8 @@ class CProgram(FusedProgram):
         lengths = [length if wraps else 1.0 for length, wraps in zip(grid.lengths, grid.periodic)]
         ptr.append(torch.tensor(lengths + [1.0] * (3 - dim), dtype=dtype))
         ptr.append(out)
+        pad = [0.0] * (3 - dim)
+        ptr.append(torch.tensor([*grid.origin, *pad, *grid.cell_size, *pad, *lengths, *pad], dtype=torch.float64))
         ptr += [sorted_rows(channels[name], None).to(dtype).contiguous() for name in plan.channels]
         ptr += [t.values.detach().to(dtype).contiguous().reshape(-1) for t in plan.tables]
         assert len(ptr) == len(PTRS) + len(plan.channels) + len(plan.tables)
