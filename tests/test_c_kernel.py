@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import pytest
 import torch
+from rule_catalog import CASES, catalog_scene
 
 import rdpe_torch as rt
 from rdpe_torch import rules as R
@@ -15,7 +16,6 @@ from rdpe_torch.expr import c_compile
 from rdpe_torch.pairwise import c_kernel, c_program
 from rdpe_torch.pairwise.check import compare_sums
 from rdpe_torch.pairwise.codegen import Source
-from rule_catalog import CASES, catalog_scene
 
 needs_cc = pytest.mark.skipif(c_compile.compiler() is None, reason="no C compiler on this machine")
 pytestmark = needs_cc
@@ -107,7 +107,7 @@ def test_particle_life_tables_and_per_world_parameters():
 
 def _gradients(method: str, name: str, steps: int):
     """test_backends' gradient scene (a SimModule run from a lattice or the blobs) over ``steps`` steps."""
-    from test_backends import _lattice  # noqa: PLC0415
+    from test_backends import _lattice
 
     dt = 2e-4 if name == "molecular" else 1.0 / 60.0
     sim = catalog_scene(name, 2, True, "clustered", dtype=torch.float64, neighbor_method=method, dt=dt)
@@ -247,7 +247,7 @@ def test_broken_kernels_are_caught(monkeypatch, what):
 
 
 def _ops_cases():
-    from rdpe_torch.expr import ops  # noqa: PLC0415
+    from rdpe_torch.expr import ops
 
     exact = {
         "add": lambda x, y, i: x + y, "sub": lambda x, y, i: x - y, "mul": lambda x, y, i: x * y,
@@ -276,10 +276,10 @@ def test_every_op_of_the_c_emitter_matches_torch(dtype, tmp_path, monkeypatch):
     """Each op emitted as C against the same function on torch tensors: bitwise for arithmetic,
     comparisons, where, max/min (with torch's NaN propagation), floor and the integer ops; within
     a few ulps for sqrt and the transcendental functions (libm against torch's vectorized ones)."""
-    import ctypes  # noqa: PLC0415
+    import ctypes
 
-    from rdpe_torch.expr.c import PAIR, PRELUDE, CEmitter  # noqa: PLC0415
-    from rdpe_torch.expr.nodes import Tracer  # noqa: PLC0415
+    from rdpe_torch.expr.c import PAIR, PRELUDE, CEmitter
+    from rdpe_torch.expr.nodes import Tracer
 
     monkeypatch.setenv("RDPE_TORCH_CACHE", str(tmp_path))
     exact, approx = _ops_cases()
@@ -322,8 +322,8 @@ def test_every_op_of_the_c_emitter_matches_torch(dtype, tmp_path, monkeypatch):
 def test_a_radius_table_alone_bounds_the_reach(per_world):
     """The only term's radius is a table: the candidates skipped first are those beyond the
     table's largest radius (per world where the table is)."""
-    from rdpe_torch.pairwise.backends import EdgeBackend  # noqa: PLC0415
-    from rdpe_torch.pairwise.terms import BoundTerm, PairTerm, Table  # noqa: PLC0415
+    from rdpe_torch.pairwise.backends import EdgeBackend
+    from rdpe_torch.pairwise.terms import BoundTerm, PairTerm, Table
 
     radii = torch.tensor([[0.1, 0.12, 0.08], [0.12, 0.06, 0.09], [0.08, 0.09, 0.11]], dtype=torch.float64)
     if per_world:
@@ -346,7 +346,7 @@ def test_a_radius_table_alone_bounds_the_reach(per_world):
 
 @pytest.mark.fast
 def test_torch_only_terms_run_on_edges_and_the_backend_pickles():
-    import pickle  # noqa: PLC0415
+    import pickle
 
     def make(method):
         rules = [R.Separate(radius=0.08),

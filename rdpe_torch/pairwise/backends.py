@@ -17,26 +17,33 @@
 
 from __future__ import annotations
 
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
-from typing import Any, Mapping, Sequence
+from typing import Any
 
 import torch
 from torch import Tensor
 
 from ..expr.nodes import Unsupported
+from ..expr.triton import interpreting
 from ..spatial.cells import CellTable
 from ..spatial.cpu_loop import torch_fuses
 from ..spatial.grid import Grid
 from ..spatial.neighbors import NeighborCapacity, NeighborPlan, find_neighbors
 from ..spatial.pairs import pair_list
-from ..expr.triton import interpreting
 from .c_kernel import c_kernel_source
 from .c_program import CProgram
 from .c_program import available as c_available
 from .codegen import kernel_source
 from .fused import FusedProgram, fused_columns, triton_available
 from .terms import BoundTerm, resolve_terms
-from .torch_pairs import DenseLayout, EdgeLayout, PairInputs, evaluate_dense, evaluate_edges
+from .torch_pairs import (
+    DenseLayout,
+    EdgeLayout,
+    PairInputs,
+    evaluate_dense,
+    evaluate_edges,
+)
 
 
 @dataclass

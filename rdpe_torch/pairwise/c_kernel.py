@@ -168,7 +168,7 @@ def c_kernel_source(terms: Sequence[BoundTerm], dim: int, dtype_name: str,
     if dtype_name not in ("float32", "float64"):
         raise Unsupported(f"the C kernel computes in float32 or float64, not {dtype_name}")
     real = "float" if dtype_name == "float32" else "double"
-    tracer, plan, traced = trace_terms(terms, dim, channel_kinds)
+    _, plan, traced = trace_terms(terms, dim, channel_kinds)
     em = CEmitter(_leaf(dim, plan), _lookup(plan), real)
     bounds = [_radius_bound(t.mask, em, plan) for t in traced]
     masks = [em.ref(t.mask) for t in traced]
@@ -269,8 +269,8 @@ def _template(dim: int, real: str, plan: Plan, outer, reach, mask_inner, any_mas
         t2 = table.num_types * table.num_types
         count = "num_worlds" if table.per_world else "1"
         tables += [f"real tabmax{s_}[{count} > 0 ? {count} : 1];",
-                   f"for (int64_t w = 0; w < {count}; ++w) {{ tabmax{s_}[w] = 0; for (int64_t k = 0; k < {t2}; ++k) "
-                   f"tabmax{s_}[w] = fmax(tabmax{s_}[w], fabs(tab{s_}[w * {t2} + k])); }}",
+                   (f"for (int64_t w = 0; w < {count}; ++w) {{ tabmax{s_}[w] = 0; for (int64_t k = 0; k < {t2}; ++k) "
+                    f"tabmax{s_}[w] = fmax(tabmax{s_}[w], fabs(tab{s_}[w * {t2} + k])); }}"),
                    f"(void)tabmax{s_};"]
     stores = [f"out[row + {c}] = {v};" for c, v in store]
     ints = [f"const int64_t {name} = ints[{i}];" for i, name in enumerate(INTS)]
