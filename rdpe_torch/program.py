@@ -87,6 +87,10 @@ class StepProgram:
         self.conservative = tuple(conservative)
         self.conservative_terms = collect_terms(self.rules, only=conservative)
         self.verlet = integrator == "verlet" and bool(conservative)
+        # Verlet's velocity stage skips the conservative rules (their force is the kicks'): their terms
+        # are evaluated once per substep, at the drifted positions, not also at the start
+        self.velocity_terms = (collect_terms(self.rules, only=[i for i in range(len(self.rules)) if i not in conservative])
+                               if self.verlet else self.terms)
         self.constraints = tuple(i for i, r in enumerate(self.rules) if r.velocity_constraint)
         self.reads_lists = any(r.neighbor_radius() is not None for r in self.rules)
         self._radii = [t.term.radius for t in self.terms] + [
@@ -121,7 +125,7 @@ class StepProgram:
             return self._drift(ctx, skip_conservative=False), None, ctx.changes.reports
         if accel is None:
             accel = self.conservative_acceleration(state, inputs, found)
-        ctx = self.context(state, dt, inputs, self.terms, found, vel=state.vel + accel * (dt / 2))
+        ctx = self.context(state, dt, inputs, self.velocity_terms, found, vel=state.vel + accel * (dt / 2))
         mid = self._drift(ctx, skip_conservative=True)
         accel = self.conservative_acceleration(mid, inputs, found)
         vel = torch.where(mid.alive_mask()[..., None], mid.vel + accel * (dt / 2), mid.vel)

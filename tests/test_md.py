@@ -314,3 +314,22 @@ def test_speed_error_sees_the_integrators_order():
         assert se.convergence_order(dts, errors) == pytest.approx(order, rel=0.2), (integrator, errors)
     sim = se.lj_liquid(start, torch.float32, dt=0.004)
     assert 0 < se.force_error(sim, se.lj_liquid(start, F64, dt=0.004)) < 1e-5
+
+
+def test_verlet_evaluates_the_conservative_terms_once_per_step():
+    """The velocity stage skips the conservative rules (the kicks carry their force), so their pair
+    terms are evaluated only at the drifted positions: one evaluation per step, not two."""
+    sim = rt.Simulation(100, [R.LennardJones(sigma=0.03, cutoff=0.08), R.Viscosity(radius=0.1), R.WrapWalls()], dim=2,
+                        bounds=0.35, integrator="verlet", dt=2e-4, dtype=torch.float64, seed=1)
+    sim.run(1)
+    seen = []
+    evaluate = sim.backend.evaluate
+
+    def counting(terms, *args, **kwargs):
+        seen.append(sorted(b.key[1] for b in terms))
+        return evaluate(terms, *args, **kwargs)
+
+    sim.backend.evaluate = counting
+    sim.run(2)
+    lj = [keys for keys in seen if "push" in keys]
+    assert len(lj) == 2 and all("push" not in keys for keys in seen if keys not in lj), seen
