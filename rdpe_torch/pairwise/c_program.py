@@ -144,14 +144,11 @@ class CProgram(FusedProgram):
         ptr = [sorted_rows(pos, dim).to(dtype).t().contiguous()]
         ptr.append(sorted_rows(vel, dim).to(dtype) if plan.reads_vel else None)
         ptr.append(sorted_rows(types, None).to(torch.int64) if plan.reads_type else None)
+        offsets, box, geometry = _grid_arrays(grid, dtype)
         ptr += [order.contiguous(), table.cells.contiguous(), table.world.contiguous(), table.start.contiguous(),
-                table.end.contiguous(), grid.offsets(pos.device).contiguous()]
+                table.end.contiguous(), offsets]
         ptr.append(_param_rows([resolve(p, inputs) for p in plan.params], b, dtype))
-        lengths = [length if wraps else 1.0 for length, wraps in zip(grid.lengths, grid.periodic)]
-        ptr.append(torch.tensor(lengths + [1.0] * (3 - dim), dtype=dtype))
-        ptr.append(out)
-        pad = [0.0] * (3 - dim)
-        ptr.append(torch.tensor([*grid.origin, *pad, *grid.cell_size, *pad, *lengths, *pad], dtype=torch.float64))
+        ptr += [box, out, geometry]
         ptr += [sorted_rows(channels[name], None).to(dtype).contiguous() for name in plan.channels]
         ptr += [t.values.detach().to(dtype).contiguous().reshape(-1) for t in plan.tables]
         assert len(ptr) == len(PTRS) + len(plan.channels) + len(plan.tables)
@@ -164,6 +161,26 @@ class CProgram(FusedProgram):
         ptr_array = (ctypes.c_void_p * len(ptr))(*[None if t is None else t.data_ptr() for t in ptr])
         self.kernel(int_array, ptr_array)
         return out
+
+
+_GRID_ARRAYS: dict[tuple, tuple] = {}
+
+
+def _grid_arrays(grid, dtype: torch.dtype) -> tuple[Tensor, Tensor, Tensor]:
+    """``(offsets [O, D] int64, box [3] periodic lengths, geometry [9] float64)`` of ``grid`` (cached:
+    a grid is immutable, and one scene keeps its grid)."""
+    key = (grid, dtype)
+    found = _GRID_ARRAYS.get(key)
+    if found is None:
+        dim = grid.dim
+        lengths = [length if wraps else 1.0 for length, wraps in zip(grid.lengths, grid.periodic)]
+        pad = [0.0] * (3 - dim)
+        found = (grid.offsets("cpu").contiguous(), torch.tensor(lengths + [1.0] * (3 - dim), dtype=dtype),
+                 torch.tensor([*grid.origin, *pad, *grid.cell_size, *pad, *lengths, *pad], dtype=torch.float64))
+        if len(_GRID_ARRAYS) > 64:
+            _GRID_ARRAYS.clear()
+        _GRID_ARRAYS[key] = found
+    return found
 
 
 def _param_rows(params: list[Any], b: int, dtype: torch.dtype) -> Tensor:
