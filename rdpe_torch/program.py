@@ -89,8 +89,8 @@ class StepProgram:
         self.verlet = integrator == "verlet" and bool(conservative)
         # Verlet's velocity stage skips the conservative rules (their force is the kicks'): their terms
         # are evaluated once per substep, at the drifted positions, not also at the start
-        self.velocity_terms = (collect_terms(self.rules, only=[i for i in range(len(self.rules)) if i not in conservative])
-                               if self.verlet else self.terms)
+        others = [i for i in range(len(self.rules)) if i not in conservative]
+        self.velocity_terms = collect_terms(self.rules, only=others) if self.verlet else self.terms
         self.constraints = tuple(i for i, r in enumerate(self.rules) if r.velocity_constraint)
         self.reads_lists = any(r.neighbor_radius() is not None for r in self.rules)
         self._radii = [t.term.radius for t in self.terms] + [

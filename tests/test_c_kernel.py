@@ -260,11 +260,13 @@ def _ops_cases():
         "max": lambda x, y, i: ops.maximum(x, y), "min": lambda x, y, i: ops.minimum(x, y),
         "max number": lambda x, y, i: ops.maximum(x, 0.5), "clamp": lambda x, y, i: ops.clamp(x, -1.0, 1.0),
         "floor": lambda x, y, i: ops.floor(x * 3.0),
-        "int arithmetic": lambda x, y, i: ops.as_float(i * 2 + 1 > 4), "int where": lambda x, y, i: ops.where(i == 1, x, y),
+        "int arithmetic": lambda x, y, i: ops.as_float(i * 2 + 1 > 4),
+        "int where": lambda x, y, i: ops.where(i == 1, x, y),
         "int true division": lambda x, y, i: i / 2 + x, "int max/abs": lambda x, y, i: ops.where(
             ops.maximum(ops.absolute(i - 2), 1) == 2, x, y),
     }
-    approx = {"sqrt": lambda x, y, i: ops.sqrt(ops.absolute(x)), "exp": lambda x, y, i: ops.exp(x), "log": lambda x, y, i: ops.log(ops.absolute(x) + 1e-3),
+    approx = {"sqrt": lambda x, y, i: ops.sqrt(ops.absolute(x)), "exp": lambda x, y, i: ops.exp(x),
+              "log": lambda x, y, i: ops.log(ops.absolute(x) + 1e-3),
               "sin": lambda x, y, i: ops.sin(x), "cos": lambda x, y, i: ops.cos(x),
               "tanh": lambda x, y, i: ops.tanh(x), "atan": lambda x, y, i: ops.atan(x)}
     return exact, approx

@@ -66,7 +66,8 @@ def _compile(cc: str, source: bytes, target: Path, flags: Sequence[str]) -> floa
     try:
         Path(src).write_bytes(source)
         began = time.perf_counter()
-        done = subprocess.run([cc, *flags, src, "-o", tmp, "-lm"], check=False, capture_output=True, text=True, timeout=120)
+        done = subprocess.run([cc, *flags, src, "-o", tmp, "-lm"], check=False, capture_output=True, text=True,
+                              timeout=120)
         if done.returncode != 0:
             raise RuntimeError(f"{cc} failed: {done.stderr.strip()[-800:]}")
         seconds = time.perf_counter() - began

@@ -10,9 +10,20 @@ accumulators: ``"sum"`` in candidate order, ``"nearest"`` keeping the smallest s
 distance, ties to the smallest original index (the torch backend's rule). Row ``order[q]`` of
 the ``[M, C]`` output receives them; rows of dead particles stay zero. No list exists.
 
-Query-level values (own position, velocity, type and channels, the world's parameters, and what
-depends only on them) are computed once per particle. Inside the loop, the nodes the masks need
-come first; a candidate no term accepts is skipped before any value is computed.
+How the loop avoids work (none of it changes a result):
+
+* Query-level values (own position, velocity, type and channels, the world's parameters, and
+  what depends only on them) are computed once per particle.
+* The *reach*: every term's mask is ``d2 < X`` and-ed with more (:func:`~.terms.term_mask`), so
+  a candidate at or beyond the largest ``X`` (a per-world radius squared; for a radius table the
+  square of its largest entry) passes no mask. Cells whose box lies wholly beyond the reach
+  (with a relative slack of 1e-4 in float64) are skipped, as the compiled neighbor search does.
+* Each run of a cell is taken in chunks: a first pass writes displacements and ``d2`` into
+  buffers (a loop the compiler vectorizes), the candidates within reach (``j != q``) are
+  compacted without branches, and only those are evaluated further.
+* Per candidate: the radius tests first; the rest of a mask only where the radius test of a
+  term that needs it holds; a value needed by one term only inside that term's ``if (mask)``;
+  one needed by several where one of their masks holds.
 
 The squared distance accumulates ``d0^2 + d1^2 [+ d2^2]`` in that order, with fused
 multiply-adds after the first square where torch's ``addcmul`` uses them (the compiled neighbor
@@ -36,15 +47,16 @@ from .codegen import Plan, Source, trace_terms
 from .terms import BoundTerm
 
 INTS = ("num", "rows", "num_worlds", "nx", "ny", "nz", "num_cells", "num_offsets", "px", "py", "pz", "threads")
-"""The int64 arguments: alive (sorted) particles A, rows M of ``pos`` (alive or not), worlds B, cells per axis, cells per world,
-cell offsets O, periodic flags, OpenMP threads."""
+"""The int64 arguments: alive (sorted) particles A, rows M of ``pos`` (alive or not), worlds B,
+cells per axis, cells per world, cell offsets O, periodic flags, OpenMP threads."""
 PTRS = ("pos", "vel", "type", "order", "cells", "world", "start", "end", "offsets", "params", "box", "out", "geometry")
 """The pointer arguments, then one per channel (``plan.channels``), then one per table
-(``plan.tables``): sorted ``pos [D, M]`` (one row per axis), ``vel [M, D]`` and ``type [M]`` (int64), ``order``, ``cells
-[M, D]``, ``world [M]``, the dense table's ``start``/``end [B * C]`` and ``offsets [O, D]`` (int64),
-``params [P, B]``, ``box [3]`` periodic lengths, ``out [M, C]``, ``geometry [9]`` (float64: the
-grid's origin, cell size and periodic lengths per axis, for skipping cells out of reach); sorted channels ``[M]``, tables
-``[T * T]`` or ``[B * T * T]`` (all floats in the kernel's dtype)."""
+(``plan.tables``): sorted ``pos [D, M]`` (one row per axis), ``vel [M, D]`` and ``type [M]``
+(int64); ``order``, ``cells [M, D]``, ``world [M]``, the dense table's ``start``/``end [B * C]``
+and ``offsets [O, D]`` (int64); ``params [P, B]``, ``box [3]`` periodic lengths (1 on open
+axes), ``out [M, C]``; ``geometry [9]`` (float64: the grid's origin, cell size and periodic
+lengths per axis, for skipping cells out of reach); sorted channels ``[M]``, tables ``[T * T]``
+or ``[B * T * T]`` (floats in the kernel's dtype unless said)."""
 
 _AXES = "xyz"
 
@@ -207,7 +219,8 @@ def c_kernel_source(terms: Sequence[BoundTerm], dim: int, dtype_name: str,
         acc += [f"real a{k}_{c} = 0;" for c in range(width)]
         body = " ".join(line for line, _ in own[k])
         if t.reduce == "sum":
-            update.append(f"if ({masks[k]}) {{ {body} " + " ".join(f"a{k}_{c} += {r};" for c, r in enumerate(refs)) + " }")
+            adds = " ".join(f"a{k}_{c} += {r};" for c, r in enumerate(refs))
+            update.append(f"if ({masks[k]}) {{ {body} {adds} }}")
         else:
             plan.reads_index = True
             acc += [f"real best{k} = (real)INFINITY;", f"int64_t besti{k} = INT64_MAX;"]
@@ -251,12 +264,18 @@ def _template(dim: int, real: str, plan: Plan, outer, reach, mask_inner, any_mas
         n = f"n{a}"
         wrap.append(f"int64_t g{a} = cq[{k}] + off[{k}];")
         if cull:  # the distance from the query to the cell's box (unbounded where the cell reaches out)
-            centre.append(f"double c{a} = (double){a}q; if (p{a}) c{a} -= geo[{6 + k}] * floor((c{a} - geo[{k}]) / geo[{6 + k}]);")
+            origin, size, period = f"geo[{k}]", f"geo[{3 + k}]", f"geo[{6 + k}]"
+            centre.append(f"double c{a} = (double){a}q; "
+                          f"if (p{a}) c{a} -= {period} * floor((c{a} - {origin}) / {period});")
             wrap.append(f"{{ const int unbounded = p{a} && {n} <= 2; "
-                        f"const double lo = unbounded || (!p{a} && g{a} <= 0) ? -INFINITY : geo[{k}] + (double)g{a} * geo[{3 + k}]; "
-                        f"const double hi = unbounded || (!p{a} && g{a} >= {n} - 1) ? INFINITY : geo[{k}] + (double)(g{a} + 1) * geo[{3 + k}]; "
-                        f"const double gap = c{a} < lo ? lo - c{a} : (c{a} > hi ? c{a} - hi : 0.0); gap2 += gap * gap; }}")
-        wrap.append(f"if (p{a}) {{ g{a} %= {n}; if (g{a} < 0) g{a} += {n}; }} else if (g{a} < 0 || g{a} >= {n}) continue;")
+                        f"const double lo = unbounded || (!p{a} && g{a} <= 0) ? -INFINITY "
+                        f": {origin} + (double)g{a} * {size}; "
+                        f"const double hi = unbounded || (!p{a} && g{a} >= {n} - 1) ? INFINITY "
+                        f": {origin} + (double)(g{a} + 1) * {size}; "
+                        f"const double gap = c{a} < lo ? lo - c{a} : (c{a} > hi ? c{a} - hi : 0.0); "
+                        "gap2 += gap * gap; }")
+        wrap.append(f"if (p{a}) {{ g{a} %= {n}; if (g{a} < 0) g{a} += {n}; }} "
+                    f"else if (g{a} < 0 || g{a} >= {n}) continue;")
     if cull:
         wrap.append("if (gap2 > cull2) continue;")
     lin = f"g{axes[-1]}"
