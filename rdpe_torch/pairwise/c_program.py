@@ -113,6 +113,10 @@ def _load(source: Source) -> Any:
 class CProgram(FusedProgram):
     """The C kernel for one set of terms (see :class:`~.fused.FusedProgram` for the interface)."""
 
+    use_adjoint: bool = False
+    """The backward recomputes through the torch edge reference (there is no C adjoint kernel; a
+    Triton adjoint cannot run on the CPU outside Triton's interpreter)."""
+
     @classmethod
     def build(cls, terms: Sequence[BoundTerm], dim: int, dtype: torch.dtype,
               channel_kinds: Mapping[str, str] | None = None, **kw: Any) -> CProgram:
