@@ -13,7 +13,8 @@ observations and rewards (``Vmas<Scenario>``, matched step by step against VMAS)
 :mod:`rdpe_envs.vmas_like` (``VMAS_TASKS``; by name in the TorchRL and PettingZoo envs).
 
 Front ends: :class:`ParticleVectorEnv` / :class:`ParticleEnv` (Gymnasium), :mod:`rdpe_envs.sb3`
-(a Stable-Baselines3 ``VecEnv``), :class:`ParticleTorchRLEnv` (TorchRL), :mod:`rdpe_envs.wrappers`
+(a Stable-Baselines3 ``VecEnv``), :class:`ParticleTorchRLEnv` (TorchRL), :mod:`rdpe_envs.benchmarl_task`
+(BenchMARL's ``Task`` enum of the multi-agent tasks; the ``marl`` extra), :mod:`rdpe_envs.wrappers`
 (torch-native statistics and normalization wrappers), :mod:`rdpe_envs.functional` (a pure,
 differentiable ``step(state, action)``; ``EnvCore.functional()``). See ``docs/environments.md``.
 """
@@ -45,7 +46,7 @@ _LAZY = {"ParticleTorchRLEnv": ("torchrl_env", "ParticleTorchRLEnv"),
 
 
 # submodules reachable as attributes (``rdpe_envs.wrappers.RecordEpisodeStatistics``) after ``import rdpe_envs``
-_SUBMODULES = ("agent_tasks", "bench", "core", "evaluation", "functional", "gym_env", "neighborhoods",
+_SUBMODULES = ("agent_tasks", "bench", "benchmarl_task", "core", "evaluation", "functional", "gym_env", "neighborhoods",
                "observations", "pettingzoo_env", "scaling", "sb3", "sharded", "tasks", "torchrl_agents",
                "torchrl_env", "training", "vmas_like", "wrappers")
 

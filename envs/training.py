@@ -8,6 +8,7 @@ Each returns a deterministic :data:`rdpe_envs.evaluation.Policy` (the mean actio
 
 from __future__ import annotations
 
+import inspect
 import time
 import warnings
 from typing import Callable
@@ -30,6 +31,10 @@ from torchrl.modules import MultiAgentMLP, ProbabilisticActor, TanhNormal, Value
 from torchrl.objectives import ClipPPOLoss
 from torchrl.objectives.value import GAE
 
+# torchrl 0.15 registers a policy's transforms on the collector unless told not to; 0.11 has no such argument
+_COLLECTOR_KWARGS = ({"auto_register_policy_transforms": False}
+                     if "auto_register_policy_transforms" in inspect.signature(Collector.__init__).parameters else {})
+
 Log = Callable[[str], None]
 
 
@@ -39,8 +44,7 @@ def _mlp(inputs: int, outputs: int, width: int = 64) -> nn.Sequential:
 
 def _ppo_loop(env, actor, value, loss_fn, frames_per_batch: int, total_frames: int, epochs: int, minibatch: int,
               lr: float, log: Log, prepare=None) -> None:
-    collector = Collector(env, actor, frames_per_batch=frames_per_batch, total_frames=total_frames,
-                          auto_register_policy_transforms=False)
+    collector = Collector(env, actor, frames_per_batch=frames_per_batch, total_frames=total_frames, **_COLLECTOR_KWARGS)
     buffer = ReplayBuffer(storage=LazyTensorStorage(frames_per_batch), sampler=SamplerWithoutReplacement(),
                           batch_size=minibatch)
     optim = torch.optim.Adam(loss_fn.parameters(), lr=lr)
