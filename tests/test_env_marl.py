@@ -12,7 +12,33 @@ torchrl = pytest.importorskip("torchrl")
 rdpe_envs = pytest.importorskip("rdpe_envs")
 
 
-def test_torchrl_mappo_tutorial_runs_with_agent_env_in_place_of_vmas_env():
+def _vmas_env(num_envs: int, max_steps: int, device, n_agents: int):
+    from torchrl.envs.libs.vmas import VmasEnv
+
+    # the tutorial's constructor, as it stands there
+    return VmasEnv(scenario="navigation", num_envs=num_envs, continuous_actions=True, max_steps=max_steps,
+                   device=device, n_agents=n_agents)
+
+
+def _agent_env(num_envs: int, max_steps: int, device, n_agents: int):
+    # the one change: this constructor in place of the tutorial's VmasEnv(...)
+    return rdpe_envs.AgentTorchRLEnv("MultiNavigation", num_envs=num_envs, max_episode_steps=max_steps,
+                                     device=device, num_particles=n_agents, seed=0)
+
+
+@pytest.mark.parametrize("constructor", ["AgentTorchRLEnv", "VmasEnv"])
+def test_torchrl_mappo_tutorial_runs_with_agent_env_in_place_of_vmas_env(constructor):
+    """The tutorial's lines after its constructor, shortened to two iterations, run the same for
+    ``VmasEnv`` (where vmas is installed: the reference) and ``AgentTorchRLEnv``. Four lines of the
+    tutorial fail on the installed TorchRL for ``VmasEnv`` too, and use TorchRL's current names
+    here: ``env.action_spec`` is the whole ``Composite`` for a nested action key (its
+    ``shape[-1]`` is the batch size), so ``env.full_action_spec[env.action_key]``;
+    ``TanhNormal``'s ``min``/``max`` are ``low``/``high``; ``ClipPPOLoss``'s ``entropy_coef`` is
+    ``entropy_coeff``; ``SyncDataCollector`` is ``Collector`` from torchrl 0.15. The tutorial's
+    ``env.unbatched_action_spec`` (gone from ``VmasEnv`` in torchrl 0.15) is checked on
+    ``AgentTorchRLEnv`` alone."""
+    if constructor == "VmasEnv":
+        pytest.importorskip("vmas", reason="vmas (the bench extra) is not installed: no VmasEnv to compare with")
     from tensordict.nn import TensorDictModule
     from tensordict.nn.distributions import NormalParamExtractor
     try:
@@ -38,34 +64,41 @@ def test_torchrl_mappo_tutorial_runs_with_agent_env_in_place_of_vmas_env():
     num_vmas_envs = frames_per_batch // max_steps
     n_agents = 3
 
-    # the one change: the tutorial's
-    #   env = VmasEnv(scenario="navigation", num_envs=num_vmas_envs, continuous_actions=True,
-    #                 max_steps=max_steps, device=vmas_device, n_agents=n_agents)
-    env = rdpe_envs.AgentTorchRLEnv("MultiNavigation", num_envs=num_vmas_envs, max_episode_steps=max_steps,
-                                    device=vmas_device, num_particles=n_agents, seed=0)
+    env = {"VmasEnv": _vmas_env, "AgentTorchRLEnv": _agent_env}[constructor](num_vmas_envs, max_steps, vmas_device,
+                                                                            n_agents)
 
-    assert env.n_agents == n_agents and env.agent_names == ["agent_0", "agent_1", "agent_2"]
+    # what the tutorial prints and reads about the env
+    assert env.n_agents == n_agents and env.group_map == {"agents": ["agent_0", "agent_1", "agent_2"]}
+    assert (env.action_keys, env.reward_keys) == ([("agents", "action")], [("agents", "reward")])
+    assert {"done", "terminated"} <= set(env.done_keys)  # shared flags at the root (+ "truncated" here)
     assert (env.action_key, env.reward_key) == (("agents", "action"), ("agents", "reward"))
+    assert env.full_action_spec[env.action_key].shape == (num_vmas_envs, n_agents, 2)
+    assert env.full_reward_spec[env.reward_key].shape == (num_vmas_envs, n_agents, 1)
+    assert env.full_done_spec["done"].shape == (num_vmas_envs, 1)
+    assert env.observation_spec["agents", "observation"].shape[:2] == (num_vmas_envs, n_agents)
+    if constructor == "AgentTorchRLEnv":  # the tutorial's older name and TorchRL's current one agree
+        assert env.agent_names == ["agent_0", "agent_1", "agent_2"]
+        assert env.unbatched_action_spec == env.full_action_spec_unbatched
     env = TransformedEnv(env, RewardSum(in_keys=[env.reward_key], out_keys=[("agents", "episode_reward")]))
     check_env_specs(env)
     rollout = env.rollout(5)
     assert rollout.batch_size == (num_vmas_envs, 5)
+    assert rollout["agents"].batch_size == (num_vmas_envs, 5, n_agents)
 
     policy_net = torch.nn.Sequential(
         MultiAgentMLP(n_agent_inputs=env.observation_spec["agents", "observation"].shape[-1],
-                      n_agent_outputs=2 * env.full_action_spec[env.action_key].shape[-1], n_agents=env.n_agents, centralised=False,
-                      share_params=True, device=device, depth=2, num_cells=64, activation_class=torch.nn.Tanh),
+                      n_agent_outputs=2 * env.full_action_spec[env.action_key].shape[-1], n_agents=env.n_agents,
+                      centralised=False, share_params=True, device=device, depth=2, num_cells=64,
+                      activation_class=torch.nn.Tanh),
         NormalParamExtractor(),
     )
     policy_module = TensorDictModule(policy_net, in_keys=[("agents", "observation")],
                                      out_keys=[("agents", "loc"), ("agents", "scale")])
-    # the tutorial's older name (env.unbatched_action_spec) and TorchRL's current one agree
-    assert env.unbatched_action_spec == env.full_action_spec_unbatched
     policy = ProbabilisticActor(
-        module=policy_module, spec=env.unbatched_action_spec, in_keys=[("agents", "loc"), ("agents", "scale")],
+        module=policy_module, spec=env.full_action_spec_unbatched, in_keys=[("agents", "loc"), ("agents", "scale")],
         out_keys=[env.action_key], distribution_class=TanhNormal,
-        distribution_kwargs={"low": env.unbatched_action_spec[env.action_key].space.low,
-                             "high": env.unbatched_action_spec[env.action_key].space.high},
+        distribution_kwargs={"low": env.full_action_spec_unbatched[env.action_key].space.low,
+                             "high": env.full_action_spec_unbatched[env.action_key].space.high},
         return_log_prob=True, log_prob_key=("agents", "sample_log_prob"),
     )
     critic_net = MultiAgentMLP(n_agent_inputs=env.observation_spec["agents", "observation"].shape[-1],
@@ -81,7 +114,7 @@ def test_torchrl_mappo_tutorial_runs_with_agent_env_in_place_of_vmas_env():
     replay_buffer = ReplayBuffer(storage=LazyTensorStorage(frames_per_batch, device=device),
                                  sampler=SamplerWithoutReplacement(), batch_size=minibatch_size)
     loss_module = ClipPPOLoss(actor_network=policy, critic_network=critic, clip_epsilon=clip_epsilon,
-                              entropy_coeff=entropy_eps, normalize_advantage=False)  # entropy_coef before torchrl 0.11
+                              entropy_coeff=entropy_eps, normalize_advantage=False)
     loss_module.set_keys(reward=env.reward_key, action=env.action_key, sample_log_prob=("agents", "sample_log_prob"),
                          value=("agents", "state_value"), done=("agents", "done"), terminated=("agents", "terminated"))
     loss_module.make_value_estimator(ValueEstimators.GAE, gamma=gamma, lmbda=lmbda)
@@ -92,7 +125,8 @@ def test_torchrl_mappo_tutorial_runs_with_agent_env_in_place_of_vmas_env():
     episode_reward_mean_list = []
     for tensordict_data in collector:
         shape = tensordict_data.get_item_shape(("next", env.reward_key))
-        tensordict_data.set(("next", "agents", "done"), tensordict_data.get(("next", "done")).unsqueeze(-1).expand(shape))
+        tensordict_data.set(("next", "agents", "done"),
+                            tensordict_data.get(("next", "done")).unsqueeze(-1).expand(shape))
         tensordict_data.set(("next", "agents", "terminated"),
                             tensordict_data.get(("next", "terminated")).unsqueeze(-1).expand(shape))
         with torch.no_grad():
