@@ -83,6 +83,18 @@ def test_bad_names_and_arguments_are_refused():
         RdpeTask.FLOCKING.get_task(config={}).get_env_fun(2, False, 0, "cpu")
 
 
+def test_log_info_is_the_success_rate_of_the_episodes_that_ended():
+    from tensordict import TensorDict
+
+    done = torch.tensor([[False, True, False], [False, False, True]])[..., None]  # [worlds, steps, 1]
+    success = torch.tensor([[True, False, True], [True, True, True]])  # met mid-episode does not count
+    batch = TensorDict({"next": {"done": done, "info": {"is_success": success}}}, batch_size=(2, 3))
+    assert RdpeTaskClass.log_info(batch) == {"collection/info/is_success_at_done": 0.5}
+    assert RdpeTaskClass.log_info(batch.exclude(("next", "info"))) == {}
+    batch["next", "done"] = torch.zeros_like(done)
+    assert RdpeTaskClass.log_info(batch) == {}  # no episode ended: nothing to log
+
+
 class _Record(Callback):
     """Keeps the collected batches and each training step's losses."""
 
