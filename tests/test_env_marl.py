@@ -157,3 +157,14 @@ def test_pettingzoo_state_space_holds_the_state():
     for _ in range(3):
         assert space.contains(env.state())
         env.step({a: env.action_space(a).sample() for a in env.agents})
+
+
+def test_benchmarl_task_without_benchmarl_names_the_marl_extra(monkeypatch):
+    import importlib
+    import sys
+
+    for name in ["benchmarl", *(m for m in sys.modules if m.startswith("benchmarl."))]:
+        monkeypatch.setitem(sys.modules, name, None)  # as if BenchMARL were not installed
+    monkeypatch.delitem(sys.modules, "rdpe_envs.benchmarl_task", raising=False)
+    with pytest.raises(ImportError, match=r"needs BenchMARL: pip install .*'\.\[marl\]'.*torchrl<0\.12"):
+        importlib.import_module("rdpe_envs.benchmarl_task")
