@@ -45,6 +45,9 @@ What BenchMARL reads (``env`` being the env BenchMARL built, transforms around
 * rewards ``(group, "reward")`` ``[M, 1]`` and the team's ``done``/``terminated``/``truncated``
   at the root, as VMAS's; BenchMARL expands them to the agents.
 * rendering: the first world's frame, ``[H, W, 3]`` uint8 (BenchMARL's evaluation video).
+  BenchMARL writes that video through torchvision, which must match torch's build: PyPI's
+  torchvision does not load beside a CPU-only torch wheel (``operator torchvision::nms does not
+  exist``), so there set ``ExperimentConfig.render = False`` (the evaluation itself runs).
 """
 
 from __future__ import annotations

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import math
 import tempfile
+from pathlib import Path
 
 import pytest
 import torch
@@ -109,7 +110,7 @@ class _Record(Callback):
         self.losses.append(training_td.detach().clone())
 
 
-def _experiment(algorithm, record: Callback, iters: int = 2) -> Experiment:
+def _experiment(algorithm, record: Callback, iters: int = 2, **config) -> Experiment:
     cfg = ExperimentConfig.get_from_yaml()
     cfg.sampling_device = cfg.train_device = cfg.buffer_device = "cpu"
     cfg.max_n_iters, cfg.max_n_frames = iters, None
@@ -120,6 +121,8 @@ def _experiment(algorithm, record: Callback, iters: int = 2) -> Experiment:
     cfg.lr = 1e-3
     cfg.evaluation, cfg.loggers, cfg.create_json, cfg.checkpoint_interval = False, [], False, 0
     cfg.save_folder = tempfile.mkdtemp()
+    for key, value in config.items():
+        setattr(cfg, key, value)
     task = RdpeTask.FLOCKING.get_task(config={"max_episode_steps": HORIZON, "num_particles": AGENTS})
     return Experiment(task=task, algorithm_config=algorithm.get_from_yaml(), model_config=MlpConfig.get_from_yaml(),
                       critic_model_config=MlpConfig.get_from_yaml(), seed=0, config=cfg, callbacks=[record])
@@ -169,3 +172,17 @@ def test_ippo_and_masac_run_on_flocking(algorithm):
     assert all(torch.isfinite(v).all() for losses in record.losses for v in losses.values())
     assert any(not torch.equal(a, b) for a, b in zip(before, _policy_parameters(experiment)))
     assert math.isfinite(experiment.mean_return)
+
+
+def test_evaluation_and_csv_logs_carry_the_task_metrics():
+    # render=False: BenchMARL's evaluation video goes through torchvision, whose PyPI build does not load
+    # beside the CPU torch wheel of this project's machines (the frame itself is checked above)
+    experiment = _experiment(MappoConfig, _Record(), iters=1, evaluation=True, evaluation_interval=ENVS * HORIZON,
+                             evaluation_episodes=3, loggers=["csv"], create_json=True, render=False)
+    experiment.run()
+    folder = Path(experiment.folder_name)
+    logged = {p.stem for p in folder.rglob("*.csv")}
+    assert {"collection_info_is_success_at_done", "collection_info_distance", "collection_info_alignment",
+            "collection_info_contacts", "eval_reward_episode_reward_mean"} <= logged, sorted(logged)
+    evaluated = (next(folder.rglob("eval_reward_episode_len_mean.csv"))).read_text().split()
+    assert float(evaluated[-1].split(",")[-1]) == HORIZON  # evaluation episodes run to the task's horizon
