@@ -9,7 +9,18 @@ from its YAML files; the experiment's batch, epochs, minibatch and learning rate
 action) plays one episode per seed of ``rdpe_envs.evaluation.SEEDS`` (32 episodes); returns are
 the mean over agents of each agent's sum of rewards, as ``benchmarks/ENV_BASELINES.md``.
 
-    OMP_NUM_THREADS=1 python benchmarks/benchmarl_mappo.py [--frames 153600] [--seeds 0 1 2] [--task Flocking]
+    OMP_NUM_THREADS=1 python benchmarks/benchmarl_mappo.py [--frames 48000] [--seeds 0 1 2] [--task Flocking]
+
+Measured (that command, BenchMARL 1.5.2, torchrl 0.11.1, torch 2.13 CPU, one torch thread, a
+shared 2-core AMD EPYC at 1-minute load 3.6-5): random -89.78 ± 12.57, zero -88.77 ± 15.01;
+
+| training seed | untrained MAPPO | after 48,000 frames (15 iterations) | training wall |
+|---|---|---|---|
+| 0 | -72.12 ± 20.86 (0 %) | 4.02 ± 6.85 (91 %) | 102 s |
+| 1 | -72.26 ± 14.05 (0 %) | 6.10 ± 6.13 (81 %) | 73 s |
+| 2 | -76.16 ± 20.98 (0 %) | 4.10 ± 6.66 (78 %) | 64 s |
+
+(benchmarks/ENV_BASELINES.md, for scale: TorchRL PPO 16.9 ± 4.7 at 150k frames, scripted 22.6.)
 """
 
 from __future__ import annotations
@@ -22,12 +33,11 @@ import torch
 from benchmarl.algorithms import MappoConfig
 from benchmarl.experiment import Experiment, ExperimentConfig
 from benchmarl.models.mlp import MlpConfig
-from tensordict import TensorDict
-from torchrl.envs.utils import ExplorationType, set_exploration_type
-
 from rdpe_envs import AGENT_TASKS
 from rdpe_envs import evaluation as E
 from rdpe_envs.benchmarl_task import RdpeTask, member_name
+from tensordict import TensorDict
+from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 
 def experiment(task: str, frames: int, envs: int, seed: int) -> Experiment:
@@ -39,9 +49,9 @@ def experiment(task: str, frames: int, envs: int, seed: int) -> Experiment:
     cfg.max_n_frames, cfg.max_n_iters = frames, None
     cfg.evaluation, cfg.loggers, cfg.create_json, cfg.checkpoint_interval = False, [], False, 0
     cfg.save_folder = tempfile.mkdtemp()
-    return Experiment(task=RdpeTask[member_name(task)].get_task(config={}), algorithm_config=MappoConfig.get_from_yaml(),
-                      model_config=MlpConfig.get_from_yaml(), critic_model_config=MlpConfig.get_from_yaml(), seed=seed,
-                      config=cfg)
+    return Experiment(task=RdpeTask[member_name(task)].get_task(config={}),
+                      algorithm_config=MappoConfig.get_from_yaml(), model_config=MlpConfig.get_from_yaml(),
+                      critic_model_config=MlpConfig.get_from_yaml(), seed=seed, config=cfg)
 
 
 def as_policy(module) -> E.Policy:
@@ -59,9 +69,9 @@ def as_policy(module) -> E.Policy:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--task", default="Flocking", choices=sorted(AGENT_TASKS))
-    parser.add_argument("--frames", type=int, default=153_600, help="environment steps (per world, summed over worlds)")
+    parser.add_argument("--frames", type=int, default=48_000, help="environment steps (per world, summed over worlds)")
     parser.add_argument("--envs", type=int, default=32)
-    parser.add_argument("--seeds", type=int, nargs="+", default=[0])
+    parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
     args = parser.parse_args()
     torch.set_num_threads(1)
     task = AGENT_TASKS[args.task]()
