@@ -299,3 +299,25 @@ def moved(value: Any, device: torch.device) -> Any:
         items = {k: moved(v, device) for k, v in value.items()}
         return items if any(items[k] is not value[k] for k in value) else value
     return value
+
+
+def reboxed(scene: Scene, rules: Sequence[Rule], pos: Tensor, bounds: Any, scale_positions: bool
+            ) -> tuple[Scene, Tensor]:
+    """``scene`` with the box ``bounds`` (as ``Simulation(bounds=...)``) and the positions ``[B, N, D]``
+    in it: with ``scale_positions`` each keeps its fractional coordinates (the affine map of the
+    old box onto the new one), else they are unchanged. The rules are validated against the new
+    box; a scene with grid fields is refused (their cells are laid on the box)."""
+    if scene.fields:
+        raise ValueError(f"bounds: the box of a scene with grid fields ({sorted(scene.fields)}) cannot change")
+    lower, upper = parse_bounds(bounds, scene.dim)
+    new = dataclasses.replace(scene, lower=lower, upper=upper)
+    for i, rule in enumerate(rules):
+        try:
+            rule.validate(new)
+        except (ValueError, TypeError) as err:
+            raise type(err)(f"bounds: rules[{i}] ({rule.label}): {err}") from None
+    if scale_positions:
+        old_lo = torch.tensor(scene.lower, dtype=pos.dtype, device=pos.device)
+        factor = torch.tensor([b / a for a, b in zip(scene.lengths, new.lengths)], dtype=pos.dtype, device=pos.device)
+        pos = torch.tensor(lower, dtype=pos.dtype, device=pos.device) + (pos - old_lo) * factor
+    return new, pos

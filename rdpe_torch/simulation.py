@@ -162,6 +162,26 @@ class Simulation(Runner):
                                                          self.scene.dim, dense, self.max_neighbors is not None,
                                                          self.scene.channel_kinds)
 
+    def set_box(self, bounds: Any, *, scale_positions: bool = True) -> None:
+        """Move every world's box to ``bounds`` (as the constructor's ``bounds``; barostats call this).
+
+        With ``scale_positions`` each particle keeps its fractional coordinates in the box (the
+        affine map of the old box onto the new one); velocities are not changed. The neighbor
+        search, the backend and the step program are rebuilt (a captured CUDA graph is dropped);
+        the rules are validated against the new box, and a scene with grid fields is refused.
+        """
+        scene, pos = build.reboxed(self.scene, self.rules, self.state.pos, bounds, scale_positions)
+        old = self.scene
+        self.scene = scene
+        try:
+            search = self._make_search()
+        except ValueError as err:  # the new box cannot serve the search radius: nothing changes
+            self.scene = old
+            raise ValueError(f"bounds: {err}") from None
+        self.state, self.search = self.state.replace(pos=pos), search
+        self._choose_backend()
+        self._program, self._graph, self._carry = None, None, None
+
     # ------------------------------------------------------------------ properties
     @property
     def num_worlds(self) -> int:

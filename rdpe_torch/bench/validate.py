@@ -22,6 +22,8 @@ energy drift per particle per unit time of NVE runs at dt = 0.005 (float64 and f
 the equilibrated point 2 (a least-squares slope of E/N against t, with its standard error from
 block means), the RMS fluctuation of E/N, and g(r)'s first peak at point 2 (bin 0.02 sigma)
 against Allen & Tildesley's MC configurations (peak 2.493 at r = 1.09, cut-not-shifted 2.5 sigma).
+NPT at point 2's temperature and pressure (:class:`~rdpe_torch.barostat.StochasticCellRescaling`
+with the thermostat, from an fcc crystal at rho* 0.70): the mean density against point 2's 0.75.
 
 Run: ``python -m rdpe_torch.bench.validate [--quick] [--thermostat langevin|nhc] [--out DIR]`` (writes ``validation.json`` and
 ``validation.md`` in ``DIR``, default ``benchmarks/results``). ``--quick`` (CI) uses small systems
@@ -42,6 +44,7 @@ import torch
 
 from .. import observables as ob
 from .. import rules as R
+from ..barostat import StochasticCellRescaling
 from ..simulation import Simulation
 from ..spawn import Crystal, Spawn, crystal_box
 from .timing import machine_description
@@ -166,12 +169,46 @@ def _agreement(value: float, error: float, ref: float, ref_error: float) -> floa
     return abs(value - ref) / max(math.sqrt(error * error + ref_error * ref_error), 1e-300)
 
 
+def _couplings(settings: Settings) -> tuple[dict, dict]:
+    """The thermostat's (equilibration, production) coupling parameters."""
+    if settings.thermostat == "langevin":
+        return {"friction": settings.equilibration_friction}, {"friction": settings.friction}
+    return {"tau": settings.equilibration_tau}, {"tau": settings.tau}
+
+
+NPT_START_DENSITY = 0.70
+
+
+def run_npt(point: StatePoint, settings: Settings, seed: int = 0) -> dict:
+    """NPT at the point's temperature and pressure: the thermostat of ``settings`` and stochastic
+    cell rescaling (:mod:`rdpe_torch.barostat`, tau 0.5, a move every 10 steps) from an fcc crystal
+    at rho* 0.70; the mean density of the production run against the point's."""
+    t0 = time.perf_counter()
+    sim = make_point(dataclasses.replace(point, density=NPT_START_DENSITY), settings.cells[point.name],
+                     settings.worlds, settings, seed=seed)
+    sim.run(settings.melt_steps)
+    strong, weak = _couplings(settings)
+    sim.set_params("thermostat", temperature=point.temperature, **strong)
+    baro = StochasticCellRescaling(pressure=point.pressure, temperature=point.temperature, tau=0.5, every=10,
+                                   seed=seed)
+    baro.run(sim, 2 * settings.equilibration_steps)
+    sim.set_params("thermostat", **weak)
+    records = baro.run(sim, settings.production_steps)
+    mean, err = block_error(torch.tensor([[r["density"]] for r in records], dtype=torch.float64), settings.blocks)
+    return {"name": point.name, "temperature": point.temperature, "pressure": point.pressure,
+            "start_density": NPT_START_DENSITY, "reference_density": point.density, "density": mean,
+            "density_error": err, "relative_difference": mean / point.density - 1,
+            "sigma": _agreement(mean, err, point.density, 0.0), "num_particles": sim.num_particles,
+            "worlds": sim.num_worlds, "barostat": "stochastic cell rescaling (Bernetti & Bussi 2020)",
+            "thermostat": settings.thermostat, "clamped_blocks": baro.clamped,
+            "seconds": time.perf_counter() - t0}
+
+
 def run_point(point: StatePoint, settings: Settings, seed: int = 0, rdf_bins: int = 0) -> tuple[dict, Simulation]:
     t0 = time.perf_counter()
     sim = make_point(point, settings.cells[point.name], settings.worlds, settings, seed=seed)
     sim.run(settings.melt_steps)
-    strong, weak = (({"friction": settings.equilibration_friction}, {"friction": settings.friction})
-                    if settings.thermostat == "langevin" else ({"tau": settings.equilibration_tau}, {"tau": settings.tau}))
+    strong, weak = _couplings(settings)
     sim.set_params("thermostat", temperature=point.temperature, **strong)
     sim.run(settings.equilibration_steps)
     sim.set_params("thermostat", **weak)
@@ -251,9 +288,9 @@ def energy_drift(start: Simulation, steps: int, dtype: torch.dtype, blocks: int)
 
 
 def validate(settings: Settings = FULL, seed: int = 0, progress: bool = True, points=POINTS,
-             drift: bool = True) -> dict:
-    """Run the state points (and, with ``drift``, the NVE drift runs from point 2) and return
-    the results (see the module docstring)."""
+             drift: bool = True, npt: bool = True) -> dict:
+    """Run the state points (with ``drift``, the NVE drift runs from point 2; with ``npt``, the
+    NPT run at point 2's pressure) and return the results (see the module docstring)."""
     results = {"settings": asdict(settings), "points": [], "drift": []}
     start2 = None
     for point in points:
@@ -271,6 +308,13 @@ def validate(settings: Settings = FULL, seed: int = 0, progress: bool = True, po
             print(f"drift {drift['dtype']}: {drift['drift_per_particle_per_tau']:+.2e} +- {drift['drift_error']:.1e} "
                   f"/ tau per particle over {drift['duration_tau']:.0f} tau, fluctuation "
                   f"{drift['fluctuation_rms_per_particle']:.1e}", flush=True)
+    if npt:
+        thol = next(p for p in points if p.name == "thol2015_cs2.5")
+        results["npt"] = run_npt(thol, settings, seed=seed)
+        if progress:
+            n = results["npt"]
+            print(f"NPT at T* {n['temperature']}, p* {n['pressure']}: rho* {n['density']:.4f} +- {n['density_error']:.4f} "
+                  f"(ref {n['reference_density']}, {100 * n['relative_difference']:+.2f} %), {n['seconds']:.0f} s", flush=True)
     results["all_within_3_sigma"] = all(p[k]["sigma"] <= 3 for p in results["points"]
                                         for k in ("energy_per_particle", "pressure"))
     return results
@@ -299,6 +343,11 @@ def markdown(results: dict) -> str:
     for d in results["drift"]:
         lines.append(f"| {d['dtype']} | {d['drift_per_particle_per_tau']:+.1e} ± {d['drift_error']:.0e} | "
                      f"{d['fluctuation_rms_per_particle']:.1e} | {d['duration_tau']:.0f} τ, N = {d['num_particles']} |")
+    if "npt" in results:
+        n = results["npt"]
+        lines += ["", f"NPT at T* {n['temperature']}, p* {n['pressure']} ({n['barostat']}, {n['thermostat']}, "
+                  f"N = {n['num_particles']} x {n['worlds']}, from ρ* {n['start_density']}): ρ* {n['density']:.4f} ± "
+                  f"{n['density_error']:.4f} against {n['reference_density']} ({100 * n['relative_difference']:+.2f} %)."]
     for p in results["points"]:
         if "rdf_first_peak" in p:
             g = p["rdf_first_peak"]
