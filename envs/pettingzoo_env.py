@@ -17,6 +17,7 @@ from pettingzoo import ParallelEnv
 
 from .agent_tasks import AgentTask
 from .core import EnvCore
+from .discrete_actions import num_choices, to_continuous
 from .torchrl_agents import make_agent_task
 
 
@@ -28,6 +29,8 @@ class ParticleParallelEnv(ParallelEnv):
             :class:`AgentTask`.
         seed: the base seed (None: fresh entropy); ``reset(seed=...)`` reseeds.
         render_mode: None or ``"rgb_array"``.
+        discrete_actions: each agent's action a ``Discrete(3^A)`` choice, VMAS's
+            ``continuous_actions=False`` (:mod:`rdpe_envs.discrete_actions`); default ``Box(-1, 1)``.
         **task_kwargs: the task's arguments.
 
     Attributes:
@@ -37,7 +40,7 @@ class ParticleParallelEnv(ParallelEnv):
     metadata = {"render_modes": ["rgb_array"], "name": "rdpe_particles_v0", "render_fps": 20}
 
     def __init__(self, task: str | AgentTask = "Flocking", *, seed: int | None = None, render_mode: str | None = None,
-                 device: str = "cpu", **task_kwargs: Any) -> None:
+                 device: str = "cpu", discrete_actions: bool = False, **task_kwargs: Any) -> None:
         if render_mode not in (None, "rgb_array"):
             raise ValueError(f"render_mode: expected None or 'rgb_array', got {render_mode!r}")
         self.task = make_agent_task(task, task_kwargs)
@@ -47,14 +50,16 @@ class ParticleParallelEnv(ParallelEnv):
         self.agents = list(self.possible_agents)
         low, high = (np.array(v, np.float32) for v in self.task.observation_bounds())
         self._obs_space = gym.spaces.Box(low, high, dtype=np.float32)
-        self._act_space = gym.spaces.Box(-1.0, 1.0, (self.task.action_size,), np.float32)
+        self.discrete_actions = bool(discrete_actions)
+        self._act_space = (gym.spaces.Discrete(num_choices(self.task.action_size)) if self.discrete_actions
+                           else gym.spaces.Box(-1.0, 1.0, (self.task.action_size,), np.float32))
         m = self.task.num_agents
         self.state_space = gym.spaces.Box(np.tile(low, m), np.tile(high, m), dtype=np.float32)
 
     def observation_space(self, agent: str) -> gym.spaces.Box:
         return self._obs_space
 
-    def action_space(self, agent: str) -> gym.spaces.Box:
+    def action_space(self, agent: str) -> gym.spaces.Space:
         return self._act_space
 
     def _infos(self) -> dict:
@@ -72,7 +77,11 @@ class ParticleParallelEnv(ParallelEnv):
         missing = [a for a in self.agents if a not in actions]
         if missing:
             raise ValueError(f"actions: expected an action for every agent, missing {missing}")
-        action = torch.as_tensor(np.stack([np.asarray(actions[a], np.float32) for a in self.possible_agents]))
+        if self.discrete_actions:
+            choices = torch.as_tensor(np.stack([np.asarray(actions[a]).reshape(()) for a in self.possible_agents]))
+            action = to_continuous(choices, self.task.action_size)
+        else:
+            action = torch.as_tensor(np.stack([np.asarray(actions[a], np.float32) for a in self.possible_agents]))
         obs, reward, terminated, truncated = self.core.step(action[None].to(self.core.device))
         obs, reward = obs[0].cpu().numpy(), reward[0].cpu().numpy()
         term, trunc = bool(terminated[0]), bool(truncated[0])

@@ -25,6 +25,7 @@ from rdpe_torch.scene import resolve_device
 
 from .agent_tasks import AGENT_TASKS, AgentTask
 from .core import EnvCore
+from .discrete_actions import num_choices, to_continuous
 from .torchrl_env import _info_spec
 
 
@@ -50,18 +51,22 @@ class AgentTorchRLEnv(EnvBase):
         num_envs: B. device, seed (None: fresh entropy), world_offset: as :class:`ParticleTorchRLEnv`.
         group_map: ``MarlGroupMapType.ALL_IN_ONE_GROUP`` (default) or ``ONE_GROUP_PER_AGENT``.
         render_size: pixels per side of :meth:`render`.
+        discrete_actions: one categorical action per agent of ``3^A`` choices (int64, shape
+            ``[B, M]`` in the one group), VMAS's ``continuous_actions=False``
+            (:mod:`rdpe_envs.discrete_actions`); default: continuous actions in ``[-1, 1]``.
         **task_kwargs: the task's arguments.
     """
 
     def __init__(self, task: str | AgentTask = "Flocking", num_envs: int = 1, *, device: str | torch.device = "cpu",
                  seed: int | None = None, world_offset: int = 0,
                  group_map: MarlGroupMapType = MarlGroupMapType.ALL_IN_ONE_GROUP, render_size: int = 256,
-                 **task_kwargs: Any) -> None:
+                 discrete_actions: bool = False, **task_kwargs: Any) -> None:
         task = make_agent_task(task, task_kwargs)
         device = resolve_device(device)
         super().__init__(device=device, batch_size=torch.Size([num_envs]))
         self.task = task
         self.render_size = render_size
+        self.discrete_actions = bool(discrete_actions)
         self.core = EnvCore(task, num_envs, device, seed, world_offset=world_offset)
         self._seed = None
         m, b = task.num_agents, num_envs
@@ -79,8 +84,12 @@ class AgentTorchRLEnv(EnvBase):
             obs[group] = Composite(observation=Bounded(low=low.expand(*lead, o), high=high.expand(*lead, o),
                                                        shape=(*lead, o), dtype=torch.float32, device=device),
                                    shape=lead, device=device)
-            act[group] = Composite(action=Bounded(low=-1.0, high=1.0, shape=(*lead, task.action_size),
-                                                  dtype=torch.float32, device=device), shape=lead, device=device)
+            if self.discrete_actions:
+                action = Categorical(num_choices(task.action_size), shape=lead, dtype=torch.int64, device=device)
+            else:
+                action = Bounded(low=-1.0, high=1.0, shape=(*lead, task.action_size), dtype=torch.float32,
+                                 device=device)
+            act[group] = Composite(action=action, shape=lead, device=device)
             rew[group] = Composite(reward=Unbounded(shape=(*lead, 1), dtype=torch.float32, device=device),
                                    shape=lead, device=device)
         self._lead_agents = group_map == MarlGroupMapType.ALL_IN_ONE_GROUP
@@ -148,6 +157,8 @@ class AgentTorchRLEnv(EnvBase):
         action = torch.empty(*self.batch_size, m, self.task.action_size, device=self.device)
         for group, members in self._groups.items():
             a = tensordict.get((group, "action"))
+            if self.discrete_actions:
+                a = to_continuous(a, self.task.action_size)
             action[:, members] = a if self._lead_agents else a[:, None]
         obs, reward, terminated, truncated = self.core.step(action)
         out = self._split(obs, "observation")
