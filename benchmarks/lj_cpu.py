@@ -11,7 +11,12 @@ The two sides alternate in blocks of ``--steps`` steps (JAX-MD in a child proces
 line), so the load of a shared machine falls on both alike; each figure is the median over
 blocks after a warm-up block (JAX's compilation included in the warm-up).
 
-Run: ``python benchmarks/lj_cpu.py [--jax-python /path/to/python] [--blocks 7] [--steps 50]``.
+Energy: each side's total E/N after every block; the drift is the least-squares slope of E/N
+against time over the timed blocks (per tau). ``--mode force_shift`` makes our potential's force
+continuous at the cutoff as JAX-MD's smoothed one is (``shift``, the default and the timing's
+convention, jumps in force there, which shows as energy noise).
+
+Run: ``python benchmarks/lj_cpu.py [--jax-python /path/to/python] [--blocks 7] [--steps 50] [--mode shift]``.
 """
 
 from __future__ import annotations
@@ -60,7 +65,10 @@ for line in sys.stdin:
         state, nbrs = step(state, nbrs)
     state.position.block_until_ready()
     ms = (time.perf_counter() - t) / n * 1e3
-    print(f"{ms} {bool(nbrs.did_buffer_overflow)}", flush=True)
+    kinetic = 0.5 * float((state.momentum ** 2 / state.mass).sum()) if hasattr(state, "momentum") else \
+        0.5 * float((state.velocity ** 2).sum())
+    total = (float(energy_fn(state.position, neighbor=nbrs)) + kinetic) / R.shape[0]
+    print(f"{ms} {bool(nbrs.did_buffer_overflow)} {total!r}", flush=True)
 """
 
 
@@ -73,7 +81,15 @@ def fcc(cells: int, density: float):
     return ((grid.reshape(-1, 1, 3) + basis) * a).reshape(-1, 3), cells * a
 
 
-def ours():
+def drift(energies: list[float], block_tau: float) -> float:
+    """The least-squares slope of E/N against time (one value per block, ``block_tau`` apart)."""
+    t = [k * block_tau for k in range(len(energies))]
+    tm, em = sum(t) / len(t), sum(energies) / len(energies)
+    den = sum((x - tm) ** 2 for x in t)
+    return sum((x - tm) * (e - em) for x, e in zip(t, energies)) / den if den else float("nan")
+
+
+def ours(mode: str = "shift"):
     import torch  # noqa: PLC0415
 
     import rdpe_torch as rt  # noqa: PLC0415
@@ -81,7 +97,7 @@ def ours():
 
     pos, side = fcc(CELLS, DENSITY)
     n = pos.shape[0]
-    sim = rt.Simulation(n, [R.LennardJones(epsilon=1.0, sigma=1.0, cutoff=CUTOFF), R.WrapWalls()],
+    sim = rt.Simulation(n, [R.LennardJones(epsilon=1.0, sigma=1.0, cutoff=CUTOFF, mode=mode), R.WrapWalls()],
                         bounds=(0.0, side), dt=DT, integrator="verlet", dtype=torch.float64, seed=0)
     gen = torch.Generator().manual_seed(0)
     vel = torch.randn(n, 3, generator=gen, dtype=torch.float64) * 0.722 ** 0.5
@@ -96,6 +112,8 @@ def main(argv=None) -> None:
     parser.add_argument("--blocks", type=int, default=7)
     parser.add_argument("--steps", type=int, default=50)
     parser.add_argument("--out", default=None, help="write the figures as JSON here")
+    parser.add_argument("--mode", default="shift", choices=("none", "shift", "force_shift"),
+                        help="our LennardJones cutoff mode (force_shift is the closest to JAX-MD's smoothed LJ)")
     args = parser.parse_args(argv)
 
     import torch  # noqa: PLC0415
@@ -105,7 +123,7 @@ def main(argv=None) -> None:
 
     set_threads(1)
     torch.set_num_threads(1)
-    sim = ours()
+    sim = ours(args.mode)
     child = None
     if args.jax_python:
         env = dict(os.environ, XLA_FLAGS="--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1",
@@ -114,15 +132,21 @@ def main(argv=None) -> None:
                                  stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True, env=env)
         print("jax-md:", child.stdout.readline().strip(), flush=True)
 
+    jax_energy: list[float] = []
+    our_energy: list[float] = []
+
     def block_ours() -> float:
         t = time.perf_counter()
         sim.run(args.steps)
-        return (time.perf_counter() - t) / args.steps * 1e3
+        ms = (time.perf_counter() - t) / args.steps * 1e3
+        our_energy.append(total_energy() / sim.num_particles)
+        return ms
 
     def block_jax() -> tuple[float, bool]:
         child.stdin.write(f"{args.steps}\n")
         child.stdin.flush()
-        ms, overflow = child.stdout.readline().split()
+        ms, overflow, energy = child.stdout.readline().split()
+        jax_energy.append(float(energy))
         return float(ms), overflow == "True"
 
     def total_energy() -> float:
@@ -141,15 +165,20 @@ def main(argv=None) -> None:
             overflowed |= over
     energy1 = total_energy()
     load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
+    block_tau = args.steps * DT
     result = {"atoms": sim.num_particles, "ours_ms_per_step": statistics.median(mine), "cpu_loop": cpu_loop.status(),
               "backend": sim.backend.name, "load_1min": load, "blocks": args.blocks, "steps_per_block": args.steps,
-              "energy_start": energy0, "energy_end": energy1}
-    line = f"LJ {sim.num_particles} atoms fcc, float64, 1 thread: ours {result['ours_ms_per_step']:.2f} ms/step"
+              "energy_start": energy0, "energy_end": energy1, "mode": args.mode,
+              "ours_drift_per_particle_per_tau": drift(our_energy[1:], block_tau)}
+    line = (f"LJ {sim.num_particles} atoms fcc, float64, 1 thread: ours ({args.mode}) {result['ours_ms_per_step']:.2f} "
+            f"ms/step, E/N drift {result['ours_drift_per_particle_per_tau']:+.1e}/tau")
     if child:
         result["jax_md_ms_per_step"] = statistics.median(theirs)
         result["jax_md_overflow"] = overflowed
         result["ratio"] = result["ours_ms_per_step"] / result["jax_md_ms_per_step"]
-        line += f", JAX-MD {result['jax_md_ms_per_step']:.2f} ms/step ({result['ratio']:.2f}x)"
+        result["jax_md_drift_per_particle_per_tau"] = drift(jax_energy[1:], block_tau)
+        line += (f", JAX-MD {result['jax_md_ms_per_step']:.2f} ms/step ({result['ratio']:.2f}x), E/N drift "
+                 f"{result['jax_md_drift_per_particle_per_tau']:+.1e}/tau")
         child.stdin.close()
         child.wait(timeout=60)
     print(line + f" (load {load:.1f}; compiled loop: {result['cpu_loop']})")
