@@ -1,6 +1,7 @@
 """BenchMARL tasks over the multi-agent particle tasks: :class:`RdpeTask` (a BenchMARL ``Task``
 enum) and :class:`RdpeTaskClass` (its ``TaskClass``), so BenchMARL's algorithms (MAPPO, IPPO,
-MASAC, ...) train on :class:`rdpe_envs.AgentTorchRLEnv` with no glue.
+MASAC with continuous actions; IQL, VDN, QMIX, MAPPO, ... with discrete ones) train on
+:class:`rdpe_envs.AgentTorchRLEnv` with no glue.
 
 Install: ``pip install -c constraints.txt -e '.[marl]'``. BenchMARL 1.5 pins ``torchrl<0.12``;
 this project's ``envs`` extra admits torchrl 0.11 to 0.16, so the ``marl`` extra resolves to
@@ -33,8 +34,10 @@ What BenchMARL reads (``env`` being the env BenchMARL built, transforms around
 * ``group_map``: ``{"agents": ["agent_0", ...]}`` (``group_map=MarlGroupMapType.ONE_GROUP_PER_AGENT``
   in ``config`` gives one group per agent).
 * ``observation_spec``: ``(group, "observation")`` ``[M, O]`` per group, bounded; ``action_spec``:
-  ``(group, "action")`` ``[M, A]`` in [-1, 1] (continuous actions only: ``supports_discrete_actions``
-  is False).
+  ``(group, "action")`` ``[M, A]`` in [-1, 1], or with discrete actions (BenchMARL's
+  ``prefer_continuous_actions=False`` or a discrete-only algorithm) one categorical choice of
+  ``3^A`` per agent, ``[M]`` int64: VMAS's ``continuous_actions=False`` mapping
+  (:mod:`rdpe_envs.discrete_actions`), as BenchMARL's VMAS tasks with ``categorical_actions=True``.
 * ``state_spec``: None. The tasks have no global state beyond the agents' observations, so MAPPO's
   and MASAC's centralised critics read every agent's observation (as BenchMARL does for VMAS).
 * ``info_spec``: None. The task's metrics (per world, not per agent) are at the root
@@ -113,7 +116,7 @@ class RdpeTaskClass(TaskClass):
             raise TypeError(f"config: expected a dict of task arguments, got {type(config).__name__}")
         super().__init__(name=name, config=config)
         self.task_name = task
-        reserved = {"num_envs", "seed", "device"} & set(self.config)
+        reserved = {"num_envs", "seed", "device", "discrete_actions"} & set(self.config)
         if reserved:
             raise ValueError(f"config: {sorted(reserved)} are set by BenchMARL's experiment, not by the task config")
         task_kwargs = {k: v for k, v in self.config.items() if k != "group_map"}
@@ -121,16 +124,14 @@ class RdpeTaskClass(TaskClass):
 
     def get_env_fun(self, num_envs: int, continuous_actions: bool, seed: int | None,
                     device: str | torch.device) -> Callable[[], EnvBase]:
-        if not continuous_actions:
-            raise ValueError("continuous_actions: these tasks have continuous actions only")
-        config, task = copy.deepcopy(self.config), self.task_name
-        return lambda: AgentTorchRLEnv(task, num_envs, seed=seed, device=device, **config)
+        config, task, discrete = copy.deepcopy(self.config), self.task_name, not continuous_actions
+        return lambda: AgentTorchRLEnv(task, num_envs, seed=seed, device=device, discrete_actions=discrete, **config)
 
     def supports_continuous_actions(self) -> bool:
         return True
 
     def supports_discrete_actions(self) -> bool:
-        return False
+        return True
 
     def has_render(self, env: EnvBase) -> bool:
         return True

@@ -14,7 +14,7 @@ import torch
 
 pytest.importorskip("benchmarl", reason="BenchMARL is not installed (pip install -e '.[marl]'; CI's marl venv has it)")
 
-from benchmarl.algorithms import IppoConfig, MappoConfig, MasacConfig  # noqa: E402
+from benchmarl.algorithms import IppoConfig, IqlConfig, MappoConfig, MasacConfig, QmixConfig  # noqa: E402
 from benchmarl.experiment import Experiment, ExperimentConfig  # noqa: E402
 from benchmarl.experiment.callback import Callback  # noqa: E402
 from benchmarl.models.mlp import MlpConfig  # noqa: E402
@@ -58,7 +58,7 @@ def test_specs_group_map_horizon_and_render_of_every_task(name):
     assert act["agents", "action"].shape == (m, base.task.action_size)
     assert (act["agents", "action"].space.low == -1).all() and (act["agents", "action"].space.high == 1).all()
     assert task.state_spec(env) is None and task.info_spec(env) is None and task.action_mask_spec(env) is None
-    assert task.supports_continuous_actions() and not task.supports_discrete_actions()
+    assert task.supports_continuous_actions() and task.supports_discrete_actions()
     train_env = TransformedEnv(base, task.get_reward_sum_transform(base))  # and its training env
     rollout = train_env.rollout(steps, break_when_any_done=False)
     for t in range(steps):  # the spec BenchMARL builds its models from holds what the env returns
@@ -80,8 +80,8 @@ def test_bad_names_and_arguments_are_refused():
         RdpeTask.FLOCKING.get_task(config={"num_particles": 0})
     with pytest.raises(TypeError, match="config: expected a dict"):
         RdpeTaskClass("Flocking", [("num_particles", 3)])
-    with pytest.raises(ValueError, match="continuous_actions"):
-        RdpeTask.FLOCKING.get_task(config={}).get_env_fun(2, False, 0, "cpu")
+    with pytest.raises(ValueError, match=r"config: \['discrete_actions'\] are set by BenchMARL"):
+        RdpeTask.FLOCKING.get_task(config={"discrete_actions": True})
 
 
 def test_log_info_is_the_success_rate_of_the_episodes_that_ended():
@@ -94,6 +94,23 @@ def test_log_info_is_the_success_rate_of_the_episodes_that_ended():
     assert RdpeTaskClass.log_info(batch.exclude(("next", "info"))) == {}
     batch["next", "done"] = torch.zeros_like(done)
     assert RdpeTaskClass.log_info(batch) == {}  # no episode ended: nothing to log
+
+
+@pytest.mark.parametrize("name", ["Flocking", "VmasNavigation"])
+def test_discrete_actions_are_one_choice_of_3_to_the_a_per_agent(name):
+    task = RdpeTask[member_name(name)].get_task(config={"max_episode_steps": 4})
+    continuous = TransformedEnv(task.get_env_fun(2, True, 0, "cpu")())
+    discrete = TransformedEnv(task.get_env_fun(2, False, 0, "cpu")())
+    m, a = continuous.n_agents, continuous.base_env.task.action_size
+    spec = task.action_spec(discrete)["agents", "action"]
+    assert spec.shape == (m,) and spec.dtype == torch.int64 and spec.space.n == 3**a
+    assert task.observation_spec(discrete) == task.observation_spec(continuous)
+    # choice 3^A - 1 is +1 on every axis (VMAS's mapping): the same step as the continuous action 1
+    td_c, td_d = continuous.reset(), discrete.reset()
+    td_c["agents", "action"] = torch.ones(2, m, a)
+    td_d["agents", "action"] = torch.full((2, m), 3**a - 1)
+    torch.testing.assert_close(continuous.step(td_c)["next", "agents", "observation"],
+                               discrete.step(td_d)["next", "agents", "observation"], rtol=0, atol=0)
 
 
 class _Record(Callback):
@@ -162,13 +179,18 @@ def test_mappo_trains_on_flocking():
     assert all(torch.isfinite(p).all() for p in after)
 
 
-@pytest.mark.parametrize("algorithm", [IppoConfig, MasacConfig], ids=["ippo", "masac"])
-def test_ippo_and_masac_run_on_flocking(algorithm):
+@pytest.mark.parametrize("algorithm", [IppoConfig, MasacConfig, IqlConfig, QmixConfig],
+                         ids=["ippo", "masac", "iql-discrete", "qmix-discrete"])
+def test_ippo_masac_iql_and_qmix_run_on_flocking(algorithm):
     record = _Record()
     experiment = _experiment(algorithm, record)
     before = _policy_parameters(experiment)
     experiment.run()
     assert experiment.n_iters_performed == 2 and len(record.losses) == 2
+    discrete = algorithm in (IqlConfig, QmixConfig)  # discrete-only: BenchMARL builds the discrete env
+    action = record.batches[0]["agents", "action"]
+    assert action.dtype == (torch.int64 if discrete else torch.float32)
+    assert action.shape == ((ENVS, HORIZON, AGENTS) if discrete else (ENVS, HORIZON, AGENTS, 2))
     assert all(torch.isfinite(v).all() for losses in record.losses for v in losses.values())
     assert any(not torch.equal(a, b) for a, b in zip(before, _policy_parameters(experiment)))
     assert math.isfinite(experiment.mean_return)
