@@ -3,20 +3,25 @@ launched on the step's cell table, and differentiable through the torch backend.
 
 The kernel writes every term of the scene into one ``[M, C]`` buffer (named columns, see
 :class:`~rdpe_torch.pairwise.codegen.Plan`). :class:`FusedSums` wraps the launch in an
-``autograd.Function`` whose backward recomputes the same columns with the torch edge backend
-and differentiates them: gradients are the torch backend's, on any device.
+``autograd.Function`` whose backward runs the generated adjoint kernel (:mod:`.adjoint`: the
+same traced terms, differentiated symbolically, no neighbor lists) where every term has one, and
+otherwise recomputes the columns with the torch edge backend and differentiates those (the
+reference): gradients are the torch backend's, on any device.
 """
 
 from __future__ import annotations
 
 import dataclasses
-from typing import Any, Callable, Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
+from typing import Any
 
 import torch
 from torch import Tensor
 
-from ..expr.triton import compile_source, interpreting
+from ..expr.nodes import Unsupported
+from ..expr.triton import compile_source
 from ..params import resolve
+from .adjoint import AdjointSource, Wants, adjoint_source
 from .codegen import Plan, Source, kernel_source
 from .terms import BoundTerm, Nearest, PairTerm, Table, resolve_terms
 
@@ -28,7 +33,7 @@ DEFAULT_TILE = 4
 
 def triton_available() -> bool:
     try:
-        import triton  # noqa: F401, PLC0415
+        import triton  # noqa: F401
     except ImportError:
         return False
     return True
@@ -49,6 +54,12 @@ class FusedProgram:
     dim: int
     block: int = DEFAULT_BLOCK
     tile: int = DEFAULT_TILE
+    channel_kinds: Mapping[str, str] | None = None
+    use_adjoint: bool = True
+    """Whether the backward runs the adjoint kernel where it applies (False: always the edge reference)."""
+    last_backward: str = ""
+    """How the last backward ran: ``"adjoint"`` or ``"reference: <why>"`` (for diagnostics and tests)."""
+    _adjoints: dict = dataclasses.field(default_factory=dict, repr=False)
 
     @property
     def plan(self) -> Plan:
@@ -56,9 +67,23 @@ class FusedProgram:
 
     @classmethod
     def build(cls, terms: Sequence[BoundTerm], dim: int, dtype: torch.dtype,
-              channel_kinds: Mapping[str, str] | None = None, **kw: Any) -> "FusedProgram":
+              channel_kinds: Mapping[str, str] | None = None, **kw: Any) -> FusedProgram:
         source = kernel_source(terms, dim, "float64" if dtype == torch.float64 else "float32", channel_kinds)
-        return cls(tuple(terms), source, compile_kernel(source), dim, **kw)
+        return cls(tuple(terms), source, compile_kernel(source), dim, channel_kinds=channel_kinds, **kw)
+
+    def adjoint(self, wants: Wants, dtype: torch.dtype) -> tuple[AdjointSource | None, Any]:
+        """``(source, kernel)`` of the adjoint kernel computing ``wants``, or ``(None, why not)``."""
+        key = (wants, dtype)
+        if key not in self._adjoints:
+            try:
+                source = adjoint_source(self.terms, self.dim, "float64" if dtype == torch.float64 else "float32",
+                                        wants, self.channel_kinds)
+            except Unsupported as err:
+                self._adjoints[key] = (None, str(err) or type(err).__name__)
+            else:
+                name = f"pair_adjoint_{source.key}"
+                self._adjoints[key] = (source, compile_source(source.text, name, name))
+        return self._adjoints[key]
 
     def grad_inputs(self, pos: Tensor, vel: Tensor, channels: dict[str, Tensor], inputs: dict | None) -> list[Tensor]:
         """The float tensors the columns depend on, in a fixed order (the autograd inputs):
@@ -71,7 +96,7 @@ class FusedProgram:
     def launch(self, table, pos: Tensor, vel: Tensor, types: Tensor | None, channels: dict[str, Tensor],
                inputs: dict | None) -> Tensor:
         """The ``[M, C]`` columns at ``pos`` (no autograd; no host synchronization)."""
-        from ..spatial.triton_neighbors import kernel_inputs, sorted_columns  # noqa: PLC0415
+        from ..spatial.triton_neighbors import kernel_inputs, sorted_columns
 
         plan = self.plan
         b, n, dim = pos.shape
@@ -92,6 +117,35 @@ class FusedProgram:
         if num:
             self.kernel[(-(-num // self.block),)](
                 *args, *k.cells, table.world.to(torch.int32), k.active, table.order,
+                table.start.to(torch.int32), table.end.to(torch.int32), k.offsets,
+                params, _box(k.lengths, dtype, device), out, num, b, *k.shape, table.grid.num_cells,
+                PX=k.periodic[0], PY=k.periodic[1], PZ=k.periodic[2], DIM=dim,
+                BLOCK=self.block, TILE=self.tile, NUM_OFFSETS=k.offsets.shape[0],
+            )
+        return out
+
+    def launch_adjoint(self, source: AdjointSource, kernel: Any, table, pos: Tensor, vel: Tensor,
+                       types: Tensor | None, channels: dict[str, Tensor], inputs: dict | None, grad: Tensor) -> Tensor:
+        """The adjoint kernel's ``[M, W]`` columns (see :class:`AdjointSource`) for upstream ``grad [M, C]``."""
+        from ..spatial.triton_neighbors import kernel_inputs, sorted_columns
+
+        plan = self.plan
+        b, n, dim = pos.shape
+        num = b * n
+        dtype, device = pos.dtype, pos.device
+        k = kernel_inputs(table, pos)
+        args: list[Any] = [*k.cols[:dim], *sorted_columns(vel.detach(), table.order, dim)[:dim]]
+        args.append(types.reshape(-1).index_select(0, table.order).to(torch.int32) if types is not None
+                    else torch.zeros(1, dtype=torch.int32, device=device))
+        for name in plan.channels:
+            args.append(channels[name].detach().reshape(-1).index_select(0, table.order).to(dtype).contiguous())
+        args += [t.values.detach().to(dtype).contiguous().reshape(-1) for t in plan.tables]
+        g = grad.to(dtype).index_select(0, table.order).contiguous()
+        params = _param_table([resolve(p, inputs) for p in plan.params], b, dtype, device)
+        out = torch.zeros(num, max(source.width, 1), dtype=dtype, device=device)
+        if num and source.width:
+            kernel[(-(-num // self.block),)](
+                *args, g, g.shape[1], *k.cells, table.world.to(torch.int32), k.active, table.order,
                 table.start.to(torch.int32), table.end.to(torch.int32), k.offsets,
                 params, _box(k.lengths, dtype, device), out, num, b, *k.shape, table.grid.num_cells,
                 PX=k.periodic[0], PY=k.periodic[1], PZ=k.periodic[2], DIM=dim,
@@ -128,7 +182,7 @@ class FusedProgram:
 
 def _box(lengths: list[float], dtype: torch.dtype, device: torch.device) -> Tensor:
     """The periodic lengths as a ``[3]`` tensor of the kernel's dtype (cached: no copy per step)."""
-    from ..constants import constant  # noqa: PLC0415
+    from ..constants import constant
 
     return constant([float(v) for v in lengths], dtype, device)
 
@@ -164,8 +218,9 @@ def substitute(terms: Sequence[BoundTerm], swap: dict[int, Tensor]) -> list[Boun
 
 
 class FusedSums(torch.autograd.Function):
-    """The kernel's ``[M, C]`` columns; backward recomputes them with
-    ``reference(terms, pos, vel, channels) -> [M, C]`` (the torch backend) and differentiates that."""
+    """The kernel's ``[M, C]`` columns. Backward: the adjoint kernel where it applies (see
+    :func:`adjoint_gradients`), else ``reference(terms, pos, vel, channels) -> [M, C]`` (the torch
+    edge backend) recomputed and differentiated. Only the inputs autograd asks for get gradients."""
 
     @staticmethod
     def forward(ctx, program: FusedProgram, reference: Callable, table, types, named: tuple, *tensors: Tensor) -> Tensor:
@@ -174,6 +229,7 @@ class FusedSums(torch.autograd.Function):
         names = program.plan.channels
         channels = dict(zip(names, tensors[2:2 + len(names)]))
         ctx.program, ctx.reference, ctx.ids, ctx.inputs = program, reference, ids, inputs
+        ctx.table, ctx.types = table, types
         ctx.save_for_backward(*tensors)
         return program.launch(table, pos, vel, types, channels, inputs)
 
@@ -181,17 +237,99 @@ class FusedSums(torch.autograd.Function):
     def backward(ctx, grad: Tensor):
         saved = ctx.saved_tensors
         program: FusedProgram = ctx.program
-        names = program.plan.channels
         needed = [i for i in range(len(saved)) if ctx.needs_input_grad[5 + i]]
-        with torch.enable_grad():
-            copies = [t.detach().requires_grad_(i in needed) for i, t in enumerate(saved)]
-            terms = substitute(resolve_terms(program.terms, ctx.inputs), dict(zip(ctx.ids, copies)))
-            columns = ctx.reference(terms, copies[0], copies[1], dict(zip(names, copies[2:2 + len(names)])))
-            grads = torch.autograd.grad(columns, [copies[i] for i in needed], grad, allow_unused=True) if needed else ()
         out: list[Tensor | None] = [None] * (5 + len(saved))
-        for i, g in zip(needed, grads):
+        if not needed:
+            return tuple(out)
+        found = None
+        program.last_backward = "reference: use_adjoint is off"
+        if program.use_adjoint:
+            found = adjoint_gradients(program, ctx.table, ctx.types, ctx.inputs, saved, needed, grad)
+        if found is None:
+            found = dict(zip(needed, reference_gradients(program, ctx.reference, ctx.ids, ctx.inputs, saved,
+                                                         needed, grad)))
+        for i, g in found.items():
             out[5 + i] = g
         return tuple(out)
+
+
+def reference_gradients(program: FusedProgram, reference: Callable, ids: tuple, inputs: dict | None,
+                        saved: Sequence[Tensor], needed: list[int], grad: Tensor) -> tuple:
+    """The gradients of ``saved[i]`` for ``i`` in ``needed``: the columns recomputed by ``reference``
+    (the torch edge backend) and differentiated by autograd (None where unused)."""
+    names = program.plan.channels
+    with torch.enable_grad():
+        copies = [t.detach().requires_grad_(i in needed) for i, t in enumerate(saved)]
+        terms = substitute(resolve_terms(program.terms, inputs), dict(zip(ids, copies)))
+        columns = reference(terms, copies[0], copies[1], dict(zip(names, copies[2:2 + len(names)])))
+        return torch.autograd.grad(columns, [copies[i] for i in needed], grad, allow_unused=True)
+
+
+def symmetric_search(grid) -> bool:
+    """Whether the kernel's cell offsets make a symmetric neighbor relation (every offset's negative
+    is an offset, modulo the cells of periodic axes): what the adjoint kernel's gather needs."""
+    def norm(offset) -> tuple:
+        return tuple(v % s if wraps else v for v, s, wraps in zip(offset, grid.shape, grid.periodic))
+
+    offsets = [tuple(o) for o in grid.offsets("cpu").tolist()]
+    normed = {norm(o) for o in offsets}
+    return all(norm([-v for v in o]) in normed for o in offsets)
+
+
+def adjoint_gradients(program: FusedProgram, table, types: Tensor | None, inputs: dict | None,
+                      saved: Sequence[Tensor], needed: list[int], grad: Tensor) -> dict[int, Tensor] | None:
+    """The gradients of ``saved[i]`` (the :meth:`FusedProgram.grad_inputs` order) for ``i`` in
+    ``needed`` from the adjoint kernel, or None where it does not apply (the caller falls back)."""
+    plan = program.plan
+    pos, vel = saved[0], saved[1]
+    b, n = pos.shape[:2]
+    nc = len(plan.channels)
+    resolved = [resolve(p, inputs) for p in plan.params]
+    tensor_slots = [p for p, v in enumerate(resolved) if isinstance(v, Tensor)]
+    nt = len(tensor_slots)
+    wants = Wants(pos=0 in needed, vel=1 in needed, channels=tuple(c for c in range(nc) if 2 + c in needed),
+                  params=tuple(p for k, p in enumerate(tensor_slots) if 2 + nc + k in needed),
+                  tables=tuple(s for s in range(len(plan.tables)) if 2 + nc + nt + s in needed))
+    if not symmetric_search(table.grid):
+        program.last_backward = "reference: the cell offsets are not symmetric"
+        return None
+    source, kernel = program.adjoint(wants, pos.dtype)
+    if source is None:
+        program.last_backward = f"reference: {kernel}"
+        return None
+    program.last_backward = "adjoint"
+    channels = dict(zip(plan.channels, saved[2:2 + nc]))
+    cols = program.launch_adjoint(source, kernel, table, pos, vel, types, channels, inputs, grad)
+
+    def block(key) -> Tensor:
+        start, width = source.columns[key]
+        return cols[:, start:start + width]
+
+    found: dict[int, Tensor] = {}
+    if wants.pos:
+        found[0] = block("pos").reshape(pos.shape).to(pos.dtype)
+    if wants.vel:
+        found[1] = block("vel").reshape(vel.shape).to(vel.dtype)
+    for c in wants.channels:
+        found[2 + c] = block(("channel", c)).reshape(saved[2 + c].shape).to(saved[2 + c].dtype)
+    for k, p in enumerate(tensor_slots):
+        if p in wants.params:
+            value = saved[2 + nc + k]
+            per_world = block(("param", p)).reshape(b, n).sum(1)
+            total = per_world.sum() if value.numel() == 1 else per_world
+            found[2 + nc + k] = total.reshape(value.shape).to(value.dtype)
+    for s in wants.tables:
+        values = saved[2 + nc + nt + s]
+        t = plan.tables[s].num_types
+        kinds = types.reshape(b, n).clamp(0, t - 1)
+        total = torch.zeros(b, t, t, dtype=cols.dtype, device=cols.device)
+        for key in source.columns:
+            if key[0] == "lookup" and key[1] == s:
+                part = block(key).reshape(b, n, t)
+                for a in range(t):  # per first type: a masked sum, deterministic (no scatter)
+                    total[:, a] += (part * (kinds == a)[..., None]).sum(1)
+        found[2 + nc + nt + s] = (total if values.dim() == 3 else total.sum(0)).reshape(values.shape).to(values.dtype)
+    return found
 
 
 def fused_columns(program: FusedProgram, reference: Callable, table, pos: Tensor, vel: Tensor, types: Tensor | None,
