@@ -14,11 +14,13 @@ from rdpe_torch.pairwise.backends import PairInputs, edge_geometry, evaluate_edg
 from rdpe_torch.pairwise.fused import FusedProgram, fused_columns
 
 
-def fused_program(sim) -> FusedProgram:
-    """The kernel of the step's terms (every term must fuse)."""
+def fused_program(sim, only_sums: bool = False) -> FusedProgram:
+    """The kernel of the step's terms (every term must fuse; ``only_sums``: without ``"nearest"`` terms)."""
     backend = sim.backend
     fused, rest = backend.split(sim.program.terms)
     assert not rest, f"terms that do not fuse: {[b.key for b in rest]}"
+    if only_sums:
+        fused = [b for b in fused if b.term.reduce == "sum"]
     return FusedProgram.build(fused, sim.state.pos.shape[-1], sim.state.pos.dtype, backend.channel_kinds)
 
 
@@ -61,9 +63,11 @@ def differentiable_state(sim, dead: float = 0.1, seed: int = 0):
     return state
 
 
-def adjoint_errors(sim, seed: int = 0, dead: float = 0.1) -> dict[str, tuple[float, float]]:
-    """Per input, ``(max |adjoint - reference| / max |reference|, max |reference|)``."""
-    program = fused_program(sim)
+def adjoint_errors(sim, seed: int = 0, dead: float = 0.1, only_sums: bool = False,
+                   expect: str = "adjoint") -> dict[str, tuple[float, float]]:
+    """Per input, ``(max |adjoint - reference| / max |reference|, max |reference|)``; the backward
+    must have run as ``expect`` says (``"adjoint"``, or ``"reference"`` for a fallback)."""
+    program = fused_program(sim, only_sums)
     state = differentiable_state(sim, dead, seed)
     for t in program.grad_inputs(state.pos, state.vel, {n: state.channels[n] for n in program.plan.channels},
                                  sim.inputs)[2:]:
@@ -73,7 +77,7 @@ def adjoint_errors(sim, seed: int = 0, dead: float = 0.1) -> dict[str, tuple[flo
     num = state.pos.shape[0] * state.pos.shape[1]
     grad = torch.randn(num, max(program.plan.num_columns, 1), generator=gen, dtype=state.pos.dtype).to(state.pos.device)
     got = input_gradients(sim, program, state, grad, adjoint=True)
-    assert program.last_backward == "adjoint", program.last_backward
+    assert program.last_backward.startswith(expect), program.last_backward
     ref = input_gradients(sim, program, state, grad, adjoint=False)
     out = {}
     for key, r in ref.items():

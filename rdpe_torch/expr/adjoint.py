@@ -94,7 +94,7 @@ def gradients(output: Any, wrt: Sequence[Expr], number_leaf: Callable[[str], boo
         if node.op not in ("leaf", "lookup") and node.index not in targets:
             stack.extend(a for a in node.args if isinstance(a, Expr))
     order = sorted(reach)
-    numeric = numeric_nodes([tracer.nodes[i] for i in order], number_leaf)
+    numeric = numeric_nodes(tracer.nodes[:output.index + 1], number_leaf)
     adj: dict[int, Any] = {output.index: 1.0}
     found: dict[int, Any] = {}
     for index in reversed(order):

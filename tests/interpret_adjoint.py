@@ -1,0 +1,88 @@
+"""The adjoint kernel under Triton's interpreter (run by ``test_adjoint.py`` with
+``TRITON_INTERPRET=1``; also by hand: ``TRITON_INTERPRET=1 python tests/interpret_adjoint.py``).
+
+Every catalog scene (the ``"nearest"`` terms of ``types`` left out: they take the reference)
+in float64 with a tenth of the particles inactive and two worlds: the adjoint kernel's gradients
+in positions, velocities, float channels, tensor parameters and tables against autograd of the
+edge reference; the fallback for a program with a ``"nearest"`` term; a SimModule run whose
+backward goes through the adjoint against the same run on edge lists.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import sys
+import time
+
+import torch
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+
+import rdpe_torch as rt  # noqa: E402
+from adjoint_check import adjoint_errors  # noqa: E402
+from rdpe_torch.pairwise import fused as fused_module  # noqa: E402
+from rule_catalog import CASES, catalog_scene  # noqa: E402
+
+assert os.environ.get("TRITON_INTERPRET") == "1", "run with TRITON_INTERPRET=1"
+torch.set_num_threads(1)
+TOL = 1e-10
+CONFIGS = ((2, True, "clustered"), (3, False, "uniform"), (3, True, "clustered"), (2, False, "uniform"))
+REACHED = {"types": ("table 0", "table 1"), "per_world": ("param 0",), "messages": ("heat", "param 0")}
+"""Inputs whose gradients must not vanish: tables (per world and not), per-world parameters, a float channel."""
+results: dict[str, bool] = {}
+start = time.time()
+for k, name in enumerate(CASES):
+    dim, periodic, layout = CONFIGS[k % len(CONFIGS)]
+    sim = catalog_scene(name, dim, periodic, layout, n=30 if dim == 2 else 21, dtype=torch.float64,
+                        neighbor_method="fused", seed=k)
+    errors = adjoint_errors(sim, seed=k, only_sums=name == "types")
+    for key, (error, scale) in errors.items():
+        print(f"adjoint {name} {dim}D periodic={periodic} {key}: error {error:.1e} (scale {scale:.1e})")
+    ok = all(e < TOL for e, _ in errors.values()) and all(errors[key][1] > 0 for key in ("pos", *REACHED.get(name, ())))
+    results[f"adjoint {name}"] = ok
+    print(f"adjoint {name}: {'ok' if ok else 'FAIL'} ({time.time() - start:.0f} s)")
+
+sim = catalog_scene("types", 2, True, "clustered", n=30, dtype=torch.float64, neighbor_method="fused", seed=4)
+errors = adjoint_errors(sim, seed=4, expect="reference")
+results["nearest falls back"] = all(e == 0 for e, _ in errors.values())
+print(f"a nearest term: the reference runs ({time.time() - start:.0f} s)")
+
+calls = []
+adjoint_gradients = fused_module.adjoint_gradients
+
+
+def counted(*args, **kwargs):
+    out = adjoint_gradients(*args, **kwargs)
+    calls.append(out is not None)
+    return out
+
+
+def module_gradients(method: str) -> dict:
+    sim = catalog_scene("per_world", 2, True, "clustered", n=30, dtype=torch.float64, neighbor_method=method)
+    module = rt.SimModule(sim, ["Separate.strength", "Cohere.strength", "Collide.restitution"], per_world=True)
+    final = module(steps=3)
+    ((final.pos ** 2).mean() + (final.vel ** 2).mean()).backward()
+    return {k: p.grad.clone() for k, p in module.params.items()}
+
+
+fused_module.adjoint_gradients = counted
+try:
+    fused = module_gradients("fused")
+finally:
+    fused_module.adjoint_gradients = adjoint_gradients
+edges = module_gradients("compact")
+ok = bool(calls) and all(calls)
+for key in edges:
+    rel = float(((fused[key] - edges[key]).abs() / edges[key].abs().clamp(min=1e-30)).max())
+    print(f"SimModule gradient {key}: fused {fused[key].tolist()} edges {edges[key].tolist()} relative {rel:.1e}")
+    ok = ok and rel < TOL and bool(edges[key].abs().min() > 0)
+results["module gradients"] = ok
+print(f"SimModule through 3 steps, {len(calls)} adjoint backwards: {'ok' if ok else 'FAIL'} ({time.time() - start:.0f} s)")
+
+if os.environ.get("INTERPRET_RESULTS"):
+    with open(os.environ["INTERPRET_RESULTS"], "w") as f:
+        json.dump(results, f)
+failed = [k for k, v in results.items() if not v]
+print("FAILURES:", failed) if failed else print("all checks passed")
+sys.exit(1 if failed else 0)
