@@ -228,11 +228,22 @@ def gradients(cfg: Config) -> dict:
     return out
 
 
-def _timed_module(cfg: Config, name: str, n: int, learn: list[str], steps: int = 20) -> dict:
-    """ms of a SimModule forward (``steps`` steps) and of forward + backward, and the peak memory of each."""
+def _timed_module(cfg: Config, name: str, n: int, learn: list[str], steps: int = 20, old_backward: bool = True) -> dict:
+    """ms of a SimModule forward (``steps`` steps) and of forward + backward, and the peak memory of
+    each; the backward as the engine runs it (the generated adjoint kernel where it applies) and, with
+    ``old_backward``, also with the edge-list recomputation the fused backward used before (issue 29)."""
+    from rdpe_torch.pairwise import fused as fused_module  # noqa: PLC0415
+
     kw = {"device": cfg.device}
     sim = boids_scene(n, **kw) if name == "boids" else rt.make(name, n, **kw)
     module = rt.SimModule(sim, learn, per_world=True)
+    ran = []
+    adjoint_gradients = fused_module.adjoint_gradients
+
+    def counted(*args, **kwargs):
+        out = adjoint_gradients(*args, **kwargs)
+        ran.append("adjoint" if out is not None else args[0].last_backward)
+        return out
 
     def forward():
         with torch.no_grad():
@@ -244,17 +255,31 @@ def _timed_module(cfg: Config, name: str, n: int, learn: list[str], steps: int =
         loss.backward()
         return loss
 
-    row = {"scene": name, "particles": n, "steps": steps, "learn": learn}
-    for key, fn in (("forward", forward), ("forward_backward", forward_backward)):
-        if cfg.gpu:
-            torch.cuda.reset_peak_memory_stats()
-        ms, _ = cfg.time_ms(fn, repeats=3, warmup=1)
+    row = {"scene": name, "particles": n, "steps": steps, "learn": learn, "backend": sim.backend.name}
+    variants = [("forward", forward, counted), ("forward_backward", forward_backward, counted)]
+    if old_backward:
+        variants.append(("forward_backward_edges", forward_backward, lambda *a, **k: None))
+    for key, fn, hook in variants:
+        fused_module.adjoint_gradients = hook
+        try:
+            if cfg.gpu:
+                torch.cuda.empty_cache()
+                torch.cuda.reset_peak_memory_stats()
+            ms, _ = cfg.time_ms(fn, repeats=3, warmup=1)
+        finally:
+            fused_module.adjoint_gradients = adjoint_gradients
         row[f"{key}_ms"] = ms
         row[f"{key}_peak_mib"] = torch.cuda.max_memory_allocated() / 2**20 if cfg.gpu else None
     row["ratio"] = row["forward_backward_ms"] / row["forward_ms"]
-    cfg.log(f"SimModule {name} {n:,} x {steps} steps ({sim.backend.name}): forward {row['forward_ms']:.1f} ms, "
-            f"forward+backward {row['forward_backward_ms']:.1f} ms ({row['ratio']:.1f}x); peak "
-            f"{row['forward_peak_mib']} / {row['forward_backward_peak_mib']} MiB")
+    row["backward_ran"] = sorted(set(ran))
+    text = (f"SimModule {name} {n:,} x {steps} steps ({sim.backend.name}; backward: {', '.join(row['backward_ran']) or '-'}): "
+            f"forward {row['forward_ms']:.1f} ms, forward+backward {row['forward_backward_ms']:.1f} ms "
+            f"({row['ratio']:.1f}x); peak {row['forward_peak_mib']} / {row['forward_backward_peak_mib']} MiB")
+    if old_backward:
+        row["ratio_edges"] = row["forward_backward_edges_ms"] / row["forward_ms"]
+        text += (f"; with the edge-list backward {row['forward_backward_edges_ms']:.1f} ms ({row['ratio_edges']:.1f}x), "
+                 f"peak {row['forward_backward_edges_peak_mib']} MiB")
+    cfg.log(text)
     return row
 
 

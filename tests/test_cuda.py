@@ -37,12 +37,41 @@ def test_fused_kernel_matches_the_float64_reference(name, dim, periodic, layout,
 
 @pytest.mark.parametrize("scene", SCENES)
 @pytest.mark.parametrize("dtype", [torch.float32, torch.float64], ids=["f32", "f64"])
-def test_module_gradients_on_cuda_equal_the_cpus(scene, dtype):
+def test_module_gradients_on_cuda_equal_the_cpus(scene, dtype, monkeypatch):
+    """The fused backward on CUDA runs the generated adjoint kernel (checked) and equals the CPU's edge lists."""
+    from rdpe_torch.pairwise import fused as fused_module
+
+    ran = []
+    adjoint_gradients = fused_module.adjoint_gradients
+
+    def counted(*args, **kwargs):
+        out = adjoint_gradients(*args, **kwargs)
+        ran.append(out is not None or args[0].last_backward)
+        return out
+
+    monkeypatch.setattr(fused_module, "adjoint_gradients", counted)
     cpu, gpu = training_gradients(scene, "cpu", dtype)[1], training_gradients(scene, DEVICE, dtype)[1]
+    assert ran and all(r is True for r in ran), ran
     tol = 1e-4 if dtype == torch.float32 else 1e-10
     for key in cpu:
         rel = ((gpu[key] - cpu[key]).abs() / cpu[key].abs().clamp(min=1e-30)).max()
         assert float(rel) < tol, (key, float(rel))
+
+
+@pytest.mark.parametrize("name", CASES)
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64], ids=["f32", "f64"])
+def test_adjoint_kernel_on_cuda_equals_the_edge_reference(name, dtype):
+    """Positions, velocities, channels, per-world parameters and tables: the adjoint kernel's input
+    gradients against autograd of the edge lists on the card (3 worlds, inactive particles)."""
+    from adjoint_check import adjoint_errors
+
+    sim = catalog_scene(name, 3, True, "clustered", n=3000, num_worlds=3, dtype=dtype, device=DEVICE,
+                        neighbor_method="fused", seed=7)
+    errors = adjoint_errors(sim, seed=3, only_sums=name == "types")
+    tol = 1e-4 if dtype == torch.float32 else 1e-10
+    for key, (error, scale) in errors.items():
+        assert error < tol, (key, error, scale)
+    assert errors["pos"][1] > 0
 
 
 def test_repeated_cuda_runs_are_bitwise_equal():
