@@ -19,10 +19,11 @@ import torch
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
-import rdpe_torch as rt  # noqa: E402
-from adjoint_check import adjoint_errors  # noqa: E402
-from rdpe_torch.pairwise import fused as fused_module  # noqa: E402
-from rule_catalog import CASES, catalog_scene  # noqa: E402
+from adjoint_check import adjoint_errors
+from rule_catalog import CASES, catalog_scene
+
+import rdpe_torch as rt
+from rdpe_torch.pairwise import fused as fused_module
 
 assert os.environ.get("TRITON_INTERPRET") == "1", "run with TRITON_INTERPRET=1"
 torch.set_num_threads(1)

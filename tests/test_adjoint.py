@@ -167,7 +167,7 @@ def interpreted(tmp_path_factory):
     env = {**os.environ, "TRITON_INTERPRET": "1", "INTERPRET_RESULTS": str(out),
            "PYTHONPATH": HERE + os.pathsep + os.environ.get("PYTHONPATH", "")}
     done = subprocess.run([sys.executable, os.path.join(HERE, "interpret_adjoint.py")], env=env, capture_output=True,
-                          text=True, timeout=900)
+                          check=False, text=True, timeout=900)
     assert out.exists(), done.stdout[-4000:] + done.stderr[-4000:]
     return json.loads(out.read_text()), done.stdout
 
