@@ -37,8 +37,8 @@ def input_gradients(sim, program: FusedProgram, state, grad: torch.Tensor, adjoi
 
     def reference(terms, pos_, vel_, channels_):
         layout, disp, dist2 = edge_geometry(table, pos_, plan, state.alive)
-        found = evaluate_edges(terms, layout, disp, dist2, PairInputs(vel_, state.type, {**state.channels, **channels_}),
-                               plan.radius)
+        inputs = PairInputs(vel_, state.type, {**state.channels, **channels_})
+        found = evaluate_edges(terms, layout, disp, dist2, inputs, plan.radius)
         return program.join(found, pos_.shape[0] * pos_.shape[1], pos_.dtype, pos_.device)
 
     program.use_adjoint = adjoint

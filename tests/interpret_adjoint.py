@@ -79,7 +79,8 @@ for key in edges:
     print(f"SimModule gradient {key}: fused {fused[key].tolist()} edges {edges[key].tolist()} relative {rel:.1e}")
     ok = ok and rel < TOL and bool(edges[key].abs().min() > 0)
 results["module gradients"] = ok
-print(f"SimModule through 3 steps, {len(calls)} adjoint backwards: {'ok' if ok else 'FAIL'} ({time.time() - start:.0f} s)")
+print(f"SimModule through 3 steps, {len(calls)} adjoint backwards: {'ok' if ok else 'FAIL'} "
+      f"({time.time() - start:.0f} s)")
 
 if os.environ.get("INTERPRET_RESULTS"):
     with open(os.environ["INTERPRET_RESULTS"], "w") as f:

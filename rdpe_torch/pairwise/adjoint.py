@@ -117,7 +117,7 @@ def adjoint_source(terms: Sequence[BoundTerm], dim: int, dtype_name: str, wants:
         if table.num_types > MAX_TABLE_TYPES:
             raise Unsupported(f"a table of {table.num_types} types (the adjoint kernel takes up to {MAX_TABLE_TYPES})")
     wrt = [*disp, d2, *(v for pair in vel for v in pair), *(c for pair in chans for c in pair), *params, *lookups]
-    numbers = {f"param.{p}" for p, v in enumerate(plan.params) if not isinstance(v, Table) and isinstance(v, (int, float))}
+    numbers = {f"param.{p}" for p, v in enumerate(plan.params) if isinstance(v, (int, float))}
     number_leaf = numbers.__contains__
 
     totals: list[Any] = [0.0] * len(wrt)
