@@ -308,9 +308,9 @@ def validate(settings: Settings = FULL, seed: int = 0, progress: bool = True, po
             print(f"drift {drift['dtype']}: {drift['drift_per_particle_per_tau']:+.2e} +- {drift['drift_error']:.1e} "
                   f"/ tau per particle over {drift['duration_tau']:.0f} tau, fluctuation "
                   f"{drift['fluctuation_rms_per_particle']:.1e}", flush=True)
-    if npt:
-        thol = next(p for p in points if p.name == "thol2015_cs2.5")
-        results["npt"] = run_npt(thol, settings, seed=seed)
+    thol = [p for p in points if p.name == "thol2015_cs2.5"]
+    if npt and thol:  # NPT at point 2's pressure (where point 2 is among those run)
+        results["npt"] = run_npt(thol[0], settings, seed=seed)
         if progress:
             n = results["npt"]
             print(f"NPT at T* {n['temperature']}, p* {n['pressure']}: rho* {n['density']:.4f} +- {n['density_error']:.4f} "
