@@ -24,20 +24,28 @@ def num_choices(action_size: int) -> int:
 
 def to_continuous(index: Tensor, action_size: int, dtype: torch.dtype = torch.float32) -> Tensor:
     """Normalised continuous actions ``[..., action_size]`` of discrete ``index`` ``[...]`` (ints in
-    ``[0, 3^action_size)``); raises a ``ValueError`` naming ``action`` for anything else."""
-    if index.dtype.is_floating_point or index.dtype == torch.bool:
-        if not bool((index == index.round()).all()):
-            raise ValueError(f"action: expected integer choices in [0, {num_choices(action_size)}), got {index.dtype} "
-                             f"values that are not whole numbers")
-        index = index.round().to(torch.int64)
-    index = index.to(torch.int64)
+    ``[0, 3^action_size)``, or floats with whole values). On the CPU anything else raises a
+    ``ValueError`` naming ``action``; on an accelerator (no host synchronization per step) an
+    out-of-range choice gives NaN actions, which the environment's finite check reports."""
     n = num_choices(action_size)
-    if index.numel() and not bool(((index >= 0) & (index < n)).all()):
+    if index.dtype == torch.bool:
+        raise ValueError(f"action: expected integer choices in [0, {n}), got a bool tensor")
+    checked = index.device.type == "cpu"  # elsewhere a check would synchronize every step with the host
+    if index.dtype.is_floating_point:
+        if checked and not bool((index == index.round()).all()):
+            raise ValueError(f"action: expected integer choices in [0, {n}), got {index.dtype} values that are not "
+                             f"whole numbers")
+        index = index.round()
+    index = index.to(torch.int64)
+    if checked and index.numel() and not bool(((index >= 0) & (index < n)).all()):
         raise ValueError(f"action: expected integer choices in [0, {n}), got values from {int(index.min())} to "
                          f"{int(index.max())}")
+    if not checked:  # an out-of-range choice becomes NaN, which the env's finite check reports
+        index = torch.where((index >= 0) & (index < n), index, -1)
     table = torch.tensor(DIGIT_TO_ACTION, dtype=dtype, device=index.device)
     digits = []
     for axis in range(action_size):
         place = 3 ** (action_size - 1 - axis)
-        digits.append(table[(index // place) % 3])
-    return torch.stack(digits, -1)
+        digits.append(table[(index.clamp(min=0) // place) % 3])
+    out = torch.stack(digits, -1)
+    return out if checked else torch.where((index >= 0)[..., None], out, torch.nan)

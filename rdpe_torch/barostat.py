@@ -10,17 +10,22 @@ rule (``Langevin``, ``VelocityRescale``, ``NoseHooverChain``) for NPT.
 (J. Chem. Phys. 153, 114107 (2020), eq. 5 and 6): with ``eps = ln V``, over a block of length
 ``h = every * dt``::
 
-    d eps = -(kappa / tau) (P0 - P - kT / V) h + sqrt(2 kT kappa h / (V tau)) xi,   xi ~ N(0, 1)
+    d eps = -(kappa / tau) (P0 - P) h + sqrt(2 kT kappa h / (V tau)) xi,   xi ~ N(0, 1)
 
-positions are scaled by ``exp(d eps / D)`` and velocities by ``exp(-d eps / D)``. It samples the
-isothermal-isobaric ensemble (volume fluctuations included); with ``noise=False`` it is
-Berendsen's weak coupling (``d eps = -(kappa / tau) (P0 - P) h``, velocities kept), which
-reaches the right mean density but suppresses the volume fluctuations.
+(the ``kT / V`` of the equation for ``V`` itself, ``dV = -(kappa V / tau)(P0 - P - kT / V) dt +
+sqrt(2 kT kappa V / tau) dW``, cancels against Ito's correction in ``eps = ln V``); P is the
+instantaneous pressure, kinetic part included. Positions are scaled by ``exp(d eps / D)`` and
+velocities by ``exp(-d eps / D)``. It samples the isothermal-isobaric ensemble (an ideal gas of
+N particles: ``<V> = (N + 1) kT / P0``, tested); with ``noise=False`` it is Berendsen's weak
+coupling (velocities kept), which reaches the right mean density but suppresses the volume
+fluctuations.
 
 All worlds share one box (a scene has one), so the worlds are replicas of one state point: the
-pressure is their mean and ``V`` their total volume. Units: the scene's (LJ reduced units in the
-tests: pressure in epsilon / sigma^3, ``tau`` in sigma sqrt(m / epsilon), ``kappa`` in
-sigma^3 / epsilon), k_B = 1.
+pressure is their mean and ``V`` their total volume, which is stochastic cell rescaling of the
+union of the B worlds; one world's volume then fluctuates 1/B as much as an N-particle NPT
+system's (take ``num_worlds=1`` for a compressibility from volume fluctuations). Units: the
+scene's (LJ reduced units in the tests: pressure in epsilon / sigma^3, ``tau`` in
+sigma sqrt(m / epsilon), ``kappa`` in sigma^3 / epsilon), k_B = 1.
 """
 
 from __future__ import annotations
@@ -52,6 +57,10 @@ class StochasticCellRescaling:
         seed: the noise's seed (its own ``torch.Generator``; the run is reproducible).
         max_strain: the largest change of ``ln V`` in one block (a guard against a far-off start;
             a block that hits it is counted in ``clamped``).
+        removed: degrees of freedom taken out of the kinetic temperature in the pressure
+            (:func:`rdpe_torch.observables.pressure`): 0 (the raw kinetic energy) under
+            ``Langevin``, whose centre-of-mass momentum is not conserved; D (3) under a thermostat
+            that conserves it (``VelocityRescale``, ``NoseHooverChain``).
     """
 
     pressure: float
@@ -62,6 +71,7 @@ class StochasticCellRescaling:
     noise: bool = True
     seed: int = 0
     max_strain: float = 0.1
+    removed: int = 0
     clamped: int = field(default=0, init=False)
     _generator: torch.Generator | None = field(default=None, init=False, repr=False)
 
@@ -75,6 +85,8 @@ class StochasticCellRescaling:
                 raise ValueError(f"{name}: expected a positive number, got {getattr(self, name)}")
         if not (isinstance(self.every, int) and self.every >= 1):
             raise ValueError(f"every: expected a positive int, got {self.every!r}")
+        if not (isinstance(self.removed, int) and self.removed >= 0):
+            raise ValueError(f"removed: expected a non-negative int, got {self.removed!r}")
 
     def _normal(self) -> float:
         if self._generator is None:
@@ -85,9 +97,9 @@ class StochasticCellRescaling:
         """The change of ``ln V`` over one block of length ``block`` at the measured ``pressure``
         (the replicas' mean) and total ``volume``; positive expands the box."""
         kappa, tau, kt = self.compressibility, self.tau, self.temperature
+        drift = -(kappa / tau) * (self.pressure - pressure) * block
         if not self.noise:
-            return -(kappa / tau) * (self.pressure - pressure) * block
-        drift = -(kappa / tau) * (self.pressure - pressure - kt / volume) * block
+            return drift
         return drift + math.sqrt(2.0 * kt * kappa * block / (volume * tau)) * self._normal()
 
     def check(self, sim: "Simulation") -> None:
@@ -103,7 +115,7 @@ class StochasticCellRescaling:
         self.check(sim)
         sim.run(self.every)
         state = sim.state
-        p = float(observables.pressure(sim).mean())
+        p = float(observables.pressure(sim, removed=self.removed).mean())
         d = sim.scene.dim
         v = observables.volume(sim)
         eps = self.strain(p, v * sim.num_worlds, self.every * sim.dt)

@@ -178,8 +178,11 @@ class Simulation(Runner):
         except ValueError as err:  # the new box cannot serve the search radius: nothing changes
             self.scene = old
             raise ValueError(f"bounds: {err}") from None
+        dense = self.search is None or self.search.hash.uses_dense(self.num_worlds * self.num_particles)
         self.state, self.search = self.state.replace(pos=pos), search
-        self._choose_backend()
+        self._arguments["bounds"] = (scene.lower, scene.upper)  # what replace() rebuilds
+        if search is not None and search.hash.uses_dense(self.num_worlds * self.num_particles) != dense:
+            self._choose_backend()  # the table kind changed: the backend is chosen again
         self._program, self._graph, self._carry = None, None, None
 
     # ------------------------------------------------------------------ properties

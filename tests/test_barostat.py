@@ -49,6 +49,8 @@ def test_set_box_without_scaling_moves_no_particle_and_refuses_what_it_cannot_se
     with pytest.raises(ValueError, match="bounds"):
         sim.set_box(0.1)  # a period of 0.2 cannot hold a cutoff of 0.12 exactly
     assert sim.scene.upper == (0.6,) * 3 and torch.equal(sim.state.pos, before)  # nothing changed
+    copy = sim.replace(dt=5e-4)  # a replaced simulation keeps the moved box
+    assert copy.scene.lower == (-0.6,) * 3 and copy.scene.upper == (0.6,) * 3
     with pytest.raises(ValueError, match="bounds"):
         sim.set_box((1.0, -1.0))
     fields = rt.Simulation(10, [R.Drag(k=1.0)], dim=2, fields=[rt.Field("heat", resolution=8)])
@@ -63,12 +65,26 @@ def test_the_strain_expands_an_over_pressured_box_and_its_noise_has_the_stated_v
     assert berendsen.strain(pressure=0.5, volume=100.0, block=0.05) < 0
     scr = StochasticCellRescaling(pressure=1.0, temperature=1.5, tau=0.5, compressibility=0.2, seed=4)
     draws = torch.tensor([scr.strain(1.0, 1.0, 0.05) for _ in range(4000)], dtype=torch.float64)
-    drift = 0.2 / 0.5 * 1.5 / 1.0 * 0.05  # the kT / V term at P = P0 (a small V makes it stand out)
     spread = math.sqrt(2 * 1.5 * 0.2 * 0.05 / (1.0 * 0.5))
-    assert float(draws.mean()) == pytest.approx(drift, abs=4 * spread / math.sqrt(4000))
+    assert float(draws.mean()) == pytest.approx(0.0, abs=4 * spread / math.sqrt(4000))  # no drift at P = P0
     assert float(draws.std()) == pytest.approx(spread, rel=0.05)
     again = StochasticCellRescaling(pressure=1.0, temperature=1.5, tau=0.5, compressibility=0.2, seed=4)
     assert [again.strain(1.0, 1.0, 0.05) for _ in range(5)] == draws[:5].tolist()
+
+
+@pytest.mark.fast
+def test_the_strain_samples_the_isobaric_volume_distribution_of_an_ideal_gas():
+    """N ideal-gas particles at P = N kT / V: stochastic cell rescaling's stationary volume
+    distribution is V^N exp(-P0 V / kT), whose mean is (N + 1) kT / P0 (a kT / V term in the
+    ln V update, or a Berendsen-like missing noise, moves it by 20 % or more)."""
+    n, kt, p0, h = 4, 1.0, 1.0, 0.01
+    scr = StochasticCellRescaling(pressure=p0, temperature=kt, tau=0.5, compressibility=1.0, seed=7, max_strain=10.0)
+    volume, total, count = 5.0, 0.0, 0
+    for k in range(60000):
+        volume *= math.exp(scr.strain(n * kt / volume, volume, h))
+        if k >= 2000:
+            total, count = total + volume, count + 1
+    assert total / count == pytest.approx((n + 1) * kt / p0, rel=0.06)
 
 
 @pytest.mark.fast

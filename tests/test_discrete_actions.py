@@ -19,7 +19,7 @@ def test_the_digits_are_vmas_s_stay_decrement_increment_with_the_first_axis_most
     assert to_continuous(torch.tensor([[3.0, 8.0]]), 2).shape == (1, 2, 2)  # whole floats are accepted
 
 
-@pytest.mark.parametrize("bad", [torch.tensor([9]), torch.tensor([-1]), torch.tensor([0.5])])
+@pytest.mark.parametrize("bad", [torch.tensor([9]), torch.tensor([-1]), torch.tensor([0.5]), torch.tensor([True])])
 def test_choices_outside_the_range_are_refused(bad):
     with pytest.raises(ValueError, match="action"):
         to_continuous(bad, 2)

@@ -190,7 +190,7 @@ def run_npt(point: StatePoint, settings: Settings, seed: int = 0) -> dict:
     strong, weak = _couplings(settings)
     sim.set_params("thermostat", temperature=point.temperature, **strong)
     baro = StochasticCellRescaling(pressure=point.pressure, temperature=point.temperature, tau=0.5, every=10,
-                                   seed=seed)
+                                   seed=seed, removed=_removed(settings))
     baro.run(sim, 2 * settings.equilibration_steps)
     sim.set_params("thermostat", **weak)
     records = baro.run(sim, settings.production_steps)
