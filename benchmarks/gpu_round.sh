@@ -21,7 +21,7 @@ for stage in "$@"; do
       log "setup rc $?" ;;
     tests)
       log "tests"
-      stage_timeout "${TESTS_S:-300}" python3 -m pytest -q -x -p no:cacheprovider -m cuda tests/test_cuda.py \
+      stage_timeout "${TESTS_S:-300}" python3 -m pytest -q -p no:cacheprovider -m cuda tests/test_cuda.py \
         tests/test_checkpoint.py > "$OUT/cuda_tests.log" 2>&1; log "tests rc $?" ;;
     suite)
       log "suite"
@@ -38,7 +38,7 @@ for stage in "$@"; do
       mkdir -p "$OUT/env"
       stage_timeout "${ENVS_S:-150}" python3 benchmarks/gpu_suite.py --out "$OUT/env" --only env_throughput \
         > "$OUT/env_stdout.log" 2>&1; log "env_throughput rc $?"
-      stage_timeout "${LIKE_S:-200}" python3 -m rdpe_envs.bench --like --device cuda --worlds 1024,4096 --steps 20 \
+      stage_timeout "${LIKE_S:-200}" python3 -m rdpe_envs.bench --like --device cuda --worlds ${LIKE_WORLDS:-1024,4096} --steps 20 \
         --repeats 3 --out "$OUT" > "$OUT/like_stdout.log" 2>&1; log "like rc $?" ;;
     accuracy)
       log "accuracy"
