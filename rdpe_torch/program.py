@@ -30,6 +30,7 @@ from .rules.context import Lazy, PairGeometry, StepChanges, StepContext
 from .scene import Scene
 from .spatial.cells import SpatialHash
 from .spatial.neighbors import NeighborPlan
+from .spatial.skin import SkinTables
 from .state import ParticleState
 from .step_flags import StepInfo
 
@@ -96,6 +97,9 @@ class StepProgram:
         self._radii = [t.term.radius for t in self.terms] + [
             r.neighbor_radius() for r in self.rules if r.neighbor_radius() is not None]
         self._count_terms: dict[Any, tuple[BoundTerm, ...]] = {}
+        self.tables: SkinTables | None = None
+        """Where the step's cell tables come from when set (a runner's eager steps with a Verlet
+        skin: reused while no particle moved half the skin); None: built at every call."""
 
     # ------------------------------------------------------------------ the step
     def __call__(self, state: ParticleState, inputs: Mapping[str, Tensor] | None = None,
@@ -141,8 +145,10 @@ class StepProgram:
         """The step's base context at ``state``: ``terms`` evaluated, lists on first use."""
         sums: dict = {}
         geometry = Lazy(None)
-        if self.hashing is not None:
-            table = self.hashing.build(state.pos, state.alive)
+        if self.hashing is not None and (terms or self.reads_lists):
+            tables = self.tables
+            table = self.hashing.build(state.pos, state.alive) if tables is None else tables.table(state.pos,
+                                                                                                   state.alive)
             if terms:
                 result = self.backend.evaluate(terms, table, state, inputs, self.neighbors)
                 sums = by_rule(result.sums)

@@ -122,6 +122,9 @@ class Runner:
             self._program = self.build_program()
             key = (tuple(id(r) for r in self.rules), self.search.plan(self._list_method) if self.search else None)
             self._program_key = key
+        search = self.search
+        # eager steps only: build_program's programs (sync-free, compiled, functional) build every step
+        self._program.tables = search.tables if search is not None and search.skin > 0 else None
         return self._program
 
     # ------------------------------------------------------------------ the neighbor search
@@ -135,14 +138,28 @@ class Runner:
         if radius is None:
             return None
         scene = self.scene
-        grid = Grid.covering(radius, scene.lower, scene.upper, periodic=scene.periodic, cell_size=self.cell_size)
+        skin = getattr(self, "skin", 0.0)
+        try:
+            grid = Grid.covering(radius + skin, scene.lower, scene.upper, periodic=scene.periodic,
+                                 cell_size=self.cell_size)
+        except ValueError as err:
+            if not skin:
+                raise
+            raise ValueError(f"skin: the grid cannot serve the search radius {radius} plus the skin {skin}: {err}") \
+                from None
         old = getattr(self, "search", None)
         search = NeighborSearch(grid, radius, scene.num_worlds, max_neighbors=self.max_neighbors,
-                                strategy=self.neighbor_strategy)
+                                strategy=self.neighbor_strategy, skin=skin)
         if old is not None:
             search.slack, search.reallocations = old.slack, old.reallocations
+            search.tables.builds, search.tables.reuses = old.tables.builds, old.tables.reuses
             search.capacity = old.capacity if old.radius == radius else None
         return search
+
+    def invalidate_tables(self) -> None:
+        """Drop the cell table a Verlet skin keeps (a new state or a reset: the next step builds one)."""
+        if self.search is not None:
+            self.search.tables.invalidate()
 
     def cover(self, rules: Sequence[Rule] | None = None) -> None:
         """Make the search radius cover every radius of ``rules`` (default: the simulation's),

@@ -25,6 +25,7 @@ from .rules.base import Rule
 from .rules.slots import check_partners
 from .runner import NonFiniteStateError, Runner, ensure_finite
 from .scene import resolve_device
+from .spatial.skin import check_skin
 from .spawn import Spawn, Spawner
 from .state import ParticleState
 from .step_flags import StepInfo
@@ -35,7 +36,7 @@ __all__ = ["NonFiniteStateError", "Simulation", "StepInfo", "ensure_finite", "re
 
 _CONSTRUCTOR = ("num_particles", "num_worlds", "dim", "bounds", "periodic", "spawn", "dt", "substeps", "integrator",
                 "seed", "world_offset", "dtype", "channels", "num_types", "cell_size", "max_neighbors",
-                "neighbor_strategy", "neighbor_method", "check_finite", "nan_policy", "fields", "cuda_graphs")
+                "neighbor_strategy", "neighbor_method", "check_finite", "nan_policy", "fields", "cuda_graphs", "skin")
 
 
 class Simulation(Runner):
@@ -81,6 +82,9 @@ class Simulation(Runner):
         cuda_graphs: on CUDA with a backend that never synchronizes (the fused kernel, padded
             lists), :meth:`run` replays the step as one CUDA graph per step, checking once per
             block (a failed capture warns and steps eagerly).
+        skin: a Verlet skin (scene units, >= 0; 0: a cell table every step): cells serve the radius
+            plus the skin, and eager steps reuse the table until a particle moved half the skin (one
+            host sync a step; :mod:`rdpe_torch.spatial.skin`; counts in ``search.tables``).
 
     Attributes:
         state: the current :class:`ParticleState`.
@@ -118,6 +122,7 @@ class Simulation(Runner):
         nan_policy: Literal["raise", "quarantine"] = "raise",
         fields: Sequence[Field] = (),
         cuda_graphs: bool = True,
+        skin: float = 0.0,
     ) -> None:
         build.check_arguments(num_particles, num_worlds, world_offset, dim, dt, substeps, integrator, nan_policy, dtype,
                               seed)
@@ -132,7 +137,7 @@ class Simulation(Runner):
         self._arguments.update(rules=list(rules), device=device)  # the rules as given, not as bound
         self.check_finite, self.cuda_graphs, self.world_offset = check_finite, cuda_graphs, world_offset
         self.cell_size, self.max_neighbors, self.neighbor_strategy = cell_size, max_neighbors, neighbor_strategy
-        self.neighbor_method = neighbor_method
+        self.neighbor_method, self.skin = neighbor_method, check_skin(skin)
         self._input_specs, self.inputs = build.input_slots(self.rules, self.scene)
         self.search = self._make_search()
         self._choose_backend()
@@ -235,6 +240,7 @@ class Simulation(Runner):
             fresh = rnd.next_seeds(old) if seed is None else rnd.derive_seeds(seed, self.num_worlds, self.device, self.world_offset)
         seeds = torch.where(mask, fresh, old)
         self.state = self.state.where(mask, self._spawn(seeds))
+        self.invalidate_tables()
         return self.state
 
     def set_state(self, state: ParticleState) -> None:
@@ -250,6 +256,7 @@ class Simulation(Runner):
             ensure_finite(state, "in the given state")
         check_partners(self.scene, state, self.rules, "set_state")
         self.state = state
+        self.invalidate_tables()
 
     def rule_index(self, rule: int | str | Rule) -> int:
         """The position of a rule given by index, name (or class name if unique), or object."""

@@ -54,8 +54,8 @@ PTRS = ("pos", "vel", "type", "order", "cells", "world", "start", "end", "offset
 (``plan.tables``): sorted ``pos [D, M]`` (one row per axis), ``vel [M, D]`` and ``type [M]``
 (int64); ``order``, ``cells [M, D]``, ``world [M]``, the dense table's ``start``/``end [B * C]``
 and ``offsets [O, D]`` (int64); ``params [P, B]``, ``box [3]`` periodic lengths (1 on open
-axes), ``out [M, C]``; ``geometry [9]`` (float64: the grid's origin, cell size and periodic
-lengths per axis, for skipping cells out of reach); sorted channels ``[M]``, tables ``[T * T]``
+axes), ``out [M, C]``; ``geometry [10]`` (float64: the grid's origin, cell size and periodic
+lengths per axis, then the table's ``margin``, for skipping cells out of reach); sorted channels ``[M]``, tables ``[T * T]``
 or ``[B * T * T]`` (floats in the kernel's dtype unless said)."""
 
 _AXES = "xyz"
@@ -259,14 +259,17 @@ def _template(dim: int, real: str, plan: Plan, outer, reach, mask_inner, any_mas
     unpack += [f"const real d{a} = b{a}[t];" for a in axes]
     index = ["const int64_t indexj = order[j];"] if plan.reads_index else []
     wrap = ["double gap2 = 0;"] if cull else []
-    centre = []  # the query in its own cell's period (positions need not be wrapped), for the cell test
+    # the query's image nearest its table cell (positions need not be wrapped, and a table kept by a
+    # Verlet skin may hold a query that has since crossed a periodic seam), for the cell test
+    centre = []
     for k, a in enumerate(axes):
         n = f"n{a}"
         wrap.append(f"int64_t g{a} = cq[{k}] + off[{k}];")
         if cull:  # the distance from the query to the cell's box (unbounded where the cell reaches out)
             origin, size, period = f"geo[{k}]", f"geo[{3 + k}]", f"geo[{6 + k}]"
             centre.append(f"double c{a} = (double){a}q; "
-                          f"if (p{a}) c{a} -= {period} * floor((c{a} - {origin}) / {period});")
+                          f"if (p{a}) {{ const double mid = {origin} + ((double)cq[{k}] + 0.5) * {size}; "
+                          f"c{a} -= {period} * floor((c{a} - mid) / {period} + 0.5); }}")
             wrap.append(f"{{ const int unbounded = p{a} && {n} <= 2; "
                         f"const double lo = unbounded || (!p{a} && g{a} <= 0) ? -INFINITY "
                         f": {origin} + (double)g{a} * {size}; "
@@ -324,7 +327,9 @@ def _template(dim: int, real: str, plan: Plan, outer, reach, mask_inner, any_mas
         i2 + f"const int64_t *cq = cells + q * {dim};",
         *[i2 + f"const real {a}q = pos{a}[q];" for a in axes],
         *[i2 + s for s in outer + acc + centre],
-        *([i2 + "const double cull2 = (double)reach2 * (1.0 + 1e-4); /* slack far above rounding */"] if cull else []),
+        # slack far above rounding; widened by the distance a particle may have moved since the table was built
+        *([i2 + "const double cullr = sqrt((double)reach2 * (1.0 + 1e-4)) + geo[9]; "
+           "const double cull2 = cullr * cullr;"] if cull else []),
         i2 + "for (int64_t o = 0; o < num_offsets; ++o) {",
         i3 + f"const int64_t *off = offsets + o * {dim};",
         *[i3 + s for s in wrap],

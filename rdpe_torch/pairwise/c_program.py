@@ -149,6 +149,9 @@ class CProgram(FusedProgram):
         ptr.append(sorted_rows(vel, dim).to(dtype) if plan.reads_vel else None)
         ptr.append(sorted_rows(types, None).to(torch.int64) if plan.reads_type else None)
         offsets, box, geometry = _grid_arrays(grid, dtype)
+        if table.margin:  # a table kept by a Verlet skin: the kernel's cell test widens by the margin
+            geometry = geometry.clone()
+            geometry[9] = float(table.margin)
         ptr += [order.contiguous(), table.cells.contiguous(), table.world.contiguous(), table.start.contiguous(),
                 table.end.contiguous(), offsets]
         ptr.append(_param_rows([resolve(p, inputs) for p in plan.params], b, dtype))
@@ -171,8 +174,8 @@ _GRID_ARRAYS: dict[tuple, tuple] = {}
 
 
 def _grid_arrays(grid, dtype: torch.dtype) -> tuple[Tensor, Tensor, Tensor]:
-    """``(offsets [O, D] int64, box [3] periodic lengths, geometry [9] float64)`` of ``grid`` (cached:
-    a grid is immutable, and one scene keeps its grid)."""
+    """``(offsets [O, D] int64, box [3] periodic lengths, geometry [10] float64, margin 0)`` of ``grid``
+    (cached: a grid is immutable, and one scene keeps its grid)."""
     key = (grid, dtype)
     found = _GRID_ARRAYS.get(key)
     if found is None:
@@ -180,7 +183,7 @@ def _grid_arrays(grid, dtype: torch.dtype) -> tuple[Tensor, Tensor, Tensor]:
         lengths = [length if wraps else 1.0 for length, wraps in zip(grid.lengths, grid.periodic)]
         pad = [0.0] * (3 - dim)
         found = (grid.offsets("cpu").contiguous(), torch.tensor(lengths + [1.0] * (3 - dim), dtype=dtype),
-                 torch.tensor([*grid.origin, *pad, *grid.cell_size, *pad, *lengths, *pad], dtype=torch.float64))
+                 torch.tensor([*grid.origin, *pad, *grid.cell_size, *pad, *lengths, *pad, 0.0], dtype=torch.float64))
         if len(_GRID_ARRAYS) > 64:
             _GRID_ARRAYS.clear()
         _GRID_ARRAYS[key] = found

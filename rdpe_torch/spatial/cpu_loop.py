@@ -224,8 +224,9 @@ def table_pairs(table, pos: Tensor, radius: float, *, half: bool = False, visit:
         offsets.shape[0], self_slot, _ptr(table.start), _ptr(table.end), grid.num_cells, _ptr(keys),
         table.key_shift, int(half), _ptr(visit), num_visit, _ptr(order_c), int(original), int(upper_only),
         int(self_loops), int(orient), int(torch_fuses()),
-        # cells out of reach are skipped, except where candidate ranks count every candidate
-        int(not with_rank), _ptr(origin), _ptr(cell_size),
+        # cells out of reach are skipped, except where candidate ranks count every candidate or the
+        # table is older than the positions (its cells' boxes no longer bound their particles)
+        int(not with_rank and not table.margin), _ptr(origin), _ptr(cell_size),
     )
     fn = lib.rdpe_pairs_f32 if pos.dtype == torch.float32 else lib.rdpe_pairs_f64
     dtype = pos.dtype

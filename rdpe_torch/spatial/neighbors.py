@@ -35,6 +35,7 @@ from . import cpu_loop
 from .cells import SENTINEL_KEY, CellTable, SpatialHash, TableKind
 from .geometry import minimum_image
 from .grid import Grid
+from .skin import SkinTables, check_skin
 
 Strategy = Literal["first", "nearest"]
 Method = Literal["auto", "compact", "padded", "triton"]
@@ -522,6 +523,9 @@ class NeighborSearch:
         max_neighbors, strategy: an optional cap (see :func:`find_neighbors`).
         method, table: see :func:`find_neighbors` and :class:`SpatialHash`.
         slack: headroom factor when (re-)allocating.
+        skin: a Verlet skin (scene units, >= 0): the grid must serve ``radius + skin``, and the
+            step's tables come from ``tables`` (:class:`~.skin.SkinTables`: reused while no
+            particle moved ``skin / 2``; ``tables.builds`` and ``tables.reuses`` count them).
     """
 
     def __init__(
@@ -535,10 +539,13 @@ class NeighborSearch:
         method: Method = "auto",
         table: TableKind = "auto",
         slack: float = 1.25,
+        skin: float = 0.0,
     ) -> None:
-        grid.check_radius(radius)
+        self.skin = check_skin(skin)
+        grid.check_radius(radius + self.skin)
         check_cap(max_neighbors, strategy)
         self.hash = SpatialHash(grid, num_worlds, table)
+        self.tables = SkinTables(self.hash, self.skin)
         self.radius = float(radius)
         self.max_neighbors = max_neighbors
         self.strategy = strategy
