@@ -156,12 +156,12 @@ def test_a_kept_table_at_moved_positions_finds_brute_force_neighbors(dim, period
     assert torch.allclose(sums[terms[2].key][0], near, atol=1e-12)
 
     # lists: compact (the compiled loop) and padded, and the torch edge backend (builds its own pairs)
-    expected = {tuple(p) for p in ref.t().tolist()}
+    expected = torch.sort(ref[0] * n + ref[1]).values
     for method in ("compact", "padded"):
-        nbrs = find_neighbors(table, moved, radius, NeighborCapacity(256, 256), method=method)
+        nbrs = find_neighbors(table, moved, radius, NeighborCapacity(128, 32), method=method)
         assert not bool(nbrs.overflow)
-        found = {(int(i), int(j)) for i, j in zip(*nbrs.mask.nonzero(as_tuple=True)) for j in [nbrs.index[i, j]]}
-        assert found == expected, method
+        row, slot = nbrs.mask.nonzero(as_tuple=True)
+        assert torch.equal(torch.sort(row * n + nbrs.index[row, slot]).values, expected), method
     edges = rt.pairwise.backends.EdgeBackend().evaluate(terms[:1], table, state, None, program.neighbors).sums
     assert torch.equal(edges[terms[0].key][0].round().long(), ref_count)
 
