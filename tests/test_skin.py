@@ -78,12 +78,21 @@ def _lifecycle(skin):
                          spawn=Spawn(Box(), speed=(0.5, 1.0)))
 
 
+def _deaths(skin):
+    """Boids that die where they cross x > 0.5 (deaths, no births: only the alive mask says the table changed)."""
+    rules = [R.Die(condition=lambda c: c.state.pos[..., 0] > 0.5), R.Separate(radius=0.08, strength=2.0),
+             R.Cohere(radius=0.15, strength=1.0), R.WrapWalls()]
+    return rt.Simulation(500, rules, dim=2, bounds=1.0, dt=1 / 60, dtype=F64, seed=3, skin=skin,
+                         spawn=Spawn(Box(), speed=(0.2, 0.4)))
+
+
 SCENES = {
     "lj-3d-periodic": (_lj3d, 0.3, 200),
     "lj-2d-open": (_lj2d_open, 0.02, 300),
     "boids-2d-periodic": (lambda s: _boids(s, 2, True), 0.05, 150),
     "boids-3d-open": (lambda s: _boids(s, 3, False), 0.05, 100),
     "lifecycle-2d-periodic": (_lifecycle, 0.05, 120),
+    "deaths-2d-periodic": (_deaths, 0.1, 60),
 }
 
 
