@@ -16,7 +16,13 @@ against time over the timed blocks (per tau). ``--mode force_shift`` makes our p
 continuous at the cutoff as JAX-MD's smoothed one is (``shift``, the default and the timing's
 convention, jumps in force there, which shows as energy noise).
 
-Run: ``python benchmarks/lj_cpu.py [--jax-python /path/to/python] [--blocks 7] [--steps 50] [--mode shift]``.
+``--skin 0 0.3`` times ours with each Verlet skin (``Simulation(skin=...)``: the cell table kept
+until an atom moved half the skin), alternating in the same blocks; for each: ms per step, how
+many steps built a table, and where a step's pair work goes (one table build, one evaluation of
+the LJ term on it; medians of 20).
+
+Run: ``python benchmarks/lj_cpu.py [--jax-python /path/to/python] [--blocks 7] [--steps 50] [--mode shift]
+[--skin 0 0.3]``.
 """
 
 from __future__ import annotations
@@ -89,7 +95,7 @@ def drift(energies: list[float], block_tau: float) -> float:
     return sum((x - tm) * (e - em) for x, e in zip(t, energies)) / den if den else float("nan")
 
 
-def ours(mode: str = "shift"):
+def ours(mode: str = "shift", skin: float = 0.0):
     import torch  # noqa: PLC0415
 
     import rdpe_torch as rt  # noqa: PLC0415
@@ -98,12 +104,44 @@ def ours(mode: str = "shift"):
     pos, side = fcc(CELLS, DENSITY)
     n = pos.shape[0]
     sim = rt.Simulation(n, [R.LennardJones(epsilon=1.0, sigma=1.0, cutoff=CUTOFF, mode=mode), R.WrapWalls()],
-                        bounds=(0.0, side), dt=DT, integrator="verlet", dtype=torch.float64, seed=0)
+                        bounds=(0.0, side), dt=DT, integrator="verlet", dtype=torch.float64, seed=0, skin=skin)
     gen = torch.Generator().manual_seed(0)
     vel = torch.randn(n, 3, generator=gen, dtype=torch.float64) * 0.722 ** 0.5
     vel -= vel.mean(0)
     sim.set_state(sim.state.replace(pos=pos[None].clone(), vel=vel[None]))
     return sim
+
+
+def pair_breakdown(sim, repeats: int = 20) -> dict[str, float]:
+    """ms of one cell-table build (the cache of recent tables cleared first) and of one evaluation of
+    the step's pair terms on a table, at the current state (medians of ``repeats``): just built
+    (``pairs_ms``) and kept until an atom moved half the skin (``pairs_kept_ms``: the kernel's
+    cell test widened by that much)."""
+    import dataclasses  # noqa: PLC0415
+
+    from rdpe_torch.spatial import cells  # noqa: PLC0415
+
+    program, state = sim.program, sim.state
+
+    def build():
+        cells._recent_tables.clear()
+        return program.hashing.build(state.pos, state.alive)
+
+    def median_ms(fn) -> float:
+        times = []
+        for _ in range(repeats):
+            t = time.perf_counter()
+            fn()
+            times.append((time.perf_counter() - t) * 1e3)
+        return statistics.median(times)
+
+    table = build()
+    kept = dataclasses.replace(table, margin=sim.search.skin / 2)
+    terms = program.conservative_terms
+    return {"hash_ms": median_ms(build),
+            "pairs_ms": median_ms(lambda: sim.backend.evaluate(terms, table, state, sim.inputs, program.neighbors)),
+            "pairs_kept_ms": median_ms(lambda: sim.backend.evaluate(terms, kept, state, sim.inputs, program.neighbors)),
+            "grid": list(program.hashing.grid.shape)}
 
 
 def main(argv=None) -> None:
@@ -116,6 +154,8 @@ def main(argv=None) -> None:
                         help="our LennardJones cutoff mode (force_shift is the closest to JAX-MD's smoothed LJ)")
     parser.add_argument("--edges", action="store_true",
                         help="also time ours on torch edge lists (the CPU path before the C pair kernel), alternating")
+    parser.add_argument("--skin", type=float, nargs="+", default=[0.0],
+                        help="Verlet skins (sigma) to time ours with, alternating (the first is the headline figure)")
     args = parser.parse_args(argv)
 
     import torch  # noqa: PLC0415
@@ -125,7 +165,8 @@ def main(argv=None) -> None:
 
     set_threads(1)
     torch.set_num_threads(1)
-    sim = ours(args.mode)
+    skins = {skin: ours(args.mode, skin) for skin in args.skin}
+    sim = skins[args.skin[0]]
     edges = None
     if args.edges:
         from rdpe_torch.pairwise import c_program  # noqa: PLC0415
@@ -164,13 +205,20 @@ def main(argv=None) -> None:
 
     energy0 = total_energy()
     block_ours()  # warm-up
+    for other in list(skins.values())[1:]:
+        block_ours(other)
     if edges is not None:
         block_ours(edges)
     if child:
         block_jax()
     mine, theirs, on_edges, overflowed = [], [], [], False
+    by_skin: dict[float, list[float]] = {skin: [] for skin in args.skin}
+    counted = {skin: (s.search.tables.builds, s.search.tables.reuses) for skin, s in skins.items()}
     for _ in range(args.blocks):
         mine.append(block_ours())
+        by_skin[args.skin[0]].append(mine[-1])
+        for skin, other in list(skins.items())[1:]:
+            by_skin[skin].append(block_ours(other))
         if edges is not None:
             on_edges.append(block_ours(edges))
         if child:
@@ -198,7 +246,19 @@ def main(argv=None) -> None:
                  f"{result['jax_md_drift_per_particle_per_tau']:+.1e}/tau")
         child.stdin.close()
         child.wait(timeout=60)
-    print(line + f" (load {load:.1f}; compiled loop: {result['cpu_loop']})")
+    if len(args.skin) > 1 or args.skin[0] > 0:
+        result["skins"] = {}
+        for skin, other in skins.items():
+            builds = other.search.tables.builds - counted[skin][0]
+            reuses = other.search.tables.reuses - counted[skin][1]
+            row = {"ms_per_step": statistics.median(by_skin[skin]), "tables_built": builds,
+                   "tables_reused": reuses, **pair_breakdown(other)}
+            result["skins"][str(skin)] = row
+            built = f"{builds}/{builds + reuses} tables built" if skin > 0 else "a table every step"
+            line += (f"\n  skin {skin}: {row['ms_per_step']:.2f} ms/step, {built}, cells {row['grid']}: one table "
+                     f"{row['hash_ms']:.2f} ms, the LJ term on it {row['pairs_ms']:.2f} ms (kept to half the skin "
+                     f"{row['pairs_kept_ms']:.2f} ms)")
+    print(line + f"\n(load {load:.1f}; compiled loop: {result['cpu_loop']})")
     if args.out:
         with open(args.out, "w") as f:
             json.dump(result, f, indent=2)

@@ -144,7 +144,9 @@ def test_a_kept_table_at_moved_positions_finds_brute_force_neighbors(dim, period
     direction = direction / direction.norm(dim=-1, keepdim=True)
     moved = pos0 + direction * (torch.rand(1, n, 1, generator=gen, dtype=F64) * 0.999 * skin / 2)
     moved = sim.search.grid.wrap(moved)
-    assert tables.table(moved) is table and tables.reuses == 1  # under half the skin: kept
+    built = table
+    table = tables.table(moved)  # under half the skin: kept, with the largest move as its margin
+    assert tables.reuses == 1 and table.order is built.order and 0.99 * skin / 2 < table.margin < skin / 2
     state = sim.state.replace(pos=moved)
     box = sim.scene.lengths if periodic else None
     ref = brute_force_pairs(moved[0], radius, box=box)

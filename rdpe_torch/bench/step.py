@@ -1,18 +1,24 @@
 """Full-step benchmark: ms per step and particle-steps/s of preset scenes, with a profile of
 where a step's time goes (neighbor search, rules, integration).
 
-Run: ``python -m rdpe_torch.bench.step [--quick] [--out DIR] [--device cpu]``.
+``--skin 0 0.02 0.05`` instead times the first scene (boids) with each Verlet skin
+(``Simulation(skin=...)``), interleaved in rounds: ms per step, the share of steps that built a
+cell table, and one table build against one evaluation of the pair terms on it.
+
+Run: ``python -m rdpe_torch.bench.step [--quick] [--out DIR] [--device cpu] [--skin 0 0.05]``.
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import time
 
 import torch
 
 from ..presets import make
-from .timing import machine_description, markdown_table, time_call, write_report
+from ..spatial import cells
+from .timing import machine_description, markdown_table, time_call, time_interleaved, write_report
 
 WORKLOADS = [
     # (preset, particles, description)
@@ -46,6 +52,41 @@ def breakdown(sim, repeats: int = 3) -> dict[str, float]:
     return parts
 
 
+def compare_skins(name: str, n: int, skins, device: str = "cpu", rounds: int = 5, steps: int = 10) -> list[dict]:
+    """One row per skin of ``name`` with ``n`` particles: ms per step (median over ``rounds`` of
+    ``steps`` steps, the skins interleaved), tables built per step, and ms of one table build
+    (the cache of recent tables cleared) and of the pair terms on it, just built (``pairs``) and
+    kept until a particle moved half the skin (``pairs_kept``: the kernel's cell test widened by
+    that much)."""
+    sims = {skin: make(name, n, device=device, skin=skin) for skin in skins}
+    for sim in sims.values():
+        sim.run(2)  # warm-up: allocation of the neighbor capacity
+    before = {skin: (sim.search.tables.builds, sim.search.tables.reuses) for skin, sim in sims.items()}
+    timings, _ = time_interleaved({skin: (lambda sim=sim: sim.run(steps)) for skin, sim in sims.items()},
+                                  repeats=rounds, warmup=0, device=device)
+    rows = []
+    for skin, sim in sims.items():
+        program, state = sim.program, sim.state
+
+        def build(program=program, state=state):
+            cells._recent_tables.clear()
+            return program.hashing.build(state.pos, state.alive)
+
+        hashed, table = time_call(build, repeats=5, device=device)
+        def pairs_on(table):
+            return time_call(lambda: sim.backend.evaluate(program.terms, table, state, sim.inputs, program.neighbors),
+                             repeats=5, device=device)[0]
+
+        pairs = pairs_on(table)
+        kept = pairs_on(dataclasses.replace(table, margin=skin / 2)) if skin > 0 else pairs
+        built = sim.search.tables.builds - before[skin][0]
+        reused = sim.search.tables.reuses - before[skin][1]
+        rows.append({"preset": name, "n": n, "skin": skin, "step": timings[skin].median / steps,
+                     "built_fraction": 1.0 if skin == 0 else built / max(built + reused, 1), "hash": hashed.median,
+                     "pairs": pairs.median, "pairs_kept": kept.median, "grid": list(sim.search.grid.shape), "backend": sim.backend.name})
+    return rows
+
+
 def run(workloads, device: str = "cpu", repeats: int = 3):
     rows = []
     for name, n, note in workloads:
@@ -74,7 +115,17 @@ def main(argv=None) -> None:
     parser.add_argument("--quick", action="store_true")
     parser.add_argument("--device", default="cpu")
     parser.add_argument("--out", default="benchmarks/results")
+    parser.add_argument("--skin", type=float, nargs="+", default=None,
+                        help="time the first scene with each of these Verlet skins instead (interleaved)")
     args = parser.parse_args(argv)
+    if args.skin is not None:
+        name, n, _ = (QUICK if args.quick else WORKLOADS)[0]
+        for r in compare_skins(name, n, args.skin, args.device):
+            print(f"{name} n={n} skin {r['skin']}: {r['step'] * 1e3:.1f} ms/step, tables built on "
+                  f"{r['built_fraction']:.0%} of steps, cells {r['grid']}: one table {r['hash'] * 1e3:.1f} ms, "
+                  f"pair terms on it {r['pairs'] * 1e3:.1f} ms (kept to half the skin {r['pairs_kept'] * 1e3:.1f} ms; "
+                  f"{r['backend']})", flush=True)
+        return
     machine, rows, md = run(QUICK if args.quick else WORKLOADS, args.device)
     path = write_report(args.out, f"step_{args.device}", machine, rows, md)
     print(md)

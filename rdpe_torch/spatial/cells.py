@@ -50,9 +50,10 @@ class CellTable:
         world: ``[M]`` int64 world of the sorted particles.
         start, end: dense layout only, ``[B * prod(shape)]`` int64 run of each cell
             (world-major, then ``x + nx * (y + ny * z)``); ``None`` for the sparse layout.
-        margin: how far (scene units) a particle may have moved since the table was built
-            (0: built at the positions it is read with; ``skin / 2`` for a table kept by
-            :class:`~.skin.SkinTables`). A test on the cells' boxes must widen itself by it.
+        margin: how far (scene units) a particle has moved at most since the table was built
+            (0: built at the positions it is read with; a table kept by :class:`~.skin.SkinTables`
+            carries the largest move, under half the skin). A test on the cells' boxes must
+            widen itself by it.
     """
 
     grid: Grid

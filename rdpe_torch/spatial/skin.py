@@ -6,9 +6,9 @@ exact for a search radius ``r`` while every particle has moved less than ``skin 
 cells of ``x0`` are at most one apart and the 3^D-cell search around a particle's cell of
 ``x0`` still meets every neighbor. Every reader of the table tests *current* distances (it
 reads current positions through ``table.order``); what must know that a table is stale is a
-test on the cells' boxes, which reads ``table.margin`` (the distance a particle may have moved
-since the build: the C pair kernel widens its cell test by it, the compiled list loop skips
-the test).
+test on the cells' boxes, which reads ``table.margin`` (the largest distance a particle has
+moved since the build, measured by the check: the C pair kernel widens its cell test by it,
+the compiled list loop skips the test where it is not 0).
 
 :class:`SkinTables` decides per step, with one host synchronization: the largest displacement
 since the build (minimum image on periodic axes, Euclidean over the axes, alive particles only,
@@ -72,10 +72,11 @@ class SkinTables:
         """The cell table for ``pos`` ``[B, N, D]`` and ``alive`` ``[B, N]`` (see the module docstring)."""
         if self.skin == 0 or not may_synchronize():
             return self.hash.build(pos, alive)
-        if self._table is not None and self.still_exact(pos, alive):
+        most = self.kept_move(pos, alive) if self._table is not None else None
+        if most is not None:
             self.reuses += 1
-            return self._table
-        table = dataclasses.replace(self.hash.build(pos, alive), margin=self.skin / 2)
+            return dataclasses.replace(self._table, margin=most) if most > 0 else self._table
+        table = self.hash.build(pos, alive)
         self._table, self._pos = table, pos.detach().clone()
         self._alive = None if alive is None else alive.clone()
         self.builds += 1
@@ -92,14 +93,15 @@ class SkinTables:
             d2 = torch.where(alive, d2, torch.zeros((), dtype=d2.dtype, device=d2.device))
         return d2.amax().sqrt() if d2.numel() else d2.new_zeros(())
 
-    def still_exact(self, pos: Tensor, alive: Tensor | None) -> bool:
-        """Whether the last table serves ``pos`` and ``alive`` exactly (one host sync)."""
+    def kept_move(self, pos: Tensor, alive: Tensor | None) -> float | None:
+        """The largest move since the last build if the last table serves ``pos`` and ``alive``
+        exactly (under half the skin, the same alive mask), else None (one host sync)."""
         ref = self._pos
         if ref is None or pos.shape != ref.shape or pos.dtype != ref.dtype or pos.device != ref.device:
-            return False
+            return None
         if (alive is None) != (self._alive is None):
-            return False
+            return None
         moved = self.largest_move(pos, alive)
         changed = (alive != self._alive).any().to(moved.dtype) if alive is not None else torch.zeros_like(moved)
         most, births = torch.stack([moved, changed]).tolist()
-        return births == 0 and most < self.skin / 2  # NaN compares False: a rebuild
+        return most if births == 0 and most < self.skin / 2 else None  # NaN compares False: a rebuild
