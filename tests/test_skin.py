@@ -254,7 +254,7 @@ def test_paths_that_may_not_synchronize_build_every_step():
     assert sim.build_program().tables is None
     step = sim.step_function()
     assert step.program.tables is None
-    state, _ = step(sim.state)
+    step(sim.state)
     assert sim.search.tables.builds == 0  # the sync-free step kept nothing
 
 
@@ -270,3 +270,22 @@ def test_skin_is_checked_and_needs_room_in_the_grid():
     sim = rt.Simulation(10, [R.Separate(radius=0.1)], dim=2, skin=0.05)
     assert sim.search.radius == 0.1 and min(sim.search.grid.cell_size) >= 0.15
     assert sim.replace(skin=0.0).search.skin == 0.0
+
+
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="needs CUDA (the fused Triton kernel)")
+def test_cuda_eager_steps_keep_tables_and_graph_replays_build_every_step():
+    def make(skin):
+        return _boids(skin, 2, True).to("cuda")
+
+    plain, kept = make(0.0), make(0.05)
+    assert kept.backend.name == "fused"
+    for _ in range(60):  # eager, checked steps: the table is kept
+        plain.step()
+        kept.step()
+    assert kept.search.tables.reuses > 0
+    assert (plain.state.pos - kept.state.pos).abs().max() < 1e-8
+    counts = (kept.search.tables.builds, kept.search.tables.reuses)
+    plain.run(32, check_every=16)  # CUDA graphs: every replay builds its table inside the graph
+    kept.run(32, check_every=16)
+    assert (kept.search.tables.builds, kept.search.tables.reuses) == counts
+    assert (plain.state.pos - kept.state.pos).abs().max() < 1e-8

@@ -73,7 +73,8 @@ def compare_skins(name: str, n: int, skins, device: str = "cpu", rounds: int = 5
             return program.hashing.build(state.pos, state.alive)
 
         hashed, table = time_call(build, repeats=5, device=device)
-        def pairs_on(table):
+
+        def pairs_on(table, sim=sim, program=program, state=state):
             return time_call(lambda: sim.backend.evaluate(program.terms, table, state, sim.inputs, program.neighbors),
                              repeats=5, device=device)[0]
 
