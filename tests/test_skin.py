@@ -61,13 +61,13 @@ def _lj2d_open(skin):
     return sim
 
 
-def _boids(skin, dim, periodic):
+def _boids(skin, dim, periodic, method="auto"):
     walls = R.WrapWalls() if periodic else R.BounceWalls()
     rules = [R.Separate(radius=0.05, strength=3.0), R.Cohere(radius=0.15, strength=1.0), R.Align(radius=0.1, strength=2.0),
              R.Drag(k=0.2), R.SpeedLimit(min=0.2, max=1.5), walls]
     n = 600 if dim == 2 else 1500
     return rt.Simulation(n, rules, dim=dim, bounds=0.8, dt=1 / 60, dtype=F64, seed=2, skin=skin,
-                         spawn=Spawn(Box(), speed=(0.8, 1.2)))
+                         spawn=Spawn(Box(), speed=(0.8, 1.2)), neighbor_method=method)
 
 
 def _lifecycle(skin):
@@ -91,6 +91,9 @@ SCENES = {
     "lj-2d-open": (_lj2d_open, 0.02, 300),
     "boids-2d-periodic": (lambda s: _boids(s, 2, True), 0.05, 150),
     "boids-3d-open": (lambda s: _boids(s, 3, False), 0.05, 100),
+    # the torch backends: edge lists (their own pair list, on the skin's larger grid) and padded lists (the kept table)
+    "boids-2d-periodic-edges": (lambda s: _boids(s, 2, True, "compact"), 0.05, 60),
+    "boids-2d-open-padded": (lambda s: _boids(s, 2, False, "padded"), 0.05, 60),
     "lifecycle-2d-periodic": (_lifecycle, 0.05, 120),
     "deaths-2d-periodic": (_deaths, 0.1, 60),
 }
@@ -106,7 +109,7 @@ def _wrapped(trajectory: torch.Tensor, lengths) -> bool:
 def test_trajectories_with_a_skin_match_rebuilding_every_step(name):
     make, skin, steps = SCENES[name]
     plain, kept = make(0.0), make(skin)
-    assert kept.backend.name == plain.backend.name == "c-fused"
+    assert kept.backend.name == plain.backend.name
     a = plain.trajectory(steps, fields=("pos", "vel"))
     b = kept.trajectory(steps, fields=("pos", "vel"))
     if plain.state.alive is not None:
@@ -246,6 +249,21 @@ def test_set_state_and_reset_rebuild_and_stay_exact():
     sim.reset(seed=2)
     sim.step()
     assert sim.search.tables.builds == builds + 1
+
+
+def test_a_new_box_a_new_device_or_a_larger_radius_start_from_a_new_table():
+    sim = _boids(0.05, 2, True)
+    sim.run(5)
+    counts = (sim.search.tables.builds, sim.search.tables.reuses)
+    for change in (lambda: sim.set_box(0.9), lambda: sim.to("cpu"), lambda: sim.set_params(1, radius=0.2)):
+        old = sim.search.tables
+        change()
+        assert sim.search.tables is not old and sim.search.tables.kept is None
+        assert (sim.search.tables.builds, sim.search.tables.reuses) == counts  # the counts carry on
+        sim.step()
+        assert sim.search.tables.builds == counts[0] + 1
+        counts = (sim.search.tables.builds, sim.search.tables.reuses)
+    assert sim.search.radius == 0.2 and min(sim.search.grid.cell_size) >= 0.25
 
 
 def test_paths_that_may_not_synchronize_build_every_step():

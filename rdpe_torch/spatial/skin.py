@@ -62,6 +62,11 @@ class SkinTables:
         self.reuses = 0
         self.invalidate()
 
+    @property
+    def kept(self) -> CellTable | None:
+        """The table kept from the last build (None: the next call builds one)."""
+        return self._table
+
     def invalidate(self) -> None:
         """Forget the last table: the next call builds one (a new state, a reset)."""
         self._table: CellTable | None = None
