@@ -243,6 +243,23 @@ MUTANTS = [
     Mutant("the C kernel takes max without NaN propagation", "rdpe_torch/expr/c.py",
            "return a != a ? a : (b != b ? b : (a < b ? b : a));", "return a < b ? b : a;",
            tests=("tests/test_c_kernel.py",)),
+    Mutant("the skin's check against the full skin, not half of it", "rdpe_torch/spatial/skin.py",
+           "most < self.skin / 2 else None", "most < self.skin else None", tests=('tests/test_skin.py',)),
+    Mutant("the skin's table kept across a reset", "rdpe_torch/simulation.py",
+           "self._spawn(seeds))\n        self.invalidate_tables()", "self._spawn(seeds))", tests=('tests/test_skin.py',)),
+    Mutant("the skin's displacement without the minimum image", "rdpe_torch/spatial/skin.py",
+           "disp = self.hash.grid.minimum_image(pos.detach().to(wide) - ref.to(wide))",
+           "disp = pos.detach().to(wide) - ref.to(wide)", tests=('tests/test_skin.py',)),
+    Mutant("the skin's table kept when the alive mask changed", "rdpe_torch/spatial/skin.py",
+           "return most if births == 0 and most", "return most if most", tests=('tests/test_skin.py',)),
+    Mutant("the C kernel's cell test not widened by a kept table's margin", "rdpe_torch/pairwise/c_kernel.py",
+           "sqrt((double)reach2 * (1.0 + 1e-4)) + geo[9]", "sqrt((double)reach2 * (1.0 + 1e-4))",
+           tests=('tests/test_skin.py',)),
+    Mutant("the C kernel's cell test with the query wrapped into the box, not imaged next to its table cell",
+           "rdpe_torch/pairwise/c_kernel.py", 'c{a} -= {period} * floor((c{a} - mid) / {period} + 0.5); }}")',
+           'c{a} -= {period} * floor((c{a} - {origin}) / {period}); (void)mid; }}")', tests=('tests/test_skin.py',)),
+    Mutant("the compiled list loop culls on a kept table", "rdpe_torch/spatial/cpu_loop.py",
+           "int(not with_rank and not table.margin)", "int(not with_rank)", tests=('tests/test_skin.py',)),
 ]
 
 
