@@ -69,6 +69,12 @@ def test_viewer_in_chromium_moves_slides_and_picks():
         # 3. a click on a particle shows its channels: pause, find a particle alone on screen, click it
         viewer.submit(viewer._toggle)
         assert wait_for(lambda: not viewer.running)
+        # back to the spread-out start and one step shown: the viewer steps as fast as it can, so how far
+        # the flock had gathered by now depended on the machine and the backend
+        viewer.submit(lambda: viewer._reset(2))
+        sent = viewer.frames_sent
+        viewer.submit(viewer._one_step)
+        assert wait_for(lambda: viewer.frames_sent > sent and int(sim.state.step[0]) <= 2)
         time.sleep(0.5)
         client = next(iter(viewer.server.get_clients().values()))
         cam = client.camera
@@ -79,9 +85,10 @@ def test_viewer_in_chromium_moves_slides_and_picks():
         px = screen * torch.tensor([width, height], dtype=torch.float64)
         gap = torch.cdist(px, px) + torch.eye(len(px)) * 1e9
         inside = (px[:, 0] > 40) & (px[:, 0] < width * 0.6) & (px[:, 1] > 40) & (px[:, 1] < height - 40)
-        lonely = inside & (gap.min(1).values > 25)
-        assert lonely.any(), "no particle stands alone on the screen"
-        k = int(torch.nonzero(lonely)[0])
+        # the most isolated particle on screen (a click lands within a pixel of its target: integer offsets)
+        room = torch.where(inside, gap.min(1).values, -1.0)
+        k = int(torch.argmax(room))
+        assert room[k] > 15, f"no particle stands alone on the screen (the widest gap is {float(room[k]):.1f} px)"
         target = int(viewer.shown_slots()[k])
         x, y = float(px[k, 0]), float(px[k, 1])
         ActionChains(driver).move_to_element_with_offset(canvas, x - width / 2, y - height / 2).click().perform()
