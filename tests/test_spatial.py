@@ -73,6 +73,21 @@ def test_grid_rejects_bad_dimension_and_bounds():
         Grid.covering(0.1, [0.0, 0.0], [1.0, -1.0])
 
 
+@pytest.mark.parametrize("periodic", [False, True])
+def test_a_grid_serves_the_radius_it_was_built_for_whatever_the_rounding(periodic):
+    """``max_radius`` (a cell over 1 + CELL_MARGIN) never rounds below the radius asked for; the
+    hypothesis search found 0.49999999999999994 in a box of 2, whose open cells served 0.4999999999999999."""
+    radii = [0.49999999999999994, 0.5, 1 / 3, 0.1, 0.7 / 3, 0.3 - 1e-17]
+    radii += [math.nextafter(r, 0.0) for r in radii] + [math.nextafter(r, 1.0) for r in radii]
+    for r in radii:
+        for lo, hi in ((-1.0, 1.0), (0.0, 1.0), (-0.37, 0.91)):
+            if periodic and r > (hi - lo) / 2:
+                continue
+            grid = Grid.covering(r, lo, hi, dim=2, periodic=periodic)
+            assert grid.max_radius >= r, (r, lo, hi, grid)
+            grid.check_radius(r)
+
+
 def test_grid_cells_are_slightly_larger_than_radius_and_cover_box():
     grid = Grid.covering(0.1, -0.8, 0.8, dim=3)
     assert all(c > 0.1 for c in grid.cell_size)

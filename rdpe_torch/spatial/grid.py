@@ -141,8 +141,12 @@ class Grid:
                         f"the minimum-image convention would no longer give one image per pair"
                     )
                 n = max(1, math.floor(extent / want))
+                while n > 1 and extent / n / (1.0 + CELL_MARGIN) < radius:  # rounding: serve radius exactly
+                    n -= 1
                 sizes.append(extent / n)
             else:
+                while want / (1.0 + CELL_MARGIN) < radius:  # rounding: max_radius must not fall below radius
+                    want = math.nextafter(want, math.inf)
                 n = max(1, math.ceil(extent / want))
                 sizes.append(want)
             shape.append(int(n))
