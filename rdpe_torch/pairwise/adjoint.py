@@ -31,9 +31,9 @@ from typing import Any
 
 from ..expr.adjoint import add, gradients, mul, neg, select, substitute
 from ..expr.nodes import Expr, Unsupported, VecExpr
-from ..expr.triton import PAIR, QUERY, TritonEmitter
+from ..expr.triton import QUERY, TritonEmitter
 from ..spatial.geometry import minimum_image_code
-from .codegen import Plan, trace_terms
+from .codegen import Plan, pair_leaf, table_lookup, trace_terms
 from .terms import BoundTerm, Table
 
 MAX_TABLE_TYPES = 16
@@ -71,30 +71,6 @@ class AdjointSource:
     plan: Plan
     columns: dict[Any, tuple[int, int]] = field(default_factory=dict)
     width: int = 0
-
-
-def _leaf(name: str) -> tuple[str, int]:
-    if name in ("dx", "dy", "dz", "d2"):
-        return name, PAIR
-    if name.startswith("nb."):
-        return name[3:] + "j", PAIR
-    if name.startswith("own."):
-        return name[4:] + "q", QUERY
-    if name.startswith("param."):
-        return "p" + name[6:], QUERY
-    raise Unsupported(f"unknown leaf {name!r}")
-
-
-def _lookup(plan: Plan):
-    def code(slot: int, refs: list[str], inside: bool) -> str:
-        table = plan.tables[slot]
-        t = table.num_types
-        index = f"{refs[0]} * {t} + {refs[1]}"
-        if table.per_world:
-            index = f"({'wq_b' if inside else 'wq'} * {t} + {refs[0]}) * {t} + {refs[1]}"
-        return f"tl.load(t{slot}_ptr + ({index}), mask={'ok' if inside else 'valid'}, other=0.0)"
-
-    return code
 
 
 def adjoint_source(terms: Sequence[BoundTerm], dim: int, dtype_name: str, wants: Wants,
@@ -154,7 +130,7 @@ def adjoint_source(terms: Sequence[BoundTerm], dim: int, dtype_name: str, wants:
     for p in wants.params:
         outputs.append((("param", p), [grad[params[p].index]]))
 
-    em = TritonEmitter(_leaf, _lookup(plan))
+    em = TritonEmitter(pair_leaf, table_lookup(plan))
     acc, update, store = [], [], []
     columns: dict[Any, tuple[int, int]] = {}
     width = 0
@@ -191,7 +167,7 @@ def _template(dim: int, plan: Plan, used: set[str], em: TritonEmitter, acc, upda
     args += [f"c{c}_ptr" for c in range(len(plan.channels))] + [f"t{k}_ptr" for k in range(len(plan.tables))]
     own, nb = [f"{a}q = tl.load({a}_ptr + q, mask=valid, other=0.0)" for a in axes], []
     for name in sorted(used):
-        var, level = _leaf(name)
+        var, level = pair_leaf(name)
         if not name.startswith(("own.", "nb.")):
             continue
         field_ = name.split(".", 1)[1]

@@ -174,8 +174,8 @@ def trace_terms(terms: Sequence[BoundTerm], dim: int,
 _GEOMETRY = {"dx", "dy", "dz", "d2"}
 
 
-def _leaf(name: str) -> tuple[str, int]:
-    """The kernel variable of a pair leaf and its level."""
+def pair_leaf(name: str) -> tuple[str, int]:
+    """The Triton kernel variable of a pair leaf and its level (the forward and the adjoint kernel)."""
     if name in _GEOMETRY:
         return name, PAIR
     if name.startswith("nb."):
@@ -187,7 +187,8 @@ def _leaf(name: str) -> tuple[str, int]:
     raise Unsupported(f"unknown leaf {name!r}")
 
 
-def _table_lookup(plan: Plan):
+def table_lookup(plan: Plan):
+    """The Triton code of a table lookup of ``plan`` (the forward and the adjoint kernel)."""
     def lookup(slot: int, refs: list[str], inside: bool) -> str:
         table = plan.tables[slot]
         t = table.num_types
@@ -215,7 +216,7 @@ def kernel_source(terms: Sequence[BoundTerm], dim: int, dtype_name: str,
                   channel_kinds: Mapping[str, str] | None = None) -> Source:
     """The kernel's source for ``terms`` (``dtype_name``: ``"float32"`` or ``"float64"``)."""
     tracer, plan, traced = trace_terms(terms, dim, channel_kinds)
-    em = TritonEmitter(_leaf, _table_lookup(plan))
+    em = TritonEmitter(pair_leaf, table_lookup(plan))
     acc_lines, update_lines, store_lines = [], [], []
     col = 0
     for k, t in enumerate(traced):
