@@ -4,7 +4,8 @@
 # Stages: setup (wheels from .whl/, carried), tests (correctness: the cuda tier), suite (the
 # timing sections of benchmarks/gpu_suite.py), envs (env throughput, VMAS like for like), accuracy
 # (speed against error on the card), viewer (100k particles in the viewer), grads (gradient
-# correctness and timing only). Each stage has its own time limit and log under $OUT, so one that
+# correctness and timing only), gradtime (gradient timing only), pack (all of $OUT in one archive:
+# the tool returns 8 files at most). Each stage has its own time limit and log under $OUT, so one that
 # hangs or fails loses only itself.
 set -u
 OUT=${OUT:-benchmarks/results}
@@ -48,6 +49,13 @@ for stage in "$@"; do
       log "viewer"
       stage_timeout "${VIEW_S:-90}" python3 benchmarks/viewer_fps.py --device cuda --n 100000 --seconds 2 --repeats 6 \
         --out "$OUT" > "$OUT/viewer_stdout.log" 2>&1; log "viewer rc $?" ;;
+    gradtime)
+      log "gradient timing"
+      stage_timeout "${GRADS_S:-300}" python3 benchmarks/gpu_suite.py --out "$OUT" --only gradient_timing \
+        > "$OUT/grad_timing_stdout.log" 2>&1; log "grad timing rc $?" ;;
+    pack)
+      # the device tool brings back at most 8 files: everything in one archive
+      (cd "$OUT" && tar czf /tmp/round.tgz . && rm -rf ./* && mv /tmp/round.tgz .) ;;
     *) log "unknown stage $stage" ;;
   esac
 done

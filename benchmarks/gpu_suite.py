@@ -492,6 +492,9 @@ def neighbor_query(cfg: Config) -> list:
             row[f"ours_{'half' if half else 'full'}_pairs"] = edges.shape[1]
             ms_u, _ = cfg.time_ms(lambda: rt.radius_graph(points, cutoff, box=box, half=half, sort=False), repeats=5)
             row[f"ours_{'half' if half else 'full'}_unsorted_ms"] = ms_u
+            ms_c, _ = cfg.time_ms(lambda: rt.radius_graph(points, cutoff, box=box, half=half, sort=False, format="csr",
+                                                          index_dtype=torch.int32), repeats=5)
+            row[f"ours_{'half' if half else 'full'}_csr_int32_ms"] = ms_c
             if vesin_torch is not None:
                 nl = vesin_torch.NeighborList(cutoff=cutoff, full_list=not half)
                 cell = torch.diag(torch.tensor(box, dtype=points.dtype, device=cfg.device))
@@ -506,8 +509,11 @@ def neighbor_query(cfg: Config) -> list:
         batch = torch.arange(512, device=cfg.device).repeat_interleave(one.shape[0])
         ms, edges = cfg.time_ms(lambda: rt.radius_graph(batched, 5.0, batch, box=list(box), sort=False), repeats=5)
         ms_half, half = cfg.time_ms(lambda: rt.radius_graph(batched, 5.0, batch, box=list(box), half=True, sort=False), repeats=5)
+        ms_csr, csr = cfg.time_ms(lambda: rt.radius_graph(batched, 5.0, batch, box=list(box), sort=False, format="csr",
+                                                          index_dtype=torch.int32), repeats=5)
         row = {"workload": "fcc 512 x 8,192 batched", "points": batched.shape[0], "ours_full_unsorted_ms": ms,
-               "pairs": edges.shape[1], "exact_42": edges.shape[1] == 42 * batched.shape[0], "ours_half_unsorted_ms": ms_half}
+               "pairs": edges.shape[1], "exact_42": edges.shape[1] == 42 * batched.shape[0], "ours_half_unsorted_ms": ms_half,
+               "ours_full_csr_int32_ms": ms_csr, "csr_exact_42": bool((csr.degree() == 42).all())}
         rows.append(row)
         cfg.log(json.dumps(row))
     return rows

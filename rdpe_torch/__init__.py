@@ -12,6 +12,7 @@ from .params import Input
 from .presets import PRESETS, make
 from .simulation import NonFiniteStateError, Simulation, StepInfo
 from .spatial import (
+    CSRGraph,
     Grid,
     NeighborCapacity,
     Neighbors,
@@ -38,6 +39,7 @@ def view(sim: Simulation, **kw):
 __all__ = [
     "PRESETS",
     "Box",
+    "CSRGraph",
     "Channel",
     "Crystal",
     "Disk",

@@ -104,7 +104,7 @@ record("unfused energy", energy_error < 1e-12 and float(energies["compact"].abs(
 if not (energy_error < 1e-12 and float(energies["compact"].abs().min()) > 0):
     failures.append(("unfused energy", energy_error))
 
-# radius_graph through the list kernel (two passes, CSR) against the run-based pair lists
+# radius_graph through the list kernel against the run-based pair lists
 import importlib  # noqa: E402
 
 rg_module = importlib.import_module("rdpe_torch.spatial.radius_graph")
@@ -143,6 +143,48 @@ for kwargs in cases:
     record(f"radius_graph {sorted(kwargs)} limit={row_limit}", same)
     if not same:
         failures.append(("radius_graph", kwargs))
+
+# the CSR form and int32 indices, and the list's paths against each other: one pass into padded rows,
+# a row overflowing the padded width (exact counts, then the second pass), two passes from the start
+lists_module.LIST_BLOCK = 512
+
+
+def same_graph(a, b) -> bool:
+    return all(torch.equal(p, q) for p, q in zip(a, b)) if isinstance(a, tuple) else torch.equal(a, b)
+
+
+def through(kwargs, width=None, one_pass_bytes=None):
+    saved = lists_module._row_width, lists_module.ONE_PASS_BYTES
+    if width is not None:
+        lists_module._row_width = lambda *a: width
+    if one_pass_bytes is not None:
+        lists_module.ONE_PASS_BYTES = one_pass_bytes
+    try:
+        return rt.radius_graph(points, 0.15, batch, **kwargs)
+    finally:
+        lists_module._row_width, lists_module.ONE_PASS_BYTES = saved
+
+
+for kwargs in ({"format": "csr"}, {"format": "csr", "half": True, "index_dtype": torch.int32, "loop": True},
+               {"index_dtype": torch.int32}):
+    saved = rg_module._kernel_applies
+    rg_module._kernel_applies = lambda *a: False
+    try:
+        reference = rt.radius_graph(points, 0.15, batch, **kwargs)
+    finally:
+        rg_module._kernel_applies = saved
+    one, overflowed = through(kwargs), through(kwargs, width=2)
+    ok = same_graph(one, reference) and same_graph(overflowed, reference) and len(reference[-1]) > 0
+    print(f"radius_graph {kwargs} one pass / overflowed rows vs reference: identical {ok} ({time.time() - start:.0f} s)")
+    record(f"radius_graph paths {sorted(kwargs)}", ok)
+    if not ok:
+        failures.append(("radius_graph paths", kwargs))
+unsorted = {"sort": False, "format": "csr"}
+ok = same_graph(through(unsorted), through(unsorted, one_pass_bytes=0))
+print(f"radius_graph unsorted: one pass identical to two passes {ok} ({time.time() - start:.0f} s)")
+record("radius_graph unsorted one pass = two passes", ok)
+if not ok:
+    failures.append(("radius_graph unsorted paths",))
 
 lists_module.LIST_BLOCK = DEFAULT_LIST_BLOCK
 fused, edges = gradients("fused"), gradients("compact")

@@ -85,6 +85,9 @@ INTERPRETED = ([f"forward {name}" for name in CASES] + [f"lists {d}D periodic={p
                + [f"radius_graph {k} limit={n}" for k, n in (([], 1024), (["half"], 1024), (["box"], 1024),
                                                              (["box", "half"], 1024), (["loop"], 1024), (["sort"], 1024),
                                                              ([], 8))]
+               + [f"radius_graph paths {sorted(k)}" for k in (["format"], ["format", "half", "index_dtype", "loop"],
+                                                              ["index_dtype"])]
+               + ["radius_graph unsorted one pass = two passes"]
                + [f"gradient {k}" for k in ("Separate__strength", "Cohere__strength", "Collide__radius")])
 
 

@@ -195,6 +195,13 @@ def test_radius_graph_equals_brute_force(c):
     unsorted = radius_graph(pos, radius, batch, box=box, half=True, sort=False)
     assert edge_set(unsorted) == edge_set(half)
     assert torch.equal(unsorted, radius_graph(pos, radius, batch, box=box, half=True, sort=False))
+    csr = radius_graph(pos, radius, batch, box=box, format="csr")
+    assert csr.rowptr.shape == (c["n"] + 1,) and csr.col.dtype == torch.int64
+    assert torch.equal(csr.to_edge_index("target_to_source"), ref)
+    half32 = radius_graph(pos, radius, batch, box=box, half=True, format="csr", index_dtype=torch.int32)
+    assert half32.rowptr.dtype == half32.col.dtype == torch.int32
+    assert torch.equal(half32.to_edge_index("target_to_source").long(), ref[:, ref[0] < ref[1]])
+    assert torch.equal(radius_graph(pos, radius, batch, box=box, index_dtype=torch.int32).long(), pyg)
 
 
 @given(cloud)
@@ -259,6 +266,10 @@ def test_radius_graph_bad_input_errors_name_the_argument():
         radius_graph(pos, 0.1, box=[1.0, -1.0, 1.0])
     with pytest.raises(ValueError, match="radius.*half the periodic"):
         radius_graph(pos, 0.6, box=[1.0, 1.0, 1.0])
+    with pytest.raises(ValueError, match="format: expected 'coo'"):
+        radius_graph(pos, 0.1, format="dense")
+    with pytest.raises(ValueError, match="index_dtype: expected torch.int32 or torch.int64"):
+        radius_graph(pos, 0.1, index_dtype=torch.int16)
 
 
 # ----------------------------------------------------------------------------- fixed-width lists

@@ -11,10 +11,11 @@ from .neighbors import (
     estimate_capacity,
     find_neighbors,
 )
-from .radius_graph import radius_graph
+from .radius_graph import CSRGraph, radius_graph
 
 __all__ = [
     "CELL_MARGIN",
+    "CSRGraph",
     "CellTable",
     "Grid",
     "NeighborCapacity",

@@ -6,14 +6,15 @@ differs on purpose: ``max_num_neighbors=None`` keeps every neighbor (exact), whe
 silently keeps at most 32; for its behaviour take :func:`rdpe_torch.compat.radius_graph`, whose
 default cap is 32. A cap here keeps a named choice (``strategy``: the nearest, or rdpe's first
 candidates), not an implementation-defined subset. Further keyword-only options: periodic
-boxes, half lists, unsorted output; an unsorted ``batch`` is fine; the output is deterministic.
+boxes, half lists, unsorted output, int32 indices and a CSR form (:class:`CSRGraph`); an unsorted
+``batch`` is fine; the output is deterministic.
 """
 
 from __future__ import annotations
 
 import math
 import numbers
-from typing import Literal, Sequence
+from typing import Literal, NamedTuple, Sequence
 
 import torch
 from torch import Tensor
@@ -22,6 +23,31 @@ from .cells import SpatialHash
 from .grid import Grid
 from .neighbors import DEFAULT_CHUNK, Strategy, capped_pairs, check_cap
 from .pairs import cell_table, pair_list
+
+
+class CSRGraph(NamedTuple):
+    """A neighbor graph in compressed sparse rows: the neighbors of point ``i`` are
+    ``col[rowptr[i]:rowptr[i + 1]]`` (PyG's and torch-sparse's ``rowptr``/``col`` naming).
+
+    Attributes:
+        rowptr: ``[N + 1]`` offsets into ``col``, ``rowptr[0] = 0``, ``rowptr[N] = E``.
+        col: ``[E]`` neighbor indices, row by row (ascending within a row where sorted).
+    """
+
+    rowptr: Tensor
+    col: Tensor
+
+    def degree(self) -> Tensor:
+        """``[N]`` neighbors per point."""
+        return self.rowptr[1:] - self.rowptr[:-1]
+
+    def to_edge_index(self, flow: Literal["source_to_target", "target_to_source"] = "source_to_target") -> Tensor:
+        """The ``[2, E]`` edge index of the same graph (row 1 the centers for ``"source_to_target"``,
+        as :func:`radius_graph` gives it), in the dtype of ``col``."""
+        centers = torch.repeat_interleave(torch.arange(self.rowptr.shape[0] - 1, device=self.col.device,
+                                                       dtype=self.col.dtype), self.degree(),
+                                          output_size=self.col.shape[0])
+        return torch.stack([self.col, centers] if flow == "source_to_target" else [centers, self.col])
 
 
 def lexicographic_order(first: Tensor, second: Tensor, n: int) -> Tensor:
@@ -77,6 +103,13 @@ def _check_points(pos: Tensor, batch: Tensor | None, batch_size: int | None) -> 
     return found if batch_size is None else batch_size
 
 
+def _check_format(format: str, index_dtype: torch.dtype) -> None:
+    if format not in ("coo", "csr"):
+        raise ValueError(f"format: expected 'coo' (a [2, E] edge index) or 'csr' (a CSRGraph), got {format!r}")
+    if index_dtype not in (torch.int32, torch.int64):
+        raise ValueError(f"index_dtype: expected torch.int32 or torch.int64, got {index_dtype!r}")
+
+
 def _check_options(r, loop, max_num_neighbors, flow, num_workers, batch_size, strategy, half, chunk_size) -> float:
     if isinstance(r, Tensor) and r.numel() == 1:
         r = float(r)
@@ -113,7 +146,9 @@ def radius_graph(
     half: bool = False,
     sort: bool = True,
     chunk_size: int = DEFAULT_CHUNK,
-) -> Tensor:
+    format: Literal["coo", "csr"] = "coo",
+    index_dtype: torch.dtype = torch.int64,
+) -> Tensor | CSRGraph:
     """Edges between points closer than ``r``, as a PyG ``edge_index``.
 
     Args:
@@ -139,15 +174,29 @@ def radius_graph(
         sort: sort edges by center, then neighbor (by ``i`` then ``j`` when ``half``). Without it
             the order is still deterministic (cell order).
         chunk_size: candidates processed at a time (bounds temporary memory).
+        format: ``"coo"`` (default) the ``[2, E]`` edge index; ``"csr"`` a :class:`CSRGraph`,
+            row ``i`` holding the neighbors of center ``i`` (``flow`` then has no meaning; with
+            ``half`` row ``i`` holds the ``j > i``), sorted within rows with ``sort``. On CUDA the
+            list kernel writes CSR directly, so this form skips building the centers' row.
+        index_dtype: ``torch.int64`` (default) or ``torch.int32`` (half the bytes written; for
+            consumers that take it). int32 needs ``N`` and ``E`` below ``2**31``.
 
     Returns:
-        ``[2, E]`` int64 ``edge_index`` on the device of ``x``.
+        ``[2, E]`` ``edge_index`` of ``index_dtype`` on the device of ``x``, or a :class:`CSRGraph`.
     """
     from ..threads import applied  # noqa: PLC0415  (the thread policy, for the CPU)
 
     with applied(x.shape[0] if isinstance(x, Tensor) and x.dim() >= 1 else 0, x.device if isinstance(x, Tensor) else "cpu"):
-        return _radius_graph(x, r, batch, loop, max_num_neighbors, flow, num_workers, batch_size, box, strategy, half,
-                             sort, chunk_size)
+        _check_format(format, index_dtype)
+        out = _radius_graph(x, r, batch, loop, max_num_neighbors, flow, num_workers, batch_size, box, strategy, half,
+                            sort, chunk_size, format, index_dtype)
+        if isinstance(out, CSRGraph):
+            return out
+        if out.dtype != index_dtype:
+            if out.shape[1] and int(out.shape[1]) >= 2**31:
+                raise ValueError(f"index_dtype: {out.shape[1]:,} edges do not fit int32 offsets; take torch.int64")
+            out = out.to(index_dtype)
+        return out
 
 
 def _compiled_lists(table, x: Tensor, r: float, half: bool, loop: bool, sort: bool,
@@ -169,9 +218,27 @@ def _compiled_lists(table, x: Tensor, r: float, half: bool, loop: bool, sort: bo
     return None, found.center, found.other, loop
 
 
+def _csr(centers: Tensor, neighbors: Tensor, n: int, grouped: bool, index_dtype: torch.dtype) -> CSRGraph:
+    """The CSR form of pairs ``(centers, neighbors)``; ``grouped``: already grouped by center ascending."""
+    if not grouped:
+        by = torch.sort(centers.to(torch.int32) if n < 2**31 else centers, stable=True).indices
+        centers, neighbors = centers.index_select(0, by), neighbors.index_select(0, by)
+    rowptr = torch.zeros(n + 1, dtype=torch.int64, device=centers.device)
+    torch.cumsum(torch.bincount(centers, minlength=n), 0, out=rowptr[1:])
+    return _typed_csr(rowptr, neighbors, index_dtype)
+
+
+def _typed_csr(rowptr: Tensor, col: Tensor, index_dtype: torch.dtype) -> CSRGraph:
+    if index_dtype == torch.int32 and col.shape[0] >= 2**31:
+        raise ValueError(f"index_dtype: {col.shape[0]:,} edges do not fit int32 offsets; take torch.int64")
+    return CSRGraph(rowptr.to(index_dtype), col.to(index_dtype))
+
+
 def _radius_graph(x, r, batch, loop, max_num_neighbors, flow, num_workers, batch_size, box, strategy, half, sort,
-                  chunk_size) -> Tensor:
+                  chunk_size, format, index_dtype) -> Tensor | CSRGraph:
     num_worlds = _check_points(x, batch, batch_size)
+    if index_dtype == torch.int32 and x.shape[0] >= 2**31:
+        raise ValueError(f"index_dtype: {x.shape[0]:,} points do not fit int32; take torch.int64")
     r = _check_options(r, loop, max_num_neighbors, flow, num_workers, batch_size, strategy, half, chunk_size)
     if isinstance(box, (int, float)) and not isinstance(box, bool):
         box = [float(box)] * x.shape[1]
@@ -188,17 +255,24 @@ def _radius_graph(x, r, batch, loop, max_num_neighbors, flow, num_workers, batch
         from .triton_neighbors import pairs_triton  # noqa: PLC0415
 
         table = SpatialHash(grid, num_worlds).build(x, world=world)
-        i, j = pairs_triton(table, x, r, half=half and grid.half_shell_ok, sort=sort)
-        if half and not grid.half_shell_ok:
+        kernel_half = half and grid.half_shell_ok
+        counts, j = pairs_triton(table, x, r, half=kernel_half, sort=sort,
+                                 dtype=index_dtype if not half or kernel_half else torch.int64)
+        if format == "csr" and not loop and (kernel_half or not half):
+            rowptr = torch.zeros(n + 1, dtype=torch.int64, device=device)
+            torch.cumsum(counts, 0, out=rowptr[1:])
+            return _typed_csr(rowptr, j, index_dtype)
+        i = torch.repeat_interleave(torch.arange(n, device=device, dtype=j.dtype), counts, output_size=j.shape[0])
+        if half and not kernel_half:
             keep = i < j
             i, j = i[keep], j[keep]
         sort = sort and loop  # rows come sorted from the kernel; only self loops still need placing
     elif (table := cell_table(x, grid, world, num_worlds)) is not None:
         # the compiled CPU loop over the Morton cell table: rows come sorted, self loops in place
-        center_row = 0 if half or flow == "target_to_source" else 1
-        edges, i, j, loop = _compiled_lists(table, x, r, half, loop, sort, center_row)
+        center_row = 0 if half or flow == "target_to_source" or format == "csr" else 1
+        edges, i, j, loop = _compiled_lists(table, x, r, half, loop, sort or format == "csr", center_row)
         if edges is not None:
-            return edges
+            return _csr(edges[0], edges[1], n, True, index_dtype) if format == "csr" else edges
     else:
         use_half = half and grid.half_shell_ok
         symmetric = sort and not use_half and not loop and n < 2**31
@@ -220,11 +294,15 @@ def _radius_graph(x, r, batch, loop, max_num_neighbors, flow, num_workers, batch
             keep = i < j
             i, j = i[keep], j[keep]
     if loop:
-        self_loops = torch.arange(n, device=device)
+        self_loops = torch.arange(n, device=device, dtype=i.dtype)
         i, j = torch.cat([i, self_loops]), torch.cat([j, self_loops])
+    if format == "csr" and not sort:
+        return _csr(i.to(torch.int64), j, n, False, index_dtype)
     if sort and i.numel():
         perm = lexicographic_order(i, j, n)
         i, j = i.index_select(0, perm), j.index_select(0, perm)
+    if format == "csr":
+        return _csr(i.to(torch.int64), j, n, True, index_dtype)
     if half or flow == "target_to_source":
         return torch.stack([i, j])
     return torch.stack([j, i])

@@ -15,6 +15,7 @@ Supported: dense cell tables, float32/float64, open and periodic axes, no cap or
 from __future__ import annotations
 
 import hashlib
+import math
 from dataclasses import dataclass
 
 import torch
@@ -86,7 +87,7 @@ def neighbor_lists(
     nx, ny, nz, num_cells,
     lx, ly, lz,  # periodic lengths (0 on open axes)
     PX: tl.constexpr, PY: tl.constexpr, PZ: tl.constexpr, DIM: tl.constexpr, BLOCK: tl.constexpr,
-    TILE: tl.constexpr, NUM_OFFSETS: tl.constexpr, CSR: tl.constexpr, HALF: tl.constexpr,
+    TILE: tl.constexpr, NUM_OFFSETS: tl.constexpr, CSR: tl.constexpr, HALF: tl.constexpr, MASK: tl.constexpr,
 ):
     pid = tl.program_id(0)
     q = pid * BLOCK + tl.arange(0, BLOCK)
@@ -143,28 +144,37 @@ def neighbor_lists(
                 tl.store(out_index_ptr + base_b + slot, neighbor, mask=put)
             else:
                 tl.store(out_index_ptr + row_b.to(tl.int64) * width + slot, neighbor, mask=put)
-                tl.store(out_mask_ptr + row_b.to(tl.int64) * width + slot, 1, mask=put)
+                if MASK:
+                    tl.store(out_mask_ptr + row_b.to(tl.int64) * width + slot, 1, mask=put)
             count += tl.sum(hit.to(tl.int32), axis=1)
             t0 += TILE
     tl.store(out_count_ptr + row, count, mask=valid)
 
 
 @triton.jit
-def sort_rows(values_ptr, row_start_ptr, counts_ptr, num_rows, ROWS: tl.constexpr, K: tl.constexpr):
+def copy_rows(src_ptr, src_start_ptr, dst_ptr, dst_start_ptr, counts_ptr, num_rows, src_width,
+              ROWS: tl.constexpr, K: tl.constexpr, STRIDED: tl.constexpr, SORT: tl.constexpr, BIG: tl.constexpr):
+    # rows of counts[r] values from src (row r at r * src_width if STRIDED, else at src_start[r]) to
+    # dst_start[r] in dst, each row sorted ascending with SORT; src may be dst (in place)
     r = tl.program_id(0) * ROWS + tl.arange(0, ROWS)
     ok = r < num_rows
-    start = tl.load(row_start_ptr + r, mask=ok, other=0)
+    if STRIDED:
+        start = r.to(tl.int64) * src_width
+    else:
+        start = tl.load(src_start_ptr + r, mask=ok, other=0)
+    dst_start = tl.load(dst_start_ptr + r, mask=ok, other=0)
     count = tl.load(counts_ptr + r, mask=ok, other=0)
     k = tl.arange(0, K)
     inside = (k[None, :] < count[:, None]) & ok[:, None]
-    where = values_ptr + start[:, None] + k[None, :]
-    v = tl.load(where, mask=inside, other=9223372036854775807)
-    tl.store(where, tl.sort(v, 1), mask=inside)
+    v = tl.load(src_ptr + start[:, None] + k[None, :], mask=inside, other=BIG)
+    if SORT:
+        v = tl.sort(v, 1)
+    tl.store(dst_ptr + dst_start[:, None] + k[None, :], v, mask=inside)
 """
 
 
 def _list_kernels(function: str = "neighbor_lists"):
-    """A kernel of the list module (``neighbor_lists`` or ``sort_rows``), its minimum image generated
+    """A kernel of the list module (``neighbor_lists`` or ``copy_rows``), its minimum image generated
     from :func:`~rdpe_torch.spatial.geometry.minimum_image`."""
     from ..expr.triton import compile_source  # noqa: PLC0415
     from .geometry import minimum_image_code  # noqa: PLC0415
@@ -230,11 +240,16 @@ def kernel_inputs(table, pos: Tensor) -> KernelInputs:
 LIST_BLOCK, LIST_TILE = 64, 8
 """Particles per program and candidates per inner step of the list kernel."""
 SORT_ROWS_LIMIT = 1024
-"""The longest neighbor row sorted in registers; longer rows take a global sort."""
+"""The longest neighbor row sorted (or copied) in registers; longer rows take a global sort, and a
+one-pass list whose rows may be longer takes the two-pass path."""
+ONE_PASS_BYTES = 2**31
+"""The largest padded ``[M, K]`` buffer of a one-pass list (bytes); a larger guess takes two passes."""
+_last_longest: dict[tuple, int] = {}
+"""The longest row a list of the same shape had last time (the next call's one-pass width)."""
 
 
 def _launch(table, pos: Tensor, k: KernelInputs, radius: float, outputs: tuple, row_start, width: int,
-            max_first: int | None, csr: bool, half: bool, block: int | None) -> None:
+            max_first: int | None, csr: bool, half: bool, block: int | None, mask: bool = True) -> None:
     block = block or LIST_BLOCK
     grid = table.grid
     num = table.num_particles
@@ -250,7 +265,7 @@ def _launch(table, pos: Tensor, k: KernelInputs, radius: float, outputs: tuple, 
         *k.shape, grid.num_cells,
         *(float(v) for v in k.lengths),
         PX=k.periodic[0], PY=k.periodic[1], PZ=k.periodic[2], DIM=grid.dim, BLOCK=block, TILE=LIST_TILE,
-        NUM_OFFSETS=k.offsets.shape[0], CSR=csr, HALF=half,
+        NUM_OFFSETS=k.offsets.shape[0], CSR=csr, HALF=half, MASK=mask,
     )
 
 
@@ -267,32 +282,83 @@ def neighbors_triton(table, pos: Tensor, radius: float, width: int, max_first: i
     return index, mask, found
 
 
-def pairs_triton(table, pos: Tensor, radius: float, half: bool, sort: bool = False,
-                 block: int | None = None) -> tuple[Tensor, Tensor]:
-    """Every pair within ``radius`` as flat ``(first, second)`` indices, grouped by ``first``
-    ascending (CSR order; a half list keeps ``first < second``); with ``sort`` each particle's
-    neighbors ascend too. Two passes of the list kernel: one counts each particle's neighbors, the
-    other writes them straight into their slots of one ``[E]`` array (one host synchronization,
-    for E); rows are sorted in registers by a third small kernel."""
+def expected_degree(table, radius: float, half: bool) -> float:
+    """The mean number of neighbors per particle if the particles filled the table's grid uniformly
+    (particles per cell times the ball's volume in cells; half of it for a half list)."""
+    grid = table.grid
+    per_cell = table.num_particles / max(1, table.num_worlds * grid.num_cells)
+    cell_volume = math.prod(grid.cell_size)
+    ball = math.pi * radius**2 if grid.dim == 2 else 4.0 / 3.0 * math.pi * radius**3
+    return per_cell * ball / cell_volume / (2 if half else 1)
+
+
+def _row_width(table, radius: float, half: bool, key: tuple) -> int:
+    """The padded row length of a one-pass list: the longest row of the last list of this shape, else
+    the uniform expectation with room for Poisson fluctuations; a multiple of 8."""
+    if key in _last_longest:
+        longest = _last_longest[key]
+    else:
+        mean = expected_degree(table, radius, half)
+        longest = 1.25 * mean + 4.0 * math.sqrt(mean) + 8.0
+    return max(8, -(-int(math.ceil(longest)) // 8) * 8)
+
+
+def _copy_rows(src: Tensor, src_start: Tensor | None, width: int, dst: Tensor, dst_start: Tensor, counts: Tensor,
+               longest: int, sort: bool) -> None:
+    """Rows of ``counts`` values from ``src`` (padded rows of ``width`` if ``src_start`` is None) to
+    ``dst`` at ``dst_start``, each sorted with ``sort``; rows of at most ``SORT_ROWS_LIMIT``."""
+    num = counts.shape[0]
+    k = max(16, 1 << (max(1, longest) - 1).bit_length())
+    rows = max(1, 2048 // k)
+    big = torch.iinfo(dst.dtype).max
+    _list_kernels("copy_rows")[(triton.cdiv(num, rows),)](
+        src, dst_start if src_start is None else src_start, dst, dst_start, counts, num, width,
+        ROWS=rows, K=k, STRIDED=src_start is None, SORT=sort, BIG=big)
+
+
+def pairs_triton(table, pos: Tensor, radius: float, half: bool, sort: bool = False, block: int | None = None,
+                 dtype: torch.dtype = torch.int64) -> tuple[Tensor, Tensor]:
+    """Every pair within ``radius`` in CSR form: ``(counts [M] int64, second [E] dtype)``, the
+    neighbors of particle 0 first, then of particle 1, ... (a half list keeps ``first < second``);
+    with ``sort`` each particle's neighbors ascend, else they come in cell order.
+
+    One pass of the list kernel writes each particle's neighbors into a padded ``[M, K]`` buffer
+    (K: the longest row of the last list of this shape, else a guess from the density) and counts
+    them all; one host synchronization reads the total and the longest row; a copy kernel compacts
+    the rows (sorting them in registers). Where a row overflowed K, the counts are exact anyway, and
+    a second pass writes every row straight into its CSR slots (the two-pass path, also taken where
+    the padded buffer would be too large): both paths give the same lists."""
     num = table.num_particles
     device = pos.device
     k = kernel_inputs(table, pos)
     found = torch.zeros(num, dtype=torch.int32, device=device)
     nothing = torch.zeros(1, dtype=torch.int64, device=device)
-    _launch(table, pos, k, radius, (nothing, nothing, found), found, 0, None, False, half, block)
+    key = (num, table.num_worlds, tuple(table.grid.shape), float(radius), half, str(device))
+    width = _row_width(table, radius, half, key)
+    one_pass = width <= SORT_ROWS_LIMIT and num * width * dtype.itemsize <= ONE_PASS_BYTES
+    padded = torch.empty(num, width, dtype=dtype, device=device) if one_pass else nothing
+    _launch(table, pos, k, radius, (padded, nothing, found), found, width if one_pass else 0, None, False, half,
+            block, mask=False)
     counts = found.to(torch.int64)
     row_start = torch.cumsum(counts, 0) - counts
     total, longest = (torch.stack([counts.sum(), counts.max()]).tolist() if num else (0, 0))
-    second = torch.empty(total, dtype=torch.int64, device=device)
+    _last_longest[key] = int(longest)
+    if len(_last_longest) > 64:
+        _last_longest.pop(next(iter(_last_longest)))
+    second = torch.empty(total, dtype=dtype, device=device)
+    if not total:
+        return counts, second
+    if one_pass and longest <= width:
+        _copy_rows(padded, None, width, second, row_start, found, longest, sort)
+        return counts, second
+    del padded
     again = torch.zeros(num, dtype=torch.int32, device=device)
-    if total:
-        _launch(table, pos, k, radius, (second, nothing, again), row_start, 2**31 - 1, None, True, half, block)
-    first = torch.repeat_interleave(torch.arange(num, device=device), counts, output_size=total)
-    if sort and total:
-        width = max(16, 1 << (int(longest) - 1).bit_length())
-        if width <= SORT_ROWS_LIMIT:
-            rows = max(1, 2048 // width)
-            _list_kernels("sort_rows")[(triton.cdiv(num, rows),)](second, row_start, counts, num, ROWS=rows, K=width)
+    _launch(table, pos, k, radius, (second, nothing, again), row_start, 2**31 - 1, None, True, half, block,
+            mask=False)
+    if sort:
+        if longest <= SORT_ROWS_LIMIT:
+            _copy_rows(second, row_start, 0, second, row_start, found, longest, True)
         else:  # rows too long for registers: one global sort of (first, second)
-            second = second[torch.sort(first * num + second).indices]
-    return first, second
+            first = torch.repeat_interleave(torch.arange(num, device=device), counts, output_size=total)
+            second = second[torch.sort(first * num + second.to(torch.int64)).indices]
+    return counts, second
