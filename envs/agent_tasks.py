@@ -58,6 +58,10 @@ class AgentTask(Task):
         super().check()
         if self.num_particles < 1:
             raise ValueError(f"num_particles: a multi-agent task needs at least 1 agent, got {self.num_particles}")
+        members = sorted(i for m in self.groups().values() for i in m)
+        if members != list(range(self.num_agents)):
+            raise ValueError(f"groups: expected every agent 0..{self.num_agents - 1} in exactly one group, got "
+                             f"{self.groups()}")
 
     @property
     def num_agents(self) -> int:
@@ -66,6 +70,39 @@ class AgentTask(Task):
     @property
     def action_shape(self) -> tuple[int, ...]:
         return (self.num_agents, self.action_size)
+
+    # ------------------------------------------------------------------ teams (see rdpe_envs.agent_groups)
+    def groups(self) -> dict[str, list[int]]:
+        """The teams: group name -> its agents' indices (into the agent axis M, in order). Default:
+        one group ``"agents"`` of every agent. A task of several teams overrides this and
+        :meth:`group_observation_bounds`; its observation ``[B, M, O]`` is then padded: agent i of
+        group g fills the first ``O_g`` entries (its own observation), zeros the rest."""
+        return {"agents": list(range(self.num_agents))}
+
+    def agent_names(self) -> list[str]:
+        """One name per agent, in agent order: ``agent_i`` for the one default group, else
+        ``<group>_<j>`` (j: the index within its group), the names torchrl's ``VmasEnv`` groups by."""
+        groups = self.groups()
+        if list(groups) == ["agents"]:
+            return [f"agent_{i}" for i in range(self.num_agents)]
+        names = [""] * self.num_agents
+        for group, members in groups.items():
+            for j, i in enumerate(members):
+                names[i] = f"{group}_{j}"
+        return names
+
+    def group_observation_bounds(self, group: str) -> tuple[list[float], list[float]]:
+        """Bounds of the observation of ``group``'s agents (the first ``O_g`` entries of theirs)."""
+        if group not in self.groups():
+            raise KeyError(f"group: {type(self).__name__} has groups {list(self.groups())}, got {group!r}")
+        return self.observation_bounds()
+
+    @property
+    def has_agent_done(self) -> bool:
+        """Agents finish one by one (the task state's ``"agent_done"`` ``[B, M]`` bool): a finished
+        agent gets reward 0 and its actions are ignored; the world terminates once all are done.
+        Default False: the team's episode ends together."""
+        return False
 
     # ------------------------------------------------------------------ shared pieces
     def agent_rules(self) -> list:
@@ -405,6 +442,10 @@ class Centralized(Task):
     def __init__(self, agents: AgentTask) -> None:
         if not isinstance(agents, AgentTask):
             raise TypeError(f"agents: expected an AgentTask, got {type(agents).__name__}")
+        teams = {g: len(agents.group_observation_bounds(g)[0]) for g in agents.groups()}
+        if len(set(teams.values())) > 1:
+            raise ValueError(f"agents: {type(agents).__name__}'s teams observe different lengths ({teams}); one "
+                             "controller's observation cannot hold them: use AgentTorchRLEnv or ParticleParallelEnv")
         self.agents = agents
         self.num_particles, self.dim = agents.num_particles, agents.dim
         self.max_episode_steps, self.sim_steps = agents.max_episode_steps, agents.sim_steps

@@ -31,8 +31,9 @@ does not know these tasks.
 What BenchMARL reads (``env`` being the env BenchMARL built, transforms around
 ``AgentTorchRLEnv``):
 
-* ``group_map``: ``{"agents": ["agent_0", ...]}`` (``group_map=MarlGroupMapType.ONE_GROUP_PER_AGENT``
-  in ``config`` gives one group per agent).
+* ``group_map``: ``{"agents": ["agent_0", ...]}``, or one group per team for a task of several
+  (``VmasTag``: ``{"adversary": [...], "agent": [...]}``, as BenchMARL's VMAS ``simple_tag``);
+  ``group_map=MarlGroupMapType.ONE_GROUP_PER_AGENT`` in ``config`` gives one group per agent.
 * ``observation_spec``: ``(group, "observation")`` ``[M, O]`` per group, bounded; ``action_spec``:
   ``(group, "action")`` ``[M, A]`` in [-1, 1], or with discrete actions (BenchMARL's
   ``prefer_continuous_actions=False`` or a discrete-only algorithm) one categorical choice of
@@ -208,6 +209,7 @@ class RdpeTask(Task):
     VMAS_GIVE_WAY = None
     VMAS_SAMPLING = None
     VMAS_DISCOVERY = None
+    VMAS_TAG = None
 
     @staticmethod
     def associated_class():

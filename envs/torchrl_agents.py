@@ -1,11 +1,18 @@
 """A TorchRL ``EnvBase`` for the multi-agent tasks, with TorchRL's multi-agent key convention.
 
-Agents are grouped as in ``torchrl.envs.utils.MarlGroupMapType``: ``ALL_IN_ONE_GROUP`` (default,
-one group ``"agents"``: keys ``("agents", "observation")`` ``[B, M, O]``, ``("agents", "action")``
-``[B, M, A]``, ``("agents", "reward")`` ``[B, M, 1]``) or ``ONE_GROUP_PER_AGENT`` (groups
-``"agent_0"`` ... with ``[B, O]``, ``[B, A]``, ``[B, 1]``). ``done``, ``terminated`` and
-``truncated`` ``[B, 1]`` are at the root (the team's episode ends together), as in TorchRL's VMAS
-env; the task's metrics are under ``"info"``. ``group_map`` holds the agent names per group.
+Agents are grouped by default as the task's teams (``task.groups()``), as TorchRL's ``VmasEnv``
+groups VMAS's agents by their name's prefix: one group ``"agents"`` for the one-team tasks (keys
+``("agents", "observation")`` ``[B, M, O]``, ``("agents", "action")`` ``[B, M, A]``,
+``("agents", "reward")`` ``[B, M, 1]``, the same as ``MarlGroupMapType.ALL_IN_ONE_GROUP``), and
+one group per team for a task of several (``VmasTag``: ``("adversary", "observation")``
+``[B, 3, 16]``, ``("agent", "observation")`` ``[B, 1, 14]``). ``ONE_GROUP_PER_AGENT`` gives groups
+named by the agents (``"agent_0"`` ..., ``[B, O_i]``, ``[B, A]``, ``[B, 1]``); a dict maps group
+names to agent names (a group's agents must observe the same length). ``done``, ``terminated``
+and ``truncated`` ``[B, 1]`` are at the root, as in TorchRL's VMAS env; a task whose agents
+finish one by one (``task.has_agent_done``) also has them per group (``(group, "done")``
+``[B, M_g, 1]``; ``terminated``: the agent finished, ``truncated``: the world's time ran out
+before it did), as TorchRL's PettingZoo env; the root's ``terminated`` is every agent's. The
+task's metrics are under ``"info"``. ``group_map`` holds the agent names per group.
 ``n_agents``, ``agent_names`` and the ``unbatched_*_spec`` names are ``VmasEnv``'s, so TorchRL's
 MAPPO tutorial (``multiagent_ppo``) runs with this env in place of ``VmasEnv`` by changing the
 constructor only (``tests/test_env_marl.py`` runs it).
@@ -19,10 +26,11 @@ import torch
 from tensordict import TensorDict
 from torchrl.data import Bounded, Categorical, Composite, Unbounded
 from torchrl.envs import EnvBase
-from torchrl.envs.utils import MarlGroupMapType
+from torchrl.envs.utils import MarlGroupMapType, check_marl_grouping
 
 from rdpe_torch.scene import resolve_device
 
+from .agent_groups import agent_bounds, agent_done, agent_obs_sizes
 from .agent_tasks import AGENT_TASKS, AgentTask
 from .core import EnvCore
 from .discrete_actions import num_choices, to_continuous
@@ -49,7 +57,9 @@ class AgentTorchRLEnv(EnvBase):
         task: a name from ``rdpe_envs.AGENT_TASKS`` or ``rdpe_envs.vmas_like.VMAS_TASKS``, or an
             :class:`AgentTask`.
         num_envs: B. device, seed (None: fresh entropy), world_offset: as :class:`ParticleTorchRLEnv`.
-        group_map: ``MarlGroupMapType.ALL_IN_ONE_GROUP`` (default) or ``ONE_GROUP_PER_AGENT``.
+        group_map: None (default: the task's teams), ``MarlGroupMapType.ALL_IN_ONE_GROUP`` (one
+            group ``"agents"``; only where every agent observes the same length),
+            ``ONE_GROUP_PER_AGENT``, or a dict of group name -> agent names.
         render_size: pixels per side of :meth:`render`.
         discrete_actions: one categorical action per agent of ``3^A`` choices (int64, shape
             ``[B, M]`` in the one group), VMAS's ``continuous_actions=False``
@@ -59,7 +69,7 @@ class AgentTorchRLEnv(EnvBase):
 
     def __init__(self, task: str | AgentTask = "Flocking", num_envs: int = 1, *, device: str | torch.device = "cpu",
                  seed: int | None = None, world_offset: int = 0,
-                 group_map: MarlGroupMapType = MarlGroupMapType.ALL_IN_ONE_GROUP, render_size: int = 256,
+                 group_map: MarlGroupMapType | dict[str, list[str]] | None = None, render_size: int = 256,
                  discrete_actions: bool = False, **task_kwargs: Any) -> None:
         task = make_agent_task(task, task_kwargs)
         device = resolve_device(device)
@@ -69,21 +79,24 @@ class AgentTorchRLEnv(EnvBase):
         self.discrete_actions = bool(discrete_actions)
         self.core = EnvCore(task, num_envs, device, seed, world_offset=world_offset)
         self._seed = None
-        m, b = task.num_agents, num_envs
-        names = [f"agent_{i}" for i in range(m)]
-        if not isinstance(group_map, MarlGroupMapType):
-            raise ValueError(f"group_map: expected a MarlGroupMapType, got {group_map!r}")
-        self.group_map = group_map.get_group_map(names)
+        b = num_envs
+        names = task.agent_names()
+        self.group_map = _group_map(task, names, group_map)
+        self._lead_agents = group_map != MarlGroupMapType.ONE_GROUP_PER_AGENT
         self._groups = {g: [names.index(a) for a in agents] for g, agents in self.group_map.items()}
-        low = torch.tensor(task.observation_bounds()[0], device=device)
-        high = torch.tensor(task.observation_bounds()[1], device=device)
-        obs, act, rew = {}, {}, {}
+        sizes, bounds = agent_obs_sizes(task), agent_bounds(task)
+        self._obs_sizes = {}
+        obs, act, rew, flags = {}, {}, {}, {}
         for group, members in self._groups.items():
-            lead = (b, len(members)) if group_map == MarlGroupMapType.ALL_IN_ONE_GROUP else (b,)
-            o = task.observation_size
+            lead = (b, len(members)) if self._lead_agents else (b,)
+            o = self._obs_sizes[group] = sizes[members[0]]
+            low = torch.tensor([bounds[i][0] for i in members], device=device).amin(0)
+            high = torch.tensor([bounds[i][1] for i in members], device=device).amax(0)
             obs[group] = Composite(observation=Bounded(low=low.expand(*lead, o), high=high.expand(*lead, o),
                                                        shape=(*lead, o), dtype=torch.float32, device=device),
                                    shape=lead, device=device)
+            flags[group] = Composite(**{k: Categorical(2, shape=(*lead, 1), dtype=torch.bool, device=device)
+                                        for k in ("done", "terminated", "truncated")}, shape=lead, device=device)
             if self.discrete_actions:
                 action = Categorical(num_choices(task.action_size), shape=lead, dtype=torch.int64, device=device)
             else:
@@ -92,12 +105,13 @@ class AgentTorchRLEnv(EnvBase):
             act[group] = Composite(action=action, shape=lead, device=device)
             rew[group] = Composite(reward=Unbounded(shape=(*lead, 1), dtype=torch.float32, device=device),
                                    shape=lead, device=device)
-        self._lead_agents = group_map == MarlGroupMapType.ALL_IN_ONE_GROUP
         self.observation_spec = Composite(**obs, info=_info_spec(self.core, b, device), shape=(b,), device=device)
         self.action_spec = Composite(**act, shape=(b,), device=device)
         self.reward_spec = Composite(**rew, shape=(b,), device=device)
         flag = lambda: Categorical(2, shape=(b, 1), dtype=torch.bool, device=device)  # noqa: E731
-        self.done_spec = Composite(done=flag(), terminated=flag(), truncated=flag(), shape=(b,), device=device)
+        per_agent = flags if task.has_agent_done else {}
+        self.done_spec = Composite(done=flag(), terminated=flag(), truncated=flag(), **per_agent, shape=(b,),
+                                   device=device)
 
     @property
     def n_agents(self) -> int:
@@ -129,10 +143,12 @@ class AgentTorchRLEnv(EnvBase):
     def _set_seed(self, seed: int | None) -> None:
         self._seed = seed
 
-    def _split(self, values: torch.Tensor, key: str) -> dict:
+    def _split(self, values: torch.Tensor, key: str, obs: bool = False) -> dict:
         out = {}
         for group, members in self._groups.items():
             v = values[:, members] if self._lead_agents else values[:, members[0]]
+            if obs:  # the agents' own observations (a shorter team's are padded in the core's)
+                v = v[..., :self._obs_sizes[group]]
             lead = v.shape[:2] if self._lead_agents else v.shape[:1]
             out[group] = TensorDict({key: v}, batch_size=lead, device=self.device)
         return out
@@ -145,10 +161,15 @@ class AgentTorchRLEnv(EnvBase):
         mask = None if tensordict is None else tensordict.get("_reset", None)
         if mask is not None:
             mask = mask.reshape(self.batch_size)
-        seed, self._seed = self._seed, None
-        obs = self.core.reset(mask, seed=seed)
+        if mask is not None and self.task.has_agent_done and not bool(mask.any()):
+            obs = self.core.obs  # only agents finished (their group's "_reset"): the worlds go on
+        else:
+            seed, self._seed = self._seed, None
+            obs = self.core.reset(mask, seed=seed)
         zeros = torch.zeros(*self.batch_size, 1, dtype=torch.bool, device=self.device)
-        return TensorDict({**self._split(obs, "observation"), "info": self._info(), "done": zeros,
+        out = self._split(obs, "observation", obs=True)
+        self._add_agent_flags(out, torch.zeros_like(zeros[:, 0]))
+        return TensorDict({**out, "info": self._info(), "done": zeros,
                            "terminated": zeros.clone(), "truncated": zeros.clone()},
                           batch_size=self.batch_size, device=self.device)
 
@@ -161,14 +182,49 @@ class AgentTorchRLEnv(EnvBase):
                 a = to_continuous(a, self.task.action_size)
             action[:, members] = a if self._lead_agents else a[:, None]
         obs, reward, terminated, truncated = self.core.step(action)
-        out = self._split(obs, "observation")
+        out = self._split(obs, "observation", obs=True)
         for group, td in self._split(reward[..., None], "reward").items():
             out[group].update(td)
+        self._add_agent_flags(out, truncated)
         return TensorDict({**out, "info": self._info(), "done": (terminated | truncated)[:, None],
                            "terminated": terminated[:, None], "truncated": truncated[:, None]},
                           batch_size=self.batch_size, device=self.device)
+
+    def _add_agent_flags(self, out: dict, truncated: torch.Tensor) -> None:
+        """Per-group done flags of a task whose agents finish one by one (``truncated`` ``[B]``)."""
+        done = agent_done(self.core)
+        if done is None:
+            return
+        trunc = truncated[:, None] & ~done
+        for group, td in self._split(done[..., None], "terminated").items():
+            td.set("truncated", self._split(trunc[..., None], "truncated")[group]["truncated"])
+            td.set("done", td["terminated"] | td["truncated"])
+            out[group].update(td)
 
     def render(self, worlds=None):
         """``[B, H, W, 3]`` uint8 frames (numpy) of every world, or of the indices ``worlds``, task
         objects drawn; ``PixelRenderTransform`` and ``VideoRecorder`` store them per world."""
         return self.core.render(worlds, self.render_size).cpu().numpy()
+
+
+def _group_map(task: AgentTask, names: list[str], group_map) -> dict[str, list[str]]:
+    """The agent names per TorchRL group (see the module docstring); a group must hold one observation length."""
+    if group_map is None:
+        out = {g: [names[i] for i in members] for g, members in task.groups().items()}
+    elif isinstance(group_map, MarlGroupMapType):
+        out = group_map.get_group_map(names)
+    elif isinstance(group_map, dict):
+        out = {g: list(agents) for g, agents in group_map.items()}
+        try:
+            check_marl_grouping(out, names)
+        except Exception as err:
+            raise ValueError(f"group_map: expected every agent of {names} in exactly one group: {err}") from None
+    else:
+        raise ValueError(f"group_map: expected None, a MarlGroupMapType or a dict of agent names, got {group_map!r}")
+    sizes = agent_obs_sizes(task)
+    for group, agents in out.items():
+        lengths = {a: sizes[names.index(a)] for a in agents}
+        if len(set(lengths.values())) > 1:
+            raise ValueError(f"group_map: group {group!r} stacks agents whose observations differ in length "
+                             f"({lengths}); pass group_map=None (the task's teams) or ONE_GROUP_PER_AGENT")
+    return out

@@ -3,7 +3,7 @@ scenario of the same name, on the same initial state (VMAS's reset copied into o
 the same actions, step by step: observations, rewards and dones.
 
 Tolerance: VMAS computes in float32 and so do we, with the same operations in the same order
-(contact forces are even summed in VMAS's order). On the CPU eight of the ten scenarios agree
+(contact forces are even summed in VMAS's order). On the CPU nine of the eleven scenarios agree
 bitwise on these runs; give_way differs by a few float32 ulps (at most 1.4e-7 in an observation)
 because torch's vectorized kernels (log, exp) round differently for tensors of different sizes, and
 VMAS stacks fewer contact pairs than we do; sampling (at most 3e-7) because we evaluate the
@@ -47,6 +47,12 @@ def vmas_bodies(env, task) -> BodyState:
                      torch.stack([e.rot[:, 0] for e in es], 1), torch.stack([e.ang_vel[:, 0] for e in es], 1))
 
 
+def _stack_obs(obs: list[torch.Tensor]) -> torch.Tensor:
+    """VMAS's per-agent observations ``[B, O_i]`` as ours: ``[B, M, max O_i]``, zeros after each agent's own."""
+    n = max(o.shape[-1] for o in obs)
+    return torch.stack([torch.nn.functional.pad(o, (0, n - o.shape[-1])) for o in obs], 1)
+
+
 def _toward(rel: torch.Tensor) -> torch.Tensor:
     return rel / rel.norm(dim=-1, keepdim=True).clamp(min=1e-3)
 
@@ -75,6 +81,9 @@ CASES = {
                  lambda o, r, d: (o[..., 1].abs() > 0.2 - 0.16 - 4 / 600).sum()),  # pressed into the corridor walls
     "sampling": ("VmasSampling", {}, lambda o: torch.zeros(*o.shape[:-1], 2),
                  lambda o, r, d: (r > 0).sum() * (o[..., 16:] == 0).any()),  # cells paid, sampled cells seen
+    # two teams, observations of 16 (adversaries) and 14 (the good agent): adversaries toward the
+    # good agent, the good agent toward the third adversary; the event: a tag (adversaries paid)
+    "simple_tag": ("VmasTag", {}, lambda o: _toward(o[..., 12:14]), lambda o, r, d: (r > 0).sum()),
 }
 
 @dataclasses.dataclass
@@ -109,7 +118,7 @@ def compare(task, scenario: str, kwargs: dict, push, probe, seed: int = 0, world
     """Run VMAS's scenario and ``task`` side by side; returns the largest differences and the probe's count."""
     env = vmas.make_env(scenario, num_envs=worlds, device="cpu", continuous_actions=True, seed=seed, max_steps=None,
                         **kwargs)
-    first = torch.stack(env.reset(), 1)
+    first = _stack_obs(env.reset())
     if hasattr(task, "vmas_env"):
         task.vmas_env = env
     core = EnvCore(task, worlds, seed=seed)
@@ -123,7 +132,7 @@ def compare(task, scenario: str, kwargs: dict, push, probe, seed: int = 0, world
         action = (0.5 * noise + push(obs)).clamp(-1, 1)
         # VMAS takes the physical action (ours maps [-1, 1] onto [-u_range, u_range]: exact for u_range 0.5, 1)
         v_obs, v_rew, v_done, _ = env.step([action[:, i] * task.action_high[0] for i in range(m)])
-        obs = torch.stack(v_obs, 1)
+        obs = _stack_obs(v_obs)
         v_rew = torch.stack([r.reshape(worlds) for r in v_rew], 1)
         o, r, terminated, _ = core.step(action)
         worst["obs"] = max(worst["obs"], (obs - o).abs().max().item())
@@ -169,7 +178,10 @@ VARIANTS = [("navigation", {"n_agents": 3, "shared_rew": False, "agent_collision
             ("flocking", {"n_agents": 6, "n_obstacles": 3, "collision_reward": -1.0}),
             ("transport", {"n_agents": 3, "n_packages": 2, "package_mass": 5.0}),
             ("passage", {"shared_reward": True}),
-            ("sampling", {"n_agents": 2, "shared_rew": False, "n_gaussians": 2})]
+            ("sampling", {"n_agents": 2, "shared_rew": False, "n_gaussians": 2}),
+            ("simple_tag", {"num_adversaries": 2, "num_good_agents": 2, "num_landmarks": 3, "observe_same_team": False,
+                            "shape_agent_rew": True, "shape_adversary_rew": True, "agents_share_rew": True,
+                            "adversaries_share_rew": False, "bound": 0.8})]
 
 
 @pytest.mark.parametrize("scenario, kwargs", VARIANTS, ids=[v[0] for v in VARIANTS])

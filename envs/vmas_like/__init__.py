@@ -14,14 +14,15 @@ from .give_way import VmasGiveWay
 from .navigation import VmasNavigation
 from .passage import VmasPassage
 from .sampling import VmasSampling
+from .tag import VmasTag
 from .task import VmasTask, load_bodies
 from .transport import VmasTransport
 from .wheel import VmasWheel
 
 VMAS_TASKS = {cls.__name__: cls for cls in (VmasNavigation, VmasDispersion, VmasFlocking, VmasTransport, VmasWheel,
                                              VmasBalance, VmasPassage, VmasGiveWay, VmasSampling,
-                                             VmasDiscovery)}
+                                             VmasDiscovery, VmasTag)}
 """The VMAS scenarios by task name; ``VMAS_TASKS[name].vmas_scenario`` is VMAS's name."""
 
 __all__ = ["VMAS_TASKS", "VmasBalance", "VmasDiscovery", "VmasDispersion", "VmasFlocking", "VmasGiveWay",
-           "VmasNavigation", "VmasPassage", "VmasSampling", "VmasTask", "VmasTransport", "VmasWheel", "load_bodies"]
+           "VmasNavigation", "VmasPassage", "VmasSampling", "VmasTag", "VmasTask", "VmasTransport", "VmasWheel", "load_bodies"]

@@ -39,6 +39,13 @@ class VmasNavigation(VmasTask):
     Terminated when every agent is within 0.1 (its radius) of its goal; truncated after
     `max_episode_steps`.
 
+    With `per_agent_done=True` (not VMAS's; off by default) an agent is done once within 0.1 of
+    its goal: from the next step on it is held where it is (at rest; the others still bump into
+    it), its actions are ignored and its reward is 0, while its observation goes on; the world
+    terminates when every agent is done (or truncates). The front ends report the agents' own
+    flags (TorchRL: `("agents", "terminated")` `[B, M, 1]`; PettingZoo: per-agent
+    `terminations`, done agents leave `agents`).
+
     `info`: `distance` (mean to goal), `on_goal` (fraction within 0.05).
     """
 
@@ -50,6 +57,11 @@ class VmasNavigation(VmasTask):
     agent_collision_penalty: float = -1.0
     pos_shaping_factor: float = 1.0
     shared_rew: bool = True
+    per_agent_done: bool = False
+
+    @property
+    def has_agent_done(self) -> bool:
+        return self.per_agent_done
 
     def bodies(self):
         return ([agent(f"agent_{i}", radius=self.agent_radius) for i in range(self.n_agents)]
@@ -69,7 +81,10 @@ class VmasNavigation(VmasTask):
         pos = torch.cat([agents, goals], 1)
         zero = torch.zeros(num_worlds, 2 * n, device=device)
         s = BodyState(pos, torch.zeros_like(pos), zero, zero.clone())
-        return s, {"shaping": (agents - goals).norm(dim=-1) * self.pos_shaping_factor}
+        ts = {"shaping": (agents - goals).norm(dim=-1) * self.pos_shaping_factor}
+        if self.per_agent_done:
+            ts["agent_done"] = torch.zeros(num_worlds, n, dtype=torch.bool, device=device)
+        return s, ts
 
     def score(self, physics, s, ts, fresh, draw):
         n = self.n_agents
@@ -91,6 +106,11 @@ class VmasNavigation(VmasTask):
         reward = pos_rew + final + collision
         lidar = cast_rays(physics, s, range(n), range(n), self.n_lidar_rays, self.lidar_range)
         obs = torch.cat([agents, s.vel[:, :n], agents - goals, self.lidar_range - lidar], -1)
-        done = (distance < self.agent_radius).all(1)
+        arrived = distance < self.agent_radius
         metrics = {"distance": distance.mean(1), "on_goal": on_goal.float().mean(1)}
-        return obs, reward, done, {**ts, "shaping": shaping}, metrics
+        if not self.per_agent_done:
+            return obs, reward, arrived.all(1), {**ts, "shaping": shaping}, metrics
+        before = ts["agent_done"]  # held during this step: nothing more to earn or lose
+        finished = before | arrived
+        reward = torch.where(before, 0.0, reward)
+        return obs, reward, finished.all(1), {**ts, "shaping": shaping, "agent_done": finished}, metrics

@@ -49,6 +49,9 @@ class VmasStep(Rule):
     registered: ClassVar[bool] = False
     physics: Physics = None  # type: ignore[assignment]
     force: Input = None  # type: ignore[assignment]
+    held: Input | None = None
+    """Optional ``[B, E]`` input: bodies where it is nonzero keep their position and rotation and
+    come to rest (finished agents of a task with per-agent done; they still push the others)."""
 
     def requires(self) -> frozenset[str]:
         return frozenset({"rot", "ang_vel"})
@@ -57,6 +60,10 @@ class VmasStep(Rule):
         start = ctx.state
         s = BodyState(start.pos, start.vel, start.get("rot"), start.get("ang_vel"))
         new = self.physics.step(s, ctx.inputs[self.force.name])
+        if self.held is not None:
+            held = ctx.inputs[self.held.name] != 0
+            new = BodyState(torch.where(held[..., None], s.pos, new.pos), torch.where(held[..., None], 0.0, new.vel),
+                            torch.where(held, s.rot, new.rot), torch.where(held, 0.0, new.ang_vel))
         ctx.pos, ctx.vel = new.pos, new.vel
         ctx.set("rot", new.rot)
         ctx.set("ang_vel", new.ang_vel)
@@ -167,8 +174,12 @@ class VmasTask(AgentTask):
         raise NotImplementedError
 
     def obs_size(self) -> int:
-        """The per-agent observation length."""
+        """The per-agent observation length (the longest, for a task of several groups)."""
         raise NotImplementedError
+
+    def group_obs_sizes(self) -> dict[str, int]:
+        """Each group's observation length (default: :meth:`obs_size` for every group)."""
+        return {g: self.obs_size() for g in self.groups()}
 
     # ------------------------------------------------------------------ AgentTask
     @property
@@ -193,6 +204,12 @@ class VmasTask(AgentTask):
         n = self.obs_size()
         return [-float("inf")] * n, [float("inf")] * n
 
+    def group_observation_bounds(self, group):
+        sizes = self.group_obs_sizes()
+        if group not in sizes:
+            raise KeyError(f"group: {type(self).__name__} has groups {list(sizes)}, got {group!r}")
+        return [-float("inf")] * sizes[group], [float("inf")] * sizes[group]
+
     def clip_obs(self, obs: Tensor) -> Tensor:
         return obs.to(torch.float32)
 
@@ -202,7 +219,8 @@ class VmasTask(AgentTask):
     def build(self, num_worlds, device, seed, world_offset=0):
         config = dataclasses.replace(self.world_config(), batch_cull=self.vmas_batch_cull)
         physics = Physics(self._bodies, config, self.no_contact(), device=device)
-        rule = VmasStep(physics=physics, force=Input("force", per_particle=2), name="vmas")
+        held = Input("held", per_particle=0) if self.has_agent_done else None
+        rule = VmasStep(physics=physics, force=Input("force", per_particle=2), held=held, name="vmas")
         return Simulation(self.num_particles, [rule], num_worlds=num_worlds, dim=2, bounds=1.0,
                           spawn=rt.Spawn(rt.Box(), speed=0.0), dt=physics.config.dt, seed=seed,
                           world_offset=world_offset, device=device, channels={"rot": 0, "ang_vel": 0},
@@ -225,7 +243,15 @@ class VmasTask(AgentTask):
         extra, ts = self.script(body_state(sim), ts)
         if extra is not None:
             force = force + extra
-        sim.set_inputs(check=False, force=force)
+        if not self.has_agent_done:
+            sim.set_inputs(check=False, force=force)
+            return ts
+        # finished agents: their actions ignored, held where they are
+        index = physics.agent_index
+        held = torch.zeros(force.shape[:2], dtype=force.dtype, device=force.device)
+        held = held.index_copy(1, index, ts["agent_done"].to(force.dtype))
+        force = torch.where(held[..., None] != 0, 0.0, force)
+        sim.set_inputs(check=False, force=force, held=held)
         return ts
 
     def evaluate(self, sim, ts, params):
