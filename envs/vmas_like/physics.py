@@ -347,7 +347,8 @@ class Physics:
             if self.max_speed is not None:
                 speed = vel.norm(dim=-1, keepdim=True)
                 cap = self.max_speed[None, :, None]
-                vel = torch.where(speed > cap, vel / torch.where(speed > cap, speed, 1.0) * cap, vel)
+                over = speed > cap  # the unused branch scales by 1, not by an infinite cap (a NaN gradient)
+                vel = torch.where(over, vel / torch.where(over, speed, 1.0) * torch.where(over, cap, 1.0), vel)
             if self.v_range is not None:
                 cap = self.v_range[None, :, None]
                 vel = torch.maximum(torch.minimum(vel, cap), -cap)
