@@ -60,8 +60,8 @@ class ParticleParallelEnv(ParallelEnv):
         self.discrete_actions = bool(discrete_actions)
         self._act_space = (gym.spaces.Discrete(num_choices(self.task.action_size)) if self.discrete_actions
                            else gym.spaces.Box(-1.0, 1.0, (self.task.action_size,), np.float32))
-        self.state_space = gym.spaces.Box(np.concatenate([b[0] for b in bounds]), np.concatenate([b[1] for b in bounds]),
-                                          dtype=np.float32)
+        self.state_space = gym.spaces.Box(np.concatenate([b[0] for b in bounds]),
+                                          np.concatenate([b[1] for b in bounds]), dtype=np.float32)
 
     def observation_space(self, agent: str) -> gym.spaces.Box:
         return self._obs_spaces[agent]

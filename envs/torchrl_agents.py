@@ -217,7 +217,7 @@ def _group_map(task: AgentTask, names: list[str], group_map) -> dict[str, list[s
         out = {g: list(agents) for g, agents in group_map.items()}
         try:
             check_marl_grouping(out, names)
-        except Exception as err:
+        except ValueError as err:
             raise ValueError(f"group_map: expected every agent of {names} in exactly one group: {err}") from None
     else:
         raise ValueError(f"group_map: expected None, a MarlGroupMapType or a dict of agent names, got {group_map!r}")

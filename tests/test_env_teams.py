@@ -7,15 +7,13 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import torch
-
 from rdpe_envs.agent_tasks import Centralized
 from rdpe_envs.core import EnvCore
 from rdpe_envs.vmas_like import VmasNavigation, VmasTag
 
 torchrl = pytest.importorskip("torchrl")
-from torchrl.envs.utils import MarlGroupMapType, check_env_specs  # noqa: E402
-
 from rdpe_envs.torchrl_agents import AgentTorchRLEnv  # noqa: E402
+from torchrl.envs.utils import MarlGroupMapType, check_env_specs  # noqa: E402
 
 
 def _to_goal(obs: torch.Tensor) -> torch.Tensor:
@@ -73,7 +71,6 @@ def test_tag_one_group_per_agent_and_a_dict_of_groups():
 def test_tag_in_pettingzoo_has_each_teams_space():
     pytest.importorskip("pettingzoo")
     from pettingzoo.test import parallel_api_test
-
     from rdpe_envs.pettingzoo_env import ParticleParallelEnv
 
     torch.set_num_threads(1)
@@ -123,6 +120,33 @@ def test_a_finished_agent_earns_nothing_and_stays_put():
     assert held_steps > 20 and moving_while_others_held > 5 and ended > 0
 
 
+def test_a_finished_agents_action_changes_nothing():
+    """Agent 0 finished, spinning and touching agent 1: whatever agent 0's action, the step is
+    bitwise the same (its force is dropped before the substeps, not only its motion undone), and
+    its rotation stays put while agent 1's turns."""
+    from rdpe_envs.vmas_like.task import body_state, with_body_state
+
+    torch.set_num_threads(1)
+    outcomes = []
+    for push in (0.0, 1.0, -1.0):
+        core = EnvCore(VmasNavigation(n_agents=2, per_agent_done=True), 1, seed=0)
+        s = body_state(core.sim)
+        s.pos[0, 1] = s.pos[0, 0] + torch.tensor([0.199, 0.0])  # overlapping: contact forces act
+        s.ang_vel[0, :2] = torch.tensor([2.0, 2.0])
+        core.sim.set_state(with_body_state(core.sim, s))
+        core.task_state = {**core.task_state, "agent_done": torch.tensor([[True, False]])}
+        rot = core.sim.state.get("rot").clone()
+        out = core.step(torch.tensor([[[push, 0.0], [0.0, 0.0]]]))
+        state = core.sim.state
+        assert state.get("rot")[0, 0] == rot[0, 0] and state.get("rot")[0, 1] != rot[0, 1]
+        assert (state.vel[0, 0] == 0).all() and state.get("ang_vel")[0, 0] == 0
+        outcomes.append((state.pos.clone(), state.vel.clone(), *out))
+    for other in outcomes[1:]:
+        for x, y in zip(outcomes[0], other):
+            assert torch.equal(x, y)
+    assert outcomes[0][1][0, 1, 0] > 0  # agent 1 was pushed off the held agent
+
+
 def test_per_agent_done_changes_nothing_before_an_agent_finishes():
     """Until the first agent finishes, the option's run is bitwise the default's."""
     torch.set_num_threads(1)
@@ -170,7 +194,6 @@ def test_per_agent_done_in_torchrl_has_group_flags():
 def test_per_agent_done_in_pettingzoo_drops_finished_agents():
     pytest.importorskip("pettingzoo")
     from pettingzoo.test import parallel_api_test
-
     from rdpe_envs.pettingzoo_env import ParticleParallelEnv
 
     torch.set_num_threads(1)

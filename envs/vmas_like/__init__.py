@@ -25,4 +25,5 @@ VMAS_TASKS = {cls.__name__: cls for cls in (VmasNavigation, VmasDispersion, Vmas
 """The VMAS scenarios by task name; ``VMAS_TASKS[name].vmas_scenario`` is VMAS's name."""
 
 __all__ = ["VMAS_TASKS", "VmasBalance", "VmasDiscovery", "VmasDispersion", "VmasFlocking", "VmasGiveWay",
-           "VmasNavigation", "VmasPassage", "VmasSampling", "VmasTag", "VmasTask", "VmasTransport", "VmasWheel", "load_bodies"]
+           "VmasNavigation", "VmasPassage", "VmasSampling", "VmasTag", "VmasTask", "VmasTransport", "VmasWheel",
+           "load_bodies"]
