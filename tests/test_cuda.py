@@ -133,3 +133,52 @@ def test_the_captured_env_step_equals_the_eager_one_bitwise(task):
             assert torch.equal(x, y)
         dones = [o[2] | o[3] for o in outs]
     assert cores[1].graphed is not None and cores[1].graphed.graph is not None, "the env step was not captured"
+
+
+@pytest.mark.parametrize("kwargs", [{}, {"half": True}, {"box": [1.0, 1.0, 1.0]}, {"loop": True, "sort": False},
+                                    {"format": "csr", "index_dtype": torch.int32}], ids=str)
+def test_radius_graph_through_the_list_kernel_equals_the_cpus(kwargs):
+    """radius_graph on the card (the one-pass list kernel) against the CPU's, as edge sets: float32
+    distances may round differently only for pairs within rounding of the cutoff."""
+    gen = torch.Generator().manual_seed(0)
+    x, batch = torch.rand(20_000, 3, generator=gen), torch.randint(0, 4, (20_000,), generator=gen)
+
+    def edges(device):
+        out = rt.radius_graph(x.to(device), 0.05, batch.to(device), **kwargs)
+        return out.to_edge_index() if isinstance(out, rt.CSRGraph) else out
+
+    cpu, gpu = edges("cpu"), edges(DEVICE).cpu()
+    assert gpu.dtype == kwargs.get("index_dtype", torch.int64) and cpu.shape[1] > 20_000
+    if not kwargs.get("sort", True):  # both in cell order, but each device's own: compare sorted
+        cpu, gpu = (e[:, torch.sort(e[1].long() * 20_000 + e[0].long()).indices] for e in (cpu, gpu))
+    near = set()
+    a, b = set(map(tuple, cpu.t().tolist())), set(map(tuple, gpu.t().tolist()))
+    for j, i in a ^ b:
+        d = (x[i] - x[j]).norm() if "box" not in kwargs else ((x[i] - x[j] + 0.5) % 1.0 - 0.5).norm()
+        assert abs(float(d) - 0.05) < 1e-6, (i, j, float(d))
+        near.add((j, i))
+    if not near:
+        assert torch.equal(cpu, gpu.to(cpu.dtype))
+
+
+@pytest.mark.parametrize("sort", [True, False])
+def test_radius_graph_list_paths_agree_bitwise_on_cuda(sort, monkeypatch):
+    """One pass into padded rows, an overflowed row (the exact second pass) and two passes from the
+    start give the same lists on the card."""
+    from rdpe_torch.spatial import triton_neighbors as lists
+
+    gen = torch.Generator().manual_seed(1)
+    x = (torch.rand(50_000, 3, generator=gen) ** 2).to(DEVICE)  # denser toward a corner: uneven rows
+
+    def graph():
+        return rt.radius_graph(x, 0.04, sort=sort, format="csr")
+
+    lists._last_longest.clear()
+    one = graph()
+    monkeypatch.setattr(lists, "_row_width", lambda *a: 8)
+    overflowed = graph()
+    monkeypatch.setattr(lists, "ONE_PASS_BYTES", 0)
+    two = graph()
+    assert int(one.degree().max()) > 8 and one.col.shape[0] > 50_000
+    for other in (overflowed, two):
+        assert torch.equal(one.rowptr, other.rowptr) and torch.equal(one.col, other.col)
