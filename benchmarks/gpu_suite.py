@@ -392,7 +392,17 @@ def step_times(cfg: Config, sim, steps: int = 20) -> dict:
     return row
 
 
-def tile_sweep(cfg: Config, sim, configs=((64, 8), (32, 16), (128, 4), (64, 4), (32, 8), (128, 8))) -> dict:
+def tuned_blocks(sim) -> dict:
+    """The blocks the fused backend's kernels tuned themselves to (``FusedProgram.blocks``), with their ms."""
+    out = {}
+    for _, program, _, _ in getattr(sim.backend, "_programs", {}).values():
+        for kernel, (block, times) in getattr(program, "blocks", {}).items():
+            out[str(kernel)] = {"block": block, "ms": {str(b): round(t, 4) for b, t in times.items()}}
+    return out
+
+
+def tile_sweep(cfg: Config, sim, configs=((64, 8), (32, 16), (128, 4), (64, 4), (32, 8), (128, 8), (32, 4),
+                                          (16, 4))) -> dict:
     """ms of the fused pair terms of ``sim`` for a few (block, tile) shapes of the kernel; the
     backend's own shape is put back afterwards (the step timings are of the default path)."""
     backend, program = sim.backend, sim.program
@@ -429,6 +439,7 @@ def full_step(cfg: Config) -> list:
                 sim.run(2)
                 row = {"scene": name, "particles": sim.num_particles, "backend": sim.backend.name,
                        **step_times(cfg, sim, 10 if n >= 1_000_000 else 20)}
+                row["tuned_blocks"] = tuned_blocks(sim)
                 row["kernel_shapes"] = tile_sweep(cfg, sim) if name in ("boids", "particle_life", "molecular_soup") else {}
                 if sim.search is not None and sim.search.capacity is not None:
                     row["K"] = sim.search.capacity.neighbors
@@ -441,7 +452,7 @@ def full_step(cfg: Config) -> list:
             rows.append(row)
             cfg.log(f"{name} {row['particles']:,} [{row['backend']}]: run {row.get('run_ms', float('nan')):.3f} ms/step "
                     f"(eager {row.get('eager_ms', float('nan')):.3f}, bare graph {row.get('graph_ms', float('nan')):.3f}) "
-                    f"{row.get('graph_error', '')}")
+                    f"{row.get('graph_error', '')} tuned {row.get('tuned_blocks', {})}")
     return rows
 
 

@@ -44,6 +44,23 @@ for name in CASES:
                 failures.append((name, dim, e))
 
 
+# the kernel's block (queries per program, tuned by timing on CUDA) changes no column bitwise
+for name in CASES:
+    sim = catalog_scene(name, 3, True, "clustered", n=60, dtype=torch.float32, neighbor_method="fused")
+    program, _ = sim.backend._program(sim.program.terms)
+    table = sim.program.hashing.build(sim.state.pos, sim.state.alive)
+    channels = {c: sim.state.channels[c] for c in program.plan.channels}
+    columns = []
+    for block in (16, 128):
+        program.block = block
+        columns.append(program.launch(table, sim.state.pos, sim.state.vel, sim.state.type, channels, sim.inputs))
+    ok = torch.equal(*columns) and bool(columns[0].abs().sum() > 0)
+    print(f"{name}: blocks 16 and 128 give bitwise the same columns {ok} ({time.time() - start:.0f} s)")
+    record(f"block invariance {name}", ok)
+    if not ok:
+        failures.append(("block invariance", name))
+
+
 def gradients(method):
     sim = catalog_scene("boids", 2, True, "clustered", n=60, dtype=torch.float64, neighbor_method=method)
     module = rt.SimModule(sim, ["Separate.strength", "Cohere.strength", "Collide.radius"], per_world=True)

@@ -88,6 +88,7 @@ INTERPRETED = ([f"forward {name}" for name in CASES] + [f"lists {d}D periodic={p
                + [f"radius_graph paths {sorted(k)}" for k in (["format"], ["format", "half", "index_dtype", "loop"],
                                                               ["index_dtype"])]
                + ["radius_graph unsorted one pass = two passes"]
+               + [f"block invariance {name}" for name in CASES]
                + [f"gradient {k}" for k in ("Separate__strength", "Cohere__strength", "Collide__radius")])
 
 

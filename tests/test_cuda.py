@@ -182,3 +182,20 @@ def test_radius_graph_list_paths_agree_bitwise_on_cuda(sort, monkeypatch):
     assert int(one.degree().max()) > 8 and one.col.shape[0] > 50_000
     for other in (overflowed, two):
         assert torch.equal(one.rowptr, other.rowptr) and torch.equal(one.col, other.col)
+
+
+@pytest.mark.parametrize("name", ["boids", "particle_life", "molecular_soup"])
+def test_the_tuned_block_changes_no_result_bitwise(name):
+    """The fused kernel times its block once on the card and keeps the fastest; the steps equal those
+    of a fixed block bitwise (the block does not change a query's summation order)."""
+    from rdpe_torch.pairwise.fused import BLOCK_CHOICES
+
+    tuned, fixed = (rt.make(name, 20_000, device=DEVICE, seed=3) for _ in range(2))
+    assert tuned.backend.name == "fused"
+    fixed.backend.block = 16 if name != "molecular_soup" else 128
+    fixed.backend._programs.clear()  # built again at the fixed block
+    tuned.run(5)
+    fixed.run(5)
+    programs = [entry[1] for entry in tuned.backend._programs.values() if entry[1] is not None]
+    assert any("forward" in p.blocks and p.blocks["forward"][0] in BLOCK_CHOICES for p in programs)
+    assert torch.equal(tuned.state.pos, fixed.state.pos) and torch.equal(tuned.state.vel, fixed.state.vel)

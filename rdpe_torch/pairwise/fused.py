@@ -29,6 +29,35 @@ from .terms import BoundTerm, Nearest, PairTerm, Table, resolve_terms
 # the fastest of six shapes on boids 50k and 1M, particle life 100k and LJ 100k (H200, run 2).
 DEFAULT_BLOCK = 64
 DEFAULT_TILE = 4
+BLOCK_CHOICES = (16, 32, 64, 128)
+"""Blocks a kernel is timed at once, on its first eager CUDA launch, the fastest kept. Only the block
+is tuned: it changes no result bitwise (each query's candidates are summed tile by tile in the same
+order whatever its program's neighbours; a longer block adds exact zeros), where the tile would
+change the summation order and so make results depend on a timing."""
+TUNE_REPEATS = 3
+
+
+def tune_block(run: Callable[[int], None], choices: Sequence[int] = BLOCK_CHOICES) -> tuple[int, dict[int, float]]:
+    """``(block, ms per block)``: ``run(block)`` launches the kernel once at that block; each choice
+    is launched once (compiling it) and then timed over ``TUNE_REPEATS`` launches between CUDA events."""
+    times = {}
+    for block in choices:
+        run(block)
+        start, end = torch.cuda.Event(enable_timing=True), torch.cuda.Event(enable_timing=True)
+        start.record()
+        for _ in range(TUNE_REPEATS):
+            run(block)
+        end.record()
+        end.synchronize()
+        times[block] = start.elapsed_time(end) / TUNE_REPEATS
+    return min(times, key=lambda b: (times[b], b)), times
+
+
+def _tunable(device: torch.device) -> bool:
+    """Whether a launch on ``device`` may time blocks now (eager CUDA, not under graph capture)."""
+    from ..expr.triton import interpreting  # noqa: PLC0415
+
+    return device.type == "cuda" and not interpreting() and not torch.cuda.is_current_stream_capturing()
 
 
 def triton_available() -> bool:
@@ -52,7 +81,9 @@ class FusedProgram:
     source: Source
     kernel: Any
     dim: int
-    block: int = DEFAULT_BLOCK
+    block: int | None = None
+    """Queries per program; None: tuned over ``BLOCK_CHOICES`` at the first eager CUDA launch
+    (``DEFAULT_BLOCK`` until then and off CUDA). The chosen blocks are in ``blocks``."""
     tile: int = DEFAULT_TILE
     channel_kinds: Mapping[str, str] | None = None
     use_adjoint: bool = True
@@ -60,6 +91,20 @@ class FusedProgram:
     last_backward: str = ""
     """How the last backward ran: ``"adjoint"`` or ``"reference: <why>"`` (for diagnostics and tests)."""
     _adjoints: dict = dataclasses.field(default_factory=dict, repr=False)
+    blocks: dict = dataclasses.field(default_factory=dict)
+    """The block each kernel runs at (``"forward"``, ``("adjoint", key)``) once tuned, with the timings."""
+
+    def block_for(self, kernel: Any, run: Callable[[int], None], device: torch.device) -> int:
+        """The block of ``kernel`` (``"forward"`` or an adjoint key): the fixed one, the tuned one, or
+        tuned now where ``device`` allows it."""
+        if self.block is not None:
+            return self.block
+        if kernel in self.blocks:
+            return self.blocks[kernel][0]
+        if not _tunable(device):
+            return DEFAULT_BLOCK
+        self.blocks[kernel] = tune_block(run)
+        return self.blocks[kernel][0]
 
     @property
     def plan(self) -> Plan:
@@ -114,14 +159,19 @@ class FusedProgram:
         args += [t.values.detach().to(dtype).contiguous().reshape(-1) for t in plan.tables]
         params = _param_table([resolve(p, inputs) for p in plan.params], b, dtype, device)
         out = torch.zeros(num, max(plan.num_columns, 1), dtype=dtype, device=device)
-        if num:
-            self.kernel[(-(-num // self.block),)](
-                *args, *k.cells, table.world.to(torch.int32), k.active, table.order,
-                table.start.to(torch.int32), table.end.to(torch.int32), k.offsets,
-                params, _box(k.lengths, dtype, device), out, num, b, *k.shape, table.grid.num_cells,
+        box = _box(k.lengths, dtype, device)
+        start, end, world = table.start.to(torch.int32), table.end.to(torch.int32), table.world.to(torch.int32)
+
+        def run(block: int) -> None:
+            self.kernel[(-(-num // block),)](
+                *args, *k.cells, world, k.active, table.order, start, end, k.offsets,
+                params, box, out, num, b, *k.shape, table.grid.num_cells,
                 PX=k.periodic[0], PY=k.periodic[1], PZ=k.periodic[2], DIM=dim,
-                BLOCK=self.block, TILE=self.tile, NUM_OFFSETS=k.offsets.shape[0],
+                BLOCK=block, TILE=self.tile, NUM_OFFSETS=k.offsets.shape[0],
             )
+
+        if num:
+            run(self.block_for("forward", run, device))
         return out
 
     def launch_adjoint(self, source: AdjointSource, kernel: Any, table, pos: Tensor, vel: Tensor,
@@ -143,14 +193,19 @@ class FusedProgram:
         g = grad.to(dtype).index_select(0, table.order).contiguous()
         params = _param_table([resolve(p, inputs) for p in plan.params], b, dtype, device)
         out = torch.zeros(num, max(source.width, 1), dtype=dtype, device=device)
-        if num and source.width:
-            kernel[(-(-num // self.block),)](
-                *args, g, g.shape[1], *k.cells, table.world.to(torch.int32), k.active, table.order,
-                table.start.to(torch.int32), table.end.to(torch.int32), k.offsets,
-                params, _box(k.lengths, dtype, device), out, num, b, *k.shape, table.grid.num_cells,
+        box = _box(k.lengths, dtype, device)
+        start, end, world = table.start.to(torch.int32), table.end.to(torch.int32), table.world.to(torch.int32)
+
+        def run(block: int) -> None:
+            kernel[(-(-num // block),)](
+                *args, g, g.shape[1], *k.cells, world, k.active, table.order, start, end, k.offsets,
+                params, box, out, num, b, *k.shape, table.grid.num_cells,
                 PX=k.periodic[0], PY=k.periodic[1], PZ=k.periodic[2], DIM=dim,
-                BLOCK=self.block, TILE=self.tile, NUM_OFFSETS=k.offsets.shape[0],
+                BLOCK=block, TILE=self.tile, NUM_OFFSETS=k.offsets.shape[0],
             )
+
+        if num and source.width:
+            run(self.block_for(("adjoint", source.key), run, device))
         return out
 
     def split(self, columns: Tensor, shape: tuple[int, int]) -> dict[tuple, Any]:
