@@ -4,7 +4,8 @@
 # Stages: setup (wheels from .whl/, carried), tests (correctness: the cuda tier), suite (the
 # timing sections of benchmarks/gpu_suite.py), envs (env throughput, VMAS like for like), accuracy
 # (speed against error on the card), viewer (100k particles in the viewer), grads (gradient
-# correctness and timing only), gradtime (gradient timing only), pack (all of $OUT in one archive:
+# correctness and timing only), gradtime (gradient timing only), subcells
+# (cells of r/2 against r: benchmarks/subcells.py), pack (all of $OUT in one archive:
 # the tool returns 8 files at most). Each stage has its own time limit and log under $OUT, so one that
 # hangs or fails loses only itself.
 set -u
@@ -53,6 +54,10 @@ for stage in "$@"; do
       log "gradient timing"
       stage_timeout "${GRADS_S:-300}" python3 benchmarks/gpu_suite.py --out "$OUT" --only gradient_timing \
         > "$OUT/grad_timing_stdout.log" 2>&1; log "grad timing rc $?" ;;
+    subcells)
+      log "subcells"
+      stage_timeout "${SUBCELLS_S:-60}" python3 benchmarks/subcells.py --device cuda --scenes boids:50000 \
+        particle_life:100000 --steps 20 > "$OUT/subcells.log" 2>&1; log "subcells rc $?" ;;
     pack)
       # the device tool brings back at most 8 files: everything in one archive
       (cd "$OUT" && tar czf /tmp/round.tgz . && rm -rf ./* && mv /tmp/round.tgz .) ;;
