@@ -159,6 +159,11 @@ class AgentTorchRLEnv(EnvBase):
 
     def _reset(self, tensordict: TensorDict | None = None, **kwargs) -> TensorDict:
         mask = None if tensordict is None else tensordict.get("_reset", None)
+        if mask is None and tensordict is not None:  # only per-group resets: a world whose agents all ask
+            asked = [tensordict.get((g, "_reset"), None) for g in self._groups]
+            asked = [a.reshape(*self.batch_size, -1) for a in asked if a is not None]
+            if asked:
+                mask = torch.cat(asked, 1).all(1)
         if mask is not None:
             mask = mask.reshape(self.batch_size)
         if mask is not None and self.task.has_agent_done and not bool(mask.any()):

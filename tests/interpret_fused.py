@@ -171,15 +171,23 @@ def same_graph(a, b) -> bool:
 
 
 def through(kwargs, width=None, one_pass_bytes=None):
-    saved = lists_module._row_width, lists_module.ONE_PASS_BYTES
+    """radius_graph by the list kernel, and whether its rows came from the padded one-pass buffer."""
+    saved = lists_module._row_width, lists_module.ONE_PASS_BYTES, lists_module._copy_rows
+    padded = []
     if width is not None:
-        lists_module._row_width = lambda *a: width
+        lists_module._row_width = lambda *a: (width, 1e12)
     if one_pass_bytes is not None:
         lists_module.ONE_PASS_BYTES = one_pass_bytes
+
+    def spy(src, src_start, *args):
+        padded.append(src_start is None)
+        return saved[2](src, src_start, *args)
+
+    lists_module._copy_rows = spy
     try:
-        return rt.radius_graph(points, 0.15, batch, **kwargs)
+        return rt.radius_graph(points, 0.15, batch, **kwargs), any(padded)
     finally:
-        lists_module._row_width, lists_module.ONE_PASS_BYTES = saved
+        lists_module._row_width, lists_module.ONE_PASS_BYTES, lists_module._copy_rows = saved
 
 
 for kwargs in ({"format": "csr"}, {"format": "csr", "half": True, "index_dtype": torch.int32, "loop": True},
@@ -190,14 +198,16 @@ for kwargs in ({"format": "csr"}, {"format": "csr", "half": True, "index_dtype":
         reference = rt.radius_graph(points, 0.15, batch, **kwargs)
     finally:
         rg_module._kernel_applies = saved
-    one, overflowed = through(kwargs), through(kwargs, width=2)
-    ok = same_graph(one, reference) and same_graph(overflowed, reference) and len(reference[-1]) > 0
+    (one, one_padded), (overflowed, overflow_padded) = through(kwargs, width=64), through(kwargs, width=2)
+    ok = (same_graph(one, reference) and same_graph(overflowed, reference) and len(reference[-1]) > 0
+          and one_padded and not overflow_padded)
     print(f"radius_graph {kwargs} one pass / overflowed rows vs reference: identical {ok} ({time.time() - start:.0f} s)")
     record(f"radius_graph paths {sorted(kwargs)}", ok)
     if not ok:
         failures.append(("radius_graph paths", kwargs))
 unsorted = {"sort": False, "format": "csr"}
-ok = same_graph(through(unsorted), through(unsorted, one_pass_bytes=0))
+(one, one_padded), (two, two_padded) = through(unsorted, width=64), through(unsorted, one_pass_bytes=0)
+ok = same_graph(one, two) and one_padded and not two_padded
 print(f"radius_graph unsorted: one pass identical to two passes {ok} ({time.time() - start:.0f} s)")
 record("radius_graph unsorted one pass = two passes", ok)
 if not ok:

@@ -143,11 +143,20 @@ def test_radius_graph_through_the_list_kernel_equals_the_cpus(kwargs):
     gen = torch.Generator().manual_seed(0)
     x, batch = torch.rand(20_000, 3, generator=gen), torch.randint(0, 4, (20_000,), generator=gen)
 
+    from rdpe_torch.spatial import triton_neighbors as lists
+
     def edges(device):
         out = rt.radius_graph(x.to(device), 0.05, batch.to(device), **kwargs)
         return out.to_edge_index() if isinstance(out, rt.CSRGraph) else out
 
-    cpu, gpu = edges("cpu"), edges(DEVICE).cpu()
+    calls = []
+    kernel = lists.pairs_triton
+    lists.pairs_triton = lambda *a, **k: calls.append(1) or kernel(*a, **k)
+    try:
+        cpu, gpu = edges("cpu"), edges(DEVICE).cpu()
+    finally:
+        lists.pairs_triton = kernel
+    assert calls == [1], "the CUDA call did not run the list kernel"
     assert gpu.dtype == kwargs.get("index_dtype", torch.int64) and cpu.shape[1] > 20_000
     if not kwargs.get("sort", True):  # both in cell order, but each device's own: compare sorted
         cpu, gpu = (e[:, torch.sort(e[1].long() * 20_000 + e[0].long()).indices] for e in (cpu, gpu))
@@ -164,38 +173,60 @@ def test_radius_graph_through_the_list_kernel_equals_the_cpus(kwargs):
 @pytest.mark.parametrize("sort", [True, False])
 def test_radius_graph_list_paths_agree_bitwise_on_cuda(sort, monkeypatch):
     """One pass into padded rows, an overflowed row (the exact second pass) and two passes from the
-    start give the same lists on the card."""
+    start give the same lists on the card; each call's path is checked (spied on the row copy)."""
     from rdpe_torch.spatial import triton_neighbors as lists
 
     gen = torch.Generator().manual_seed(1)
     x = (torch.rand(50_000, 3, generator=gen) ** 2).to(DEVICE)  # denser toward a corner: uneven rows
+    copy_rows, padded = lists._copy_rows, []
 
-    def graph():
-        return rt.radius_graph(x, 0.04, sort=sort, format="csr")
+    def spy(src, src_start, *args):
+        padded.append(src_start is None)
+        return copy_rows(src, src_start, *args)
 
-    lists._last_longest.clear()
-    one = graph()
-    monkeypatch.setattr(lists, "_row_width", lambda *a: 8)
-    overflowed = graph()
-    monkeypatch.setattr(lists, "ONE_PASS_BYTES", 0)
-    two = graph()
-    assert int(one.degree().max()) > 8 and one.col.shape[0] > 50_000
+    monkeypatch.setattr(lists, "_copy_rows", spy)
+
+    def graph(**patches):
+        for name, value in patches.items():
+            monkeypatch.setattr(lists, name, value)
+        padded.clear()
+        out = rt.radius_graph(x, 0.04, sort=sort, format="csr")
+        return out, any(padded)
+
+    longest = int(graph()[0].degree().max())  # the first call sizes the rows of the next
+    one, one_padded = graph(ONE_PASS_SLACK=(10**6, 2**40))
+    overflowed, overflow_padded = graph(_row_width=lambda *a: (8, 1e12))
+    two, two_padded = graph(ONE_PASS_BYTES=0)
+    assert longest > 8 and one.col.shape[0] > 50_000
+    assert one_padded and not overflow_padded and not two_padded
     for other in (overflowed, two):
         assert torch.equal(one.rowptr, other.rowptr) and torch.equal(one.col, other.col)
 
 
 @pytest.mark.parametrize("name", ["boids", "particle_life", "molecular_soup"])
-def test_the_tuned_block_changes_no_result_bitwise(name):
-    """The fused kernel times its block once on the card and keeps the fastest; the steps equal those
-    of a fixed block bitwise (the block does not change a query's summation order)."""
-    from rdpe_torch.pairwise.fused import BLOCK_CHOICES
+def test_the_kernel_block_changes_no_result_bitwise(name):
+    """The fused kernel times its block once on the card and keeps the fastest: steps and gradients
+    (the adjoint kernel's block is tuned too) must be bitwise the same at every block it may pick."""
+    from rdpe_torch.pairwise.tuning import BLOCK_CHOICES
 
-    tuned, fixed = (rt.make(name, 20_000, device=DEVICE, seed=3) for _ in range(2))
-    assert tuned.backend.name == "fused"
-    fixed.backend.block = 16 if name != "molecular_soup" else 128
-    fixed.backend._programs.clear()  # built again at the fixed block
-    tuned.run(5)
-    fixed.run(5)
-    programs = [entry[1] for entry in tuned.backend._programs.values() if entry[1] is not None]
-    assert any("forward" in p.blocks and p.blocks["forward"][0] in BLOCK_CHOICES for p in programs)
-    assert torch.equal(tuned.state.pos, fixed.state.pos) and torch.equal(tuned.state.vel, fixed.state.vel)
+    learn = {"boids": ["Separate.strength", "Cohere.strength"], "particle_life": ["Drag.k"],
+             "molecular_soup": ["LennardJones.epsilon"]}[name]
+    results = {}
+    for block in (None, *BLOCK_CHOICES):
+        sim = rt.make(name, 20_000, device=DEVICE, seed=3)
+        assert sim.backend.name == "fused"
+        sim.backend.block = block
+        sim.backend._programs.clear()  # built again at this block
+        sim.run(5)
+        module = rt.SimModule(sim, learn, per_world=True)
+        loss = (module(steps=3).pos ** 2).mean()
+        loss.backward()
+        programs = [entry[1] for entry in sim.backend._programs.values() if entry[1] is not None]
+        if block is None:
+            assert any(p.blocks.get("forward", (0,))[0] in BLOCK_CHOICES for p in programs), "no block was tuned"
+            assert any(p.last_backward == "adjoint" for p in programs)
+        results[block] = (sim.state.pos.clone(), [module.params[k].grad.clone() for k in sorted(module.params)])
+    tuned_pos, tuned_grads = results[None]
+    for block, (pos, grads) in results.items():
+        assert torch.equal(pos, tuned_pos), block
+        assert all(torch.equal(g, t) for g, t in zip(grads, tuned_grads)), block

@@ -208,3 +208,20 @@ def test_per_agent_done_in_pettingzoo_drops_finished_agents():
         assert env.agents == [a for a in acting if not (terms[a] or truncs[a])]
         left += [a for a in acting if terms[a]]
     assert len(left) == 3 and len(set(left)) == 3
+
+
+def test_a_reset_of_groups_alone_restarts_only_worlds_whose_agents_all_ask():
+    """Without a root ``_reset``, the groups' ``_reset`` entries decide: a world restarts only where
+    every agent asks (one finished agent does not end its team's episode)."""
+    from tensordict import TensorDict
+
+    torch.set_num_threads(1)
+    env = AgentTorchRLEnv("VmasNavigation", 2, seed=1, n_agents=3, per_agent_done=True)
+    td = env.reset()
+    for _ in range(3):
+        td = env.step(td.set(("agents", "action"), torch.zeros(2, 3, 2)))["next"]
+    before = env.core.obs.clone()
+    asked = torch.tensor([[True, False, False], [True, True, True]])[..., None]
+    env.reset(TensorDict({("agents", "_reset"): asked}, batch_size=[2]))
+    assert torch.equal(env.core.obs[0], before[0])
+    assert not torch.equal(env.core.obs[1], before[1])

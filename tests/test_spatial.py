@@ -270,6 +270,8 @@ def test_radius_graph_bad_input_errors_name_the_argument():
         radius_graph(pos, 0.1, format="dense")
     with pytest.raises(ValueError, match="index_dtype: expected torch.int32 or torch.int64"):
         radius_graph(pos, 0.1, index_dtype=torch.int16)
+    with pytest.raises(ValueError, match="flow: expected"):
+        radius_graph(pos, 0.1, format="csr").to_edge_index("source_to_targt")
 
 
 # ----------------------------------------------------------------------------- fixed-width lists

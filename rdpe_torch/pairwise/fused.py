@@ -22,6 +22,7 @@ from ..expr.nodes import Unsupported
 from ..expr.triton import compile_source
 from ..params import resolve
 from .adjoint import AdjointSource, Wants, adjoint_source
+from .tuning import tuned_block
 from .codegen import Plan, Source, kernel_source
 from .terms import BoundTerm, Nearest, PairTerm, Table, resolve_terms
 
@@ -29,35 +30,6 @@ from .terms import BoundTerm, Nearest, PairTerm, Table, resolve_terms
 # the fastest of six shapes on boids 50k and 1M, particle life 100k and LJ 100k (H200, run 2).
 DEFAULT_BLOCK = 64
 DEFAULT_TILE = 4
-BLOCK_CHOICES = (16, 32, 64, 128)
-"""Blocks a kernel is timed at once, on its first eager CUDA launch, the fastest kept. Only the block
-is tuned: it changes no result bitwise (each query's candidates are summed tile by tile in the same
-order whatever its program's neighbours; a longer block adds exact zeros), where the tile would
-change the summation order and so make results depend on a timing."""
-TUNE_REPEATS = 3
-
-
-def tune_block(run: Callable[[int], None], choices: Sequence[int] = BLOCK_CHOICES) -> tuple[int, dict[int, float]]:
-    """``(block, ms per block)``: ``run(block)`` launches the kernel once at that block; each choice
-    is launched once (compiling it) and then timed over ``TUNE_REPEATS`` launches between CUDA events."""
-    times = {}
-    for block in choices:
-        run(block)
-        start, end = torch.cuda.Event(enable_timing=True), torch.cuda.Event(enable_timing=True)
-        start.record()
-        for _ in range(TUNE_REPEATS):
-            run(block)
-        end.record()
-        end.synchronize()
-        times[block] = start.elapsed_time(end) / TUNE_REPEATS
-    return min(times, key=lambda b: (times[b], b)), times
-
-
-def _tunable(device: torch.device) -> bool:
-    """Whether a launch on ``device`` may time blocks now (eager CUDA, not under graph capture)."""
-    from ..expr.triton import interpreting  # noqa: PLC0415
-
-    return device.type == "cuda" and not interpreting() and not torch.cuda.is_current_stream_capturing()
 
 
 def triton_available() -> bool:
@@ -82,7 +54,7 @@ class FusedProgram:
     kernel: Any
     dim: int
     block: int | None = None
-    """Queries per program; None: tuned over ``BLOCK_CHOICES`` at the first eager CUDA launch
+    """Queries per program; None: tuned over :data:`.tuning.BLOCK_CHOICES` at the first eager CUDA launch
     (``DEFAULT_BLOCK`` until then and off CUDA). The chosen blocks are in ``blocks``."""
     tile: int = DEFAULT_TILE
     channel_kinds: Mapping[str, str] | None = None
@@ -94,16 +66,16 @@ class FusedProgram:
     blocks: dict = dataclasses.field(default_factory=dict)
     """The block each kernel runs at (``"forward"``, ``("adjoint", key)``) once tuned, with the timings."""
 
-    def block_for(self, kernel: Any, run: Callable[[int], None], device: torch.device) -> int:
-        """The block of ``kernel`` (``"forward"`` or an adjoint key): the fixed one, the tuned one, or
-        tuned now where ``device`` allows it."""
+    def block_for(self, kernel: Any, run: Callable[[int], None], device: torch.device, num: int) -> int:
+        """The block of ``kernel`` (``"forward"`` or an adjoint key) for ``num`` queries: the fixed one,
+        the tuned one, or tuned now where ``device`` allows it."""
         if self.block is not None:
             return self.block
-        if kernel in self.blocks:
-            return self.blocks[kernel][0]
-        if not _tunable(device):
-            return DEFAULT_BLOCK
-        self.blocks[kernel] = tune_block(run)
+        if kernel not in self.blocks:
+            found = tuned_block((self.source.key, kernel, self.tile, device, num.bit_length()), run, device)
+            if found is None:
+                return DEFAULT_BLOCK
+            self.blocks[kernel] = found
         return self.blocks[kernel][0]
 
     @property
@@ -171,7 +143,7 @@ class FusedProgram:
             )
 
         if num:
-            run(self.block_for("forward", run, device))
+            run(self.block_for("forward", run, device, num))
         return out
 
     def launch_adjoint(self, source: AdjointSource, kernel: Any, table, pos: Tensor, vel: Tensor,
@@ -205,7 +177,7 @@ class FusedProgram:
             )
 
         if num and source.width:
-            run(self.block_for(("adjoint", source.key), run, device))
+            run(self.block_for(("adjoint", source.key), run, device, num))
         return out
 
     def split(self, columns: Tensor, shape: tuple[int, int]) -> dict[tuple, Any]:

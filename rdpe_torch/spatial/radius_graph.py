@@ -44,6 +44,8 @@ class CSRGraph(NamedTuple):
     def to_edge_index(self, flow: Literal["source_to_target", "target_to_source"] = "source_to_target") -> Tensor:
         """The ``[2, E]`` edge index of the same graph (row 1 the centers for ``"source_to_target"``,
         as :func:`radius_graph` gives it), in the dtype of ``col``."""
+        if flow not in ("source_to_target", "target_to_source"):
+            raise ValueError(f"flow: expected 'source_to_target' or 'target_to_source', got {flow!r}")
         centers = torch.repeat_interleave(torch.arange(self.rowptr.shape[0] - 1, device=self.col.device,
                                                        dtype=self.col.dtype), self.degree(),
                                           output_size=self.col.shape[0])
@@ -192,11 +194,7 @@ def radius_graph(
                             sort, chunk_size, format, index_dtype)
         if isinstance(out, CSRGraph):
             return out
-        if out.dtype != index_dtype:
-            if out.shape[1] and int(out.shape[1]) >= 2**31:
-                raise ValueError(f"index_dtype: {out.shape[1]:,} edges do not fit int32 offsets; take torch.int64")
-            out = out.to(index_dtype)
-        return out
+        return out.to(index_dtype)  # point indices: below N, which was checked against int32
 
 
 def _compiled_lists(table, x: Tensor, r: float, half: bool, loop: bool, sort: bool,
@@ -246,6 +244,7 @@ def _radius_graph(x, r, batch, loop, max_num_neighbors, flow, num_workers, batch
     device = x.device
     grid = Grid.around(x, r, box=box)
     world = None if batch is None else batch.to(torch.int64)
+    grouped = False  # pairs already grouped by center ascending (before any self loops)
     if max_num_neighbors is not None:
         table = SpatialHash(grid, num_worlds).build(x, world=world)
         pairs, _, _, _ = capped_pairs(table, x, r, max_num_neighbors, strategy, chunk_size)
@@ -267,6 +266,7 @@ def _radius_graph(x, r, batch, loop, max_num_neighbors, flow, num_workers, batch
             keep = i < j
             i, j = i[keep], j[keep]
         sort = sort and loop  # rows come sorted from the kernel; only self loops still need placing
+        grouped = True
     elif (table := cell_table(x, grid, world, num_worlds)) is not None:
         # the compiled CPU loop over the Morton cell table: rows come sorted, self loops in place
         center_row = 0 if half or flow == "target_to_source" or format == "csr" else 1
@@ -287,7 +287,7 @@ def _radius_graph(x, r, batch, loop, max_num_neighbors, flow, num_workers, batch
             if half:
                 keep = i < j
                 i, j = i[keep], j[keep]
-            sort = False
+            sort, grouped = False, True
         elif use_half:
             i, j = torch.minimum(i, j), torch.maximum(i, j)
         elif half:
@@ -297,7 +297,7 @@ def _radius_graph(x, r, batch, loop, max_num_neighbors, flow, num_workers, batch
         self_loops = torch.arange(n, device=device, dtype=i.dtype)
         i, j = torch.cat([i, self_loops]), torch.cat([j, self_loops])
     if format == "csr" and not sort:
-        return _csr(i.to(torch.int64), j, n, False, index_dtype)
+        return _csr(i.to(torch.int64), j, n, grouped and not loop, index_dtype)
     if sort and i.numel():
         perm = lexicographic_order(i, j, n)
         i, j = i.index_select(0, perm), j.index_select(0, perm)

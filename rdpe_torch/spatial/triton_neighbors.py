@@ -244,8 +244,11 @@ SORT_ROWS_LIMIT = 1024
 one-pass list whose rows may be longer takes the two-pass path."""
 ONE_PASS_BYTES = 2**31
 """The largest padded ``[M, K]`` buffer of a one-pass list (bytes); a larger guess takes two passes."""
-_last_longest: dict[tuple, int] = {}
-"""The longest row a list of the same shape had last time (the next call's one-pass width)."""
+ONE_PASS_SLACK = 8, 2**24
+"""A one-pass buffer holds at most ``8 x`` the expected pairs ``+ 2**24`` slots: rows of uneven
+length (a dense clump among sparse points) would make ``M x longest`` many times the list itself."""
+_last_rows: dict[tuple, tuple[int, int]] = {}
+"""``(longest row, total pairs)`` of the last list of the same shape (the next call's width and size)."""
 
 
 def _launch(table, pos: Tensor, k: KernelInputs, radius: float, outputs: tuple, row_start, width: int,
@@ -292,15 +295,15 @@ def expected_degree(table, radius: float, half: bool) -> float:
     return per_cell * ball / cell_volume / (2 if half else 1)
 
 
-def _row_width(table, radius: float, half: bool, key: tuple) -> int:
-    """The padded row length of a one-pass list: the longest row of the last list of this shape, else
-    the uniform expectation with room for Poisson fluctuations; a multiple of 8."""
-    if key in _last_longest:
-        longest = _last_longest[key]
+def _row_width(table, radius: float, half: bool, key: tuple) -> tuple[int, float]:
+    """``(width, expected pairs)`` of a one-pass list: the longest row and the total of the last list
+    of this shape, else the uniform expectation with room for Poisson fluctuations; a multiple of 8."""
+    if key in _last_rows:
+        longest, total = _last_rows[key]
     else:
         mean = expected_degree(table, radius, half)
-        longest = 1.25 * mean + 4.0 * math.sqrt(mean) + 8.0
-    return max(8, -(-int(math.ceil(longest)) // 8) * 8)
+        longest, total = 1.25 * mean + 4.0 * math.sqrt(mean) + 8.0, mean * table.num_particles
+    return max(8, -(-math.ceil(longest) // 8) * 8), float(total)
 
 
 def _copy_rows(src: Tensor, src_start: Tensor | None, width: int, dst: Tensor, dst_start: Tensor, counts: Tensor,
@@ -333,18 +336,21 @@ def pairs_triton(table, pos: Tensor, radius: float, half: bool, sort: bool = Fal
     k = kernel_inputs(table, pos)
     found = torch.zeros(num, dtype=torch.int32, device=device)
     nothing = torch.zeros(1, dtype=torch.int64, device=device)
-    key = (num, table.num_worlds, tuple(table.grid.shape), float(radius), half, str(device))
-    width = _row_width(table, radius, half, key)
-    one_pass = width <= SORT_ROWS_LIMIT and num * width * dtype.itemsize <= ONE_PASS_BYTES
+    key = (num, table.num_worlds, tuple(table.grid.shape), float(radius), half, device)
+    width, expected = _row_width(table, radius, half, key)
+    factor, slack = ONE_PASS_SLACK
+    one_pass = (width <= SORT_ROWS_LIMIT and num * width * dtype.itemsize <= ONE_PASS_BYTES
+                and num * width <= factor * expected + slack)
     padded = torch.empty(num, width, dtype=dtype, device=device) if one_pass else nothing
     _launch(table, pos, k, radius, (padded, nothing, found), found, width if one_pass else 0, None, False, half,
             block, mask=False)
     counts = found.to(torch.int64)
     row_start = torch.cumsum(counts, 0) - counts
     total, longest = (torch.stack([counts.sum(), counts.max()]).tolist() if num else (0, 0))
-    _last_longest[key] = int(longest)
-    if len(_last_longest) > 64:
-        _last_longest.pop(next(iter(_last_longest)))
+    _last_rows.pop(key, None)  # re-inserted last: the oldest entry goes first
+    _last_rows[key] = (int(longest), int(total))
+    if len(_last_rows) > 64:
+        _last_rows.pop(next(iter(_last_rows)))
     second = torch.empty(total, dtype=dtype, device=device)
     if not total:
         return counts, second
