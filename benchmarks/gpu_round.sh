@@ -27,7 +27,7 @@ for stage in "$@"; do
         tests/test_checkpoint.py > "$OUT/cuda_tests.log" 2>&1; log "tests rc $?" ;;
     suite)
       log "suite"
-      stage_timeout "${SUITE_S:-280}" python3 benchmarks/gpu_suite.py --out "$OUT" --only gradient_timing full_step \
+      stage_timeout "${SUITE_S:-280}" python3 benchmarks/gpu_suite.py --out "$OUT" --only full_step \
         neighbor_query > "$OUT/suite_stdout.log" 2>&1; log "suite rc $?" ;;
     grads)
       log "grads"
