@@ -24,7 +24,18 @@ for stage in "$@"; do
     tests)
       log "tests"
       stage_timeout "${TESTS_S:-300}" python3 -m pytest -q -p no:cacheprovider -m cuda tests/test_cuda.py \
-        tests/test_checkpoint.py > "$OUT/cuda_tests.log" 2>&1; log "tests rc $?" ;;
+        tests/test_checkpoint.py -k "${TESTS_K:-}" > "$OUT/cuda_tests.log" 2>&1; log "tests rc $?" ;;
+    likeeach)
+      # VMAS like for like, one process per task: a failed graph capture of one task (the env then
+      # steps eagerly) leaves torch's default CUDA generator unusable for VMAS's next environment
+      log "like, one process per task"
+      mkdir -p "$OUT/like"
+      for task in ${LIKE_TASKS:-VmasNavigation VmasDispersion VmasFlocking VmasTransport VmasWheel VmasBalance \
+                  VmasPassage VmasGiveWay VmasSampling VmasDiscovery VmasTag}; do
+        stage_timeout "${LIKE_EACH_S:-25}" python3 -m rdpe_envs.bench --like --device cuda --tasks "$task" \
+          --worlds ${LIKE_WORLDS:-1024,4096} --steps 20 --repeats 3 --out "$OUT/like" > "$OUT/like/$task.log" 2>&1
+        log "like $task rc $?"
+      done ;;
     suite)
       log "suite"
       stage_timeout "${SUITE_S:-280}" python3 benchmarks/gpu_suite.py --out "$OUT" --only full_step \

@@ -19,6 +19,7 @@ from typing import TYPE_CHECKING
 import torch
 from torch import Tensor
 
+from rdpe_torch.graphs import capture
 from rdpe_torch.step_flags import FlagTotals
 from rdpe_torch.state import flatten_state, unflatten_state
 
@@ -54,10 +55,9 @@ class GraphedEnvStep:
                         self._pass(grow=k == 0)
                 torch.cuda.current_stream().wait_stream(side)
                 self._restore(saved)
-                graph = torch.cuda.CUDAGraph()
-                with torch.cuda.graph(graph):
-                    self.outputs = self._pass()
-                self.graph = graph
+                outputs = []
+                self.graph = capture(lambda: outputs.append(self._pass()))
+                self.outputs = outputs[0]
             else:  # the eager twin: one pass to settle the structure (a first step's diagnostics)
                 self._pass(grow=True)
         finally:  # warm-up and capture (also a failed one) leave the data as the core had it

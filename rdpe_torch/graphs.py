@@ -19,6 +19,22 @@ from .state import ParticleState
 from .step_flags import FlagTotals, StepInfo
 
 
+def capture(body) -> torch.cuda.CUDAGraph:
+    """``body()`` captured in a new CUDA graph. Where the capture fails, the error is raised after
+    the current device's default generator is given back a state outside capture: a capture that
+    fails never reaches the step that releases it, and every later random draw on the device (the
+    user's, another library's) would raise "Offset increment outside graph capture"."""
+    graph = torch.cuda.CUDAGraph()
+    generator = torch.cuda.default_generators[torch.cuda.current_device()]
+    try:
+        with torch.cuda.graph(graph):
+            body()
+    except BaseException:
+        generator.graphsafe_set_state(generator.clone_state())  # same seed and offset, not capturing
+        raise
+    return graph
+
+
 class GraphedStep:
     """One step of ``program`` as a CUDA graph on static copies of ``state`` and ``inputs``.
 
@@ -45,9 +61,7 @@ class GraphedStep:
                 self._body()
         torch.cuda.current_stream().wait_stream(side)
         self.load(start, inputs, self.accel)
-        self.graph = torch.cuda.CUDAGraph()
-        with torch.cuda.graph(self.graph):
-            self._body()
+        self.graph = capture(self._body)
         self.load(start, inputs, self.accel)  # capture ran nothing on the data; start clean
 
     def _body(self) -> None:

@@ -230,3 +230,17 @@ def test_the_kernel_block_changes_no_result_bitwise(name):
     for block, (pos, grads) in results.items():
         assert torch.equal(pos, tuned_pos), block
         assert all(torch.equal(g, t) for g, t in zip(grads, tuned_grads)), block
+
+
+def test_a_failed_capture_leaves_random_draws_working():
+    """A capture that fails (here: a host synchronization inside it) raises, and the device's
+    default generator still draws afterwards (VMAS's next environment did not, before)."""
+    from rdpe_torch.graphs import capture
+
+    def body():
+        torch.rand(4, device=DEVICE)
+        torch.zeros(3, device=DEVICE).nonzero()  # synchronizes: not allowed while capturing
+
+    with pytest.raises(Exception):
+        capture(body)
+    assert torch.rand(4, device=DEVICE).shape == (4,)
