@@ -204,32 +204,37 @@ def test_radius_graph_list_paths_agree_bitwise_on_cuda(sort, monkeypatch):
 
 
 @pytest.mark.parametrize("name", ["boids", "particle_life", "molecular_soup"])
-def test_the_kernel_block_changes_no_result_bitwise(name):
-    """The fused kernel times its block once on the card and keeps the fastest: steps and gradients
-    (the adjoint kernel's block is tuned too) must be bitwise the same at every block it may pick."""
+def test_a_tuned_block_runs_as_that_block_fixed(name):
+    """``block="tune"`` times the kernel once on the card and keeps a block of ``BLOCK_CHOICES``; the
+    steps then equal those of that block fixed, bitwise, and the gradients (the adjoint's block is
+    tuned too) agree with the default block's to float32 rounding."""
     from rdpe_torch.pairwise.tuning import BLOCK_CHOICES
 
-    learn = {"boids": ["Separate.strength", "Cohere.strength"], "particle_life": ["Drag.k"],
-             "molecular_soup": ["LennardJones.epsilon"]}[name]
-    results = {}
-    for block in (None, *BLOCK_CHOICES):
+    learn = {"boids": ["Separate.strength", "Cohere.strength"],
+             "particle_life": ["InteractionMatrix.core_strength", "Drag.k"],
+             "molecular_soup": ["LennardJones.epsilon", "LennardJones.sigma"]}[name]
+
+    def run(block):
         sim = rt.make(name, 20_000, device=DEVICE, seed=3)
         assert sim.backend.name == "fused"
         sim.backend.block = block
         sim.backend._programs.clear()  # built again at this block
         sim.run(5)
+        pos = sim.state.pos.clone()
         module = rt.SimModule(sim, learn, per_world=True)
-        loss = (module(steps=3).pos ** 2).mean()
-        loss.backward()
+        (module(steps=3).pos ** 2).mean().backward()
         programs = [entry[1] for entry in sim.backend._programs.values() if entry[1] is not None]
-        if block is None:
-            assert any(p.blocks.get("forward", (0,))[0] in BLOCK_CHOICES for p in programs), "no block was tuned"
-            assert any(p.last_backward == "adjoint" for p in programs)
-        results[block] = (sim.state.pos.clone(), [module.params[k].grad.clone() for k in sorted(module.params)])
-    tuned_pos, tuned_grads = results[None]
-    for block, (pos, grads) in results.items():
-        assert torch.equal(pos, tuned_pos), block
-        assert all(torch.equal(g, t) for g, t in zip(grads, tuned_grads)), block
+        return pos, [module.params[k].grad.clone() for k in sorted(module.params)], programs
+
+    pos, grads, programs = run("tune")
+    chosen = [p.blocks["forward"][0] for p in programs if "forward" in p.blocks]
+    assert chosen and chosen[0] in BLOCK_CHOICES, "no block was tuned"
+    fixed_pos, _, _ = run(chosen[0])
+    assert torch.equal(pos, fixed_pos)
+    _, default_grads, default_programs = run(None)
+    assert any(p.last_backward == "adjoint" for p in default_programs)
+    for g, d in zip(grads, default_grads):
+        assert torch.allclose(g, d, rtol=1e-4, atol=1e-6 * float(d.abs().max())), (g, d)
 
 
 def test_a_failed_capture_leaves_random_draws_working():

@@ -158,7 +158,8 @@ class FusedBackend:
     """Pair terms in one generated kernel (no lists); gradients through the edge backend.
 
     Args:
-        block, tile: particles per program and neighbor candidates per inner step of the kernel.
+        block, tile: particles per program and neighbor candidates per inner step of the kernel
+            (``block="tune"``: timed once per kernel on the card, see :mod:`.tuning`).
     """
 
     name = "fused"
@@ -168,7 +169,7 @@ class FusedBackend:
     fused_as, rest_as = "fused", "on padded lists beside the kernel"
     trace_errors: tuple = (Unsupported,)  # what tracing a term may raise for it to run beside the kernel
 
-    def __init__(self, dim: int, dtype: torch.dtype, block: int | None = None, tile: int | None = None,
+    def __init__(self, dim: int, dtype: torch.dtype, block: int | str | None = None, tile: int | None = None,
                  channel_kinds: Mapping[str, str] | None = None) -> None:
         self.dim, self.dtype = dim, dtype
         self.channel_kinds = dict(channel_kinds or {})

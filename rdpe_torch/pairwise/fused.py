@@ -26,9 +26,10 @@ from .tuning import tuned_block
 from .codegen import Plan, Source, kernel_source
 from .terms import BoundTerm, Nearest, PairTerm, Table, resolve_terms
 
-# Kernel shape: queries per program x candidates per tile. 64 x 4 was fastest or within 12 % of
-# the fastest of six shapes on boids 50k and 1M, particle life 100k and LJ 100k (H200, run 2).
-DEFAULT_BLOCK = 64
+# Kernel shape: queries per program x candidates per tile. Of eight shapes on an H100
+# (2026-12-22), 32 x 4 was the fastest for boids 50k and 1M (1.11 and 10.6 ms against 1.42 and
+# 14.8 at 64 x 4), within 2 % for LJ 100k and 9 % for particle life 100k.
+DEFAULT_BLOCK = 32
 DEFAULT_TILE = 4
 
 
@@ -53,9 +54,11 @@ class FusedProgram:
     source: Source
     kernel: Any
     dim: int
-    block: int | None = None
-    """Queries per program; None: tuned over :data:`.tuning.BLOCK_CHOICES` at the first eager CUDA launch
-    (``DEFAULT_BLOCK`` until then and off CUDA). The chosen blocks are in ``blocks``."""
+    block: int | str | None = None
+    """Queries per program: None for ``DEFAULT_BLOCK``; ``"tune"`` to time :data:`.tuning.BLOCK_CHOICES`
+    at the first eager CUDA launch and keep the fastest (in ``blocks``). Tuning is opt-in: on the
+    card the block sets how a tile's partial sums are reduced, so a timed choice may change the last
+    bits of a result from run to run, where a fixed block gives the same bits every time."""
     tile: int = DEFAULT_TILE
     channel_kinds: Mapping[str, str] | None = None
     use_adjoint: bool = True
@@ -69,8 +72,8 @@ class FusedProgram:
     def block_for(self, kernel: Any, run: Callable[[int], None], device: torch.device, num: int) -> int:
         """The block of ``kernel`` (``"forward"`` or an adjoint key) for ``num`` queries: the fixed one,
         the tuned one, or tuned now where ``device`` allows it."""
-        if self.block is not None:
-            return self.block
+        if self.block != "tune":
+            return DEFAULT_BLOCK if self.block is None else self.block
         if kernel not in self.blocks:
             found = tuned_block((self.source.key, kernel, self.tile, device, num.bit_length()), run, device)
             if found is None:

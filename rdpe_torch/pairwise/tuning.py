@@ -1,8 +1,14 @@
-"""The fused kernels' block (queries per program), timed once per kernel on the card.
+"""The fused kernels' block (queries per program), timed once per kernel on the card, where asked
+for (``FusedProgram.block = "tune"``, e.g. ``sim.backend.block = "tune"``).
 
-Only the block is tuned: it changes no result bitwise (each query's candidates are summed tile by
-tile in the same order whatever the other queries of its program; a longer block adds exact zeros),
-where the tile would change the summation order and so make results depend on a timing.
+Only the block is tuned, never the tile: the tile sets how many candidates are summed at a time and
+so the summation order. Under Triton's interpreter the block changes no bit (each query's
+candidates are summed tile by tile whatever the other queries of its program; a longer block adds
+exact zeros); compiled for the card, the block also sets the register layout in which a tile's
+partial sums are reduced, so the order of those few additions may differ between blocks (on an
+H200 the test that compared blocks bitwise failed for particle life; its message was lost to the
+call's time limit). So tuning is opt-in and the default block is fixed: same seed, same card,
+same bits.
 """
 
 from __future__ import annotations
