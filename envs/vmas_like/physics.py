@@ -203,6 +203,8 @@ class Physics:
         self.u_multiplier = t([bodies[i].u_multiplier for i in self.agents])
         self.u_range = t([bodies[i].u_range for i in self.agents])
         self.gravity = t(list(config.gravity))
+        self.has_gravity = any(g != 0 for g in config.gravity)  # known here: no host sync in the step
+        self._index_cache: dict[tuple, tuple] = {}
         limit = lambda vals: None if all(v is None for v in vals) else t([math.inf if v is None else v for v in vals])  # noqa: E731
         self.v_range = limit([b.v_range for b in bodies])
         self.f_range = limit([b.f_range if b.agent else None for b in bodies])
@@ -328,7 +330,7 @@ class Physics:
         dt = cfg.dt / cfg.substeps
         movable, rotatable = self.movable[None, :, None], self.rotatable[None, :]
         mass, inertia = self.mass[None, :, None], self.inertia[None, :]
-        gravity = torch.where(movable, mass * self.gravity, 0.0) if bool((self.gravity != 0).any()) else None
+        gravity = torch.where(movable, mass * self.gravity, 0.0) if self.has_gravity else None
         if self.f_range is not None:
             cap = self.f_range[None, :, None]
             force = torch.maximum(torch.minimum(force, cap), -cap)
@@ -368,16 +370,22 @@ class Physics:
 
     # ------------------------------------------------------------------ queries
     def _indices(self, i, j) -> tuple[Tensor, Tensor, str, str, bool]:
+        """Index tensors of bodies ``i`` and ``j`` (ints or lists of ints), made once per pair of
+        lists: a copy to the device in every step would also keep the step out of a CUDA graph."""
         one = isinstance(i, int) and isinstance(j, int)
-        ii, jj = ([i], [j]) if one else (list(i), list(j))
-        if len(ii) != len(jj):
-            raise ValueError(f"j: expected as many bodies as i ({len(ii)}), got {len(jj)}")
-        kinds = {(self.bodies[a].shape, self.bodies[b].shape) for a, b in zip(ii, jj)}
-        if len(kinds) != 1:
-            raise ValueError(f"i, j: expected pairs of one kind of shapes, got {sorted(kinds)}")
-        (ka, kb), = kinds
-        t = lambda v: torch.as_tensor(v, dtype=torch.long, device=self.device)  # noqa: E731
-        return t(ii), t(jj), ka, kb, one
+        key = (one, (i,) if one else tuple(i), (j,) if one else tuple(j))
+        found = self._index_cache.get(key)
+        if found is None:
+            ii, jj = list(key[1]), list(key[2])
+            if len(ii) != len(jj):
+                raise ValueError(f"j: expected as many bodies as i ({len(ii)}), got {len(jj)}")
+            kinds = {(self.bodies[a].shape, self.bodies[b].shape) for a, b in zip(ii, jj)}
+            if len(kinds) != 1:
+                raise ValueError(f"i, j: expected pairs of one kind of shapes, got {sorted(kinds)}")
+            (ka, kb), = kinds
+            t = lambda v: torch.as_tensor(v, dtype=torch.long, device=self.device)  # noqa: E731
+            found = self._index_cache[key] = (t(ii), t(jj), ka, kb, one)
+        return found
 
     def distance(self, s: BodyState, i, j) -> Tensor:
         """VMAS's ``World.get_distance`` for spheres: center distance minus radii, ``[B]`` for two
@@ -393,7 +401,7 @@ class Physics:
         long index lists of one kind of pair (sphere-sphere, sphere-line, box-sphere, box-line)."""
         ii, jj, ka, kb, one = self._indices(i, j)
         if {ka, kb} == {SPHERE}:
-            out = self.distance(s, ii.tolist(), jj.tolist()) < 0
+            out = self.distance(s, [i] if one else i, [j] if one else j) < 0
         elif {ka, kb} == {SPHERE, BOX}:
             box, sph = (ii, jj) if ka == BOX else (jj, ii)
             bp, sp = s.pos[:, box], s.pos[:, sph]
