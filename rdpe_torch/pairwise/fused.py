@@ -22,9 +22,9 @@ from ..expr.nodes import Unsupported
 from ..expr.triton import compile_source
 from ..params import resolve
 from .adjoint import AdjointSource, Wants, adjoint_source
-from .tuning import tuned_block
 from .codegen import Plan, Source, kernel_source
 from .terms import BoundTerm, Nearest, PairTerm, Table, resolve_terms
+from .tuning import tuned_block
 
 # Kernel shape: queries per program x candidates per tile. Of eight shapes on an H100
 # (2026-12-22), 32 x 4 was the fastest for boids 50k and 1M (1.11 and 10.6 ms against 1.42 and

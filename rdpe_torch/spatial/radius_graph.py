@@ -181,7 +181,7 @@ def radius_graph(
             ``half`` row ``i`` holds the ``j > i``), sorted within rows with ``sort``. On CUDA the
             list kernel writes CSR directly, so this form skips building the centers' row.
         index_dtype: ``torch.int64`` (default) or ``torch.int32`` (half the bytes written; for
-            consumers that take it). int32 needs ``N`` and ``E`` below ``2**31``.
+            consumers that take it). int32 needs ``N`` below ``2**31`` (and ``E``, for CSR's ``rowptr``).
 
     Returns:
         ``[2, E]`` ``edge_index`` of ``index_dtype`` on the device of ``x``, or a :class:`CSRGraph`.
