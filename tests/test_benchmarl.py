@@ -48,25 +48,30 @@ def test_specs_group_map_horizon_and_render_of_every_task(name):
     task = RdpeTask[member_name(name)].get_task(config={"max_episode_steps": steps})
     base = task.get_env_fun(2, True, 0, "cpu")()
     env = TransformedEnv(base)  # BenchMARL's test env: the task's transforms (none) around it
-    m = base.n_agents
-    assert task.group_map(env) == {"agents": [f"agent_{i}" for i in range(m)]}
+    teams = base.task.groups()  # one group "agents" of every agent, or the task's teams (VmasTag)
+    expected = ({"agents": [f"agent_{i}" for i in range(base.n_agents)]} if list(teams) == ["agents"]
+                else {g: [f"{g}_{k}" for k in range(len(members))] for g, members in teams.items()})
+    assert task.group_map(env) == expected
     assert task.max_steps(env) == steps
     obs, act = task.observation_spec(env), task.action_spec(env)
-    assert set(obs.keys(True, True)) == {("agents", "observation")}  # the root "info" is not observed
-    assert obs["agents", "observation"].shape == (m, base.task.observation_size)
-    assert set(act.keys(True, True)) == {("agents", "action")}
-    assert act["agents", "action"].shape == (m, base.task.action_size)
-    assert (act["agents", "action"].space.low == -1).all() and (act["agents", "action"].space.high == 1).all()
+    assert set(obs.keys(True, True)) == {(g, "observation") for g in teams}  # the root "info" is not observed
+    assert set(act.keys(True, True)) == {(g, "action") for g in teams}
+    for g, members in teams.items():
+        size = len(base.task.group_observation_bounds(g)[0])
+        assert obs[g, "observation"].shape == (len(members), size)
+        assert act[g, "action"].shape == (len(members), base.task.action_size)
+        assert (act[g, "action"].space.low == -1).all() and (act[g, "action"].space.high == 1).all()
     assert task.state_spec(env) is None and task.info_spec(env) is None and task.action_mask_spec(env) is None
     assert task.supports_continuous_actions() and task.supports_discrete_actions()
     train_env = TransformedEnv(base, task.get_reward_sum_transform(base))  # and its training env
     rollout = train_env.rollout(steps, break_when_any_done=False)
-    for t in range(steps):  # the spec BenchMARL builds its models from holds what the env returns
-        assert obs["agents", "observation"].is_in(rollout[0, t]["agents", "observation"])
     done = rollout["next", "done"].squeeze(-1)
     assert not done[:, :-1].any() and done[:, -1].all()  # episodes end at max_steps, not before
-    returns = rollout["next", "agents", "episode_reward"][:, -1]  # BenchMARL's RewardSum over the env's rewards
-    torch.testing.assert_close(returns, rollout["next", "agents", "reward"].sum(1))
+    for g in teams:
+        for t in range(steps):  # the spec BenchMARL builds its models from holds what the env returns
+            assert obs[g, "observation"].is_in(rollout[0, t][g, "observation"])
+        returns = rollout["next", g, "episode_reward"][:, -1]  # BenchMARL's RewardSum over the env's rewards
+        torch.testing.assert_close(returns, rollout["next", g, "reward"].sum(1))
     frame = task.render_callback(None, env, rollout)
     assert frame.shape == (base.render_size, base.render_size, 3) and frame.dtype.name == "uint8"
 
