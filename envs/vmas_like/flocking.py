@@ -6,6 +6,8 @@ from dataclasses import dataclass
 
 import torch
 
+from rdpe_torch.constants import constant
+
 from .lidar import cast_rays
 from .physics import Body, BodyState, WorldConfig, agent, landmark
 from .task import VmasTask, spawn_apart
@@ -80,7 +82,7 @@ class VmasFlocking(VmasTask):
         """``[B, n+1]``: each body's mean of ``(distance - 0.1)^2`` over the others of the team."""
         k = team.shape[1]
         gap = (team[:, :, None] - team[:, None]).norm(dim=-1)  # [B, k, k]
-        others = torch.tensor([[j for j in range(k) if j != i] for i in range(k)], device=team.device)
+        others = constant([[j for j in range(k) if j != i] for i in range(k)], torch.long, team.device)
         gap = torch.gather(gap, 2, others[None].expand(gap.shape[0], -1, -1))  # [B, k, k - 1]
         return (gap - 0.1).pow(2).mean(-1) * self.dist_shaping_factor
 

@@ -31,7 +31,7 @@ def cast_rays(physics: Physics, s: BodyState, observers: Sequence[int], targets:
     (an observer never sees itself), ``max_range`` where none is hit (VMAS's ``World.cast_rays``:
     spheres in front of the ray's origin, boxes by the slab method with the hit point in front,
     lines within their segment and in front)."""
-    obs = torch.as_tensor(list(observers), dtype=torch.long, device=s.pos.device)
+    obs = physics.index(observers)
     origin = s.pos[:, obs]  # [B, M, 2]
     angles = ray_angles(n_rays, s.pos.device, s.pos.dtype, start)[None, None] + s.rot[:, obs, None]  # [B, M, R]
     dirs = _unit(angles)  # [B, M, R, 2]
@@ -41,7 +41,7 @@ def cast_rays(physics: Physics, s: BodyState, observers: Sequence[int], targets:
     for t in targets:
         by_kind.setdefault(physics.bodies[t].shape, []).append(t)
     for kind, idx in by_kind.items():
-        it = torch.as_tensor(idx, dtype=torch.long, device=s.pos.device)
+        it = physics.index(idx)
         center = s.pos[:, it][:, None, :, None]  # [B, 1, T, 1, 2]
         o, d = origin[:, :, None, None], dirs[:, :, None]  # [B, M, 1, 1, 2], [B, M, 1, R, 2]
         rel = center - o  # [B, M, T, 1, 2]

@@ -369,6 +369,14 @@ class Physics:
         return s
 
     # ------------------------------------------------------------------ queries
+    def index(self, bodies: Sequence[int]) -> Tensor:
+        """``[K]`` long tensor of body indices on the physics' device, made once per list (a copy to
+        the device in every step would also keep the step out of a CUDA graph)."""
+        key = ("index", tuple(bodies))
+        if key not in self._index_cache:
+            self._index_cache[key] = torch.as_tensor(list(bodies), dtype=torch.long, device=self.device)
+        return self._index_cache[key]
+
     def _indices(self, i, j) -> tuple[Tensor, Tensor, str, str, bool]:
         """Index tensors of bodies ``i`` and ``j`` (ints or lists of ints), made once per pair of
         lists: a copy to the device in every step would also keep the step out of a CUDA graph."""
