@@ -204,7 +204,7 @@ class Physics:
         self.u_range = t([bodies[i].u_range for i in self.agents])
         self.gravity = t(list(config.gravity))
         self.has_gravity = any(g != 0 for g in config.gravity)  # known here: no host sync in the step
-        self._index_cache: dict[tuple, tuple] = {}
+        self._index_cache: dict[tuple, Tensor | tuple[str, str]] = {}  # see index() and _indices()
         limit = lambda vals: None if all(v is None for v in vals) else t([math.inf if v is None else v for v in vals])  # noqa: E731
         self.v_range = limit([b.v_range for b in bodies])
         self.f_range = limit([b.f_range if b.agent else None for b in bodies])
@@ -378,22 +378,20 @@ class Physics:
         return self._index_cache[key]
 
     def _indices(self, i, j) -> tuple[Tensor, Tensor, str, str, bool]:
-        """Index tensors of bodies ``i`` and ``j`` (ints or lists of ints), made once per pair of
-        lists: a copy to the device in every step would also keep the step out of a CUDA graph."""
+        """Index tensors of bodies ``i`` and ``j`` (ints or lists of ints; :meth:`index`), the pairs'
+        shapes (checked once per pair of lists), and whether both were ints."""
         one = isinstance(i, int) and isinstance(j, int)
-        key = (one, (i,) if one else tuple(i), (j,) if one else tuple(j))
-        found = self._index_cache.get(key)
-        if found is None:
-            ii, jj = list(key[1]), list(key[2])
+        ii, jj = ([i], [j]) if one else (list(i), list(j))
+        key = ("kinds", tuple(ii), tuple(jj))
+        if key not in self._index_cache:
             if len(ii) != len(jj):
                 raise ValueError(f"j: expected as many bodies as i ({len(ii)}), got {len(jj)}")
             kinds = {(self.bodies[a].shape, self.bodies[b].shape) for a, b in zip(ii, jj)}
             if len(kinds) != 1:
                 raise ValueError(f"i, j: expected pairs of one kind of shapes, got {sorted(kinds)}")
-            (ka, kb), = kinds
-            t = lambda v: torch.as_tensor(v, dtype=torch.long, device=self.device)  # noqa: E731
-            found = self._index_cache[key] = (t(ii), t(jj), ka, kb, one)
-        return found
+            self._index_cache[key] = kinds.pop()
+        ka, kb = self._index_cache[key]
+        return self.index(ii), self.index(jj), ka, kb, one
 
     def distance(self, s: BodyState, i, j) -> Tensor:
         """VMAS's ``World.get_distance`` for spheres: center distance minus radii, ``[B]`` for two

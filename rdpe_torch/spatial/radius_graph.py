@@ -221,9 +221,14 @@ def _csr(centers: Tensor, neighbors: Tensor, n: int, grouped: bool, index_dtype:
     if not grouped:
         by = torch.sort(centers.to(torch.int32) if n < 2**31 else centers, stable=True).indices
         centers, neighbors = centers.index_select(0, by), neighbors.index_select(0, by)
-    rowptr = torch.zeros(n + 1, dtype=torch.int64, device=centers.device)
-    torch.cumsum(torch.bincount(centers, minlength=n), 0, out=rowptr[1:])
-    return _typed_csr(rowptr, neighbors, index_dtype)
+    return _typed_csr(_rowptr(torch.bincount(centers, minlength=n)), neighbors, index_dtype)
+
+
+def _rowptr(counts: Tensor) -> Tensor:
+    """``[N + 1]`` int64 offsets of rows of ``counts [N]`` neighbors."""
+    rowptr = torch.zeros(counts.shape[0] + 1, dtype=torch.int64, device=counts.device)
+    torch.cumsum(counts, 0, out=rowptr[1:])
+    return rowptr
 
 
 def _typed_csr(rowptr: Tensor, col: Tensor, index_dtype: torch.dtype) -> CSRGraph:
@@ -258,9 +263,7 @@ def _radius_graph(x, r, batch, loop, max_num_neighbors, flow, num_workers, batch
         counts, j = pairs_triton(table, x, r, half=kernel_half, sort=sort,
                                  dtype=index_dtype if not half or kernel_half else torch.int64)
         if format == "csr" and not loop and (kernel_half or not half):
-            rowptr = torch.zeros(n + 1, dtype=torch.int64, device=device)
-            torch.cumsum(counts, 0, out=rowptr[1:])
-            return _typed_csr(rowptr, j, index_dtype)
+            return _typed_csr(_rowptr(counts), j, index_dtype)
         i = torch.repeat_interleave(torch.arange(n, device=device, dtype=j.dtype), counts, output_size=j.shape[0])
         if half and not kernel_half:
             keep = i < j
