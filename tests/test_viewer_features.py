@@ -440,3 +440,48 @@ def test_view_env_steps_single_and_multi_agent_tasks(task):
         viewer.stop()
     assert viewer.driver.episode_return.shape[0] == 2
     assert any(k.startswith("/shapes/") for k in viewer._lines) == bool(core.task.shapes(core.sim, core.task_state))
+
+
+# ----------------------------------------------------------------------------- what a frame sends
+def test_assign_queues_what_viser_would_and_skips_unchanged_bytes():
+    pytest.importorskip("viser", reason="the view extra is not installed (pip install 'rdpe-torch[view]')")
+    import viser  # noqa: PLC0415
+
+    from rdpe_torch.viewer.wire import assign  # noqa: PLC0415
+
+    server = viser.ViserServer(port=8340, verbose=False)
+    try:
+        pts = np.arange(30, dtype=np.float16).reshape(10, 3)
+        cols = np.zeros((10, 3), np.uint8)
+        ours = server.scene.add_point_cloud("/ours", pts, cols, precision="float16")
+        theirs = server.scene.add_point_cloud("/theirs", pts, cols, precision="float16")
+        queued = {"ours": [], "theirs": []}
+        for key, handle in (("ours", ours), ("theirs", theirs)):
+            handle._queue_update = lambda name, value, key=key: queued[key].append((name, np.array(value)))
+        frames = [pts + 1, pts + 1, pts[:4] * 2, -pts[:4] * 2]  # a change, none, a new count, a sign
+        for frame in frames:
+            assign(ours, "points", frame.copy())
+            theirs.points = frame.copy()
+        assert [n for n, _ in queued["ours"]] == [n for n, _ in queued["theirs"]] == ["points"] * 3
+        for (_, a), (_, b) in zip(queued["ours"], queued["theirs"]):
+            assert a.dtype == b.dtype and np.array_equal(a, b)
+        assert np.array_equal(ours.points, theirs.points)
+    finally:
+        server.stop()
+
+
+def test_a_frame_sends_the_shown_positions_and_colours():
+    sim = rt.make("bouncing", 300, seed=2)
+    viewer = _viewer(sim, 8341, color_by="type")
+    try:
+        sim.run(3)
+        viewer.send_frame()
+        cloud = viewer._clouds[0]
+        pos = sim.state.pos[0].to(torch.float16).numpy()
+        assert np.array_equal(cloud.points, pos)
+        assert np.array_equal(cloud.colors, viewer.renderer.colors(sim.state)[0].numpy())
+        sim.run(2)
+        viewer.send_frame()
+        assert np.array_equal(cloud.points, sim.state.pos[0].to(torch.float16).numpy())
+    finally:
+        viewer.stop()

@@ -31,6 +31,7 @@ from torch import Tensor
 from .. import visuals
 from ..render import BLENDS, VIRIDIS, Renderer
 from . import overlays, panel
+from .wire import assign, to_host
 from .recording import Recording, camera_angles
 
 SHAPES = {"disc": "circle", "sphere": "rounded", "sprite": "sparkle", "square": "square"}
@@ -302,8 +303,8 @@ class Viewer:
     def _add_lines(self, name: str, points: np.ndarray, colors: np.ndarray, width: float = 1.5):
         handle = self._lines.get(name)
         if handle is not None and getattr(handle, "_shape", None) == points.shape:
-            handle.points = points
-            handle.colors = colors
+            assign(handle, "points", points)
+            assign(handle, "colors", colors)
             return handle
         if handle is not None:
             handle.remove()
@@ -703,7 +704,7 @@ class Viewer:
         """Send the current state of the shown world (particles, lines, inspector, status).
 
         Per frame the particles cost one device-to-host copy: float16 positions and uint8 colours
-        packed into one ``[M, 9]`` byte buffer (M = the particles shown; every slot where the
+        packed into one byte buffer (positions, then colours) (M = the particles shown; every slot where the
         scene has no ``alive`` or ``scale`` channel, so no mask and no sync is needed to choose
         them). Lines copy what they need only when they are drawn; viser skips arrays that did not
         change (type colours of a still scene)."""
@@ -729,9 +730,10 @@ class Viewer:
                 top = max(float(size.max()), 1e-12) if size.numel() else 1.0
             index = visible.nonzero().squeeze(1)
         shown_pos, shown_col = (pos3, colors) if index is None else (pos3[index], colors[index])
-        packed = torch.cat([shown_pos.to(torch.float16).view(torch.uint8).reshape(-1, 6), shown_col], 1).cpu()
-        pts16 = packed[:, :6].contiguous().view(torch.float16)  # [M, 3]
-        col_cpu = packed[:, 6:]
+        m = shown_pos.shape[0]
+        packed = to_host(torch.cat([shown_pos.to(torch.float16).reshape(-1).view(torch.uint8), shown_col.reshape(-1)]))
+        pts16 = packed[:6 * m].view(torch.float16).view(m, 3)  # both parts contiguous: no copy on the host
+        col_cpu = packed[6 * m:].view(m, 3)
         if scaled:
             size = scale[0].detach().to(torch.float32)[index]
             level_cpu = (size / top * SCALE_LEVELS).ceil().long().clamp(1, SCALE_LEVELS).cpu()
@@ -794,8 +796,8 @@ class Viewer:
                 f"/particles/{k}", pts, cols, point_size=size, point_shape=SHAPES[self.shape], precision="float16",
                 point_shading="gradient" if self.shape == "sphere" else "flat")
             return
-        cloud.points = pts
-        cloud.colors = cols
+        assign(cloud, "points", pts)
+        assign(cloud, "colors", cols)
         if cloud.point_size != size:
             cloud.point_size = size
 
