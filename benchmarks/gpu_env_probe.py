@@ -32,11 +32,12 @@ def main() -> None:
     parser = argparse.ArgumentParser()
     parser.add_argument("--out", default=".")
     parser.add_argument("--task", default="FlockSteer")
+    parser.add_argument("--worlds", type=int, default=256)
     args = parser.parse_args()
     task = rdpe_envs.TASKS[args.task]()
-    core = EnvCore(task, 256, device="cuda", seed=0, sync_every=32)
-    action = torch.zeros(256, *task.action_shape, device="cuda")
-    done = torch.zeros(256, dtype=torch.bool, device="cuda")
+    core = EnvCore(task, args.worlds, device="cuda", seed=0, sync_every=32)
+    action = torch.zeros(args.worlds, *task.action_shape, device="cuda")
+    done = torch.zeros(args.worlds, dtype=torch.bool, device="cuda")
     for _ in range(3):
         core.step(action, restart=done)
     print("## capture", flush=True)
@@ -47,18 +48,26 @@ def main() -> None:
         traceback.print_exc()
     print("## synchronizing calls of the eager step", flush=True)
     sites = collections.Counter()
+    stacks = {}
+
+    def record(message, category, filename, lineno, file=None, line=None):  # at the warning's site
+        frames = [f for f in traceback.extract_stack()[:-1] if ROOT in f.filename]
+        where = " <- ".join(f"{os.path.relpath(f.filename, ROOT)}:{f.lineno}" for f in frames[::-1][:4])
+        sites[where] += 1
+        stacks.setdefault(where, str(message)[:160])
+
+    shown = warnings.showwarning
+    warnings.showwarning = record
     torch.cuda.set_sync_debug_mode("warn")
-    with warnings.catch_warnings(record=True) as caught:
+    with warnings.catch_warnings():
         warnings.simplefilter("always")
         for _ in range(3):
             core.step(action, restart=done)
     torch.cuda.set_sync_debug_mode(0)
-    for w in caught:
-        stack = "".join(traceback.format_stack(limit=12))
-        sites[str(w.message)[:120]] += 1
-    for w in caught[:12]:
-        print("-", w.category.__name__, str(w.message)[:200], w.filename, w.lineno, flush=True)
-    print(f"{len(caught)} warnings in 3 steps; by message: {dict(sites)}", flush=True)
+    warnings.showwarning = shown
+    for where, count in sites.most_common(20):
+        print(f"- {count} x {where}: {stacks[where]}", flush=True)
+    print(f"{sum(sites.values())} synchronizing calls in 3 steps", flush=True)
     print("## profile of one eager step", flush=True)
     from torch.profiler import ProfilerActivity, profile  # noqa: PLC0415
 
@@ -69,6 +78,7 @@ def main() -> None:
     launches = sum(e.count for e in events if e.key in ("cudaLaunchKernel", "cuLaunchKernel", "cudaLaunchKernelExC"))
     print(f"kernel launches in one env step: {launches}", flush=True)
     print(events.table(sort_by="cpu_time_total", row_limit=25), flush=True)
+    print(events.table(sort_by="cuda_time_total", row_limit=25), flush=True)
 
 
 if __name__ == "__main__":

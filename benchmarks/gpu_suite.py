@@ -401,30 +401,40 @@ def tuned_blocks(sim) -> dict:
     return out
 
 
-def tile_sweep(cfg: Config, sim, configs=((64, 8), (32, 16), (128, 4), (64, 4), (32, 8), (128, 8), (32, 4),
-                                          (16, 4))) -> dict:
-    """ms of the fused pair terms of ``sim`` for a few (block, tile) shapes of the kernel; the
-    backend's own shape is put back afterwards (the step timings are of the default path)."""
+def tile_sweep(cfg: Config, sim, configs=(("query", 32, 4), ("query", 64, 4), ("query", 16, 4), ("query", 32, 8),
+                                          ("cell", 32, 32), ("cell", 64, 32), ("cell", 32, 64), ("cell", 16, 32),
+                                          ("cell", 64, 16), ("cell", 128, 16), ("cell", 16, 16))) -> dict:
+    """ms of the fused pair terms of ``sim`` for kernel shapes (shape, block, tile), and the largest
+    difference of each shape's columns from the default's (relative to the column's largest value);
+    the backend's own shape is put back afterwards (the step timings are of the default path)."""
     backend, program = sim.backend, sim.program
     if backend.name != "fused":
         return {}
     table = program.hashing.build(sim.state.pos, sim.state.alive)
-    default = backend.block, backend.tile
-    out = {}
-    for block, tile in configs:
-        backend.block, backend.tile = block, tile
+    default = backend.block, backend.tile, backend.shape
+    reference = backend.evaluate(program.terms, table, sim.state, sim.inputs, program.neighbors).sums
+    out, diffs = {}, {}
+    for shape, block, tile in configs:
+        backend.block, backend.tile, backend.shape = block, tile, shape
         backend._programs.clear()
-        ms, _ = cfg.time_ms(lambda: backend.evaluate(program.terms, table, sim.state, sim.inputs, program.neighbors),
-                            repeats=5, warmup=2)
-        out[f"{block}x{tile}"] = ms
+        ms, got = cfg.time_ms(lambda: backend.evaluate(program.terms, table, sim.state, sim.inputs, program.neighbors),
+                              repeats=5, warmup=2)
+        name = f"{shape} {block}x{tile}"
+        out[name] = ms
+        worst = 0.0
+        for key, value in reference.items():
+            if isinstance(value, torch.Tensor) and value.is_floating_point() and value.numel():
+                scale = float(value.abs().max()) or 1.0
+                worst = max(worst, float((got.sums[key] - value).abs().max()) / scale)
+        diffs[name] = worst
     best = min(out, key=out.get)
-    backend.block, backend.tile = default
+    backend.block, backend.tile, backend.shape = default
     backend._programs.clear()
-    cfg.log(f"  kernel shapes (block x tile -> ms): {', '.join(f'{k} {v:.3f}' for k, v in out.items())}; best {best}")
-    return out
+    cfg.log(f"  kernel shapes (shape block x tile -> ms): {', '.join(f'{k} {v:.3f}' for k, v in out.items())}; "
+            f"best {best}; largest relative column difference from the default {max(diffs.values()):.1e}")
+    return {"ms": out, "difference": diffs}
 
 
-@section
 def full_step(cfg: Config) -> list:
     rows = []
     cases = [("boids", 50_000), ("boids", 1_000_000), ("particle_life", 100_000), ("molecular_soup", 100_000),
@@ -441,6 +451,18 @@ def full_step(cfg: Config) -> list:
                        **step_times(cfg, sim, 10 if n >= 1_000_000 else 20)}
                 row["tuned_blocks"] = tuned_blocks(sim)
                 row["kernel_shapes"] = tile_sweep(cfg, sim) if name in ("boids", "particle_life", "molecular_soup") else {}
+                if sim.backend.name == "fused" and name in ("boids", "particle_life", "molecular_soup"):
+                    table = sim.program.hashing.build(sim.state.pos, sim.state.alive)
+                    chosen = next(iter(sim.backend._programs.values()))[1].shape_for(
+                        table.num_particles, table.start.shape[0])
+                    sim.backend.shape = "query" if chosen == "cell" else "cell"
+                    sim.backend._programs.clear()
+                    row["default_shape"] = chosen
+                    row["other_shape"] = {"shape": sim.backend.shape, **step_times(cfg, sim, 10 if n >= 1_000_000 else 20)}
+                    cfg.log(f"  default shape {chosen}; the {sim.backend.shape} shape: run "
+                            f"{row['other_shape']['run_ms']:.3f} ms/step")
+                    sim.backend.shape = None
+                    sim.backend._programs.clear()
                 if sim.search is not None and sim.search.capacity is not None:
                     row["K"] = sim.search.capacity.neighbors
             except torch.cuda.OutOfMemoryError:

@@ -9,8 +9,10 @@ the largest position difference after the same steps (rounding only: the sums' o
 
     python benchmarks/subcells.py --device cpu --scenes particle_life:20000 boids:20000 --threads 1
 
-Measured (AMD EPYC, 1 thread, load 0.6, C kernel): particle life 20k 462 vs 458 ms/step, boids 20k
-(3D) 93 vs 168 ms: no gain on the CPU, so the engine keeps cells of r; the GPU rows are in NOTES.md.
+Until 2026-12-22 the patch was made on the class, so the plain simulation was searched 5^D cells of r
+too (the kernels read the offsets at every step): its figures (CPU: particle life 20k 462 vs 458
+ms/step, boids 20k 93 vs 168; H100: 28.5 vs 8.0 and 2.9 vs 1.2) compared two ways of searching 5^D
+cells, not r against r/2. Now only the grids built after the patch are searched two cells out.
 """
 
 from __future__ import annotations
@@ -31,17 +33,23 @@ def patch_half_cells() -> None:
     cls = grid_module.Grid
     covering, max_radius = cls.covering.__func__, cls.max_radius.fget
 
+    whole_offsets = cls.offsets
+
     def half_covering(klass, radius, lower, upper, *, periodic=False, cell_size=None, dim=None):
-        return covering(klass, radius / 2, lower, upper, periodic=periodic,
+        grid = covering(klass, radius / 2, lower, upper, periodic=periodic,
                         cell_size=None if cell_size is None else cell_size / 2, dim=dim)
+        object.__setattr__(grid, "_half", True)  # only the grids built from now on are searched two cells out
+        return grid
 
     def offsets(self, device=None):
+        if not getattr(self, "_half", False):
+            return whole_offsets(self, device)
         rows = [tuple(reversed(c)) for c in itertools.product(*[range(-2, 3)] * self.dim)]
         return constant(rows, torch.int64, device)
 
     cls.covering = classmethod(half_covering)
     cls.offsets = offsets
-    cls.max_radius = property(lambda self: 2 * max_radius(self))
+    cls.max_radius = property(lambda self: (2 if getattr(self, "_half", False) else 1) * max_radius(self))
 
 
 def main() -> None:

@@ -21,7 +21,9 @@ def fused_program(sim, only_sums: bool = False) -> FusedProgram:
     assert not rest, f"terms that do not fuse: {[b.key for b in rest]}"
     if only_sums:
         fused = [b for b in fused if b.term.reduce == "sum"]
-    return FusedProgram.build(fused, sim.state.pos.shape[-1], sim.state.pos.dtype, backend.channel_kinds)
+    options = {k: getattr(backend, k, None) for k in ("block", "tile", "shape")}
+    return FusedProgram.build(fused, sim.state.pos.shape[-1], sim.state.pos.dtype, backend.channel_kinds,
+                              **{k: v for k, v in options.items() if v is not None})
 
 
 def input_gradients(sim, program: FusedProgram, state, grad: torch.Tensor, adjoint: bool) -> dict[str, torch.Tensor]:

@@ -44,6 +44,32 @@ for k, name in enumerate(CASES):
     results[f"adjoint {name}"] = ok
     print(f"adjoint {name}: {'ok' if ok else 'FAIL'} ({time.time() - start:.0f} s)")
 
+# the cell shape of the kernel (one cell's queries per program), each scene in another configuration
+launched: set[str] = set()
+launch_grid = fused_module.launch_grid
+
+
+def spied_grid(shape, *args):
+    launched.add(shape)
+    return launch_grid(shape, *args)
+
+
+fused_module.launch_grid = spied_grid
+for k, name in enumerate(CASES):
+    dim, periodic, layout = CONFIGS[(k + 1) % len(CONFIGS)]
+    sim = catalog_scene(name, dim, periodic, layout, n=30 if dim == 2 else 21, dtype=torch.float64,
+                        neighbor_method="fused", seed=k)
+    sim.backend.shape, sim.backend.block, sim.backend.tile = "cell", 16, 16
+    launched.clear()
+    errors = adjoint_errors(sim, seed=k, only_sums=name == "types")
+    ok = all(e < TOL for e, _ in errors.values()) and all(errors[key][1] > 0 for key in ("pos", *REACHED.get(name, ())))
+    ok = ok and launched == {"cell"}  # forward and adjoint launched in the cell shape only
+    results[f"adjoint cell {name}"] = ok
+    print(f"adjoint cell {name} {dim}D periodic={periodic}: worst {max(e for e, _ in errors.values()):.1e} "
+          f"{'ok' if ok else 'FAIL'} ({time.time() - start:.0f} s)")
+
+fused_module.launch_grid = launch_grid
+
 sim = catalog_scene("types", 2, True, "clustered", n=30, dtype=torch.float64, neighbor_method="fused", seed=4)
 errors = adjoint_errors(sim, seed=4, expect="reference")
 results["nearest falls back"] = all(e == 0 for e, _ in errors.values())

@@ -61,13 +61,30 @@ for name in CASES:
         failures.append(("block invariance", name))
 
 
-def gradients(method):
+# the cell shape (one cell's queries per program, shared candidate loads) against the same reference
+for k, name in enumerate(CASES):
+    dim, periodic, layout, dtype = ((2, True, "clustered", torch.float32), (3, False, "uniform", torch.float64))[k % 2]
+    sim = catalog_scene(name, dim, periodic, layout, n=60, dtype=dtype, neighbor_method="fused")
+    sim.backend.shape, sim.backend.block, sim.backend.tile = "cell", 16, 16
+    tol = 2e-5 if dtype == torch.float32 else 1e-11
+    for e in compare_sums(sim):
+        ok = e.error < tol and e.found_mismatches == 0 and e.scale > 0
+        print(f"cell shape: {name} {dim}D {e.key}: error {e.error:.2e} {'ok' if ok else 'FAIL'} ({time.time() - start:.0f} s)")
+        record(f"forward cell {name}", ok)
+        if not ok:
+            failures.append(("cell", name, e))
+
+
+def gradients(method, shape=None):
     sim = catalog_scene("boids", 2, True, "clustered", n=60, dtype=torch.float64, neighbor_method=method)
+    if shape is not None:
+        sim.backend.shape = shape
     module = rt.SimModule(sim, ["Separate.strength", "Cohere.strength", "Collide.radius"], per_world=True)
     final = module(steps=4)
     loss = (final.pos ** 2).mean()
     loss.backward()
-    return {k: p.grad.clone() for k, p in module.params.items()}
+    paths = {entry[1].last_backward for entry in getattr(sim.backend, "_programs", {}).values() if entry[1] is not None}
+    return {k: p.grad.clone() for k, p in module.params.items()}, paths
 
 
 from rdpe_torch.spatial import Grid, SpatialHash, estimate_capacity, find_neighbors  # noqa: E402
@@ -214,14 +231,17 @@ if not ok:
     failures.append(("radius_graph unsorted paths",))
 
 lists_module.LIST_BLOCK = DEFAULT_LIST_BLOCK
-fused, edges = gradients("fused"), gradients("compact")
-for key in edges:
-    rel = float(((fused[key] - edges[key]).abs() / edges[key].abs().clamp(min=1e-30)).max())
-    ok = rel < 1e-8 and bool(edges[key].abs().min() > 0)
-    print(f"gradient {key}: fused {fused[key].tolist()} edges {edges[key].tolist()} relative {rel:.1e} {'ok' if ok else 'FAIL'}")
-    record(f"gradient {key}", ok)
-    if not ok:
-        failures.append(("gradient", key, rel))
+edges, _ = gradients("compact")
+for shape in ("query", "cell"):
+    fused, paths = gradients("fused", shape)
+    for key in edges:
+        rel = float(((fused[key] - edges[key]).abs() / edges[key].abs().clamp(min=1e-30)).max())
+        ok = rel < 1e-8 and bool(edges[key].abs().min() > 0) and paths == {"adjoint"}
+        print(f"gradient {key} ({shape} shape, backward {sorted(paths)}): fused {fused[key].tolist()} edges "
+              f"{edges[key].tolist()} relative {rel:.1e} {'ok' if ok else 'FAIL'}")
+        record(f"gradient {key}" + (" cell" if shape == "cell" else ""), ok)
+        if not ok:
+            failures.append(("gradient", shape, key, rel))
 print(f"{time.time() - start:.0f} s")
 if os.environ.get("INTERPRET_RESULTS"):
     import json  # noqa: E402

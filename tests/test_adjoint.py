@@ -154,8 +154,9 @@ def test_substitute_rebuilds_with_interning():
                         math.sin(0.7) * 0.2 + 0.7)
 
 
-INTERPRETED = [f"adjoint {name}" for name in ("boids", "smooth_boids", "fluids", "molecular", "types", "per_world",
-                                              "messages")] + ["nearest falls back", "module gradients"]
+SCENE_NAMES = ("boids", "smooth_boids", "fluids", "molecular", "types", "per_world", "messages")
+INTERPRETED = ([f"adjoint {name}" for name in SCENE_NAMES] + [f"adjoint cell {name}" for name in SCENE_NAMES]
+               + ["nearest falls back", "module gradients"])
 
 
 @pytest.fixture(scope="module")

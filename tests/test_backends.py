@@ -89,7 +89,9 @@ INTERPRETED = ([f"forward {name}" for name in CASES] + [f"lists {d}D periodic={p
                                                               ["index_dtype"])]
                + ["radius_graph unsorted one pass = two passes"]
                + [f"block invariance {name}" for name in CASES]
-               + [f"gradient {k}" for k in ("Separate__strength", "Cohere__strength", "Collide__radius")])
+               + [f"forward cell {name}" for name in CASES]
+               + [f"gradient {k}{c}" for k in ("Separate__strength", "Cohere__strength", "Collide__radius")
+                  for c in ("", " cell")])
 
 
 @pytest.fixture(scope="module")

@@ -35,6 +35,29 @@ def test_fused_kernel_matches_the_float64_reference(name, dim, periodic, layout,
         assert e.scale > 0, e
 
 
+@pytest.mark.parametrize("name", CASES)
+@pytest.mark.parametrize("dim,periodic,layout,dtype", [(2, True, "clustered", torch.float32),
+                                                       (3, False, "uniform", torch.float64)], ids=["2D-f32", "3D-f64"])
+def test_the_cell_shape_matches_the_float64_reference(name, dim, periodic, layout, dtype):
+    """The kernel's cell shape (one cell's queries per program), forward and adjoint, on the card."""
+    from adjoint_check import adjoint_errors
+
+    sim = catalog_scene(name, dim, periodic, layout, n=3000, num_worlds=3, dtype=dtype, device=DEVICE,
+                        neighbor_method="fused", seed=dim + 2 * periodic)
+    sim.backend.shape = "cell"
+    for e in compare_sums(sim):
+        few = max(2, e.particles // 1000)
+        assert (e.error < 1e-10 and e.found_mismatches == 0) if dtype == torch.float64 else (
+            e.error < 2e-5 or (e.outliers <= few and e.found_mismatches <= few)), e
+        assert e.scale > 0, e
+    program = next(entry[1] for entry in sim.backend._programs.values() if entry[1] is not None)
+    assert program.shape == "cell"
+    if dtype == torch.float64:
+        errors = adjoint_errors(sim, seed=3, only_sums=name == "types")
+        for key, (error, scale) in errors.items():
+            assert error < 1e-10, (key, error, scale)
+
+
 @pytest.mark.parametrize("scene", SCENES)
 @pytest.mark.parametrize("dtype", [torch.float32, torch.float64], ids=["f32", "f64"])
 def test_module_gradients_on_cuda_equal_the_cpus(scene, dtype, monkeypatch):
@@ -227,7 +250,7 @@ def test_a_tuned_block_runs_as_that_block_fixed(name):
         return pos, [module.params[k].grad.clone() for k in sorted(module.params)], programs
 
     pos, grads, programs = run("tune")
-    chosen = [p.blocks["forward"][0] for p in programs if "forward" in p.blocks]
+    chosen = [p.blocks[k][0] for p in programs for k in p.blocks if k[0] == "forward"]
     assert chosen and chosen[0] in BLOCK_CHOICES, "no block was tuned"
     fixed_pos, _, _ = run(chosen[0])
     assert torch.equal(pos, fixed_pos)

@@ -33,7 +33,7 @@ from ..expr.adjoint import add, gradients, mul, neg, select, substitute
 from ..expr.nodes import Expr, Unsupported, VecExpr
 from ..expr.triton import QUERY, TritonEmitter
 from ..spatial.geometry import minimum_image_code
-from .codegen import Plan, pair_leaf, table_lookup, trace_terms
+from .codegen import KERNEL_ARGS, Plan, pair_leaf, query_lines, run_lines, table_lookup, tile_lines, trace_terms
 from .terms import BoundTerm, Table
 
 MAX_TABLE_TYPES = 16
@@ -171,7 +171,7 @@ def _template(dim: int, plan: Plan, used: set[str], em: TritonEmitter, acc, upda
         if not name.startswith(("own.", "nb.")):
             continue
         field_ = name.split(".", 1)[1]
-        index, mask = ("q", "valid") if level == QUERY else ("j", "ok")
+        index, mask = ("q", "valid") if level == QUERY else ("j", "okj")
         if field_.startswith("g"):
             load = f"tl.load(g_ptr + {index}.to(tl.int64) * num_g + {field_[1:]}, mask={mask}, other=0.0)"
         elif field_ == "type":
@@ -183,37 +183,25 @@ def _template(dim: int, plan: Plan, used: set[str], em: TritonEmitter, acc, upda
               for k in range(len(plan.params))]
     geometry = []
     for a in axes:
-        geometry += [f"r{a} = tl.load({a}_ptr + j, mask=ok, other=0.0) - {a}q_b", f"if P{a.upper()}:",
+        geometry += [f"r{a} = tl.load({a}_ptr + j, mask=okj, other=0.0) - {a}q_b", f"if P{a.upper()}:",
                      _INDENT + minimum_image_code(f"r{a}", f"l{a}", f"d{a}"), "else:", _INDENT + f"d{a} = r{a}"]
     geometry.append("d2 = " + " + ".join(f"d{a} * d{a}" for a in axes))
     head = [
         "import triton", "import triton.language as tl", "from rdpe_torch.spatial.triton_neighbors import cell_run",
         "", "", "@triton.jit",
         "def KERNEL_NAME(" + ", ".join(args) + ", g_ptr, num_g,",
-        "        cx_ptr, cy_ptr, cz_ptr, world_ptr, active_ptr, order_ptr, start_ptr, end_ptr, off_ptr,",
-        "        param_ptr, box_ptr, out_ptr, num, num_worlds, nx, ny, nz, num_cells,",
-        "        PX: tl.constexpr, PY: tl.constexpr, PZ: tl.constexpr, DIM: tl.constexpr,",
-        "        BLOCK: tl.constexpr, TILE: tl.constexpr, NUM_OFFSETS: tl.constexpr):",
+        *KERNEL_ARGS,
     ]
     body = [
-        "pid = tl.program_id(0)", "q = pid * BLOCK + tl.arange(0, BLOCK)", "valid = q < num",
-        "cxq = tl.load(cx_ptr + q, mask=valid, other=0)", "cyq = tl.load(cy_ptr + q, mask=valid, other=0)",
-        "czq = tl.load(cz_ptr + q, mask=valid, other=0)", "wq = tl.load(world_ptr + q, mask=valid, other=0)",
-        "live = (tl.load(active_ptr + q, mask=valid, other=0) != 0) & valid",
+        *query_lines(),
         "lx = tl.load(box_ptr + 0)", "ly = tl.load(box_ptr + 1)", "lz = tl.load(box_ptr + 2)",
         *own, *params, *em.outer, *acc,
-        "lanes = tl.arange(0, TILE)", "q_b = q[:, None]", "wq_b = wq[:, None]",
+        "lanes = tl.arange(0, TILE)", "q_b = q[:, None]", "wq_b = wq[:, None]", "live_b = live[:, None]",
         *[f"{a}q_b = {a}q[:, None]" for a in axes], *em.broadcasts(),
         "for o in range(NUM_OFFSETS):",
     ]
-    loop = [
-        "s, length = cell_run(o, off_ptr, cxq, cyq, czq, wq, live, start_ptr, end_ptr, nx, ny, nz, num_cells,",
-        "                     PX, PY, PZ, DIM)",
-        "longest = tl.max(length)", "s_b = s[:, None]", "length_b = length[:, None]", "t0 = longest * 0",
-        "while t0 < longest:",
-    ]
-    tile = ["t = t0 + lanes[None, :]", "j = s_b + t", "ok = (t < length_b) & (j != q_b)",
-            *geometry, *nb, *em.inner, *update, "t0 += TILE"]
+    loop = run_lines()
+    tile = [*tile_lines(), *geometry, *nb, *em.inner, *update, "t0 += TILE"]
     stores = [f"row = tl.load(order_ptr + q, mask=valid, other=0).to(tl.int64) * {max(width, 1)}", *store]
     out = head + [_INDENT + b for b in body] + [_INDENT * 2 + b for b in loop]
     out += [_INDENT * 3 + b for b in tile] + [_INDENT + s for s in stores]

@@ -160,6 +160,8 @@ class FusedBackend:
     Args:
         block, tile: particles per program and neighbor candidates per inner step of the kernel
             (``block="tune"``: timed once per kernel on the card, see :mod:`.tuning`).
+        shape: the kernel's shape, ``"query"``, ``"cell"`` or None (chosen from the scene's
+            density; see :attr:`~rdpe_torch.pairwise.fused.FusedProgram.shape`).
     """
 
     name = "fused"
@@ -170,10 +172,10 @@ class FusedBackend:
     trace_errors: tuple = (Unsupported,)  # what tracing a term may raise for it to run beside the kernel
 
     def __init__(self, dim: int, dtype: torch.dtype, block: int | str | None = None, tile: int | None = None,
-                 channel_kinds: Mapping[str, str] | None = None) -> None:
+                 channel_kinds: Mapping[str, str] | None = None, shape: str | None = None) -> None:
         self.dim, self.dtype = dim, dtype
         self.channel_kinds = dict(channel_kinds or {})
-        self.block, self.tile = block, tile
+        self.block, self.tile, self.shape = block, tile, shape
         self.fallback = DenseBackend()
         self.exact = EdgeBackend()  # for terms outside the step, where no padded lists are allocated
         self._programs: dict[int, tuple[Any, FusedProgram | None, list, list]] = {}
@@ -215,7 +217,8 @@ class FusedBackend:
         entry = self._programs.get(id(terms))
         if entry is None or entry[0] is not terms:
             fused, rest = self.split(terms)
-            options = {k: v for k, v in (("block", self.block), ("tile", self.tile)) if v is not None}
+            options = {k: v for k, v in (("block", self.block), ("tile", self.tile), ("shape", getattr(self, "shape", None)))
+                       if v is not None}
             program = self.build(fused, rest, options) if fused else None
             entry = (terms, program, fused, rest)
             if len(self._programs) >= 32:

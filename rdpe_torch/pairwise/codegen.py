@@ -261,6 +261,79 @@ def kernel_source(terms: Sequence[BoundTerm], dim: int, dtype_name: str,
     return Source(text.replace("KERNEL_NAME", f"pair_sums_{key}"), key, plan)
 
 
+KERNEL_ARGS = (
+    "        cx_ptr, cy_ptr, cz_ptr, world_ptr, active_ptr, order_ptr, start_ptr, end_ptr, off_ptr, chunk_ptr,",
+    "        param_ptr, box_ptr, out_ptr, num, num_worlds, nx, ny, nz, num_cells,",
+    "        PX: tl.constexpr, PY: tl.constexpr, PZ: tl.constexpr, DIM: tl.constexpr,",
+    "        BLOCK: tl.constexpr, TILE: tl.constexpr, NUM_OFFSETS: tl.constexpr, CELL: tl.constexpr):",
+)
+"""The arguments after the columns, shared by the forward and the adjoint kernel. ``CELL`` picks
+the kernel's shape: False, ``BLOCK`` consecutive queries per program, each loading its own
+``[BLOCK, TILE]`` candidates; True, the queries of one chunk of one cell (``chunk_ptr``: first and
+end per program, see :func:`~rdpe_torch.pairwise.fused.cell_chunks`), who share their cells'
+runs, so a tile's ``TILE`` candidates are loaded once for all of them."""
+
+
+def query_lines() -> list[str]:
+    """The program's queries ``q``, ``valid``, their cells, worlds and ``live``; in the cell shape
+    also the chunk's cell (``cx0``, ``cy0``, ``cz0``, ``w0``) and whether it has a live query."""
+    return [
+        "pid = tl.program_id(0)",
+        "if CELL:",
+        "    first = tl.load(chunk_ptr + 2 * pid)",
+        "    q = first + tl.arange(0, BLOCK)",
+        "    valid = q < tl.load(chunk_ptr + 2 * pid + 1)",
+        "else:",
+        "    q = pid * BLOCK + tl.arange(0, BLOCK)",
+        "    valid = q < num",
+        "cxq = tl.load(cx_ptr + q, mask=valid, other=0)",
+        "cyq = tl.load(cy_ptr + q, mask=valid, other=0)",
+        "czq = tl.load(cz_ptr + q, mask=valid, other=0)",
+        "wq = tl.load(world_ptr + q, mask=valid, other=0)",
+        "live = (tl.load(active_ptr + q, mask=valid, other=0) != 0) & valid",
+        "if CELL:",
+        "    head = tl.minimum(first, num - 1)",
+        "    cx0 = tl.load(cx_ptr + head)",
+        "    cy0 = tl.load(cy_ptr + head)",
+        "    cz0 = tl.load(cz_ptr + head)",
+        "    w0 = tl.load(world_ptr + head)",
+        "    live0 = tl.sum(live.to(tl.int32), axis=0) > 0",
+    ]
+
+
+def run_lines() -> list[str]:
+    """In the loop over offsets ``o``: the run ``s_b``, ``length_b`` of the cell at ``o`` (per query
+    ``[BLOCK, 1]``, or one for the program in the cell shape) and the tile loop's head."""
+    return [
+        "if CELL:",
+        "    s_b, length_b = cell_run(o, off_ptr, cx0, cy0, cz0, w0, live0, start_ptr, end_ptr, nx, ny, nz,",
+        "                             num_cells, PX, PY, PZ, DIM)",
+        "    longest = length_b",
+        "else:",
+        "    s, length = cell_run(o, off_ptr, cxq, cyq, czq, wq, live, start_ptr, end_ptr, nx, ny, nz, num_cells,",
+        "                         PX, PY, PZ, DIM)",
+        "    longest = tl.max(length)",
+        "    s_b = s[:, None]",
+        "    length_b = length[:, None]",
+        "t0 = longest * 0",
+        "while t0 < longest:  # (a while loop: Triton's interpreter cannot take a tensor range bound)",
+    ]
+
+
+def tile_lines() -> list[str]:
+    """A tile's candidates ``j`` (``[BLOCK, TILE]``, or ``[1, TILE]`` in the cell shape), the mask of
+    the loads ``okj`` and the pair mask ``ok`` (a candidate of the run, not the query itself)."""
+    return [
+        "t = t0 + lanes[None, :]",
+        "j = s_b + t",
+        "okj = t < length_b",
+        "if CELL:",
+        "    ok = okj & (j != q_b) & live_b",
+        "else:",
+        "    ok = okj & (j != q_b)",
+    ]
+
+
 def _template(dim, plan: Plan, outer, broadcasts, inner, acc_lines, update_lines, store_lines) -> str:
     axes = "xyz"[:dim]
     args = [f"{a}_ptr" for a in axes]
@@ -269,23 +342,23 @@ def _template(dim, plan: Plan, outer, broadcasts, inner, acc_lines, update_lines
     if plan.reads_vel:
         args += [f"v{a}_ptr" for a in axes]
         own_loads += [f"v{a}q = tl.load(v{a}_ptr + q, mask=valid, other=0.0)" for a in axes]
-        nb_loads += [f"v{a}j = tl.load(v{a}_ptr + j, mask=ok, other=0.0)" for a in axes]
+        nb_loads += [f"v{a}j = tl.load(v{a}_ptr + j, mask=okj, other=0.0)" for a in axes]
     if plan.reads_index:
-        nb_loads.append("indexj = tl.load(order_ptr + j, mask=ok, other=0)")
+        nb_loads.append("indexj = tl.load(order_ptr + j, mask=okj, other=0)")
     if plan.reads_type:
         args.append("type_ptr")
         own_loads.append("typeq = tl.load(type_ptr + q, mask=valid, other=0)")
-        nb_loads.append("typej = tl.load(type_ptr + j, mask=ok, other=0)")
+        nb_loads.append("typej = tl.load(type_ptr + j, mask=okj, other=0)")
     for c in range(len(plan.channels)):
         args.append(f"c{c}_ptr")
         own_loads.append(f"c{c}q = tl.load(c{c}_ptr + q, mask=valid, other=0.0)")
-        nb_loads.append(f"c{c}j = tl.load(c{c}_ptr + j, mask=ok, other=0.0)")
+        nb_loads.append(f"c{c}j = tl.load(c{c}_ptr + j, mask=okj, other=0.0)")
     args += [f"t{k}_ptr" for k in range(len(plan.tables))]
     param_loads = [f"p{k} = tl.load(param_ptr + {k} * num_worlds + wq, mask=valid, other=1.0)"
                    for k in range(len(plan.params))]
     geometry = []
     for a in axes:
-        geometry.append(f"r{a} = tl.load({a}_ptr + j, mask=ok, other=0.0) - {a}q_b")
+        geometry.append(f"r{a} = tl.load({a}_ptr + j, mask=okj, other=0.0) - {a}q_b")
         geometry.append(f"if P{a.upper()}:")
         geometry.append(_INDENT + minimum_image_code(f"r{a}", f"l{a}", f"d{a}"))
         geometry.append("else:")
@@ -300,20 +373,10 @@ def _template(dim, plan: Plan, outer, broadcasts, inner, acc_lines, update_lines
         "",
         "@triton.jit",
         "def KERNEL_NAME(" + ", ".join(args) + ",",
-        "        cx_ptr, cy_ptr, cz_ptr, world_ptr, active_ptr, order_ptr, start_ptr, end_ptr, off_ptr,",
-        "        param_ptr, box_ptr, out_ptr, num, num_worlds, nx, ny, nz, num_cells,",
-        "        PX: tl.constexpr, PY: tl.constexpr, PZ: tl.constexpr, DIM: tl.constexpr,",
-        "        BLOCK: tl.constexpr, TILE: tl.constexpr, NUM_OFFSETS: tl.constexpr):",
+        *KERNEL_ARGS,
     ]
     body = [
-        "pid = tl.program_id(0)",
-        "q = pid * BLOCK + tl.arange(0, BLOCK)",
-        "valid = q < num",
-        "cxq = tl.load(cx_ptr + q, mask=valid, other=0)",
-        "cyq = tl.load(cy_ptr + q, mask=valid, other=0)",
-        "czq = tl.load(cz_ptr + q, mask=valid, other=0)",
-        "wq = tl.load(world_ptr + q, mask=valid, other=0)",
-        "live = (tl.load(active_ptr + q, mask=valid, other=0) != 0) & valid",
+        *query_lines(),
         "lx = tl.load(box_ptr + 0)  # periodic lengths in the kernel's dtype (a float argument would be float32)",
         "ly = tl.load(box_ptr + 1)",
         "lz = tl.load(box_ptr + 2)",
@@ -321,25 +384,12 @@ def _template(dim, plan: Plan, outer, broadcasts, inner, acc_lines, update_lines
         "lanes = tl.arange(0, TILE)",
         "q_b = q[:, None]",
         "wq_b = wq[:, None]",
+        "live_b = live[:, None]",
         *own_b, *broadcasts,
         "for o in range(NUM_OFFSETS):",
     ]
-    loop = [
-        "s, length = cell_run(o, off_ptr, cxq, cyq, czq, wq, live, start_ptr, end_ptr, nx, ny, nz, num_cells,",
-        "                     PX, PY, PZ, DIM)",
-        "longest = tl.max(length)",
-        "s_b = s[:, None]",
-        "length_b = length[:, None]",
-        "t0 = longest * 0",
-        "while t0 < longest:  # (a while loop: Triton's interpreter cannot take a tensor range bound)",
-    ]
-    tile = [
-        "t = t0 + lanes[None, :]",
-        "j = s_b + t",
-        "ok = (t < length_b) & (j != q_b)",
-        *geometry, *nb_loads, *inner, *update_lines,
-        "t0 += TILE",
-    ]
+    loop = run_lines()
+    tile = [*tile_lines(), *geometry, *nb_loads, *inner, *update_lines, "t0 += TILE"]
     stores = ["row = tl.load(order_ptr + q, mask=valid, other=0).to(tl.int64) * " + str(plan.num_columns)]
     stores += [f"tl.store(out_ptr + row + {c}, {v}, mask=valid)" for c, v in store_lines]
     out = lines + [_INDENT + b for b in body] + [_INDENT * 2 + b for b in loop]

@@ -31,6 +31,12 @@ from .tuning import tuned_block
 # 14.8 at 64 x 4), within 2 % for LJ 100k and 9 % for particle life 100k.
 DEFAULT_BLOCK = 32
 DEFAULT_TILE = 4
+# The cell shape (one cell's queries per program, candidates loaded once per tile for all of them)
+# pays where cells are crowded: chosen where the particles per cell slot reach CELL_DENSITY.
+CELL_BLOCK = 32
+CELL_TILE = 32
+CELL_DENSITY = 64.0
+SHAPES = ("query", "cell")
 
 
 def triton_available() -> bool:
@@ -59,7 +65,12 @@ class FusedProgram:
     at the first eager CUDA launch and keep the fastest (in ``blocks``). Tuning is opt-in: on the
     card the block sets how a tile's partial sums are reduced, so a timed choice may change the last
     bits of a result from run to run, where a fixed block gives the same bits every time."""
-    tile: int = DEFAULT_TILE
+    tile: int | None = None
+    """Candidates per tile: None for ``DEFAULT_TILE`` (query shape) or ``CELL_TILE`` (cell shape)."""
+    shape: str | None = None
+    """``"query"`` (consecutive queries per program, each loading its own candidates), ``"cell"``
+    (the queries of one cell per program, sharing each tile's loads) or None: the cell shape where
+    the particles per cell slot (``M / (B * cells)``) reach :data:`CELL_DENSITY`."""
     channel_kinds: Mapping[str, str] | None = None
     use_adjoint: bool = True
     """Whether the backward runs the adjoint kernel where it applies (False: always the edge reference)."""
@@ -69,17 +80,32 @@ class FusedProgram:
     blocks: dict = dataclasses.field(default_factory=dict)
     """The block each kernel runs at (``"forward"``, ``("adjoint", key)``) once tuned, with the timings."""
 
-    def block_for(self, kernel: Any, run: Callable[[int], None], device: torch.device, num: int) -> int:
+    def shape_for(self, num: int, slots: int) -> str:
+        """The kernel shape for ``num`` queries over ``slots`` cell slots (worlds x cells)."""
+        if self.shape is not None:
+            if self.shape not in SHAPES:
+                raise ValueError(f"shape: expected one of {SHAPES} or None, got {self.shape!r}")
+            return self.shape
+        return "cell" if num >= CELL_DENSITY * max(slots, 1) else "query"
+
+    def tile_for(self, shape: str) -> int:
+        return self.tile if self.tile is not None else (CELL_TILE if shape == "cell" else DEFAULT_TILE)
+
+    def block_for(self, kernel: Any, run: Callable[[int], None], device: torch.device, num: int,
+                  shape: str = "query") -> int:
         """The block of ``kernel`` (``"forward"`` or an adjoint key) for ``num`` queries: the fixed one,
         the tuned one, or tuned now where ``device`` allows it."""
         if self.block != "tune":
-            return DEFAULT_BLOCK if self.block is None else self.block
-        if kernel not in self.blocks:
-            found = tuned_block((self.source.key, kernel, self.tile, device, num.bit_length()), run, device)
+            if self.block is not None:
+                return self.block
+            return CELL_BLOCK if shape == "cell" else DEFAULT_BLOCK
+        if (kernel, shape) not in self.blocks:
+            found = tuned_block((self.source.key, kernel, shape, self.tile_for(shape), device, num.bit_length()),
+                                run, device)
             if found is None:
-                return DEFAULT_BLOCK
-            self.blocks[kernel] = found
-        return self.blocks[kernel][0]
+                return CELL_BLOCK if shape == "cell" else DEFAULT_BLOCK
+            self.blocks[kernel, shape] = found
+        return self.blocks[kernel, shape][0]
 
     @property
     def plan(self) -> Plan:
@@ -137,16 +163,20 @@ class FusedProgram:
         box = _box(k.lengths, dtype, device)
         start, end, world = table.start.to(torch.int32), table.end.to(torch.int32), table.world.to(torch.int32)
 
+        shape = self.shape_for(num, start.shape[0])
+        tile = self.tile_for(shape)
+
         def run(block: int) -> None:
-            self.kernel[(-(-num // block),)](
-                *args, *k.cells, world, k.active, table.order, start, end, k.offsets,
+            grid, chunks = launch_grid(shape, table, num, block, start)
+            self.kernel[(grid,)](
+                *args, *k.cells, world, k.active, table.order, start, end, k.offsets, chunks,
                 params, box, out, num, b, *k.shape, table.grid.num_cells,
                 PX=k.periodic[0], PY=k.periodic[1], PZ=k.periodic[2], DIM=dim,
-                BLOCK=block, TILE=self.tile, NUM_OFFSETS=k.offsets.shape[0],
+                BLOCK=block, TILE=tile, NUM_OFFSETS=k.offsets.shape[0], CELL=shape == "cell",
             )
 
         if num:
-            run(self.block_for("forward", run, device, num))
+            run(self.block_for("forward", run, device, num, shape))
         return out
 
     def launch_adjoint(self, source: AdjointSource, kernel: Any, table, pos: Tensor, vel: Tensor,
@@ -171,16 +201,20 @@ class FusedProgram:
         box = _box(k.lengths, dtype, device)
         start, end, world = table.start.to(torch.int32), table.end.to(torch.int32), table.world.to(torch.int32)
 
+        shape = self.shape_for(num, start.shape[0])
+        tile = self.tile_for(shape)
+
         def run(block: int) -> None:
-            kernel[(-(-num // block),)](
-                *args, g, g.shape[1], *k.cells, world, k.active, table.order, start, end, k.offsets,
+            grid, chunks = launch_grid(shape, table, num, block, start)
+            kernel[(grid,)](
+                *args, g, g.shape[1], *k.cells, world, k.active, table.order, start, end, k.offsets, chunks,
                 params, box, out, num, b, *k.shape, table.grid.num_cells,
                 PX=k.periodic[0], PY=k.periodic[1], PZ=k.periodic[2], DIM=dim,
-                BLOCK=block, TILE=self.tile, NUM_OFFSETS=k.offsets.shape[0],
+                BLOCK=block, TILE=tile, NUM_OFFSETS=k.offsets.shape[0], CELL=shape == "cell",
             )
 
         if num and source.width:
-            run(self.block_for(("adjoint", source.key), run, device, num))
+            run(self.block_for(("adjoint", source.key), run, device, num, shape))
         return out
 
     def split(self, columns: Tensor, shape: tuple[int, int]) -> dict[tuple, Any]:
@@ -208,6 +242,35 @@ class FusedProgram:
             else:
                 parts.append(value.reshape(num, width).to(dtype))
         return torch.cat(parts, 1) if parts else torch.zeros(num, 1, dtype=dtype, device=device)
+
+
+def cell_chunks(start: Tensor, end: Tensor, num: int, block: int) -> Tensor:
+    """``[G, 2]`` int32 (first, end) sorted positions of the cell shape's programs: each occupied
+    cell slot's run ``[start, end)`` cut into chunks of at most ``block`` queries, in slot order;
+    the programs beyond the last chunk get an empty range. ``G = ceil(num / block) + min(num,
+    slots)`` bounds the chunks without reading their count back (no host synchronization)."""
+    slots = start.shape[0]
+    device = start.device
+    per = (end - start + (block - 1)) // block
+    last = per.cumsum(0)
+    programs = -(-num // block) + min(num, slots)
+    p = torch.arange(programs, device=device, dtype=last.dtype)
+    slot = torch.searchsorted(last, p, right=True)
+    beyond = slot >= slots
+    slot = slot.clamp(max=slots - 1)
+    first = start[slot] + (p - (last[slot] - per[slot])) * block
+    stop = torch.minimum(first + block, end[slot])
+    first = torch.where(beyond, num, first)
+    stop = torch.where(beyond, num, stop)
+    return torch.stack([first, stop], 1).to(torch.int32).contiguous()
+
+
+def launch_grid(shape: str, table, num: int, block: int, start: Tensor) -> tuple[int, Tensor]:
+    """(programs, chunk table) of a launch in ``shape`` (the query shape reads no chunk table)."""
+    if shape == "cell":
+        chunks = cell_chunks(table.start, table.end, num, block)
+        return chunks.shape[0], chunks
+    return -(-num // block), start
 
 
 def _box(lengths: list[float], dtype: torch.dtype, device: torch.device) -> Tensor:
