@@ -38,8 +38,8 @@ for stage in "$@"; do
       done ;;
     suite)
       log "suite"
-      stage_timeout "${SUITE_S:-280}" python3 benchmarks/gpu_suite.py --out "$OUT" --only full_step \
-        neighbor_query > "$OUT/suite_stdout.log" 2>&1; log "suite rc $?" ;;
+      stage_timeout "${SUITE_S:-280}" python3 benchmarks/gpu_suite.py --out "$OUT" --only ${SUITE_ONLY:-full_step neighbor_query} \
+        > "$OUT/suite_stdout.log" 2>&1; log "suite rc $?" ;;
     grads)
       log "grads"
       stage_timeout "${GRADS_S:-300}" python3 -m pytest -q -p no:cacheprovider -m cuda tests/test_cuda.py -k "grad" \
