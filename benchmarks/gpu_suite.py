@@ -435,6 +435,7 @@ def tile_sweep(cfg: Config, sim, configs=(("query", 32, 4), ("query", 64, 4), ("
     return {"ms": out, "difference": diffs}
 
 
+@section
 def full_step(cfg: Config) -> list:
     rows = []
     cases = [("boids", 50_000), ("boids", 1_000_000), ("particle_life", 100_000), ("molecular_soup", 100_000),
