@@ -58,6 +58,7 @@ def _import_envs_from_the_tree() -> None:
 _import_envs_from_the_tree()
 import rdpe_torch as rt  # noqa: E402
 from rdpe_torch import rules as R  # noqa: E402
+from rdpe_torch.pairwise import fused as fused_module  # noqa: E402
 from rdpe_torch.spatial import Grid, NeighborCapacity, SpatialHash, estimate_capacity, find_neighbors  # noqa: E402
 
 
@@ -454,7 +455,7 @@ def full_step(cfg: Config) -> list:
                 row["kernel_shapes"] = tile_sweep(cfg, sim) if name in ("boids", "particle_life", "molecular_soup") else {}
                 if sim.backend.name == "fused" and name in ("boids", "particle_life", "molecular_soup"):
                     table = sim.program.hashing.build(sim.state.pos, sim.state.alive)
-                    chosen = next(iter(sim.backend._programs.values()))[1].shape_for(
+                    chosen = fused_module.FusedProgram((), None, None, sim.state.pos.shape[-1]).shape_for(
                         table.num_particles, table.start.shape[0])
                     sim.backend.shape = "query" if chosen == "cell" else "cell"
                     sim.backend._programs.clear()

@@ -32,8 +32,10 @@ from .tuning import tuned_block
 DEFAULT_BLOCK = 32
 DEFAULT_TILE = 4
 # The cell shape (one cell's queries per program, candidates loaded once per tile for all of them)
-# pays where cells are crowded: chosen where the particles per cell slot reach CELL_DENSITY.
-CELL_BLOCK = 32
+# pays where cells are crowded: chosen where the particles per cell slot reach CELL_DENSITY. On an
+# H100 (2026-12-22), particle life 100k (1,234 per cell) 8.76 ms at 16 x 32 against 11.6 for the
+# best query shape; boids 50k (37 per cell) 2.26 ms at its best cell shape against 1.13.
+CELL_BLOCK = 16
 CELL_TILE = 32
 CELL_DENSITY = 64.0
 SHAPES = ("query", "cell")
