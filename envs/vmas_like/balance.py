@@ -6,6 +6,8 @@ from dataclasses import dataclass
 
 import torch
 
+from rdpe_torch.constants import constant
+
 from .physics import BOX, LINE, BodyState, WorldConfig, agent, landmark
 from .task import VmasTask
 
@@ -78,10 +80,10 @@ class VmasBalance(VmasTask):
         span = half - 0.05 if self.random_package_pos_on_line else 0.0
         package = line + torch.stack([(u[:, 3] * 2 - 1) * span, torch.full_like(u[:, 3], 0.05)], 1)
         spacing = (self.line_length - self.agent_radius) / (n - 1)
-        offsets = torch.tensor([[-(self.line_length - self.agent_radius) / 2 + i * spacing, -2 * self.agent_radius]
-                                for i in range(n)], device=device)
+        offsets = constant([[-(self.line_length - self.agent_radius) / 2 + i * spacing, -2 * self.agent_radius]
+                            for i in range(n)], torch.get_default_dtype(), device)
         agents = line[:, None] + offsets
-        floor = torch.tensor([0.0, -1.0 - 0.5 - self.agent_radius], device=device).expand(num_worlds, 2)
+        floor = constant([0.0, -1.0 - 0.5 - self.agent_radius], torch.get_default_dtype(), device).expand(num_worlds, 2)
         pos = torch.cat([agents, torch.stack([goal, package, line, floor], 1)], 1)
         zero = torch.zeros(pos.shape[:2], device=device)
         return BodyState(pos, torch.zeros_like(pos), zero, zero.clone()), {}

@@ -7,6 +7,8 @@ from dataclasses import dataclass
 
 import torch
 
+from rdpe_torch.constants import constant
+
 from .physics import LINE, BodyState, WorldConfig, agent, landmark
 from .task import VmasTask, body_state
 
@@ -87,15 +89,15 @@ class VmasGiveWay(VmasTask):
         half, pl, pw = self.scenario_length / 2, self.passage_length, self.passage_width
         start = half - 0.5
         noise = (uniform("noise", (2, 2)) * 2 - 1) * self.spawn_pos_noise
-        agents = torch.tensor([[-start, 0.0], [start, 0.0]], device=device) + noise
+        agents = constant([[-start, 0.0], [start, 0.0]], torch.get_default_dtype(), device) + noise
         goal = half - (self.agent_radius + 0.05)
         ceiling = (half - pl / 2) / 2 - half
-        fixed = torch.tensor([[goal, 0.0], [-goal, 0.0], [-half, 0.0], [half, 0.0], [-ceiling, pl / 2], [ceiling, pl / 2],
-                              [-pl / 2, pl / 2 + pw / 2], [pl / 2, pl / 2 + pw / 2], [0.0, pl / 2 + pw], [0.0, -pl / 2]],
-                             device=device)
+        fixed = constant([[goal, 0.0], [-goal, 0.0], [-half, 0.0], [half, 0.0], [-ceiling, pl / 2], [ceiling, pl / 2],
+                          [-pl / 2, pl / 2 + pw / 2], [pl / 2, pl / 2 + pw / 2], [0.0, pl / 2 + pw], [0.0, -pl / 2]],
+                         torch.get_default_dtype(), device)
         pos = torch.cat([agents, fixed.expand(num_worlds, -1, -1)], 1)
-        rot = torch.zeros(pos.shape[:2], device=device)
-        rot[:, [4, 5, 8, 9]] = torch.pi / 2  # the end walls and the alcove's sides stand upright
+        upright = constant([4, 5, 8, 9], torch.long, device)  # the end walls and the alcove's sides
+        rot = torch.zeros(pos.shape[:2], device=device).index_fill_(1, upright, torch.pi / 2)
         zero = torch.zeros(num_worlds, 2, 2, device=device)
         return BodyState(pos, torch.zeros_like(pos), rot, torch.zeros_like(rot)), {"accum": zero, "prev": zero.clone()}
 

@@ -6,6 +6,8 @@ from dataclasses import dataclass
 
 import torch
 
+from rdpe_torch.constants import constant
+
 from .physics import BOX, BodyState, WorldConfig, agent, landmark
 from .task import VmasTask
 
@@ -84,7 +86,7 @@ class VmasPassage(VmasTask):
         goal_lo = edge + self.passage_width / 2
         goal_center = torch.stack([lo + u[:, 2] * (hi - lo), goal_lo + u[:, 3] * (hi - goal_lo)], 1)
         s = self.agent_spacing
-        slots = torch.tensor([[s, 0.0], [0.0, s], [-s, 0.0], [0.0, -s], [0.0, 0.0]], device=device)
+        slots = constant([[s, 0.0], [0.0, s], [-s, 0.0], [0.0, -s], [0.0, 0.0]], torch.get_default_dtype(), device)
         order = uniform("order", (5,)).argsort(1)  # agent order[i] takes slot i, its goal too
         offset = torch.zeros(num_worlds, 5, 2, device=device).scatter(
             1, order[..., None].expand(-1, -1, 2), slots.expand(num_worlds, -1, -1))

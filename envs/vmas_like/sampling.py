@@ -7,6 +7,8 @@ from dataclasses import dataclass
 
 import torch
 
+from rdpe_torch.constants import constant
+
 from .lidar import cast_rays
 from .physics import BodyState, WorldConfig, agent
 from .task import VmasTask
@@ -73,7 +75,7 @@ class VmasSampling(VmasTask):
         """Unnormalized density ``[B, ...]`` at ``pos`` ``[B, ..., 2]``: the Gaussians' pdfs summed,
         each ``exp(log_prob)`` as torch's ``MultivariateNormal`` computes it (Cholesky factor
         ``sqrt(cov)``, Mahalanobis term, half log-determinant)."""
-        scale = torch.sqrt(torch.tensor(self.cov, dtype=locs.dtype, device=locs.device))
+        scale = torch.sqrt(constant(self.cov, locs.dtype, locs.device))
         half_log_det = scale.log() + scale.log()
         total = None
         for g in range(self.n_gaussians):
@@ -124,7 +126,7 @@ class VmasSampling(VmasTask):
         reward = own.sum(1, keepdim=True).expand(-1, n) if self.shared_rew else own
         sampled = flags.reshape(ts["sampled"].shape)
         lidar = cast_rays(physics, s, range(n), range(n), 12, self.lidar_range, start=0.05)
-        step = torch.tensor(_NEIGHBORS, dtype=s.pos.dtype, device=s.pos.device) * self.grid_spacing  # [8, 2]
+        step = constant(_NEIGHBORS, s.pos.dtype, s.pos.device) * self.grid_spacing  # [8, 2]
         around, _ = self._sample(ts, s.pos[:, :, None] + step, sampled)  # [B, M, 8]
         obs = torch.cat([s.pos, s.vel, lidar, around], -1)
         done = torch.zeros(s.pos.shape[0], dtype=torch.bool, device=s.pos.device)

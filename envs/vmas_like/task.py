@@ -30,6 +30,7 @@ from torch import Tensor
 
 import rdpe_torch as rt
 from rdpe_torch import Input, Simulation
+from rdpe_torch.constants import constant
 from rdpe_torch.rules.base import Rule
 
 from ..agent_tasks import AgentTask
@@ -88,8 +89,8 @@ def spawn_apart(uniform: Uniform, name: str, n: int, min_dist: float, x_bounds: 
     and from ``occupied`` ``[B, K, 2]`` (VMAS's ``spawn_entities_randomly``, by rejection: the first
     of ``tries`` candidates that fits; the last candidate if none does)."""
     cand = uniform(name, (n, tries, 2)).to(torch.float32)
-    lo = torch.tensor([x_bounds[0], y_bounds[0]], dtype=cand.dtype, device=cand.device)
-    hi = torch.tensor([x_bounds[1], y_bounds[1]], dtype=cand.dtype, device=cand.device)
+    lo = constant((x_bounds[0], y_bounds[0]), cand.dtype, cand.device)  # made once: no copy to the device per reset
+    hi = constant((x_bounds[1], y_bounds[1]), cand.dtype, cand.device)
     cand = lo + cand * (hi - lo)
     placed = [] if occupied is None else list(occupied.unbind(1))
     out = []

@@ -74,7 +74,7 @@ class VmasTransport(VmasTask):
         packages = list(range(n + 1, n + 1 + self.n_packages))
         goal = s.pos[:, g]
         on_goal = torch.stack([physics.overlapping(s, p, g) for p in packages], 1)  # [B, P]
-        shaping = (s.pos[:, packages] - goal[:, None]).norm(dim=-1) * self.shaping_factor
+        shaping = (s.pos[:, physics.index(packages)] - goal[:, None]).norm(dim=-1) * self.shaping_factor
         before = ts.get("shaping", shaping)
         team = torch.where(on_goal, 0.0, before - shaping).sum(1)
         reward = team[:, None].expand(-1, n)
