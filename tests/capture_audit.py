@@ -31,6 +31,7 @@ Factories that fill on the device (``zeros``, ``empty``, ``full`` with a number,
 from __future__ import annotations
 
 import contextlib
+import linecache
 import os
 import sys
 from collections.abc import Callable, Iterator
@@ -115,14 +116,24 @@ def _name(func: Any) -> str:
 
 
 CPU_ONLY = {
-    ("rdpe_torch/spatial/recent.py", "_same"): "the reuse of recent cell tables applies to CPU tensors only "
-                                               "(Recent.applies)",
-    ("rdpe_torch/spatial/cells.py", "_dense_runs"): "the CPU's count-and-prefix-sum branch; other devices return "
-                                                    "searchsorted's table before it",
-    ("envs/vmas_like/discovery.py", "respawn"): "a shortcut guarded by covered.device.type == 'cpu'",
+    ("rdpe_torch/spatial/recent.py", "_same", "torch.equal(copy, _bits(t))"):
+        "the reuse of recent cell tables applies to CPU tensors only (Recent.applies)",
+    ("rdpe_torch/spatial/cells.py", "_dense_runs", "torch.bincount(linear, minlength=num + 1)"):
+        "the CPU's count-and-prefix-sum branch; other devices return searchsorted's table before it",
+    ("envs/vmas_like/discovery.py", "respawn", 'covered.device.type == "cpu" and not bool(covered.any())'):
+        "a shortcut guarded by the device type on the same line",
 }
-"""Functions (``path``, name) whose findings are CPU-only branches, which a CUDA step never takes:
-kept apart (:attr:`CaptureAudit.cpu_only`), not reported as findings."""
+"""CPU-only branches, which a CUDA step never takes: (``path``, function, the source line's text)
+of each. A finding on such a line is kept apart (:attr:`CaptureAudit.cpu_only`), not reported;
+the line's text must match, so that an edit of the guard shows up again."""
+
+
+def _cpu_only(where: str) -> bool:
+    place, _, function = where.partition(" in ")
+    path, _, line = place.rpartition(":")
+    text = linecache.getline(str(ROOT / path), int(line)) if line.isdigit() else ""
+    return any(p == path and f == function and snippet in text for p, f, snippet in CPU_ONLY)
+
 
 _REAL: dict[str, str] = {}
 
@@ -310,8 +321,7 @@ class CaptureAudit:
             return
         stack = _project_frames()
         where = stack[-1] if stack else "<outside envs/ and rdpe_torch/>"
-        path, _, function = where.partition(" in ")
-        if (path.rsplit(":", 1)[0], function) in CPU_ONLY:
+        if _cpu_only(where):
             self.cpu_only.setdefault(where, op)
             return
         key = (op, where)

@@ -53,7 +53,7 @@ def test_flock_steer_the_control_reports_nothing():
     the neighbor tables' reuse and the cell counts, are kept apart)."""
     audit = audit_env_step(lambda: rdpe_envs.FlockSteer(num_particles=64, neighbor_method="padded"))
     assert not audit.findings, audit.report()
-    assert {where.split(" in ")[1] for where in audit.cpu_only} <= {f for _, f in CPU_ONLY}
+    assert {where.split(" in ")[1] for where in audit.cpu_only} == {"_same", "_dense_runs"}
 
 
 def test_a_reintroduced_host_copy_in_a_task_is_caught_at_its_line(monkeypatch):
@@ -81,9 +81,24 @@ def test_a_reintroduced_sync_in_the_physics_is_caught(monkeypatch):
         " in constrain"), audit.report()
 
 
-def test_the_cpu_only_exemptions_name_functions_that_exist():
-    for path, function in CPU_ONLY:
-        assert f"def {function}(" in (ROOT / path).read_text(), (path, function)
+def test_the_cpu_only_exemptions_name_lines_that_exist():
+    for path, function, line in CPU_ONLY:
+        text = (ROOT / path).read_text()
+        assert f"def {function}(" in text and text.count(line) == 1, (path, function, line)
+
+
+def test_an_edited_cpu_only_guard_is_reported(monkeypatch):
+    """Discovery's shortcut without its device-type guard would read the covered flags on the host
+    on the card too: the line no longer matches its exemption, so the audit reports it."""
+    import linecache
+
+    path = str(ROOT / "envs/vmas_like/discovery.py")
+    lines = linecache.getlines(path)
+    monkeypatch.setitem(linecache.cache, path, (0, None, [ln.replace('covered.device.type == "cpu" and ', "")
+                                                          for ln in lines], path))
+    audit = audit_env_step(VMAS_TASKS["VmasDiscovery"], prepare=_cover_a_target)
+    assert [(f.op, f.why) for f in audit.findings] == [("Tensor.__bool__", SYNC)], audit.report()
+    assert audit.findings[0].where.startswith("envs/vmas_like/discovery.py:")
 
 
 # ----------------------------------------------------------------------------- the audit's rules
