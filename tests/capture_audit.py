@@ -1,22 +1,21 @@
 """The CPU twin of a CUDA-graph capture: run code on the CPU and list every operation that a
-capture on the card would refuse (or would bake host data into).
+capture on the card would refuse.
 
 A CUDA graph records kernels only. Inside a capture, an operation that reads a device tensor on
 the host (``item``, ``bool``, ``tolist``, ``nonzero``, boolean-mask indexing, ...), that copies
-host data to the device (``torch.tensor(list, device=...)``, indexing with a Python list, a CPU
-tensor mixed into a device op), or that draws from a generator of its own fails the capture
-("operation failed due to a previous error during capture"). On the CPU none of that fails, so
-:class:`CaptureAudit` watches for it instead, under a :class:`~torch.overrides.TorchFunctionMode`
-(Python-level calls, with their arguments) and a
+host data to the device (``torch.tensor(list, device=...)``, indexing with a Python list, a
+number put at tensor indices, a CPU tensor mixed into a device op), or that draws from a
+generator of its own fails the capture ("operation failed due to a previous error during
+capture"). On the CPU none of that fails, so :class:`CaptureAudit` watches for it instead, under
+a :class:`~torch.overrides.TorchFunctionMode` (Python-level calls, with their arguments) and a
 :class:`~torch.utils._python_dispatch.TorchDispatchMode` (aten operations, also those that
 functions run in C++), and records each with the innermost stack frame in ``envs/`` or
-``rdpe_torch/``.
+``rdpe_torch/`` (``path:line in function``).
 
 Every CPU tensor counts as a device tensor, except host tensors: those made from host data
-without a device (``torch.tensor(data)``, ``torch.from_numpy``, ``.cpu()``, ``.numpy()``'s
-source stays a device tensor) and the results of operations on host tensors alone. Enter the
-audit before the code under test builds its constants (``recording=False``) so that their
-provenance is known, then record only the part a graph captures::
+without a device (``torch.tensor(data)``, ``torch.from_numpy``), by ``.cpu()``, and the results
+of operations on host tensors alone. Enter the audit before the code under test builds its
+constants, so that their provenance is known, then record only the part a graph captures::
 
     with CaptureAudit() as audit:
         env = build()              # provenance tracked, nothing recorded
@@ -24,8 +23,20 @@ provenance is known, then record only the part a graph captures::
             env.captured_body()    # every capture-illegal operation recorded
     assert not audit.findings, audit.report()
 
-Factories that fill on the device (``zeros``, ``empty``, ``full`` with a number, ``arange``,
-``linspace``) are legal under capture; draws from the default generator too.
+:func:`audit_env_step` does this for what :class:`~rdpe_envs.graphed.GraphedEnvStep` captures.
+
+Legal, so not reported: factories that fill on the device (``zeros``, ``empty``, ``full`` with a
+number, ``arange``, ``linspace``), Python numbers as operands, a number put under one boolean mask
+(a ``masked_fill``), draws from the default generator, ``one_hot`` with ``num_classes`` (its range
+checks read the host on the CPU only), and host reads of host tensors. What the card's code skips
+under capture is skipped here too (:meth:`CaptureAudit.recording`); the lines of :data:`CPU_ONLY`
+(branches a CUDA step never takes) are kept apart. A 0-dim CPU tensor in a device op (``SCALAR``)
+is reported unless ``strict_scalars=False``.
+
+Limits: a tensor made before the audit is entered counts as a device tensor; a branch on
+``device.type`` runs the CPU's side only (a ``prepare`` step can steer a scene past a CPU-only
+shortcut); kernels are not run on a card, so what fails only inside one (a Triton compile, the
+allocator) is not seen.
 """
 
 from __future__ import annotations
@@ -52,6 +63,8 @@ SYNC = "host synchronization"
 COPY = "host-to-device copy"
 SHAPE = "data-dependent shape (host synchronization)"
 GENERATOR = "a generator of its own (not the device's default, not registered with the graph)"
+QUIET = "legal here, and what it runs in C++ is not looked at"  # not a finding
+SCALAR = "a CPU scalar tensor in a device op (legal in elementwise kernels, its value baked into the graph)"
 
 _T = torch.Tensor
 
@@ -68,7 +81,8 @@ _SHAPE_FUNCTIONS = _both("nonzero", "argwhere", "masked_select", "unique", "uniq
 _FILLS = {torch.full, torch.full_like, _T.new_full}  # a tensor fill value is read on the host
 _HOST_DATA = {torch.tensor, torch.as_tensor, torch.asarray, torch.from_numpy, torch.frombuffer, _T.new_tensor}
 _DEVICE_MOVES = {_T.to, _T.cuda, _T.cpu, _T.copy_}
-_NAMES = {f: f"torch.{n}" for n in ("unique", "unique_consecutive") for f in [getattr(torch, n)]}
+_CHECKED_ON_CPU = {torch.nn.functional.one_hot}  # value checks (host reads) on the CPU only, given num_classes
+_NAMES = {getattr(torch, n): f"torch.{n}" for n in ("unique", "unique_consecutive")}  # Python wrappers
 _SHAPE_ATEN = {"nonzero", "nonzero_numpy", "argwhere", "masked_select", "_unique", "_unique2", "unique_dim",
                "unique_consecutive", "unique_dim_consecutive", "bincount", "histc"}
 _SYNC_ATEN = {"_local_scalar_dense", "is_nonzero", "equal", "item"}
@@ -155,7 +169,8 @@ def _project_frames() -> list[str]:
 def _list_index(index: Any) -> bool:
     """Whether a ``__getitem__``/``__setitem__`` index holds a Python sequence or an array (copied to the device)."""
     parts = index if isinstance(index, tuple) else (index,)
-    return any(isinstance(p, list) or type(p).__module__ == "numpy" and hasattr(p, "shape") for p in parts)
+    return any(isinstance(p, (list, tuple, range)) or type(p).__module__ == "numpy" and hasattr(p, "shape")
+               for p in parts)
 
 
 def _advanced(index: Any) -> bool:
@@ -201,6 +216,9 @@ def _classify(func: Any, args: tuple, kwargs: dict, leaves: list) -> tuple[str |
         if func is _T.cuda or any(isinstance(a, (torch.device, str, torch.Tensor)) for a in named):
             return (COPY if is_host(src) else None), False
         return None, is_host(src)  # a dtype conversion
+    if func in _CHECKED_ON_CPU:
+        classes = args[1] if len(args) > 1 else kwargs.get("num_classes", -1)
+        return (SYNC if classes == -1 and device else QUIET), out_host
     if func in _SYNC_METHODS:
         kind = SYNC if device else None
     elif func in _FILLS:
@@ -212,8 +230,8 @@ def _classify(func: Any, args: tuple, kwargs: dict, leaves: list) -> tuple[str |
         kind = SHAPE if device and _tensor_repeats(args, kwargs) else None
     elif func in (_T.__getitem__, _T.__setitem__) and not is_host(args[0]):
         kind = _index_kind(func is _T.__setitem__, args)
-    if kind is None and host and device:
-        kind = COPY  # a CPU tensor mixed into a device op (read on the host or copied over)
+    if kind is None and host and device:  # a CPU tensor mixed into a device op: copied over, or a CPU scalar
+        kind = SCALAR if all(t.dim() == 0 for t in tensors if is_host(t)) else COPY
     if kind is None and any(isinstance(g, torch.Generator) and g is not torch.default_generator for g in leaves):
         kind = GENERATOR
     return kind, out_host
@@ -259,7 +277,8 @@ class _Functions(TorchFunctionMode):
             out = func(*args, **kwargs)
         else:
             audit = self.audit
-            audit._record(_name(func), kind)
+            if kind is not QUIET:
+                audit._record(_name(func), kind)
             audit._quiet += 1  # what the function runs in C++ is this finding, not another
             try:
                 out = func(*args, **kwargs)
@@ -287,12 +306,24 @@ class _Aten(TorchDispatchMode):
 class CaptureAudit:
     """A context that tracks which tensors are host data and, inside :meth:`recording`, records
     every capture-illegal operation as a :class:`Finding` (``findings``, first occurrence per
-    operation and place; ``counts``: how often each was hit)."""
+    operation and place; ``counts``: how often each was hit).
 
-    def __init__(self) -> None:
+    Args:
+        strict_scalars: a 0-dim CPU tensor mixed into a device op (``SCALAR``) is a finding (the
+            default). The card accepts it in elementwise kernels, reading its value on the host
+            at capture, so the graph replays that value; with False such uses go to ``notes``.
+
+    Attributes:
+        cpu_only: place -> operation of what ran on the lines of :data:`CPU_ONLY`.
+        notes: the ``SCALAR`` uses, when not strict.
+    """
+
+    def __init__(self, strict_scalars: bool = True) -> None:
+        self.strict_scalars = strict_scalars
         self.findings: list[Finding] = []
         self.counts: dict[tuple[str, str], int] = {}
-        self.cpu_only: dict[str, str] = {}  # place -> operation, in the functions of CPU_ONLY
+        self.cpu_only: dict[str, str] = {}
+        self.notes: list[Finding] = []
         self._on = False
         self._quiet = 0
         self._stack: contextlib.ExitStack | None = None
@@ -309,12 +340,20 @@ class CaptureAudit:
 
     @contextlib.contextmanager
     def recording(self) -> Iterator[CaptureAudit]:
-        """Record the capture-illegal operations of the block (the part a graph would capture)."""
+        """Record the capture-illegal operations of the block (the part a graph would capture).
+        Inside, the block sees a capture as the card's code does: device tensors say ``is_cuda``
+        and ``torch.cuda.is_current_stream_capturing()`` is True (the checks that code skips
+        under capture are skipped)."""
+        capturing = torch.cuda.is_current_stream_capturing
+        torch.Tensor.is_cuda = property(lambda t: not is_host(t))
+        torch.cuda.is_current_stream_capturing = lambda: True
         self._on = True
         try:
             yield self
         finally:
             self._on = False
+            del torch.Tensor.is_cuda  # TensorBase's own again
+            torch.cuda.is_current_stream_capturing = capturing
 
     def _record(self, op: str, why: str) -> None:
         if not self._on:
@@ -326,7 +365,8 @@ class CaptureAudit:
             return
         key = (op, where)
         if key not in self.counts:
-            self.findings.append(Finding(op, why, where, tuple(stack)))
+            found = Finding(op, why, where, tuple(stack))
+            (self.notes if why == SCALAR and not self.strict_scalars else self.findings).append(found)
         self.counts[key] = self.counts.get(key, 0) + 1
 
     def report(self, frames: int = 3) -> str:
@@ -341,7 +381,7 @@ class CaptureAudit:
 
 
 def audit_env_step(make_task: Callable[[], Any], num_worlds: int = 8, warmup: int = 3, seed: int = 0,
-                   prepare: Callable[[Any], None] | None = None) -> CaptureAudit:
+                   prepare: Callable[[Any], None] | None = None, strict_scalars: bool = True) -> CaptureAudit:
     """The audit of what :class:`~rdpe_envs.graphed.GraphedEnvStep` captures for ``task``
     (``GraphedEnvStep._pass``: act, simulate, restart the worlds in the static ``restart`` mask,
     observe, reward, copy back), as the card runs it: deferred checks, ``sync_free`` (the reset
@@ -354,7 +394,7 @@ def audit_env_step(make_task: Callable[[], Any], num_worlds: int = 8, warmup: in
 
     gen = torch.Generator().manual_seed(seed)
     some = torch.arange(num_worlds) % 3 == 0
-    with CaptureAudit() as audit:
+    with CaptureAudit(strict_scalars) as audit:
         task = make_task()
         actions = [torch.rand(num_worlds, *task.action_shape, generator=gen) * 2 - 1 for _ in range(warmup + 2)]
         core = EnvCore(task, num_worlds, seed=seed, sync_every=10 ** 6, cuda_graph=True)

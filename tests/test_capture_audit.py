@@ -13,6 +13,7 @@ from capture_audit import (
     CPU_ONLY,
     GENERATOR,
     ROOT,
+    SCALAR,
     SHAPE,
     SYNC,
     CaptureAudit,
@@ -54,6 +55,17 @@ def test_flock_steer_the_control_reports_nothing():
     audit = audit_env_step(lambda: rdpe_envs.FlockSteer(num_particles=64, neighbor_method="padded"))
     assert not audit.findings, audit.report()
     assert {where.split(" in ")[1] for where in audit.cpu_only} == {"_same", "_dense_runs"}
+
+
+@pytest.mark.parametrize("name", ["Herding", "EpidemicContainment", "Flocking"])
+def test_the_other_tasks_captured_on_the_card_report_nothing_but_cpu_scalars(name):
+    """Also captured on the card (tests/test_cuda.py, an H200): nothing found but Herding's CPU scalar
+    (``torch.as_tensor(radius)`` in a comparison, which the card's kernel reads at capture), and
+    EpidemicContainment's host checks that the code itself skips under capture."""
+    cls = {**rdpe_envs.TASKS, **rdpe_envs.AGENT_TASKS}[name]
+    audit = audit_env_step(lambda: cls(neighbor_method="padded"), strict_scalars=False)
+    assert not audit.findings, audit.report()
+    assert [n.where.split(":")[0] for n in audit.notes] == (["envs/observations.py"] if name == "Herding" else [])
 
 
 def test_a_reintroduced_host_copy_in_a_task_is_caught_at_its_line(monkeypatch):
@@ -131,7 +143,10 @@ X = lambda: torch.arange(6.0)
     (lambda x: torch.tensor([1.0, 2.0], device=x.device), "torch.tensor", COPY),
     (lambda x: torch.as_tensor(0.5, device=x.device), "torch.as_tensor", COPY),
     (lambda x: x[[0, 2]], "Tensor.__getitem__", COPY),
-    (lambda x: x + torch.tensor(1.0), "Tensor.add", COPY),
+    (lambda x: x[..., range(2)], "Tensor.__getitem__", COPY),
+    (lambda x: x + torch.tensor(1.0), "Tensor.add", SCALAR),
+    (lambda x: x + torch.tensor([1.0]), "Tensor.add", COPY),
+    (lambda x: torch.nn.functional.one_hot(x.long()), "torch.one_hot", SYNC),
     (lambda x: x.index_select(0, torch.tensor([0, 1])), "Tensor.index_select", COPY),
     (lambda x: torch.tensor([1.0]).to(x.device), "Tensor.to", COPY),
     (lambda x: x.__setitem__(torch.arange(2), 1.0), "Tensor.__setitem__", COPY),
@@ -150,6 +165,8 @@ def test_the_audit_flags_each_capture_illegal_op(body, op, why):
     lambda x: torch.rand(3, device=x.device),  # the default generator: registered with the graph
     lambda x: torch.linspace(0, 1, 5, device=x.device).max(),
     lambda x: int(torch.tensor(3)) + torch.tensor([1, 2]).sum().item(),  # host data read on the host
+    lambda x: torch.nn.functional.one_hot(x.long(), 6),  # its range checks run on the CPU only
+    lambda x: None if x.is_cuda and torch.cuda.is_current_stream_capturing() else x.sum().item(),  # skipped there
 ])
 def test_the_audit_passes_what_a_capture_allows(body):
     assert _found(body, X) == []
