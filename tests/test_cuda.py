@@ -116,12 +116,18 @@ def test_to_moves_a_simulation_to_cuda_and_back():
     torch.testing.assert_close(sim.state.pos, ref.state.pos, rtol=1e-4, atol=1e-4)
 
 
-@pytest.mark.parametrize("task", ["FlockSteer", "Herding", "EpidemicContainment", "Flocking"])
+VMAS_LIKE = ["VmasNavigation", "VmasDispersion", "VmasFlocking", "VmasTransport", "VmasWheel", "VmasBalance",
+             "VmasPassage", "VmasGiveWay", "VmasSampling", "VmasDiscovery", "VmasTag"]
+
+
+@pytest.mark.parametrize("task", ["FlockSteer", "Herding", "EpidemicContainment", "Flocking", *VMAS_LIKE])
 def test_the_captured_env_step_equals_the_eager_one_bitwise(task):
+    """(The VMAS-like tasks: their CPU twin, tests/test_capture_audit.py, finds nothing uncapturable.)"""
     rdpe_envs = pytest.importorskip("rdpe_envs")
     from rdpe_envs.core import EnvCore
+    from rdpe_envs.vmas_like import VMAS_TASKS
 
-    cls = {**rdpe_envs.TASKS, **rdpe_envs.AGENT_TASKS}[task]
+    cls = {**rdpe_envs.TASKS, **rdpe_envs.AGENT_TASKS, **VMAS_TASKS}[task]
     spec = cls(max_episode_steps=7)
     cores = [EnvCore(spec, 64, device=DEVICE, seed=3, cuda_graph=g, sync_every=8) for g in (False, True)]
     gen = torch.Generator(device=DEVICE).manual_seed(0)
