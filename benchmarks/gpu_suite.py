@@ -415,12 +415,20 @@ def tile_sweep(cfg: Config, sim, configs=(("query", 32, 4), ("query", 64, 4), ("
     default = backend.block, backend.tile, backend.shape
     reference = backend.evaluate(program.terms, table, sim.state, sim.inputs, program.neighbors).sums
     out, diffs = {}, {}
-    for shape, block, tile in configs:
+    from rdpe_torch.pairwise import codegen  # noqa: PLC0415
+
+    deferred = codegen.DEFER_SUMS
+    runs = [(c, deferred) for c in configs] + [(c, not deferred) for c in (("query", 32, 4), ("cell", 16, 32))]
+    for (shape, block, tile), defer in runs:
         backend.block, backend.tile, backend.shape = block, tile, shape
         backend._programs.clear()
-        ms, got = cfg.time_ms(lambda: backend.evaluate(program.terms, table, sim.state, sim.inputs, program.neighbors),
-                              repeats=5, warmup=2)
-        name = f"{shape} {block}x{tile}"
+        codegen.DEFER_SUMS = defer
+        try:
+            ms, got = cfg.time_ms(lambda: backend.evaluate(program.terms, table, sim.state, sim.inputs,
+                                                           program.neighbors), repeats=5, warmup=2)
+        finally:
+            codegen.DEFER_SUMS = deferred
+        name = f"{shape} {block}x{tile}" + ("" if defer == deferred else f" (DEFER_SUMS={defer})")
         out[name] = ms
         worst = 0.0
         for key, value in reference.items():

@@ -33,7 +33,8 @@ from ..expr.adjoint import add, gradients, mul, neg, select, substitute
 from ..expr.nodes import Expr, Unsupported, VecExpr
 from ..expr.triton import QUERY, TritonEmitter
 from ..spatial.geometry import minimum_image_code
-from .codegen import KERNEL_ARGS, Plan, pair_leaf, query_lines, run_lines, table_lookup, tile_lines, trace_terms
+from .codegen import (KERNEL_ARGS, Plan, pair_leaf, query_lines, run_lines, sum_lines, table_lookup, tile_lines,
+                      trace_terms)
 from .terms import BoundTerm, Table
 
 MAX_TABLE_TYPES = 16
@@ -137,10 +138,13 @@ def adjoint_source(terms: Sequence[BoundTerm], dim: int, dtype_name: str, wants:
 
     def accumulate(expr: Any, test: str = "ok") -> None:
         nonlocal width
-        acc.append(f"a{width} = tl.zeros([BLOCK], dtype=DTYPE)")
-        if not (isinstance(expr, (int, float)) and expr == 0):
-            update.append(f"a{width} += tl.sum(tl.where({test}, {em.ref(expr, True)}, 0.0), axis=1)")
-        store.append(f"tl.store(out_ptr + row + {width}, a{width}, mask=valid)")
+        if isinstance(expr, (int, float)) and expr == 0:
+            store.append(f"tl.store(out_ptr + row + {width}, tl.zeros([BLOCK], dtype=DTYPE), mask=valid)")
+        else:
+            init, step, total = sum_lines(f"a{width}", test, em.ref(expr, True))
+            acc.append(init)
+            update.append(step)
+            store.append(f"tl.store(out_ptr + row + {width}, {total}, mask=valid)")
         width += 1
 
     for key, exprs in outputs:

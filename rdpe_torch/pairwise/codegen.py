@@ -227,9 +227,10 @@ def kernel_source(terms: Sequence[BoundTerm], dim: int, dtype_name: str,
         plan.columns[t.key] = (col, width, t.reduce)
         if t.reduce == "sum":
             for c, r in enumerate(refs):
-                acc_lines.append(f"a{k}_{c} = tl.zeros([BLOCK], dtype=DTYPE)")
-                update_lines.append(f"a{k}_{c} += tl.sum(tl.where(ok & {mask}, {r}, 0.0), axis=1)")
-                store_lines.append((col + c, f"a{k}_{c}"))
+                acc, update, total = sum_lines(f"a{k}_{c}", f"ok & {mask}", r)
+                acc_lines.append(acc)
+                update_lines.append(update)
+                store_lines.append((col + c, total))
         else:
             # the nearest pair; ties go to the neighbor of smallest (flat) index, as in the torch backend
             plan.reads_index = True
@@ -259,6 +260,20 @@ def kernel_source(terms: Sequence[BoundTerm], dim: int, dtype_name: str,
     text = text.replace("DTYPE", f"tl.{dtype_name}")
     key = hashlib.sha1(text.encode()).hexdigest()[:16]
     return Source(text.replace("KERNEL_NAME", f"pair_sums_{key}"), key, plan)
+
+
+DEFER_SUMS = True
+"""Sums kept per tile lane (``[BLOCK, TILE]`` accumulators, added across the lanes once, at the
+end) rather than reduced across the tile at every step."""
+
+
+def sum_lines(name: str, mask: str, value: str) -> tuple[str, str, str]:
+    """(initialisation, update per tile, final value) of a per-query sum of ``value`` where ``mask``."""
+    if DEFER_SUMS:
+        return (f"{name} = tl.zeros([BLOCK, TILE], dtype=DTYPE)", f"{name} += tl.where({mask}, {value}, 0.0)",
+                f"tl.sum({name}, axis=1)")
+    return (f"{name} = tl.zeros([BLOCK], dtype=DTYPE)", f"{name} += tl.sum(tl.where({mask}, {value}, 0.0), axis=1)",
+            name)
 
 
 KERNEL_ARGS = (
