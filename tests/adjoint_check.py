@@ -1,12 +1,20 @@
 """The adjoint kernel against the edge reference's autograd, input by input (used by the interpreter
-run ``tests/interpret_fused.py`` and the CUDA tests).
+run ``tests/interpret_adjoint.py`` and the CUDA tests).
 
 :func:`adjoint_errors` takes a simulation on the fused backend, makes its positions, velocities,
 float channels, tensor parameters and tables differentiable, draws random upstream gradients of the
 kernel's columns and compares the gradients of the adjoint kernel with those of the edge lists.
+
+In float32 both sides round: the adjoint sums a particle's pairs tile by tile, the edge reference
+sums per-edge gradients with autograd's scatters, and a per-world parameter's gradient is a sum over
+every pair of its world. :func:`rounding_errors` therefore measures both float32 gradients against
+the float64 edge reference at the same values (the truth), and :meth:`RoundingErrors.ok` asks the
+adjoint to be within :data:`FACTOR` times the reference's own error (or :data:`FLOOR`).
 """
 
 from __future__ import annotations
+
+from dataclasses import dataclass
 
 import torch
 
@@ -63,24 +71,99 @@ def differentiable_state(sim, dead: float = 0.1, seed: int = 0):
     return state
 
 
-def adjoint_errors(sim, seed: int = 0, dead: float = 0.1, only_sums: bool = False,
-                   expect: str = "adjoint") -> dict[str, tuple[float, float]]:
-    """Per input, ``(max |adjoint - reference| / max |reference|, max |reference|)``; the backward
-    must have run as ``expect`` says (``"adjoint"``, or ``"reference"`` for a fallback)."""
+def parameters(sim, program: FusedProgram, state) -> list[torch.Tensor]:
+    """The program's tensor parameters and table values (``grad_inputs`` after the channels)."""
+    channels = {n: state.channels[n] for n in program.plan.channels}
+    return program.grad_inputs(state.pos, state.vel, channels, sim.inputs)[2 + len(channels):]
+
+
+def prepared(sim, seed: int, dead: float, only_sums: bool):
+    """``(program, state, grad)``: the kernel, the differentiable state (parameters made leaves that
+    require gradients, in place) and the upstream gradients ``[M, C]`` (drawn in float64, in the
+    state's dtype)."""
     program = fused_program(sim, only_sums)
     state = differentiable_state(sim, dead, seed)
-    for t in program.grad_inputs(state.pos, state.vel, {n: state.channels[n] for n in program.plan.channels},
-                                 sim.inputs)[2:]:
+    for t in parameters(sim, program, state):
         if t.is_floating_point() and t.is_leaf:
             t.requires_grad_(True)
     gen = torch.Generator().manual_seed(seed + 1)
     num = state.pos.shape[0] * state.pos.shape[1]
-    grad = torch.randn(num, max(program.plan.num_columns, 1), generator=gen, dtype=state.pos.dtype).to(state.pos.device)
+    grad = torch.randn(num, max(program.plan.num_columns, 1), generator=gen, dtype=torch.float64)
+    return program, state, grad.to(device=state.pos.device, dtype=state.pos.dtype)
+
+
+def _error(a: torch.Tensor, b: torch.Tensor, scale: float) -> float:
+    return float((a.double() - b.double()).abs().max()) / max(scale, 1e-300) if b.numel() else 0.0
+
+
+def _scale(t: torch.Tensor) -> float:
+    return float(t.abs().max()) if t.numel() else 0.0
+
+
+def _adjoint_and_reference(sim, seed: int, dead: float, only_sums: bool, expect: str):
+    program, state, grad = prepared(sim, seed, dead, only_sums)
     got = input_gradients(sim, program, state, grad, adjoint=True)
     assert program.last_backward.startswith(expect), program.last_backward
     ref = input_gradients(sim, program, state, grad, adjoint=False)
+    return program, state, grad, got, ref
+
+
+def adjoint_errors(sim, seed: int = 0, dead: float = 0.1, only_sums: bool = False,
+                   expect: str = "adjoint") -> dict[str, tuple[float, float]]:
+    """Per input, ``(max |adjoint - reference| / max |reference|, max |reference|)``; the backward
+    must have run as ``expect`` says (``"adjoint"``, or ``"reference"`` for a fallback)."""
+    *_, got, ref = _adjoint_and_reference(sim, seed, dead, only_sums, expect)
+    return {key: (_error(got[key], r, _scale(r)), _scale(r)) for key, r in ref.items()}
+
+
+FLOOR = 1e-4
+"""Float32: a relative error the adjoint may always have (the tolerance before :func:`rounding_errors`)."""
+FACTOR = 2.0
+"""Float32: how many times the edge reference's own error (against float64) the adjoint's may be."""
+
+
+@dataclass(frozen=True)
+class RoundingErrors:
+    """One input's gradient errors, each ``max |x - y| / scale`` with ``scale = max |truth|``
+    (the truth: the float64 edge reference at the same values)."""
+
+    adjoint: float
+    """The adjoint kernel's (the simulation's dtype) against the truth."""
+    reference: float
+    """The edge reference's (the simulation's dtype) against the truth: its rounding alone."""
+    between: float
+    """The adjoint against the edge reference (what :func:`adjoint_errors` bounds, over this scale)."""
+    scale: float
+
+    def ok(self, floor: float = FLOOR, factor: float = FACTOR) -> bool:
+        """Whether the adjoint's error is at most ``max(floor, factor * reference)``."""
+        return self.adjoint <= max(floor, factor * self.reference)
+
+
+def rounding_errors(sim, truth, seed: int = 0, dead: float = 0.1, only_sums: bool = False,
+                    expect: str = "adjoint") -> dict[str, RoundingErrors]:
+    """Per input, the adjoint's and the edge reference's gradients in ``sim``'s dtype against the
+    float64 truth. ``truth``: a float64 simulation of the same rules, particle counts and device
+    (the same scene built in float64); its state and tensor parameters are overwritten with
+    ``sim``'s values (cast), so both sides differentiate the same function at the same point (up to
+    the rules' float constants, each in its own precision)."""
+    if truth.state.pos.dtype != torch.float64:
+        raise ValueError(f"truth: expected a float64 simulation, got {truth.state.pos.dtype}")
+    program, state, grad, got, ref = _adjoint_and_reference(sim, seed, dead, only_sums, expect)
+    truth.set_state(sim.state.detach().to(device=truth.state.pos.device, dtype=torch.float64))
+    program64, state64, _ = prepared(truth, seed, dead, only_sums)
+    ours, theirs = parameters(sim, program, state), parameters(truth, program64, state64)
+    if [tuple(t.shape) for t in ours] != [tuple(t.shape) for t in theirs]:
+        raise ValueError(f"truth: its parameters {[tuple(t.shape) for t in theirs]} differ from sim's "
+                         f"{[tuple(t.shape) for t in ours]} (expected the same rules in float64)")
+    with torch.no_grad():
+        for mine, other in zip(ours, theirs):
+            if other.is_floating_point():
+                other.copy_(mine)
+    true = input_gradients(truth, program64, state64, grad.double(), adjoint=False)
     out = {}
-    for key, r in ref.items():
-        scale = float(r.abs().max()) if r.numel() else 0.0
-        out[key] = (float((got[key] - r).abs().max()) / max(scale, 1e-300) if r.numel() else 0.0, scale)
+    for key, t in true.items():
+        scale = _scale(t)
+        out[key] = RoundingErrors(_error(got[key], t, scale), _error(ref[key], t, scale), _error(got[key], ref[key], scale),
+                                  scale)
     return out

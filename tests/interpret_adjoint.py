@@ -4,8 +4,9 @@
 Every catalog scene (the ``"nearest"`` terms of ``types`` left out: they take the reference)
 in float64 with a tenth of the particles inactive and two worlds: the adjoint kernel's gradients
 in positions, velocities, float channels, tensor parameters and tables against autograd of the
-edge reference; the fallback for a program with a ``"nearest"`` term; a SimModule run whose
-backward goes through the adjoint against the same run on edge lists.
+edge reference; the fallback for a program with a ``"nearest"`` term; a float32 scene's adjoint
+and edge reference against the float64 truth (the GPU suite's float32 criterion); a SimModule run
+whose backward goes through the adjoint against the same run on edge lists.
 """
 
 from __future__ import annotations
@@ -19,7 +20,7 @@ import torch
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
-from adjoint_check import adjoint_errors
+from adjoint_check import adjoint_errors, rounding_errors
 from rule_catalog import CASES, catalog_scene
 
 import rdpe_torch as rt
@@ -48,6 +49,18 @@ sim = catalog_scene("types", 2, True, "clustered", n=30, dtype=torch.float64, ne
 errors = adjoint_errors(sim, seed=4, expect="reference")
 results["nearest falls back"] = all(e == 0 for e, _ in errors.values())
 print(f"a nearest term: the reference runs ({time.time() - start:.0f} s)")
+
+
+def per_world(dtype: torch.dtype) -> rt.Simulation:
+    return catalog_scene("per_world", 3, True, "clustered", n=30, dtype=dtype, neighbor_method="fused", seed=5)
+
+
+rounding = rounding_errors(per_world(torch.float32), per_world(torch.float64), seed=5)
+for key, e in rounding.items():
+    print(f"float32 rounding per_world {key}: adjoint {e.adjoint:.1e} reference {e.reference:.1e} against float64, "
+          f"between {e.between:.1e} (scale {e.scale:.1e}): {'ok' if e.ok() else 'FAIL'}")
+results["float32 rounding per_world"] = all(e.ok() for e in rounding.values()) and rounding["param 0"].scale > 0
+print(f"float32 against the float64 truth ({time.time() - start:.0f} s)")
 
 calls = []
 adjoint_gradients = fused_module.adjoint_gradients

@@ -155,7 +155,8 @@ def test_substitute_rebuilds_with_interning():
 
 
 INTERPRETED = [f"adjoint {name}" for name in ("boids", "smooth_boids", "fluids", "molecular", "types", "per_world",
-                                              "messages")] + ["nearest falls back", "module gradients"]
+                                              "messages")] + ["nearest falls back", "float32 rounding per_world",
+                                                              "module gradients"]
 
 
 @pytest.fixture(scope="module")
@@ -176,7 +177,8 @@ def interpreted(tmp_path_factory):
 @pytest.mark.parametrize("check", INTERPRETED)
 def test_adjoint_kernel_in_the_triton_interpreter(interpreted, check):
     """The generated adjoint kernel under Triton's CPU interpreter against autograd of the edge
-    reference (float64, rel 1e-10): the catalog's terms, the fallback, SimModule gradients."""
+    reference (float64, rel 1e-10): the catalog's terms, the fallback, float32 against the float64
+    truth, SimModule gradients."""
     results, log = interpreted
     assert check in results, f"the interpreter run made no check {check!r}; it made {sorted(results)}"
     assert results[check], "\n".join(line for line in log.splitlines() if check.split()[1] in line)[-4000:]

@@ -62,16 +62,26 @@ def test_module_gradients_on_cuda_equal_the_cpus(scene, dtype, monkeypatch):
 @pytest.mark.parametrize("dtype", [torch.float32, torch.float64], ids=["f32", "f64"])
 def test_adjoint_kernel_on_cuda_equals_the_edge_reference(name, dtype):
     """Positions, velocities, channels, per-world parameters and tables: the adjoint kernel's input
-    gradients against autograd of the edge lists on the card (3 worlds, inactive particles)."""
-    from adjoint_check import adjoint_errors
+    gradients against autograd of the edge lists on the card (3 worlds, inactive particles). Float64:
+    within 1e-10 of the edge lists. Float32: both float32 gradients against the float64 edge lists at
+    the same values; the adjoint's error at most twice the float32 edge lists' own (or 1e-4), since a
+    per-world parameter's gradient sums millions of pairs and either side's rounding shows."""
+    from adjoint_check import adjoint_errors, rounding_errors
 
-    sim = catalog_scene(name, 3, True, "clustered", n=3000, num_worlds=3, dtype=dtype, device=DEVICE,
-                        neighbor_method="fused", seed=7)
-    errors = adjoint_errors(sim, seed=3, only_sums=name == "types")
-    tol = 1e-4 if dtype == torch.float32 else 1e-10
-    for key, (error, scale) in errors.items():
-        assert error < tol, (key, error, scale)
-    assert errors["pos"][1] > 0
+    def scene(kind: torch.dtype) -> rt.Simulation:
+        return catalog_scene(name, 3, True, "clustered", n=3000, num_worlds=3, dtype=kind, device=DEVICE,
+                             neighbor_method="fused", seed=7)
+
+    if dtype == torch.float64:
+        errors = adjoint_errors(scene(dtype), seed=3, only_sums=name == "types")
+        for key, (error, scale) in errors.items():
+            assert error < 1e-10, (key, error, scale)
+        assert errors["pos"][1] > 0
+        return
+    rounding = rounding_errors(scene(dtype), scene(torch.float64), seed=3, only_sums=name == "types")
+    for key, e in rounding.items():
+        assert e.ok(), (key, e)
+    assert rounding["pos"].scale > 0
 
 
 def test_repeated_cuda_runs_are_bitwise_equal():
