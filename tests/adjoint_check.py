@@ -20,6 +20,7 @@ import torch
 
 from rdpe_torch.pairwise.backends import PairInputs, edge_geometry, evaluate_edges
 from rdpe_torch.pairwise.fused import FusedProgram, fused_columns
+from rdpe_torch.pairwise.terms import Table, resolve_terms
 
 
 def fused_program(sim, only_sums: bool = False) -> FusedProgram:
@@ -56,6 +57,37 @@ def input_gradients(sim, program: FusedProgram, state, grad: torch.Tensor, adjoi
     return {n: (g if g is not None else torch.zeros_like(t)) for (n, t), g in zip(wanted, grads)}
 
 
+def near_cutoffs(sim, program: FusedProgram, state, within: float) -> torch.Tensor:
+    """``[B, N]`` bool: the particles with a live partner whose distance is within ``within`` (relative)
+    of the radius of one of the program's terms (float64 distances, minimum image; all pairs).
+    Whether such a pair counts is decided by the last bits of its distance, differently by the
+    kernel and the edge search in float32."""
+    pos = state.pos.detach().double()
+    b, n, _ = pos.shape
+    grid = sim.program.neighbors.grid
+    alive = torch.ones(b, n, dtype=torch.bool, device=pos.device) if state.alive is None else state.alive
+    types = state.type.reshape(b, n).long() if state.type is not None else torch.zeros_like(alive, dtype=torch.long)
+    near = torch.zeros(b, n, dtype=torch.bool, device=pos.device)
+    radii = [bound.term.radius for bound in resolve_terms(program.terms, sim.inputs)]
+    for w in range(b):
+        for first in range(0, n, 256):
+            rows = slice(first, min(first + 256, n))
+            dist = grid.minimum_image(pos[w][None, :] - pos[w, rows, None]).square().sum(-1).sqrt()  # [rows, N]
+            pair = alive[w, rows, None] & alive[w][None, :]
+            own = torch.arange(dist.shape[0], device=pos.device)
+            pair[own, own + first] = False
+            for radius in radii:
+                if isinstance(radius, Table):
+                    values = radius.values.detach().double()
+                    r = (values[w] if radius.per_world else values)[types[w, rows, None], types[w][None, :]]
+                elif isinstance(radius, torch.Tensor) and radius.numel() > 1:
+                    r = radius.detach().double().reshape(b, -1)[w, 0]
+                else:
+                    r = float(radius)
+                near[w, rows] |= (pair & ((dist - r).abs() <= within * r)).any(1)
+    return near
+
+
 def differentiable_state(sim, dead: float = 0.1, seed: int = 0):
     """The simulation's state with a fraction ``dead`` of particles inactive and every float input
     requiring gradients (the tensors of the terms made leaves that require gradients in place)."""
@@ -77,12 +109,15 @@ def parameters(sim, program: FusedProgram, state) -> list[torch.Tensor]:
     return program.grad_inputs(state.pos, state.vel, channels, sim.inputs)[2 + len(channels):]
 
 
-def prepared(sim, seed: int, dead: float, only_sums: bool):
+def prepared(sim, seed: int, dead: float, only_sums: bool, clear: float = 0.0):
     """``(program, state, grad)``: the kernel, the differentiable state (parameters made leaves that
-    require gradients, in place) and the upstream gradients ``[M, C]`` (drawn in float64, in the
-    state's dtype)."""
+    require gradients, in place; with ``clear``, the particles :func:`near_cutoffs` finds within
+    ``clear`` of a radius inactive too) and the upstream gradients ``[M, C]`` (drawn in float64, in
+    the state's dtype)."""
     program = fused_program(sim, only_sums)
     state = differentiable_state(sim, dead, seed)
+    if clear:
+        state = state.replace(alive=state.alive & ~near_cutoffs(sim, program, state, clear))
     for t in parameters(sim, program, state):
         if t.is_floating_point() and t.is_leaf:
             t.requires_grad_(True)
@@ -100,8 +135,8 @@ def _scale(t: torch.Tensor) -> float:
     return float(t.abs().max()) if t.numel() else 0.0
 
 
-def _adjoint_and_reference(sim, seed: int, dead: float, only_sums: bool, expect: str):
-    program, state, grad = prepared(sim, seed, dead, only_sums)
+def _adjoint_and_reference(sim, seed: int, dead: float, only_sums: bool, expect: str, clear: float = 0.0):
+    program, state, grad = prepared(sim, seed, dead, only_sums, clear)
     got = input_gradients(sim, program, state, grad, adjoint=True)
     assert program.last_backward.startswith(expect), program.last_backward
     ref = input_gradients(sim, program, state, grad, adjoint=False)
@@ -120,6 +155,9 @@ FLOOR = 1e-4
 """Float32: a relative error the adjoint may always have (the tolerance before :func:`rounding_errors`)."""
 FACTOR = 2.0
 """Float32: how many times the edge reference's own error (against float64) the adjoint's may be."""
+CLEAR = 1e-5
+"""Float32: pairs this close (relative) to a radius are left out (:func:`near_cutoffs`); the rounding of
+a float32 distance is about 1e-7 of it, of a difference of positions in a box of 1 about 1e-7 / distance."""
 
 
 @dataclass(frozen=True)
@@ -134,6 +172,8 @@ class RoundingErrors:
     between: float
     """The adjoint against the edge reference (what :func:`adjoint_errors` bounds, over this scale)."""
     scale: float
+    left_out: int = 0
+    """Particles made inactive for a pair near a cutoff (the same for every input)."""
 
     def ok(self, floor: float = FLOOR, factor: float = FACTOR) -> bool:
         """Whether the adjoint's error is at most ``max(floor, factor * reference)``."""
@@ -141,18 +181,20 @@ class RoundingErrors:
 
 
 def rounding_errors(sim, truth, seed: int = 0, dead: float = 0.1, only_sums: bool = False,
-                    expect: str = "adjoint") -> dict[str, RoundingErrors]:
+                    expect: str = "adjoint", clear: float = CLEAR) -> dict[str, RoundingErrors]:
     """Per input, the adjoint's and the edge reference's gradients in ``sim``'s dtype against the
-    float64 truth. ``truth``: a float64 simulation of the same rules, particle counts and device
-    (the same scene built in float64); its state and tensor parameters are overwritten with
-    ``sim``'s values (cast), so both sides differentiate the same function at the same point (up to
-    the rules' float constants, each in its own precision)."""
+    float64 truth, the particles of pairs within ``clear`` of a radius left out (where float32
+    decides a pair's inclusion by its last bits: a sum over a neighbor set, e.g. cohesion's offsets,
+    jumps there; the float64 suite keeps them). ``truth``: a float64 simulation of the same rules,
+    particle counts and device (the same scene built in float64); its state and tensor parameters
+    are overwritten with ``sim``'s values (cast), so both sides differentiate the same function at
+    the same point (up to the rules' float constants, each in its own precision)."""
     if truth.state.pos.dtype != torch.float64:
         raise ValueError(f"truth: expected a float64 simulation, got {truth.state.pos.dtype}")
-    program, state, grad, got, ref = _adjoint_and_reference(sim, seed, dead, only_sums, expect)
+    program, state, grad, got, ref = _adjoint_and_reference(sim, seed, dead, only_sums, expect, clear)
     truth.set_state(sim.state.detach().to(device=truth.state.pos.device, dtype=torch.float64))
-    program64, state64, _ = prepared(truth, seed, dead, only_sums)
-    ours, theirs = parameters(sim, program, state), parameters(truth, program64, state64)
+    ours = parameters(sim, program, state)
+    theirs = parameters(truth, fused_program(truth, only_sums), truth.state)
     if [tuple(t.shape) for t in ours] != [tuple(t.shape) for t in theirs]:
         raise ValueError(f"truth: its parameters {[tuple(t.shape) for t in theirs]} differ from sim's "
                          f"{[tuple(t.shape) for t in ours]} (expected the same rules in float64)")
@@ -160,10 +202,13 @@ def rounding_errors(sim, truth, seed: int = 0, dead: float = 0.1, only_sums: boo
         for mine, other in zip(ours, theirs):
             if other.is_floating_point():
                 other.copy_(mine)
+    program64, state64, _ = prepared(truth, seed, dead, only_sums, clear)
+    assert torch.equal(state64.alive.to(state.alive.device), state.alive), "the two sides left out other particles"
     true = input_gradients(truth, program64, state64, grad.double(), adjoint=False)
+    left_out = int((differentiable_state(sim, dead, seed).alive & ~state.alive).sum())
     out = {}
     for key, t in true.items():
         scale = _scale(t)
         out[key] = RoundingErrors(_error(got[key], t, scale), _error(ref[key], t, scale), _error(got[key], ref[key], scale),
-                                  scale)
+                                  scale, left_out)
     return out
