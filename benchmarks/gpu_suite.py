@@ -19,6 +19,7 @@ Correctness:
 
 Timings: ``full_step`` (presets, eager and graphed), ``neighbor_query`` (``radius_graph`` and the
 list kernel, vesin's CUDA list in the same run when it imports), ``env_throughput``, ``profile``.
+``SUITE_SWEEP=0`` leaves out ``full_step``'s kernel-shape sweep (the step times stay).
 """
 
 from __future__ import annotations
@@ -460,7 +461,8 @@ def full_step(cfg: Config) -> list:
                 row = {"scene": name, "particles": sim.num_particles, "backend": sim.backend.name,
                        **step_times(cfg, sim, 10 if n >= 1_000_000 else 20)}
                 row["tuned_blocks"] = tuned_blocks(sim)
-                row["kernel_shapes"] = tile_sweep(cfg, sim) if name in ("boids", "particle_life", "molecular_soup") else {}
+                sweep = name in ("boids", "particle_life", "molecular_soup") and os.environ.get("SUITE_SWEEP", "1") != "0"
+                row["kernel_shapes"] = tile_sweep(cfg, sim) if sweep else {}
                 if sim.backend.name == "fused" and name in ("boids", "particle_life", "molecular_soup"):
                     table = sim.program.hashing.build(sim.state.pos, sim.state.alive)
                     chosen = fused_module.FusedProgram((), None, None, sim.state.pos.shape[-1]).shape_for(
