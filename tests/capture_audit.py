@@ -33,6 +33,11 @@ under capture is skipped here too (:meth:`CaptureAudit.recording`); the lines of
 (branches a CUDA step never takes) are kept apart. A 0-dim CPU tensor in a device op (``SCALAR``)
 is reported unless ``strict_scalars=False``.
 
+Also recorded, though a capture allows it: a floating-point accumulation that CUDA runs with
+atomics (``index_add``, ``scatter_add``, ``scatter_reduce`` by sum, ...: ``ORDER``). Such a sum
+adds its terms in the order they land, so the captured step and the eager one (which
+``tests/test_cuda.py`` compares bitwise), or two runs of either, differ in the last bits.
+
 Limits: a tensor made before the audit is entered counts as a device tensor; a branch on
 ``device.type`` runs the CPU's side only (a ``prepare`` step can steer a scene past a CPU-only
 shortcut); kernels are not run on a card, so what fails only inside one (a Triton compile, the
@@ -65,6 +70,8 @@ SHAPE = "data-dependent shape (host synchronization)"
 GENERATOR = "a generator of its own (not the device's default, not registered with the graph)"
 QUIET = "legal here, and what it runs in C++ is not looked at"  # not a finding
 SCALAR = "a CPU scalar tensor in a device op (legal in elementwise kernels, its value baked into the graph)"
+ORDER = ("a floating-point sum by atomics on CUDA (terms added in the order they land: a captured step and "
+         "an eager one, or two runs, differ in the last bits)")
 
 _T = torch.Tensor
 
@@ -86,6 +93,10 @@ _NAMES = {getattr(torch, n): f"torch.{n}" for n in ("unique", "unique_consecutiv
 _SHAPE_ATEN = {"nonzero", "nonzero_numpy", "argwhere", "masked_select", "_unique", "_unique2", "unique_dim",
                "unique_consecutive", "unique_dim_consecutive", "bincount", "histc"}
 _SYNC_ATEN = {"_local_scalar_dense", "is_nonzero", "equal", "item"}
+# accumulations that CUDA runs with atomics (torch.use_deterministic_algorithms' list); index_put
+# with accumulate=True sorts its indices on CUDA, and is deterministic there
+_ATOMIC_ATEN = {"index_add", "index_add_", "scatter_add", "scatter_add_", "scatter_reduce", "scatter_reduce_",
+                "index_reduce", "index_reduce_", "put", "put_", "_embedding_bag", "embedding_dense_backward"}
 
 
 @dataclass(frozen=True)
@@ -256,6 +267,11 @@ def _aten_kind(func: Any, args: tuple, kwargs: dict) -> str | None:
         return None
     if name in _SYNC_ATEN:
         return SYNC
+    if name in _ATOMIC_ATEN and args and isinstance(args[0], torch.Tensor) and args[0].is_floating_point() \
+            and (name not in ("put", "put_") or kwargs.get("accumulate", len(args) > 3 and args[3])) \
+            and kwargs.get("reduce", args[4] if name.startswith(("scatter_reduce", "index_reduce")) and len(args) > 4
+                           else "sum") not in ("amax", "amin"):
+        return ORDER
     if name in _SHAPE_ATEN or name == "repeat_interleave" and func._overloadname != "self_int" \
             and kwargs.get("output_size") is None:
         return SHAPE

@@ -1,7 +1,9 @@
 """The CPU twin of the CUDA-graph capture (``tests/capture_audit.py``): every VMAS-like task's
 captured step body (``GraphedEnvStep._pass``, resets inside) runs no capture-illegal operation;
 FlockSteer, which captures on the card, is the control; and the audit itself flags each kind of
-illegal operation (and not the legal look-alikes) at the project line that runs it."""
+illegal operation (and not the legal look-alikes) at the project line that runs it, and each
+floating-point sum by atomics (``ORDER``: a captured step then differs from the eager one in the
+last bits, as VmasPassage's and VmasTag's contact sums by ``index_add`` did on an H100)."""
 
 from __future__ import annotations
 
@@ -12,6 +14,7 @@ from capture_audit import (
     COPY,
     CPU_ONLY,
     GENERATOR,
+    ORDER,
     ROOT,
     SCALAR,
     SHAPE,
@@ -151,6 +154,9 @@ X = lambda: torch.arange(6.0)
     (lambda x: torch.tensor([1.0]).to(x.device), "Tensor.to", COPY),
     (lambda x: x.__setitem__(torch.arange(2), 1.0), "Tensor.__setitem__", COPY),
     (lambda x: torch.rand(3, generator=torch.Generator().manual_seed(0)), "torch.rand", GENERATOR),
+    (lambda x: x.index_add(0, torch.arange(6, device=x.device) % 2, x), "aten.index_add", ORDER),
+    (lambda x: x.scatter_add(0, torch.arange(6, device=x.device) % 2, x), "aten.scatter_add", ORDER),
+    (lambda x: x.scatter_reduce(0, torch.arange(6, device=x.device) % 2, x, "sum"), "aten.scatter_reduce", ORDER),
 ])
 def test_the_audit_flags_each_capture_illegal_op(body, op, why):
     assert _found(body, X) == [(op, why)]
@@ -167,6 +173,9 @@ def test_the_audit_flags_each_capture_illegal_op(body, op, why):
     lambda x: int(torch.tensor(3)) + torch.tensor([1, 2]).sum().item(),  # host data read on the host
     lambda x: torch.nn.functional.one_hot(x.long(), 6),  # its range checks run on the CPU only
     lambda x: None if x.is_cuda and torch.cuda.is_current_stream_capturing() else x.sum().item(),  # skipped there
+    lambda x: x.long().index_add(0, torch.arange(6, device=x.device) % 2, x.long()),  # integer sums are exact
+    lambda x: x.scatter_reduce(0, torch.arange(6, device=x.device) % 2, x, "amax"),  # a maximum has no order
+    lambda x: x.index_put((torch.arange(6, device=x.device) % 2,), x, accumulate=True),  # sorted on CUDA
 ])
 def test_the_audit_passes_what_a_capture_allows(body):
     assert _found(body, X) == []

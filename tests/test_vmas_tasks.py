@@ -112,3 +112,21 @@ def test_functional_step_is_the_env_step_with_finite_gradients(name):
         total = total + reward.sum() + obs.sum()
     total.backward()
     assert torch.isfinite(actions.grad).all(), name
+
+
+def test_contact_sums_add_in_index_adds_order_without_atomics():
+    """Each body's contact forces are added one at a time in VMAS's order (``both``): bitwise the
+    CPU's ``index_add``, which VMAS's comparison relies on, with no atomics on CUDA (whose
+    ``index_add`` made a captured VmasPassage step differ from the eager one)."""
+    from rdpe_envs.vmas_like.physics import _Pairs, _slots
+
+    gen = torch.Generator().manual_seed(0)
+    for num_bodies, num_pairs in ((3, 2), (6, 14), (30, 95)):
+        a = torch.randint(0, num_bodies, (num_pairs,), generator=gen)
+        b = (a + torch.randint(1, num_bodies, (num_pairs,), generator=gen)) % num_bodies
+        both = torch.stack([a, b], 1).flatten()
+        pairs = _Pairs(a, b, torch.ones(num_pairs), both, _slots(both.tolist(), num_bodies, torch.device("cpu")))
+        total = torch.randn(4, num_bodies, 2, generator=gen)
+        terms = torch.randn(4, 2 * num_pairs, 2, generator=gen) * 10.0 ** torch.randint(-3, 4, (4, 2 * num_pairs, 1),
+                                                                                            generator=gen)
+        assert torch.equal(pairs.add_in_order(total, terms), total.index_add(1, both, terms))

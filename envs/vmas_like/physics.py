@@ -160,6 +160,24 @@ class _Pairs:
     b: Tensor  # [P] (the sphere or the line)
     reach: Tensor  # [P] the circumscribed radii's sum (the cull)
     both: Tensor  # [2P] a0, b0, a1, b1, ...: VMAS's order of adding the pairs' forces
+    slots: Tensor  # [E, K] each entity's positions in ``both``, ascending, padded with 2P (a zero row)
+
+    def add_in_order(self, total: Tensor, contributions: Tensor) -> Tensor:
+        """``total`` ``[B, E, ...]`` plus ``contributions`` ``[B, 2P, ...]`` (in ``both``'s order), each
+        entity's terms added one at a time in that order: the arithmetic of ``index_add`` on the CPU,
+        and deterministic on CUDA, whose ``index_add`` adds in the order its atomics land."""
+        pad = contributions.new_zeros((contributions.shape[0], 1, *contributions.shape[2:]))
+        terms = torch.cat([contributions, pad], 1)[:, self.slots]  # [B, E, K, ...]
+        for k in range(self.slots.shape[1]):
+            total = total + terms[:, :, k]
+        return total
+
+
+def _slots(both: list[int], num_bodies: int, device: torch.device) -> Tensor:
+    """[E, K]: entity e's positions in ``both``, ascending, padded with ``len(both)``."""
+    rows = [[j for j, i in enumerate(both) if i == e] for e in range(num_bodies)]
+    width = max(len(r) for r in rows)
+    return torch.tensor([r + [len(both)] * (width - len(r)) for r in rows], dtype=torch.long, device=device)
 
 
 _GROUP_ORDER = ((SPHERE, SPHERE), (LINE, SPHERE), (BOX, SPHERE), (BOX, LINE), (BOX, BOX))
@@ -231,7 +249,8 @@ class Physics:
                 groups[kinds].append((first, second))
         circ = [b.circumscribed_radius for b in bodies]
         self.pairs = {kinds: _Pairs(t([p[0] for p in ps], torch.long), t([p[1] for p in ps], torch.long),
-                                    t([circ[p[0]] + circ[p[1]] for p in ps]), t([i for p in ps for i in p], torch.long))
+                                    t([circ[p[0]] + circ[p[1]] for p in ps]), t([i for p in ps for i in p], torch.long),
+                                    _slots([i for p in ps for i in p], len(bodies), self.device))
                       for kinds, ps in groups.items() if ps}
 
     @property
@@ -268,11 +287,11 @@ class Physics:
             fa, fb = torch.where(near[..., None], fa, 0.0), torch.where(near[..., None], fb, 0.0)
             ta = None if ta is None else torch.where(near, ta, 0.0)
             tb = None if tb is None else torch.where(near, tb, 0.0)
-            force = force.index_add(1, p.both, torch.stack([fa, fb], 2).flatten(1, 2))
+            force = p.add_in_order(force, torch.stack([fa, fb], 2).flatten(1, 2))
             if ta is not None or tb is not None:
                 ta = torch.zeros_like(fa[..., 0]) if ta is None else ta
                 tb = torch.zeros_like(fb[..., 0]) if tb is None else tb
-                torque = torque.index_add(1, p.both, torch.stack([ta, tb], 2).flatten(1, 2))
+                torque = p.add_in_order(torque, torch.stack([ta, tb], 2).flatten(1, 2))
 
         for kinds, p in self.pairs.items():
             pa, ra = gather(p.a)
