@@ -698,7 +698,9 @@ class Viewer:
             cost += sender
             self.frame_cost = cost if self.frames_sent <= 2 else 0.8 * self.frame_cost + 0.2 * cost
             stepping = 0.0
-            next_frame = max(now, next_frame) + period
+            # on the clock of frame times (a frame sent late does not delay the next ones, so the
+            # rate reaches max_fps), unless a whole period behind: then from now
+            next_frame = next_frame + period if now - next_frame < period else now + period
 
     def send_frame(self) -> None:
         """Send the current state of the shown world (particles, lines, inspector, status).
