@@ -58,7 +58,6 @@ def _import_envs_from_the_tree() -> None:
 
 _import_envs_from_the_tree()
 import rdpe_torch as rt  # noqa: E402
-from rdpe_torch import rules as R  # noqa: E402
 from rdpe_torch.pairwise import fused as fused_module  # noqa: E402
 from rdpe_torch.spatial import Grid, NeighborCapacity, SpatialHash, estimate_capacity, find_neighbors  # noqa: E402
 

@@ -257,12 +257,6 @@ class Physics:
     def num_bodies(self) -> int:
         return len(self.bodies)
 
-    def index(self, name: str) -> int:
-        for i, b in enumerate(self.bodies):
-            if b.name == name:
-                return i
-        raise KeyError(f"name: no body {name!r}")
-
     def action_force(self, action: Tensor) -> Tensor:
         """``[B, M, 2]`` actions (M policy agents, in their order among the bodies) -> ``[B, E, 2]`` forces:
         clamped to ``u_range`` and scaled by ``u_multiplier`` (VMAS's ``_set_action``)."""

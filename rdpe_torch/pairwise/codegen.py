@@ -26,7 +26,7 @@ from ..expr.nodes import Expr, Tracer, Unsupported, VecExpr
 from ..expr.triton import PAIR, QUERY, TritonEmitter
 from ..params import Input
 from ..spatial.geometry import minimum_image_code, pair_distance, pair_unit
-from .terms import BoundTerm, PairTerm, Table, term_mask, term_value
+from .terms import BoundTerm, Table, term_mask, term_value
 
 
 @dataclass
