@@ -45,7 +45,8 @@ for k, name in enumerate(CASES):
     results[f"adjoint {name}"] = ok
     print(f"adjoint {name}: {'ok' if ok else 'FAIL'} ({time.time() - start:.0f} s)")
 
-# the cell shape of the kernel (one cell's queries per program), each scene in another configuration
+# the cell shape of the kernel (one cell's queries per program), each scene in another configuration,
+# 2D but for per_world (a 3D program visits three times the cells, and the interpreter's time with them)
 launched: set[str] = set()
 launch_grid = fused_module.launch_grid
 
@@ -57,7 +58,9 @@ def spied_grid(shape, *args):
 
 fused_module.launch_grid = spied_grid
 for k, name in enumerate(CASES):
-    dim, periodic, layout = CONFIGS[(k + 1) % len(CONFIGS)]
+    dim, periodic, layout = ((2, False, "uniform"), (2, True, "clustered"))[k % 2]
+    if name == "per_world":
+        dim, periodic, layout = 3, True, "clustered"
     sim = catalog_scene(name, dim, periodic, layout, n=30 if dim == 2 else 21, dtype=torch.float64,
                         neighbor_method="fused", seed=k)
     sim.backend.shape, sim.backend.block, sim.backend.tile = "cell", 16, 16

@@ -61,9 +61,12 @@ for name in CASES:
         failures.append(("block invariance", name))
 
 
-# the cell shape (one cell's queries per program, shared candidate loads) against the same reference
+# the cell shape (one cell's queries per program, shared candidate loads) against the same reference;
+# in 2D but for one scene (a 3D program visits three times the cells, and the interpreter's time with them)
 for k, name in enumerate(CASES):
-    dim, periodic, layout, dtype = ((2, True, "clustered", torch.float32), (3, False, "uniform", torch.float64))[k % 2]
+    dim, periodic, layout, dtype = ((2, True, "clustered", torch.float32), (2, False, "uniform", torch.float64))[k % 2]
+    if name == "per_world":
+        dim, periodic, layout, dtype = 3, False, "uniform", torch.float64
     sim = catalog_scene(name, dim, periodic, layout, n=60, dtype=dtype, neighbor_method="fused")
     sim.backend.shape, sim.backend.block, sim.backend.tile = "cell", 16, 16
     tol = 2e-5 if dtype == torch.float32 else 1e-11
