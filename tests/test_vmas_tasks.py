@@ -114,10 +114,11 @@ def test_functional_step_is_the_env_step_with_finite_gradients(name):
     assert torch.isfinite(actions.grad).all(), name
 
 
-def test_contact_sums_add_in_index_adds_order_without_atomics():
-    """Each body's contact forces are added one at a time in VMAS's order (``both``): bitwise the
-    CPU's ``index_add``, which VMAS's comparison relies on, with no atomics on CUDA (whose
-    ``index_add`` made a captured VmasPassage step differ from the eager one)."""
+def test_contact_sums_gathered_per_body_equal_index_add():
+    """On CUDA each body's contact terms are gathered through ``slots`` and summed by one reduction
+    (no atomics: CUDA's ``index_add`` made a captured VmasPassage step differ from the eager one;
+    the capture audit checks that path for atomics). Integer-valued terms sum exactly in any order,
+    so the gathered sums equal ``index_add``'s bitwise exactly when every term reaches its body once."""
     from rdpe_envs.vmas_like.physics import _Pairs, _slots
 
     gen = torch.Generator().manual_seed(0)
@@ -126,7 +127,8 @@ def test_contact_sums_add_in_index_adds_order_without_atomics():
         b = (a + torch.randint(1, num_bodies, (num_pairs,), generator=gen)) % num_bodies
         both = torch.stack([a, b], 1).flatten()
         pairs = _Pairs(a, b, torch.ones(num_pairs), both, _slots(both.tolist(), num_bodies, torch.device("cpu")))
-        total = torch.randn(4, num_bodies, 2, generator=gen)
-        terms = torch.randn(4, 2 * num_pairs, 2, generator=gen) * 10.0 ** torch.randint(-3, 4, (4, 2 * num_pairs, 1),
-                                                                                            generator=gen)
-        assert torch.equal(pairs.add_in_order(total, terms), total.index_add(1, both, terms))
+        for trailing in ((2,), ()):
+            terms = torch.randint(-1000, 1000, (4, 2 * num_pairs, *trailing), generator=gen).float()
+            zero = torch.zeros(4, num_bodies, *trailing)
+            assert torch.equal(pairs.gathered_sum(terms), zero.index_add(1, both, terms))
+            assert torch.equal(pairs.add_in_order(zero, terms), zero.index_add(1, both, terms))  # the CPU's

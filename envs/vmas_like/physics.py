@@ -163,14 +163,20 @@ class _Pairs:
     slots: Tensor  # [E, K] each entity's positions in ``both``, ascending, padded with 2P (a zero row)
 
     def add_in_order(self, total: Tensor, contributions: Tensor) -> Tensor:
-        """``total`` ``[B, E, ...]`` plus ``contributions`` ``[B, 2P, ...]`` (in ``both``'s order), each
-        entity's terms added one at a time in that order: the arithmetic of ``index_add`` on the CPU,
-        and deterministic on CUDA, whose ``index_add`` adds in the order its atomics land."""
+        """``total`` ``[B, E, ...]`` plus ``contributions`` ``[B, 2P, ...]`` (in ``both``'s order) summed
+        per entity. On the CPU by ``index_add``, which adds them one at a time in that order, as VMAS
+        does (bitwise). On CUDA, whose ``index_add`` adds in the order its atomics land (a captured
+        step and an eager one then differ in the last bits), by :meth:`gathered_sum`: deterministic,
+        and equal to the CPU's up to rounding."""
+        if not total.is_cuda:
+            return total.index_add(1, self.both, contributions)
+        return total + self.gathered_sum(contributions)
+
+    def gathered_sum(self, contributions: Tensor) -> Tensor:
+        """``[B, E, ...]``: each entity's terms of ``contributions`` gathered through ``slots`` and
+        summed by one reduction (no atomics)."""
         pad = contributions.new_zeros((contributions.shape[0], 1, *contributions.shape[2:]))
-        terms = torch.cat([contributions, pad], 1)[:, self.slots]  # [B, E, K, ...]
-        for k in range(self.slots.shape[1]):
-            total = total + terms[:, :, k]
-        return total
+        return torch.cat([contributions, pad], 1)[:, self.slots].sum(2)
 
 
 def _slots(both: list[int], num_bodies: int, device: torch.device) -> Tensor:
