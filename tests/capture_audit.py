@@ -260,6 +260,17 @@ def _index_kind(setting: bool, args: tuple) -> str | None:
     return None
 
 
+def _atomic_sum(name: str, args: tuple, kwargs: dict) -> bool:
+    """Whether the aten operation ``name`` adds floating-point terms by atomics on CUDA."""
+    if name not in _ATOMIC_ATEN or not (args and isinstance(args[0], torch.Tensor) and args[0].is_floating_point()):
+        return False
+    if name in ("put", "put_"):  # put(self, index, source, accumulate)
+        return bool(kwargs.get("accumulate", len(args) > 3 and args[3]))
+    if name.startswith(("scatter_reduce", "index_reduce")):  # (self, dim, index, src, reduce, ...)
+        return kwargs.get("reduce", args[4] if len(args) > 4 else "sum") not in ("amax", "amin")
+    return True
+
+
 def _aten_kind(func: Any, args: tuple, kwargs: dict) -> str | None:
     """The finding's kind of an aten operation (what functions run in C++ included)."""
     name = func._schema.name.split("::")[-1]
@@ -267,10 +278,7 @@ def _aten_kind(func: Any, args: tuple, kwargs: dict) -> str | None:
         return None
     if name in _SYNC_ATEN:
         return SYNC
-    if name in _ATOMIC_ATEN and args and isinstance(args[0], torch.Tensor) and args[0].is_floating_point() \
-            and (name not in ("put", "put_") or kwargs.get("accumulate", len(args) > 3 and args[3])) \
-            and kwargs.get("reduce", args[4] if name.startswith(("scatter_reduce", "index_reduce")) and len(args) > 4
-                           else "sum") not in ("amax", "amin"):
+    if _atomic_sum(name, args, kwargs):
         return ORDER
     if name in _SHAPE_ATEN or name == "repeat_interleave" and func._overloadname != "self_int" \
             and kwargs.get("output_size") is None:

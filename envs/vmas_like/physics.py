@@ -254,10 +254,13 @@ class Physics:
                     raise NotImplementedError(f"bodies: {kinds[0]}-{kinds[1]} contacts are not implemented")
                 groups[kinds].append((first, second))
         circ = [b.circumscribed_radius for b in bodies]
-        self.pairs = {kinds: _Pairs(t([p[0] for p in ps], torch.long), t([p[1] for p in ps], torch.long),
-                                    t([circ[p[0]] + circ[p[1]] for p in ps]), t([i for p in ps for i in p], torch.long),
-                                    _slots([i for p in ps for i in p], len(bodies), self.device))
-                      for kinds, ps in groups.items() if ps}
+        def make_pairs(ps: list[tuple[int, int]]) -> _Pairs:
+            both = [i for p in ps for i in p]
+            return _Pairs(t([p[0] for p in ps], torch.long), t([p[1] for p in ps], torch.long),
+                          t([circ[p[0]] + circ[p[1]] for p in ps]), t(both, torch.long),
+                          _slots(both, len(bodies), self.device))
+
+        self.pairs = {kinds: make_pairs(ps) for kinds, ps in groups.items() if ps}
 
     @property
     def num_bodies(self) -> int:

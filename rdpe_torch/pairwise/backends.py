@@ -217,8 +217,8 @@ class FusedBackend:
         entry = self._programs.get(id(terms))
         if entry is None or entry[0] is not terms:
             fused, rest = self.split(terms)
-            options = {k: v for k, v in (("block", self.block), ("tile", self.tile), ("shape", getattr(self, "shape", None)))
-                       if v is not None}
+            shape = getattr(self, "shape", None)  # a backend pickled before shapes has none
+            options = {k: v for k, v in (("block", self.block), ("tile", self.tile), ("shape", shape)) if v is not None}
             program = self.build(fused, rest, options) if fused else None
             entry = (terms, program, fused, rest)
             if len(self._programs) >= 32:

@@ -93,19 +93,21 @@ class FusedProgram:
     def tile_for(self, shape: str) -> int:
         return self.tile if self.tile is not None else (CELL_TILE if shape == "cell" else DEFAULT_TILE)
 
+    @staticmethod
+    def default_block(shape: str) -> int:
+        return CELL_BLOCK if shape == "cell" else DEFAULT_BLOCK
+
     def block_for(self, kernel: Any, run: Callable[[int], None], device: torch.device, num: int,
                   shape: str = "query") -> int:
         """The block of ``kernel`` (``"forward"`` or an adjoint key) for ``num`` queries: the fixed one,
         the tuned one, or tuned now where ``device`` allows it."""
         if self.block != "tune":
-            if self.block is not None:
-                return self.block
-            return CELL_BLOCK if shape == "cell" else DEFAULT_BLOCK
+            return self.block if self.block is not None else self.default_block(shape)
         if (kernel, shape) not in self.blocks:
             found = tuned_block((self.source.key, kernel, shape, self.tile_for(shape), device, num.bit_length()),
                                 run, device)
             if found is None:
-                return CELL_BLOCK if shape == "cell" else DEFAULT_BLOCK
+                return self.default_block(shape)
             self.blocks[kernel, shape] = found
         return self.blocks[kernel, shape][0]
 

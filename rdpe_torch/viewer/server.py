@@ -706,9 +706,9 @@ class Viewer:
         """Send the current state of the shown world (particles, lines, inspector, status).
 
         Per frame the particles cost one device-to-host copy: float16 positions and uint8 colours
-        packed into one byte buffer (positions, then colours) (M = the particles shown; every slot where the
-        scene has no ``alive`` or ``scale`` channel, so no mask and no sync is needed to choose
-        them). Lines copy what they need only when they are drawn; viser skips arrays that did not
+        packed into one byte buffer, the ``M x 3`` positions then the ``M x 3`` colours (M = the
+        particles shown; every slot where the scene has no ``alive`` or ``scale`` channel, so no
+        mask and no sync is needed to choose them). Lines copy what they need only when they are drawn; viser skips arrays that did not
         change (type colours of a still scene)."""
         sim = self.sim
         w = self.world
