@@ -91,9 +91,14 @@ def world_uniform(state: ParticleState, name: str, shape: tuple[int, ...], count
     """``[B, *shape]`` uniform numbers in [0, 1) drawn from each world's own episode seed (so a
     world's draws depend only on its seed, not on the batch); ``counter`` separates draws of one
     episode (e.g. the k-th goal), ``name`` separates tasks' streams. Float32."""
+    return seed_uniform(state.seed, name, shape, counter)
+
+
+def seed_uniform(seed: Tensor, name: str, shape: tuple[int, ...], counter: int | Tensor = -1) -> Tensor:
+    """:func:`world_uniform` from the worlds' episode seeds ``seed`` ``[B]`` (``ParticleState.seed``)."""
     if isinstance(counter, int):
-        counter = torch.full_like(state.seed, counter)
-    return rnd.uniform(state.seed, counter, rnd.stream_id(name), shape)
+        counter = torch.full_like(seed, counter)
+    return rnd.uniform(seed, counter, rnd.stream_id(name), shape)
 
 
 @dataclass

@@ -8,12 +8,17 @@ them again, so a replay reads what the previous one wrote. The simulation's defe
 (overflow, capacity needed, non-finite state, radius) are accumulated in place and handed to the
 simulation at the core's next synchronization.
 
+Two graphs at most: the step with restarts (the reset path runs every step, masked, since the
+host cannot know without a synchronization whether a world restarts) and, at the first step
+called without them (``restart=None``), the step without the reset path.
+
 On the CPU (no graphs) the same passes run eagerly: the tests check them against the plain step,
 bitwise. A step that cannot be captured raises at construction; the core then steps eagerly.
 """
 
 from __future__ import annotations
 
+import warnings
 from typing import TYPE_CHECKING
 
 import torch
@@ -45,24 +50,52 @@ class GraphedEnvStep:
         self._static: dict[str, Tensor] = {}
         self._adopt()
         self.graph = None
+        self.plain: tuple | None | bool = None
+        """The graph of a step without restarts (``step(action, None)``: no reset path) and its
+        outputs, captured at its first use; False where that capture failed (the graph with
+        restarts then runs, with none)."""
+        self._warmup = warmup
+        if device.type == "cuda":
+            self.graph, self.outputs = self._captured(with_restart=True)
+        else:  # the eager twin: one pass to settle the structure (a first step's diagnostics)
+            saved = self._snapshot()
+            try:
+                self._pass(grow=True)
+            finally:
+                self._restore(saved)
+        self.flags.clear()
+
+    def _captured(self, with_restart: bool) -> tuple:
+        """(graph, outputs) of one pass; the data left as the core had it."""
         saved = self._snapshot()
         try:
-            if device.type == "cuda":
-                side = torch.cuda.Stream()
-                side.wait_stream(torch.cuda.current_stream())
-                with torch.cuda.stream(side):  # kernel compilation, cached constants, allocator pools
-                    for k in range(warmup):
-                        self._pass(grow=k == 0)
-                torch.cuda.current_stream().wait_stream(side)
-                self._restore(saved)
-                outputs = []
-                self.graph = capture(lambda: outputs.append(self._pass()))
-                self.outputs = outputs[0]
-            else:  # the eager twin: one pass to settle the structure (a first step's diagnostics)
-                self._pass(grow=True)
+            side = torch.cuda.Stream()
+            side.wait_stream(torch.cuda.current_stream())
+            with torch.cuda.stream(side):  # kernel compilation, cached constants, allocator pools
+                for k in range(self._warmup):
+                    self._pass(grow=k == 0, with_restart=with_restart)
+            torch.cuda.current_stream().wait_stream(side)
+            self._restore(saved)
+            outputs = []
+            graph = capture(lambda: outputs.append(self._pass(with_restart=with_restart)))
+            return graph, outputs[0]
         finally:  # warm-up and capture (also a failed one) leave the data as the core had it
             self._restore(saved)
-        self.flags.clear()
+
+    def _capture_plain(self) -> tuple | bool:
+        """:attr:`plain`, captured now (the flags so far handed over first, the simulation's
+        deferred checks kept)."""
+        self.hand_over_flags()
+        deferred = list(self.core.sim.deferred)
+        try:
+            return self._captured(with_restart=False)
+        except Exception as err:  # noqa: BLE001 - the graph with restarts still serves
+            warnings.warn(f"the environment step without restarts could not be captured ({type(err).__name__}: "
+                          f"{str(err)[:200]}); it runs the graph with restarts", RuntimeWarning, stacklevel=4)
+            return False
+        finally:
+            self.core.sim.deferred[:] = deferred
+            self.flags.clear()
 
     # ------------------------------------------------------------------ the mutable tensors
     def _current(self) -> dict[str, Tensor]:
@@ -131,10 +164,10 @@ class GraphedEnvStep:
         self.core.sim.deferred.clear()
 
     # ------------------------------------------------------------------ one pass
-    def _pass(self, grow: bool = False) -> tuple[tuple[Tensor, ...], dict[str, Tensor]]:
+    def _pass(self, grow: bool = False, with_restart: bool = True) -> tuple[tuple[Tensor, ...], dict[str, Tensor]]:
         core, sim = self.core, self.core.sim
         before = len(sim.deferred)
-        outputs = core._advance(self.action, self.restart)
+        outputs = core._advance(self.action, self.restart if with_restart else None)
         infos = sim.deferred[before:]
         del sim.deferred[before:]
         for info in infos:
@@ -154,10 +187,12 @@ class GraphedEnvStep:
             self.restart.copy_(restart)
         if self.graph is None:  # as a replay would: from the statics, whatever the core points at
             self._point_core_at_statics()
-            outputs, info = self._pass()
+            outputs, info = self._pass(with_restart=restart is not None)
         else:
-            self.graph.replay()
-            outputs, info = self.outputs
+            if restart is None and self.plain is None:
+                self.plain = self._capture_plain()
+            graph, (outputs, info) = self.plain if restart is None and self.plain else (self.graph, self.outputs)
+            graph.replay()
         outputs = tuple(t.clone() for t in outputs)
         core = self.core
         core.obs, core.info = outputs[0], {k: v.clone() for k, v in info.items()}

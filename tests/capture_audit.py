@@ -145,7 +145,8 @@ CPU_ONLY = {
         "the reuse of recent cell tables applies to CPU tensors only (Recent.applies)",
     ("rdpe_torch/spatial/cells.py", "_dense_runs", "torch.bincount(linear, minlength=num + 1)"):
         "the CPU's count-and-prefix-sum branch; other devices return searchsorted's table before it",
-    ("envs/vmas_like/discovery.py", "respawn", 'covered.device.type == "cpu" and not bool(covered.any())'):
+    ("envs/vmas_like/discovery.py", "respawn",
+     'covered.device.type == "cpu" and not torch.compiler.is_compiling() and not bool(covered.any())'):
         "a shortcut guarded by the device type on the same line",
 }
 """CPU-only branches, which a CUDA step never takes: (``path``, function, the source line's text)

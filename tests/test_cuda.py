@@ -165,13 +165,15 @@ def test_the_captured_env_step_equals_the_eager_one_bitwise(task):
     cores = [EnvCore(spec, 64, device=DEVICE, seed=3, cuda_graph=g, sync_every=8) for g in (False, True)]
     gen = torch.Generator(device=DEVICE).manual_seed(0)
     dones = [torch.zeros(64, dtype=torch.bool, device=DEVICE)] * 2
-    for _ in range(40):
+    for t in range(40):
         action = torch.rand(64, *spec.action_shape, generator=gen, device=DEVICE) * 2 - 1
-        outs = [core.step(action, restart=d) for core, d in zip(cores, dones)]
+        # every fifth step without restarts: the second graph (no reset path), captured at its first use
+        outs = [core.step(action, restart=None if t % 5 == 4 else d) for core, d in zip(cores, dones)]
         for x, y in zip(*outs):
             assert torch.equal(x, y)
         dones = [o[2] | o[3] for o in outs]
     assert cores[1].graphed is not None and cores[1].graphed.graph is not None, "the env step was not captured"
+    assert cores[1].graphed.plain, "the env step without restarts was not captured"
 
 
 @pytest.mark.parametrize("kwargs", [{}, {"half": True}, {"box": [1.0, 1.0, 1.0]}, {"loop": True, "sort": False},

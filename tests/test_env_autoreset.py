@@ -155,7 +155,7 @@ def test_disabled_autoreset_and_reset_mask_touch_only_masked_worlds():
 def test_graphed_step_passes_equal_the_plain_step_bitwise(name):
     """The passes a CUDA graph replays (static buffers, copy-back, flags accumulated), run eagerly
     on the CPU, against the plain step: the same observations, rewards, flags and state; resets
-    inside, a manual reset and new episodes between."""
+    inside, steps without restarts, a manual reset and new episodes between."""
     task = with_termination(_make(name, max_episode_steps=4))
     b, steps = 3, 11
     gen = torch.Generator().manual_seed(1)
@@ -168,7 +168,8 @@ def test_graphed_step_passes_equal_the_plain_step_bitwise(name):
         if t == 6:  # a reset outside the step: the statics must take it up
             for core in (plain, graphed):
                 core.reset(mask=torch.tensor([True, False, True]))
-        outs = [core.step(a, restart=d) for core, d in zip((plain, graphed), dones)]
+        # every fourth step without restarts (on the card: the second graph, with no reset path)
+        outs = [core.step(a, restart=None if t % 4 == 3 else d) for core, d in zip((plain, graphed), dones)]
         for x, y in zip(*outs):
             assert torch.equal(x, y), (name, t)
         dones = [o[2] | o[3] for o in outs]

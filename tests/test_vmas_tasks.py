@@ -132,3 +132,33 @@ def test_contact_sums_gathered_per_body_equal_index_add():
             zero = torch.zeros(4, num_bodies, *trailing)
             assert torch.equal(pairs.gathered_sum(terms), zero.index_add(1, both, terms))
             assert torch.equal(pairs.add_in_order(zero, terms), zero.index_add(1, both, terms))  # the CPU's
+
+
+def _compiled_against_eager(name: str, worlds: int = 8, steps: int = 9) -> None:
+    torch.set_num_threads(1)
+    cores = [EnvCore(VMAS_TASKS[name](max_episode_steps=4, compile=c), worlds, seed=3) for c in (False, True)]
+    physics = cores[1].task.physics(cores[1].sim)
+    gen = torch.Generator().manual_seed(0)
+    dones = [torch.zeros(worlds, dtype=torch.bool)] * 2
+    for _ in range(steps):  # with restarts inside
+        action = torch.rand(worlds, *cores[0].task.action_shape, generator=gen) * 2 - 1
+        outs = [core.step(action, restart=d) for core, d in zip(cores, dones)]
+        for x, y in zip(*outs):
+            torch.testing.assert_close(y, x, rtol=1e-4, atol=1e-4, msg=lambda m: f"{name}: {m}")
+        dones = [o[2] | o[3] for o in outs]
+    assert set(physics._compiled) == {"step", "score", "spawn"}, "the compiled physics, score and spawn did not run"
+    assert not cores[0].task.physics(cores[0].sim)._compiled
+
+
+@pytest.mark.parametrize("name", ["VmasPassage", "VmasDispersion"])
+def test_the_compiled_step_equals_the_eager_one(name):
+    """``compile=True`` (the CUDA default): the physics, the score and the spawn through ``torch.compile``
+    equal the eager step up to float32 rounding, restarts included (on the CPU here; every task
+    under ``-m slow``, and bitwise captured against eager on the card in tests/test_cuda.py)."""
+    _compiled_against_eager(name)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", NAMES)
+def test_every_compiled_task_equals_its_eager_step(name):
+    _compiled_against_eager(name)

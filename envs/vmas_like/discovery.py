@@ -89,7 +89,8 @@ class VmasDiscovery(VmasTask):
         """New target positions ``[B, T, 2]``: each covered target, in order, moved to a uniform
         place at least ``min_dist_between_entities`` from the agents and the other targets (the first
         of 16 uniform candidates that fits: all 16 miss with a probability below 1e-7 at the defaults)."""
-        if covered.device.type == "cpu" and not bool(covered.any()):  # nothing to move (no host sync elsewhere)
+        # nothing to move: skipped on the CPU only (no host sync elsewhere; none while compiled)
+        if covered.device.type == "cpu" and not torch.compiler.is_compiling() and not bool(covered.any()):
             return targets
         targets = targets.clone()
         for i in range(self.n_targets):

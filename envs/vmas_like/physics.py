@@ -35,12 +35,14 @@ The geometry is in :mod:`.geometry`, the LIDAR in :mod:`.lidar`.
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Literal
 
 import torch
 from torch import Tensor
+
+from rdpe_torch.compiled import compile_method
 
 from .geometry import (
     LINE_MIN_DIST,
@@ -199,10 +201,13 @@ class Physics:
         config: the world's constants.
         no_contact: name pairs that never collide (VMAS's per-entity collision filters).
         device, dtype: of the constant tensors.
+        compile: run :meth:`step` (and the functions given to :meth:`compiled`) through
+            ``torch.compile`` (static shapes, compiled on the first call): each sub-step's many small
+            operations fused into a few kernels; equal to the eager step up to float32 rounding.
     """
 
     def __init__(self, bodies: Sequence[Body], config: WorldConfig, no_contact: Sequence[tuple[str, str]] = (),
-                 device: torch.device | str = "cpu", dtype: torch.dtype = torch.float32) -> None:
+                 device: torch.device | str = "cpu", dtype: torch.dtype = torch.float32, compile: bool = False) -> None:
         names = [b.name for b in bodies]
         if len(set(names)) != len(names):
             raise ValueError(f"bodies: names must be unique, got {names}")
@@ -210,6 +215,8 @@ class Physics:
             raise ValueError(f"config.substeps: expected >= 1, got {config.substeps}")
         self.bodies, self.config = list(bodies), config
         self.device, self.dtype = torch.device(device), dtype
+        self.compile = bool(compile)
+        self._compiled: dict[str, Callable] = {}
         t = lambda v, d=dtype: torch.tensor(v, dtype=d, device=self.device)  # noqa: E731
         self.mass = t([b.mass for b in bodies])
         self.inertia = t([b.moment_of_inertia for b in bodies])
@@ -345,9 +352,21 @@ class Physics:
         f = -(vel / torch.where(speed == 0, 1e-8, speed)[..., None]) * torch.minimum(most, vel.abs() / dt * mass)
         return torch.where((speed == 0)[..., None], 0.0, f)
 
+    def compiled(self, name: str, method: Callable) -> Callable:
+        """``method`` (a bound method), compiled for this physics alone where it was made with
+        ``compile=True`` (:func:`rdpe_torch.compiled.compile_method`, cached under ``name``), else itself."""
+        if not self.compile:
+            return method
+        if name not in self._compiled:
+            self._compiled[name] = compile_method(method, dynamic=False)
+        return self._compiled[name]
+
     def step(self, s: BodyState, force: Tensor) -> BodyState:
         """One environment step: ``force`` ``[B, E, 2]`` (action forces, zero for non-agents), held
         over the sub-steps. Returns the new state."""
+        return self.compiled("step", self._step)(s, force)
+
+    def _step(self, s: BodyState, force: Tensor) -> BodyState:
         cfg = self.config
         dt = cfg.dt / cfg.substeps
         movable, rotatable = self.movable[None, :, None], self.rotatable[None, :]

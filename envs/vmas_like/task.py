@@ -34,7 +34,7 @@ from rdpe_torch.constants import constant
 from rdpe_torch.rules.base import Rule
 
 from ..agent_tasks import AgentTask
-from ..core import Evaluation, Shape, TaskState, world_uniform
+from ..core import Evaluation, Shape, TaskState, seed_uniform
 from .physics import Body, BodyState, Physics, WorldConfig
 
 Uniform = Callable[..., Tensor]
@@ -118,11 +118,17 @@ class VmasTask(AgentTask):
         max_episode_steps: VMAS's ``max_steps`` (100).
         vmas_batch_cull: cull contact pairs across the batch as VMAS does (False: per world,
             VMAS's step with ``num_envs=1`` for each world; see :mod:`.physics`).
+        compile: step the physics and score the step through ``torch.compile`` (fused kernels:
+            on an H200 at 4,096 worlds, a captured ``Physics.step`` of simple_tag 1.32 -> 0.12 ms);
+            compiled on the first step (seconds; cached on disk by Inductor), equal to the eager
+            step up to float32 rounding. None: on CUDA. The CPU default stays eager, which is
+            bitwise VMAS's arithmetic.
     """
 
     n_agents: int = 4
     max_episode_steps: int = 100
     vmas_batch_cull: bool = False
+    compile: bool | None = None
     # AgentTask's own sensing and contact settings mean nothing here (VMAS's are the scenario's)
     num_particles: int = field(default=0, init=False, repr=False)  # the bodies, set from them
     k: int = field(default=0, init=False, repr=False)
@@ -219,7 +225,8 @@ class VmasTask(AgentTask):
 
     def build(self, num_worlds, device, seed, world_offset=0):
         config = dataclasses.replace(self.world_config(), batch_cull=self.vmas_batch_cull)
-        physics = Physics(self._bodies, config, self.no_contact(), device=device)
+        compiled = torch.device(device).type == "cuda" if self.compile is None else self.compile
+        physics = Physics(self._bodies, config, self.no_contact(), device=device, compile=compiled)
         held = Input("held", per_particle=0) if self.has_agent_done else None
         rule = VmasStep(physics=physics, force=Input("force", per_particle=2), held=held, name="vmas")
         return Simulation(self.num_particles, [rule], num_worlds=num_worlds, dim=2, bounds=1.0,
@@ -228,15 +235,22 @@ class VmasTask(AgentTask):
                           neighbor_method=self.neighbor_method)
 
     def initial(self, sim):
+        spawned = self.physics(sim).compiled("spawn", self._spawned)  # compiled with the physics
+        ts, s = spawned(sim.state.seed, sim.num_worlds, sim.device, sim.scene.dtype)
+        return ts, with_body_state(sim, s)
+
+    def _spawned(self, seed: Tensor, num_worlds: int, device: torch.device, dtype: torch.dtype):
+        """:meth:`spawn` from the worlds' episode seeds ``seed`` ``[B]``, with the task state's
+        bookkeeping (what :meth:`initial` compiles)."""
         prefix = type(self).__name__
 
         def uniform(name: str, shape: tuple[int, ...], counter: int = -1) -> Tensor:
-            return world_uniform(sim.state, f"{prefix}.{name}", shape, counter).to(sim.scene.dtype)
+            return seed_uniform(seed, f"{prefix}.{name}", shape, counter).to(dtype)
 
-        s, ts = self.spawn(uniform, sim.num_worlds, sim.device)
-        ts = {**ts, "fresh": torch.ones(sim.num_worlds, dtype=torch.bool, device=sim.device),
-              "draws": torch.zeros(sim.num_worlds, dtype=torch.int64, device=sim.device)}
-        return ts, with_body_state(sim, s)
+        s, ts = self.spawn(uniform, num_worlds, device)
+        ts = {**ts, "fresh": torch.ones(num_worlds, dtype=torch.bool, device=device),
+              "draws": torch.zeros(num_worlds, dtype=torch.int64, device=device)}
+        return ts, s
 
     def act(self, sim, ts, params):
         physics = self.physics(sim)
@@ -256,16 +270,24 @@ class VmasTask(AgentTask):
         return ts
 
     def evaluate(self, sim, ts, params):
+        physics = self.physics(sim)
+        scored = physics.compiled("score", self._scored)  # compiled with the physics, for it alone
+        obs, reward, done, state, metrics = scored(physics, body_state(sim), ts, sim.state.seed, sim.scene.dtype)
+        return Evaluation(obs, reward, done, done, metrics, state)
+
+    def _scored(self, physics: Physics, s: BodyState, ts: TaskState, seed: Tensor, dtype: torch.dtype):
+        """:meth:`score` with this step's draws from the worlds' ``seed`` ``[B]``, the task state's
+        bookkeeping and float32 outputs (what :meth:`evaluate` compiles)."""
         fresh, count = ts["fresh"], ts["draws"]
         name = f"{type(self).__name__}.step"
 
         def draw(what: str, shape: tuple[int, ...]) -> Tensor:
-            return world_uniform(sim.state, f"{name}.{what}", shape, count).to(sim.scene.dtype)
+            return seed_uniform(seed, f"{name}.{what}", shape, count).to(dtype)
 
-        obs, reward, done, state, metrics = self.score(self.physics(sim), body_state(sim), ts, fresh, draw)
+        obs, reward, done, state, metrics = self.score(physics, s, ts, fresh, draw)
         state = {**state, "fresh": torch.zeros_like(fresh), "draws": count + 1}
         metrics = {k: v.float() for k, v in metrics.items()}
-        return Evaluation(obs.to(torch.float32), reward.to(torch.float32), done, done, metrics, state)
+        return obs.to(torch.float32), reward.to(torch.float32), done, state, metrics
 
     def shapes(self, sim, ts):
         s = body_state(sim)
