@@ -154,22 +154,23 @@ def _agents_markdown(machine, rows) -> str:
     return (f"Agent-steps per second (env-steps/s × agents), zero actions, {where}, torch {machine['torch']}, "
             f"{threads} thread(s); rdpe steps include every agent's local observation and reward.\n\n"
             + markdown_table(["task / VMAS scenario", "num_envs", "agents", "rdpe agent-steps/s", "VMAS agent-steps/s",
-                              "ratio"], table))
+                              "ratio", "rdpe compiled"], table))
 
 
 LIKE_GRID = [1, 64, 1024]
 LIKE_QUICK = [1, 16]
 
 
-def _like_pair(name: str, worlds: int, device: str, steps: int, seed: int = 0):
-    """``steps`` env steps of our task and of VMAS's scenario (one call each), from the same
-    pre-drawn uniform random actions (in the task's action range). Raises ImportError without vmas."""
+def _like_pair(name: str, worlds: int, device: str, steps: int, seed: int = 0, compile: bool | None = None):
+    """``steps`` env steps of our task (``compile``: the task's option) and of VMAS's scenario (one
+    call each), from the same pre-drawn uniform random actions (in the task's action range).
+    Raises ImportError without vmas."""
     import vmas  # noqa: PLC0415
 
     from .core import EnvCore  # noqa: PLC0415
     from .vmas_like import VMAS_TASKS  # noqa: PLC0415
 
-    task = VMAS_TASKS[name](max_episode_steps=10 ** 9)
+    task = VMAS_TASKS[name](max_episode_steps=10 ** 9, compile=compile)
     core = EnvCore(task, worlds, device=device, seed=seed)
     env = vmas.make_env(task.vmas_scenario, num_envs=worlds, device=device, continuous_actions=True, seed=seed,
                         max_steps=None)
@@ -186,27 +187,30 @@ def _like_pair(name: str, worlds: int, device: str, steps: int, seed: int = 0):
         for a in per_agent:
             env.step(a)
 
-    return task, ours, theirs
+    return task, core, ours, theirs
 
 
-def compare_like(names, worlds_grid, device: str, steps: int, repeats: int = 5) -> list[dict]:
+def compare_like(names, worlds_grid, device: str, steps: int, repeats: int = 5,
+                 compile: bool | None = None) -> list[dict]:
     """Rows: env-steps/s of every :mod:`rdpe_envs.vmas_like` task and its VMAS scenario, the median of
     ``repeats`` timed blocks of ``steps`` steps, interleaved (rdpe, VMAS, rdpe, ...: a slow spell of a
-    shared machine hits both), warm-up blocks excluded; uniform random actions, no resets."""
+    shared machine hits both), warm-up blocks excluded; uniform random actions, no resets.
+    ``compile``: the tasks' option (None: their default, compiled on CUDA)."""
     from rdpe_torch.bench.timing import time_interleaved  # noqa: PLC0415
 
     rows = []
     for name in names:
         for worlds in worlds_grid:
             try:
-                task, ours, theirs = _like_pair(name, worlds, device, steps)
+                task, core, ours, theirs = _like_pair(name, worlds, device, steps, compile=compile)
             except ImportError:
                 print("VMAS: not installed (pip install vmas)", flush=True)
                 return rows
             timings, _ = time_interleaved({"rdpe": ours, "VMAS": theirs}, repeats=repeats, warmup=1, device=device)
             row = {"task": name, "scenario": task.vmas_scenario, "num_envs": worlds, "agents": task.num_agents,
                    "entities": task.num_particles, "steps_per_block": steps, "repeats": repeats,
-                   "threads": torch.get_num_threads(), "actions": "uniform random"}
+                   "threads": torch.get_num_threads(), "actions": "uniform random",
+                   "compiled": task.physics(core.sim).compile}
             for who, t in timings.items():
                 row[f"{who}_env_steps_per_s"] = worlds * steps / t.median
                 row[f"{who}_env_steps_per_s_range"] = (worlds * steps / t.maximum, worlds * steps / t.minimum)
@@ -220,7 +224,8 @@ def compare_like(names, worlds_grid, device: str, steps: int, repeats: int = 5) 
 def _like_markdown(machine, rows) -> str:
     table = [[f"{r['task']} / `{r['scenario']}`", r["entities"], f"{r['num_envs']:,}",
               f"{r['rdpe_env_steps_per_s']:,.0f}", f"{r['VMAS_env_steps_per_s']:,.0f}",
-              f"{r['rdpe_env_steps_per_s'] / r['VMAS_env_steps_per_s']:.1f}×"] for r in rows]
+              f"{r['rdpe_env_steps_per_s'] / r['VMAS_env_steps_per_s']:.1f}×",
+              "yes" if r.get("compiled") else "no"] for r in rows]
     where = machine.get("gpu", machine["cpu"])
     threads = rows[0]["threads"] if rows else "?"
     steps, repeats = (rows[0]["steps_per_block"], rows[0]["repeats"]) if rows else ("?", "?")
@@ -229,7 +234,7 @@ def _like_markdown(machine, rows) -> str:
             f"blocks of {steps} steps, warm-up excluded; both steps include every agent's observation and "
             f"reward.\n\n"
             + markdown_table(["task / VMAS scenario", "entities", "num_envs", "rdpe env-steps/s", "VMAS env-steps/s",
-                              "ratio"], table))
+                              "ratio", "rdpe compiled"], table))
 
 
 def run(grid, device: str, steps: int):
@@ -280,6 +285,8 @@ def main(argv=None) -> None:
     parser.add_argument("--worlds", default=None, help="with --like: comma-separated world counts")
     parser.add_argument("--repeats", type=int, default=5)
     parser.add_argument("--threads", type=int, default=None, help="torch threads on the CPU (default: torch's)")
+    parser.add_argument("--compile", choices=("default", "on", "off"), default="default",
+                        help="with --like: the tasks' torch.compile option (default: on CUDA only)")
     args = parser.parse_args(argv)
     if args.threads:  # the engine's policy (it sets torch's count per call) and torch's
         set_threads(args.threads)
@@ -290,7 +297,8 @@ def main(argv=None) -> None:
 
         names = args.tasks.split(",") if args.tasks else list(VMAS_TASKS)
         grid = [int(w) for w in args.worlds.split(",")] if args.worlds else (LIKE_QUICK if args.quick else LIKE_GRID)
-        rows = compare_like(names, grid, args.device, 4 if args.quick else args.steps, args.repeats)
+        compile = {"default": None, "on": True, "off": False}[args.compile]
+        rows = compare_like(names, grid, args.device, 4 if args.quick else args.steps, args.repeats, compile)
         md = _like_markdown(machine, rows)
         path = write_report(args.out, f"vmas_like_{args.device}", machine, rows, md)
         print(md)

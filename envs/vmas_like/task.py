@@ -31,6 +31,7 @@ from torch import Tensor
 import rdpe_torch as rt
 from rdpe_torch import Input, Simulation
 from rdpe_torch.constants import constant
+from rdpe_torch.pairwise.fused import triton_available
 from rdpe_torch.rules.base import Rule
 
 from ..agent_tasks import AgentTask
@@ -121,8 +122,8 @@ class VmasTask(AgentTask):
         compile: step the physics and score the step through ``torch.compile`` (fused kernels:
             on an H200 at 4,096 worlds, a captured ``Physics.step`` of simple_tag 1.32 -> 0.12 ms);
             compiled on the first step (seconds; cached on disk by Inductor), equal to the eager
-            step up to float32 rounding. None: on CUDA. The CPU default stays eager, which is
-            bitwise VMAS's arithmetic.
+            step up to float32 rounding. None: on CUDA where Triton is installed. The CPU default
+            stays eager, which is bitwise VMAS's arithmetic.
     """
 
     n_agents: int = 4
@@ -225,7 +226,7 @@ class VmasTask(AgentTask):
 
     def build(self, num_worlds, device, seed, world_offset=0):
         config = dataclasses.replace(self.world_config(), batch_cull=self.vmas_batch_cull)
-        compiled = torch.device(device).type == "cuda" if self.compile is None else self.compile
+        compiled = torch.device(device).type == "cuda" and triton_available() if self.compile is None else self.compile
         physics = Physics(self._bodies, config, self.no_contact(), device=device, compile=compiled)
         held = Input("held", per_particle=0) if self.has_agent_done else None
         rule = VmasStep(physics=physics, force=Input("force", per_particle=2), held=held, name="vmas")
