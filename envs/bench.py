@@ -154,7 +154,7 @@ def _agents_markdown(machine, rows) -> str:
     return (f"Agent-steps per second (env-steps/s × agents), zero actions, {where}, torch {machine['torch']}, "
             f"{threads} thread(s); rdpe steps include every agent's local observation and reward.\n\n"
             + markdown_table(["task / VMAS scenario", "num_envs", "agents", "rdpe agent-steps/s", "VMAS agent-steps/s",
-                              "ratio", "rdpe compiled"], table))
+                              "ratio"], table))
 
 
 LIKE_GRID = [1, 64, 1024]

@@ -232,7 +232,9 @@ def test_the_like_for_like_benchmark_runs():
     torch.set_num_threads(1)
     rows = compare_like(["VmasWheel"], [2], "cpu", steps=2, repeats=1)
     assert len(rows) == 1 and rows[0]["rdpe_env_steps_per_s"] > 0 and rows[0]["VMAS_env_steps_per_s"] > 0
-    assert rows[0]["threads"] == 1
+    assert rows[0]["threads"] == 1 and rows[0]["compiled"] is False  # the CPU default
+    (row,) = compare_like(["VmasWheel"], [2], "cpu", steps=2, repeats=1, compile=True)
+    assert row["compiled"] is True and row["rdpe_env_steps_per_s"] > 0
 
 
 def test_box_box_contacts_match_vmas():
