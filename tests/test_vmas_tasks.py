@@ -162,3 +162,27 @@ def test_the_compiled_step_equals_the_eager_one(name):
 @pytest.mark.parametrize("name", NAMES)
 def test_every_compiled_task_equals_its_eager_step(name):
     _compiled_against_eager(name)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", ["VmasPassage", "VmasNavigation"])
+def test_gradients_through_the_compiled_step_equal_the_eager_ones(name):
+    """``EnvCore.functional()`` backpropagates through the compiled physics and score (the CUDA
+    default) as through the eager ones: a return over 5 steps, on the CPU (about a minute each:
+    the forward and backward graphs are compiled)."""
+    torch.set_num_threads(1)
+    grads = []
+    for compiled in (False, True):
+        task = VMAS_TASKS[name](compile=compiled)
+        core = EnvCore(task, 2, seed=0)
+        fenv = core.functional()
+        state = fenv.initial()
+        actions = torch.full((5, 2, task.num_agents, 2), 0.3, requires_grad=True)
+        total = 0
+        for k in range(5):
+            state, obs, reward, _ = fenv.step(state, actions[k])
+            total = total + reward.sum() + obs.sum()
+        total.backward()
+        grads.append(actions.grad)
+        assert bool(task.physics(core.sim)._compiled) is compiled
+    torch.testing.assert_close(grads[1], grads[0], rtol=1e-4, atol=1e-5)
