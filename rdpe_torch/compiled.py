@@ -14,12 +14,12 @@ from __future__ import annotations
 import types
 from typing import Any, Callable
 
+import torch
+
 
 def compile_method(method: Callable, **options: Any) -> Callable:
     """``torch.compile(method, **options)`` for the bound ``method``, under a fresh copy of its code
     object (see the module docstring). The copy is compiled on its first call."""
-    import torch  # noqa: PLC0415
-
     if not isinstance(method, types.MethodType):
         raise TypeError(f"method: expected a bound method, got {type(method).__name__}")
     func = method.__func__
