@@ -5,7 +5,8 @@
 # timing sections of benchmarks/gpu_suite.py), envs (env throughput, VMAS like for like), accuracy
 # (speed against error on the card), viewer (100k particles in the viewer), grads (gradient
 # correctness and timing only), gradtime (gradient timing only), subcells
-# (cells of r/2 against r: benchmarks/subcells.py), pack (all of $OUT in one archive:
+# (cells of r/2 against r: benchmarks/subcells.py), vmasprofile (where a VMAS-like step's time goes),
+# pack (all of $OUT in one archive:
 # the tool returns 8 files at most). Each stage has its own time limit and log under $OUT, so one that
 # hangs or fails loses only itself.
 set -u
@@ -65,6 +66,11 @@ for stage in "$@"; do
       log "gradient timing"
       stage_timeout "${GRADS_S:-300}" python3 benchmarks/gpu_suite.py --out "$OUT" --only gradient_timing \
         > "$OUT/grad_timing_stdout.log" 2>&1; log "grad timing rc $?" ;;
+    vmasprofile)
+      # where a VMAS-like env step's time goes (benchmarks/vmas_like_profile.py; PROFILE_TASKS: all by default)
+      log "vmas-like profile"
+      stage_timeout "${PROFILE_S:-240}" python3 benchmarks/vmas_like_profile.py --worlds ${LIKE_WORLDS:-4096} \
+        ${PROFILE_TASKS:+--tasks $PROFILE_TASKS} > "$OUT/vmas_like_profile.log" 2>&1; log "vmas-like profile rc $?" ;;
     subcells)
       log "subcells"
       stage_timeout "${SUBCELLS_S:-60}" python3 benchmarks/subcells.py --device cuda --scenes boids:50000 \
