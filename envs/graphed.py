@@ -181,9 +181,7 @@ class GraphedEnvStep:
         ``core.info``) are copies, since the next replay overwrites the graph's."""
         self._load()
         self.action.copy_(action)
-        if restart is None:
-            self.restart.zero_()
-        else:
+        if restart is not None:
             self.restart.copy_(restart)
         if self.graph is None:  # as a replay would: from the statics, whatever the core points at
             self._point_core_at_statics()
@@ -191,7 +189,12 @@ class GraphedEnvStep:
         else:
             if restart is None and self.plain is None:
                 self.plain = self._capture_plain()
-            graph, (outputs, info) = self.plain if restart is None and self.plain else (self.graph, self.outputs)
+            if restart is None and self.plain:
+                graph, (outputs, info) = self.plain  # it reads no restart mask
+            else:
+                if restart is None:  # the second graph could not be captured: no world restarts
+                    self.restart.zero_()
+                graph, (outputs, info) = self.graph, self.outputs
             graph.replay()
         outputs = tuple(t.clone() for t in outputs)
         core = self.core

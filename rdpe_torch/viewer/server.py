@@ -708,8 +708,8 @@ class Viewer:
         Per frame the particles cost one device-to-host copy: float16 positions and uint8 colours
         packed into one byte buffer, the ``M x 3`` positions then the ``M x 3`` colours (M = the
         particles shown; every slot where the scene has no ``alive`` or ``scale`` channel, so no
-        mask and no sync is needed to choose them). Lines copy what they need only when they are drawn; viser skips arrays that did not
-        change (type colours of a still scene)."""
+        mask and no sync is needed to choose them). Lines copy what they need only when they are
+        drawn; viser skips arrays that did not change (type colours of a still scene)."""
         sim = self.sim
         w = self.world
         state = sim.state
