@@ -3,8 +3,9 @@
 :class:`GraphedEnvStep` runs :meth:`EnvCore._advance <rdpe_envs.core.EnvCore._advance>` (act,
 simulate, restart the ended worlds, observe, reward) on static buffers. Every tensor the step
 reads and replaces (the particle state, the simulation's inputs and diagnostics, Verlet's carried
-acceleration, the task state, the episode counters) has a static copy; after each pass the new values are copied into them and the core's references point at
-them again, so a replay reads what the previous one wrote. The simulation's deferred flags
+acceleration, the task state, the episode counters) has a static copy; after each pass the new
+values are copied into them and the core's references point at them again, so a replay reads
+what the previous one wrote. The simulation's deferred flags
 (overflow, capacity needed, non-finite state, radius) are accumulated in place and handed to the
 simulation at the core's next synchronization.
 
