@@ -7,6 +7,10 @@ offsets, box corners, rule vectors) every time. This cache makes each of them on
 A CUDA graph reads its constants by address, so a constant looked up while a stream is being
 captured is kept for the life of the process: the cache's clearing (past ``_LIMIT`` distinct values)
 never frees memory that a captured graph still reads.
+
+Inside ``torch.compile`` the cache is bypassed: the compiler bakes the values into its graph
+(made once, when it compiles), and a traced read of the cache would guard the graph on the
+cache's contents, recompiling whenever they change.
 """
 
 from __future__ import annotations
@@ -33,6 +37,8 @@ def _freeze(values: Any) -> Any:
 
 def constant(values: Any, dtype: torch.dtype, device: torch.device | str | None) -> Tensor:
     """The tensor of ``values`` (numbers or nested sequences) in ``dtype`` on ``device``; do not modify it."""
+    if torch.compiler.is_compiling():
+        return torch.tensor(values, dtype=dtype, device=device)
     key = (_freeze(values), dtype, torch.device(device) if device is not None else torch.device("cpu"))
     tensor = _CACHE.get(key)
     if tensor is None:

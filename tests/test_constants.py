@@ -25,3 +25,20 @@ def test_a_constant_read_during_a_capture_outlives_the_caches_clearing(monkeypat
         constant(float(v), torch.float32, "cpu")
     assert constant((0.5, 0.25), torch.float32, "cpu") is held
     assert constant(-1.0, torch.float32, "cpu") is not plain  # outside a capture, entries may go
+
+
+def test_a_compiled_function_reading_constants_compiles_once_whatever_the_cache_holds(monkeypatch):
+    monkeypatch.setattr(constants, "_CACHE", {})
+
+    def shifted(x):
+        return x + constant((1.0, 2.0), torch.float32, "cpu")
+
+    compiled = torch.compile(shifted, backend="eager", fullgraph=True)
+    x = torch.zeros(2)
+    with torch._dynamo.config.patch(error_on_recompile=True):
+        first = compiled(x)
+        constant((1.0, 2.0), torch.float32, "cpu")  # the cache holds the entry now, then not
+        assert torch.equal(compiled(x), first)
+        constants._CACHE.clear()
+        assert torch.equal(compiled(x), first)
+        assert torch.equal(first, torch.tensor([1.0, 2.0]))
