@@ -2,13 +2,12 @@
 # One GPU session's runs, in stages that fit the device tool's 10-minute calls:
 #   bash benchmarks/gpu_round.sh STAGE...   (on the GPU machine, from the repository root; $OUT set)
 # Stages: setup (wheels from .whl/, carried), tests (correctness: the cuda tier), suite (the
-# timing sections of benchmarks/gpu_suite.py), envs (env throughput, VMAS like for like), accuracy
-# (speed against error on the card), viewer (100k particles in the viewer), grads (gradient
-# correctness and timing only), gradtime (gradient timing only), subcells
-# (cells of r/2 against r: benchmarks/subcells.py), vmasprofile (where a VMAS-like step's time goes),
-# pack (all of $OUT in one archive:
-# the tool returns 8 files at most). Each stage has its own time limit and log under $OUT, so one that
-# hangs or fails loses only itself.
+# timing sections of benchmarks/gpu_suite.py), envs (env throughput, VMAS like for like; LIKE_ORDER:
+# the tasks, comma-separated), accuracy (speed against error on the card), viewer (100k particles in
+# the viewer), grads (gradient correctness and timing only), gradtime (gradient timing only),
+# subcells (cells of r/2 against r: benchmarks/subcells.py), vmasprofile (where a VMAS-like step's
+# time goes), pack (all of $OUT in one archive: the tool returns 8 files at most). Each stage has its
+# own time limit and log under $OUT, so one that hangs or fails loses only itself.
 set -u
 OUT=${OUT:-benchmarks/results}
 mkdir -p "$OUT"
@@ -53,7 +52,7 @@ for stage in "$@"; do
       stage_timeout "${ENVS_S:-150}" python3 benchmarks/gpu_suite.py --out "$OUT/env" --only env_throughput \
         > "$OUT/env_stdout.log" 2>&1; log "env_throughput rc $?"
       stage_timeout "${LIKE_S:-200}" python3 -m rdpe_envs.bench --like --device cuda --worlds ${LIKE_WORLDS:-1024,4096} --steps 20 \
-        --repeats 3 --out "$OUT" > "$OUT/like_stdout.log" 2>&1; log "like rc $?" ;;
+        --repeats 3 ${LIKE_ORDER:+--tasks $LIKE_ORDER} --out "$OUT" > "$OUT/like_stdout.log" 2>&1; log "like rc $?" ;;
     accuracy)
       log "accuracy"
       stage_timeout "${ACC_S:-150}" python3 -m rdpe_torch.bench.speed_error --device cuda --boids 50000 --cells 8 \
