@@ -33,11 +33,26 @@ def mix32(x: Tensor) -> Tensor:
 
 
 def stream_id(name: str) -> int:
-    """A stable 32-bit id for a named random stream (FNV-1a of the name)."""
+    """A stable 32-bit id for a named random stream (FNV-1a of the name's UTF-8 bytes).
+
+    The bytes are made from the characters' code points, not by ``str.encode``: ``torch.compile``
+    folds this to a constant, where before torch 2.13 it could not iterate over ``bytes`` (a graph
+    break at every draw of a compiled spawn)."""
     h = 0x811C9DC5
-    for byte in name.encode():
-        h = ((h ^ byte) * 0x01000193) & MASK32
+    for char in name:
+        for byte in _utf8(ord(char)):
+            h = ((h ^ byte) * 0x01000193) & MASK32
     return h
+
+
+def _utf8(code: int) -> tuple[int, ...]:
+    if code < 0x80:
+        return (code,)
+    if code < 0x800:
+        return (0xC0 | code >> 6, 0x80 | code & 0x3F)
+    if code < 0x10000:
+        return (0xE0 | code >> 12, 0x80 | code >> 6 & 0x3F, 0x80 | code & 0x3F)
+    return (0xF0 | code >> 18, 0x80 | code >> 12 & 0x3F, 0x80 | code >> 6 & 0x3F, 0x80 | code & 0x3F)
 
 
 def check_seed(seed: object, name: str = "seed") -> None:

@@ -169,3 +169,11 @@ def test_a_generous_cap_costs_memory_by_the_true_degree():
     assert capped.width == int(capped.count.max()) < 100  # not a [3000, 10**6] list
     exact = rt.radius_graph(x, 0.1)
     assert torch.equal(rt.radius_graph(x, 0.1, max_num_neighbors=10**6), exact)
+
+
+@pytest.mark.parametrize("name", ["VmasTag.agents", "", "é-ß", "流れ", "emoji 🦀"])
+def test_a_stream_id_is_fnv1a_of_the_utf8_name(name):
+    h = 0x811C9DC5
+    for byte in name.encode():
+        h = ((h ^ byte) * 0x01000193) & 0xFFFFFFFF
+    assert rnd.stream_id(name) == h
