@@ -12,6 +12,7 @@ import dataclasses
 import math
 from typing import Any, Mapping, NamedTuple, Sequence
 
+import numpy as np
 import torch
 from torch import Tensor
 
@@ -213,6 +214,16 @@ def input_value(spec: Input, name: str, value: Any, scene: Scene, check: bool) -
     if check and not bool(torch.isfinite(value).all()):
         raise ValueError(f"set_inputs: {name} holds non-finite values")
     return value.to(scene.dtype)
+
+
+def world_mask(mask: Any, num_worlds: int, device: torch.device) -> Tensor:
+    """``mask`` (a bool ``[B]`` tensor or array; None: every world) as a bool tensor on ``device``."""
+    if mask is None:
+        return torch.ones(num_worlds, dtype=torch.bool, device=device)
+    mask = torch.as_tensor(np.asarray(mask) if not isinstance(mask, Tensor) else mask, device=device)
+    if mask.dtype != torch.bool or mask.shape != (num_worlds,):
+        raise ValueError(f"mask: expected a bool mask of shape ({num_worlds},), got {mask.dtype} {tuple(mask.shape)}")
+    return mask
 
 
 def spawn_state(scene: Scene, spawn: Any, needs: frozenset[str], rules: Sequence[Rule], seeds: Tensor) -> ParticleState:

@@ -22,6 +22,7 @@ from typing import Any, Mapping, Sequence
 import torch
 from torch import Tensor
 
+from .compiled import compile_method
 from .fields import advance_field
 from .pairwise.terms import BoundTerm, PairTerm, radius_tensor_bound
 from .params import Input
@@ -75,14 +76,18 @@ class StepProgram:
         hashing: the spatial hash matching ``neighbors.grid``.
         nan_policy: ``"raise"`` (report ``nonfinite``), ``"quarantine"`` (kill bad particles)
             or ``None`` (no check).
+        compile: run each call through ``torch.compile`` (static shapes; compiled on the first
+            call, for this program alone: :func:`rdpe_torch.compiled.compile_method`). Fused
+            kernels instead of one per operation; equal to the eager call within rounding.
     """
 
     def __init__(self, scene: Scene, rules: Sequence[Rule], *, dt: float, substeps: int, integrator: str,
                  backend: Any, neighbors: NeighborPlan | None, hashing: SpatialHash | None,
-                 nan_policy: str | None) -> None:
+                 nan_policy: str | None, compile: bool = False) -> None:
         self.scene, self.rules, self.dt, self.substeps = scene, tuple(rules), dt, substeps
         self.integrator, self.backend, self.neighbors, self.hashing = integrator, backend, neighbors, hashing
-        self.nan_policy = nan_policy
+        self.nan_policy, self.compile = nan_policy, bool(compile)
+        self._compiled: Any = None
         self.terms = collect_terms(self.rules)
         conservative = [i for i, r in enumerate(self.rules) if r.conservative]
         self.conservative = tuple(conservative)
@@ -104,6 +109,14 @@ class StepProgram:
     # ------------------------------------------------------------------ the step
     def __call__(self, state: ParticleState, inputs: Mapping[str, Tensor] | None = None,
                  accel: Tensor | None = None) -> tuple[ParticleState, StepInfo]:
+        if not self.compile:
+            return self._run(state, inputs, accel)
+        if self._compiled is None:
+            self._compiled = compile_method(self._run, dynamic=False)
+        return self._compiled(state, inputs, accel)
+
+    def _run(self, state: ParticleState, inputs: Mapping[str, Tensor] | None,
+             accel: Tensor | None) -> tuple[ParticleState, StepInfo]:
         found: list = []
         reports: dict[str, Tensor] = {}
         dt = self.dt / self.substeps

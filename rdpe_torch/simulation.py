@@ -18,6 +18,7 @@ from torch import Tensor
 
 from . import build
 from . import random as rnd
+from .compiled import compile_method
 from .fields import Field
 from .pairwise.backends import choose_backend
 from .params import Input
@@ -36,7 +37,8 @@ __all__ = ["NonFiniteStateError", "Simulation", "StepInfo", "ensure_finite", "re
 
 _CONSTRUCTOR = ("num_particles", "num_worlds", "dim", "bounds", "periodic", "spawn", "dt", "substeps", "integrator",
                 "seed", "world_offset", "dtype", "channels", "num_types", "cell_size", "max_neighbors",
-                "neighbor_strategy", "neighbor_method", "check_finite", "nan_policy", "fields", "cuda_graphs", "skin")
+                "neighbor_strategy", "neighbor_method", "check_finite", "nan_policy", "fields", "cuda_graphs", "skin",
+                "compile")
 
 
 class Simulation(Runner):
@@ -85,6 +87,10 @@ class Simulation(Runner):
         skin: a Verlet skin (scene units, >= 0; 0: a cell table every step): cells serve the radius
             plus the skin, and eager steps reuse the table until a particle moved half the skin (one
             host sync a step; :mod:`rdpe_torch.spatial.skin`; counts in ``search.tables``).
+        compile: run every step program and the spawn through ``torch.compile`` (static shapes,
+            compiled on first use and again when a program is rebuilt): on GPUs a step of many
+            small operations becomes a few fused kernels. Equal to the eager step within
+            rounding, not bitwise; off by default (a compiler and a cold compile of seconds).
 
     Attributes:
         state: the current :class:`ParticleState`.
@@ -123,6 +129,7 @@ class Simulation(Runner):
         fields: Sequence[Field] = (),
         cuda_graphs: bool = True,
         skin: float = 0.0,
+        compile: bool = False,
     ) -> None:
         build.check_arguments(num_particles, num_worlds, world_offset, dim, dt, substeps, integrator, nan_policy, dtype,
                               seed)
@@ -138,6 +145,7 @@ class Simulation(Runner):
         self.check_finite, self.cuda_graphs, self.world_offset = check_finite, cuda_graphs, world_offset
         self.cell_size, self.max_neighbors, self.neighbor_strategy = cell_size, max_neighbors, neighbor_strategy
         self.neighbor_method, self.skin = neighbor_method, check_skin(skin)
+        self.compile, self._compiled_spawn = bool(compile), None
         self._input_specs, self.inputs = build.input_slots(self.rules, self.scene)
         self.search = self._make_search()
         self._choose_backend()
@@ -159,6 +167,11 @@ class Simulation(Runner):
         return build.radius_of(rules)
 
     def _spawn(self, seeds: Tensor) -> ParticleState:
+        if self.compile and self._compiled_spawn is None:
+            self._compiled_spawn = compile_method(self._spawned, dynamic=False)
+        return (self._compiled_spawn or self._spawned)(seeds)
+
+    def _spawned(self, seeds: Tensor) -> ParticleState:
         return build.spawn_state(self.scene, self.spawn, self.needs, self.rules, seeds)
 
     def _choose_backend(self) -> None:
@@ -209,15 +222,6 @@ class Simulation(Runner):
         return self.state.time
 
     # ------------------------------------------------------------------ control
-    def _world_mask(self, mask: Any) -> Tensor:
-        b = self.num_worlds
-        if mask is None:
-            return torch.ones(b, dtype=torch.bool, device=self.device)
-        mask = torch.as_tensor(np.asarray(mask) if not isinstance(mask, Tensor) else mask, device=self.device)
-        if mask.dtype != torch.bool or mask.shape != (b,):
-            raise ValueError(f"mask: expected a bool mask of shape ({b},), got {mask.dtype} {tuple(mask.shape)}")
-        return mask
-
     def reset(self, mask: Any = None, seed: int | None = None, world_seeds: Tensor | None = None) -> ParticleState:
         """Start the worlds in ``mask`` (bool ``[B]``; all if None) afresh; the others are untouched.
 
@@ -227,7 +231,7 @@ class Simulation(Runner):
         ``state.seed`` holds them, e.g. from :func:`rdpe_torch.random.derive_seeds`) gives each
         reset world its own seed instead, whatever its slot; not with ``seed``.
         """
-        mask = self._world_mask(mask)
+        mask = build.world_mask(mask, self.num_worlds, self.device)
         old = self.state.seed
         if seed is not None:
             rnd.check_seed(seed)

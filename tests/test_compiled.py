@@ -1,4 +1,4 @@
-"""compile_method: each instance's method compiled under its own cache."""
+"""compile_method: each instance's method compiled under its own cache; a compiled Simulation."""
 
 import pytest
 import torch
@@ -37,3 +37,27 @@ def test_every_instance_is_compiled_past_the_recompile_limit():
 def test_compile_method_wants_a_bound_method():
     with pytest.raises(TypeError, match="method: expected a bound method"):
         compile_method(lambda x: x)
+
+
+def test_a_compiled_simulation_spawns_steps_and_resets_as_the_eager_one():
+    """``Simulation(compile=True)``: the step program and the spawn run compiled, within rounding of
+    the eager ones; a world reset with a seed starts as a new compiled simulation with that seed."""
+    import rdpe_torch as rt  # noqa: PLC0415
+    from rdpe_torch import rules as R  # noqa: PLC0415
+
+    rules = [R.Gravity(g=5.0), R.Drag(k=0.5), R.BounceWalls(restitution=0.9)]
+    kw = dict(num_worlds=3, dim=2, seed=4, spawn=rt.Spawn(rt.Box(), speed=1.0))
+    eager, compiled = rt.Simulation(64, rules, **kw), rt.Simulation(64, rules, compile=True, **kw)
+    torch.testing.assert_close(compiled.state.pos, eager.state.pos)
+    for _ in range(5):
+        eager.step()
+        compiled.step()
+    assert compiled.program._compiled is not None and eager.program._compiled is None
+    assert compiled._compiled_spawn is not None and eager._compiled_spawn is None
+    torch.testing.assert_close(compiled.state.pos, eager.state.pos, rtol=1e-5, atol=1e-5)
+    torch.testing.assert_close(compiled.state.vel, eager.state.vel, rtol=1e-5, atol=1e-5)
+    compiled.reset(torch.tensor([False, True, False]), seed=9)
+    fresh = rt.Simulation(64, rules, compile=True, **{**kw, "seed": 9})
+    assert torch.equal(compiled.state.pos[1], fresh.state.pos[1])
+    assert not torch.equal(compiled.state.pos[0], fresh.state.pos[0])
+    assert eager._arguments["compile"] is False and compiled._arguments["compile"] is True  # replace() keeps it

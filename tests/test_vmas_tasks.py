@@ -186,3 +186,25 @@ def test_gradients_through_the_compiled_step_equal_the_eager_ones(name):
         grads.append(actions.grad)
         assert bool(task.physics(core.sim)._compiled) is compiled
     torch.testing.assert_close(grads[1], grads[0], rtol=1e-4, atol=1e-5)
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_what_compile_compiles_traces_as_one_graph(name):
+    """The spawn, the score and the simulation's step program of every task trace without a graph
+    break (a break splits the compiled function, and torch compiles the rest frame by frame under
+    a recompile limit shared by every task: before torch 2.13 ``str.encode`` in a stream's id did)."""
+    torch.set_num_threads(1)
+    task = VMAS_TASKS[name]()
+    core = EnvCore(task, 2, seed=0)
+    sim = core.sim
+    physics = task.physics(sim)
+    from rdpe_envs.vmas_like.task import body_state  # noqa: PLC0415
+
+    traced = {"spawn": (task._spawned, (sim.state.seed, sim.num_worlds, sim.device, sim.scene.dtype)),
+              "score": (task._scored, (physics, body_state(sim), core.task_state, sim.state.seed, sim.scene.dtype)),
+              "step": (sim.program._run, (sim.state, sim.inputs, None))}
+    for what, (fn, args) in traced.items():
+        torch._dynamo.reset()
+        ex = torch._dynamo.explain(fn)(*args)
+        assert ex.graph_break_count == 0, (name, what, [b.reason for b in ex.break_reasons][:2])
+    torch._dynamo.reset()

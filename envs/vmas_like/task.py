@@ -119,7 +119,8 @@ class VmasTask(AgentTask):
         max_episode_steps: VMAS's ``max_steps`` (100).
         vmas_batch_cull: cull contact pairs across the batch as VMAS does (False: per world,
             VMAS's step with ``num_envs=1`` for each world; see :mod:`.physics`).
-        compile: run the physics, the score and the spawn through ``torch.compile`` (fused kernels:
+        compile: run the physics, the score, the spawn and the simulation's step and reset
+            (``Simulation(compile=True)``) through ``torch.compile`` (fused kernels:
             on an H200 at 4,096 worlds, a captured ``Physics.step`` of simple_tag 1.32 -> 0.12 ms);
             compiled on the first step (seconds; cached on disk by Inductor), equal to the eager
             step up to float32 rounding. None: on CUDA where Triton is installed. The CPU default
@@ -233,7 +234,7 @@ class VmasTask(AgentTask):
         return Simulation(self.num_particles, [rule], num_worlds=num_worlds, dim=2, bounds=1.0,
                           spawn=rt.Spawn(rt.Box(), speed=0.0), dt=physics.config.dt, seed=seed,
                           world_offset=world_offset, device=device, channels={"rot": 0, "ang_vel": 0},
-                          neighbor_method=self.neighbor_method)
+                          neighbor_method=self.neighbor_method, compile=compiled)
 
     def initial(self, sim):
         spawned = self.physics(sim).compiled("spawn", self._spawned)  # compiled with the physics
