@@ -6,7 +6,7 @@
 # the tasks, comma-separated), accuracy (speed against error on the card), viewer (100k particles in
 # the viewer), grads (gradient correctness and timing only), gradtime (gradient timing only),
 # subcells (cells of r/2 against r: benchmarks/subcells.py), vmasprofile (where a VMAS-like step's
-# time goes), pack (all of $OUT in one archive: the tool returns 8 files at most). Each stage has its
+# time goes), flockspawn (FlockSteer with the compiled spawn against the eager one), pack (all of $OUT in one archive: the tool returns 8 files at most). Each stage has its
 # own time limit and log under $OUT, so one that hangs or fails loses only itself.
 set -u
 OUT=${OUT:-benchmarks/results}
@@ -70,6 +70,11 @@ for stage in "$@"; do
       log "vmas-like profile"
       stage_timeout "${PROFILE_S:-240}" python3 benchmarks/vmas_like_profile.py --worlds ${LIKE_WORLDS:-4096} \
         ${PROFILE_TASKS:+--tasks $PROFILE_TASKS} > "$OUT/vmas_like_profile.log" 2>&1; log "vmas-like profile rc $?" ;;
+    flockspawn)
+      # FlockSteer's captured step with the compiled spawn against the eager one (benchmarks/flocksteer_spawn.py)
+      log "flocksteer spawn"
+      stage_timeout "${FLOCK_S:-120}" python3 benchmarks/flocksteer_spawn.py --worlds 4096 --particles 64 \
+        > "$OUT/flocksteer_spawn.log" 2>&1; log "flocksteer spawn rc $?" ;;
     subcells)
       log "subcells"
       stage_timeout "${SUBCELLS_S:-60}" python3 benchmarks/subcells.py --device cuda --scenes boids:50000 \

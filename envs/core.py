@@ -30,6 +30,7 @@ from torch import Tensor
 from rdpe_torch import ParticleState, Simulation
 from rdpe_torch import random as rnd
 from rdpe_torch.constants import constant
+from rdpe_torch.pairwise.fused import triton_available
 
 TaskState = dict[str, Tensor]
 
@@ -231,7 +232,9 @@ class EnvCore:
             (``tests/test_cuda.py``: FlockSteer, Herding, EpidemicContainment, Flocking with
             resets inside; 4.8x the eager env-steps/s at 4096 x 64) and on the CPU for every
             task. A step that cannot be captured warns once, leaves the state as it was and
-            runs eagerly.
+            runs eagerly. On CUDA with Triton the simulation's spawn is compiled
+            (``Simulation.compile = "spawn"``), captured or not: a step with restarts runs a reset's
+            draws, fused instead of a kernel per operation.
         sync_every: env steps between host synchronizations (default 1 on the CPU, 32 on
             accelerators). In between, steps run with deferred checks: a neighbor-list overflow is
             detected at the next synchronization, the capacity grows, and the overflow is
@@ -262,6 +265,9 @@ class EnvCore:
         rnd.check_seed(self.seed)
         self.sim = task.build(num_worlds, torch.device(device), self.seed, world_offset)
         self.device = self.sim.device  # normalized ("cuda" -> "cuda:0"), as tensors report it
+        if self.device.type == "cuda" and not self.sim.compile and triton_available():
+            self.sim.compile = "spawn"
+            self.sim.reset(seed=self.seed)  # every world's start from the compiled spawn, as its resets
         self.num_worlds = num_worlds
         self.world_offset = world_offset
         self.sync_every = sync_every or (1 if self.device.type == "cpu" else 32)

@@ -30,7 +30,7 @@ from .state import ParticleState
 
 
 def check_arguments(num_particles, num_worlds, world_offset, dim, dt, substeps, integrator, nan_policy, dtype,
-                    seed) -> None:
+                    seed, compile=False) -> None:
     """The constructor's scalar arguments, each checked with an error that names it."""
     def count(name, value, low):
         if not (isinstance(value, int) and not isinstance(value, bool) and value >= low):
@@ -55,6 +55,8 @@ def check_arguments(num_particles, num_worlds, world_offset, dim, dt, substeps, 
                          f"positions, squared distances and their small guards (1e-4) accurately; use torch.float32 "
                          f"(or float64)")
     rnd.check_seed(seed)
+    if compile not in (False, True, "spawn"):
+        raise ValueError(f"compile: expected True, False or 'spawn', got {compile!r}")
 
 
 class Built(NamedTuple):

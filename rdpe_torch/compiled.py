@@ -28,3 +28,15 @@ def compile_method(method: Callable, **options: Any) -> Callable:
     copy.__kwdefaults__ = func.__kwdefaults__
     copy.__qualname__ = func.__qualname__
     return torch.compile(types.MethodType(copy, method.__self__), **options)
+
+
+def compiled_once(owner: Any, attribute: str, method: Callable, enabled: bool) -> Callable:
+    """``method`` (bound) itself where not ``enabled``; else its :func:`compile_method` with static
+    shapes, made at the first call and kept on ``owner`` as ``attribute``."""
+    if not enabled:
+        return method
+    compiled = getattr(owner, attribute, None)
+    if compiled is None:
+        compiled = compile_method(method, dynamic=False)
+        setattr(owner, attribute, compiled)
+    return compiled

@@ -22,7 +22,7 @@ from typing import Any, Mapping, Sequence
 import torch
 from torch import Tensor
 
-from .compiled import compile_method
+from .compiled import compiled_once
 from .fields import advance_field
 from .pairwise.terms import BoundTerm, PairTerm, radius_tensor_bound
 from .params import Input
@@ -109,11 +109,7 @@ class StepProgram:
     # ------------------------------------------------------------------ the step
     def __call__(self, state: ParticleState, inputs: Mapping[str, Tensor] | None = None,
                  accel: Tensor | None = None) -> tuple[ParticleState, StepInfo]:
-        if not self.compile:
-            return self._run(state, inputs, accel)
-        if self._compiled is None:
-            self._compiled = compile_method(self._run, dynamic=False)
-        return self._compiled(state, inputs, accel)
+        return compiled_once(self, "_compiled", self._run, self.compile)(state, inputs, accel)
 
     def _run(self, state: ParticleState, inputs: Mapping[str, Tensor] | None,
              accel: Tensor | None) -> tuple[ParticleState, StepInfo]:

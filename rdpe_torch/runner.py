@@ -109,7 +109,7 @@ class Runner:
         program = StepProgram(self.scene, rules, dt=self.dt, substeps=self.substeps, integrator=self.integrator,
                               backend=backend, neighbors=plan, hashing=None if search is None else search.hash,
                               nan_policy=self.nan_policy if self.check_finite else None,
-                              compile=getattr(self, "compile", False))
+                              compile=getattr(self, "compile", False) is True)
         if plan is not None and plan.capacity is None and _needs_lists(program):
             table = search.hash.build(self.state.pos, self.state.alive)
             program.neighbors = dataclasses.replace(plan, capacity=search.allocate(table, self.state.pos))

@@ -18,7 +18,7 @@ from torch import Tensor
 
 from . import build
 from . import random as rnd
-from .compiled import compile_method
+from .compiled import compiled_once
 from .fields import Field
 from .pairwise.backends import choose_backend
 from .params import Input
@@ -91,6 +91,7 @@ class Simulation(Runner):
             compiled on first use and again when a program is rebuilt): on GPUs a step of many
             small operations becomes a few fused kernels. Equal to the eager step within
             rounding, not bitwise; off by default (a compiler and a cold compile of seconds).
+            ``"spawn"``: the spawn alone (where a backend already fuses the step: a reset's draws).
 
     Attributes:
         state: the current :class:`ParticleState`.
@@ -99,6 +100,7 @@ class Simulation(Runner):
         search: the neighbor search (grid, radius, capacity, re-allocations), None without neighbor rules.
         diagnostics: per-world ``[B]`` running totals that rules and the step report instead of
             dropping anything silently (e.g. ``"rules[3].unmet_emissions"``, ``"quarantined"``).
+        compile: the argument; set later, it applies from the next spawn or program built.
     """
 
     def __init__(
@@ -129,10 +131,10 @@ class Simulation(Runner):
         fields: Sequence[Field] = (),
         cuda_graphs: bool = True,
         skin: float = 0.0,
-        compile: bool = False,
+        compile: bool | Literal["spawn"] = False,
     ) -> None:
         build.check_arguments(num_particles, num_worlds, world_offset, dim, dt, substeps, integrator, nan_policy, dtype,
-                              seed)
+                              seed, compile)
         device = resolve_device(device)
         built = build.build_scene(num_particles, rules, num_worlds=num_worlds, dim=dim, bounds=bounds, periodic=periodic,
                                   spawn=spawn, dt=float(dt) / substeps, device=device, dtype=dtype, channels=channels,
@@ -145,7 +147,7 @@ class Simulation(Runner):
         self.check_finite, self.cuda_graphs, self.world_offset = check_finite, cuda_graphs, world_offset
         self.cell_size, self.max_neighbors, self.neighbor_strategy = cell_size, max_neighbors, neighbor_strategy
         self.neighbor_method, self.skin = neighbor_method, check_skin(skin)
-        self.compile, self._compiled_spawn = bool(compile), None
+        self.compile, self._compiled_spawn = compile, None
         self._input_specs, self.inputs = build.input_slots(self.rules, self.scene)
         self.search = self._make_search()
         self._choose_backend()
@@ -167,9 +169,7 @@ class Simulation(Runner):
         return build.radius_of(rules)
 
     def _spawn(self, seeds: Tensor) -> ParticleState:
-        if self.compile and self._compiled_spawn is None:
-            self._compiled_spawn = compile_method(self._spawned, dynamic=False)
-        return (self._compiled_spawn or self._spawned)(seeds)
+        return compiled_once(self, "_compiled_spawn", self._spawned, bool(self.compile))(seeds)
 
     def _spawned(self, seeds: Tensor) -> ParticleState:
         return build.spawn_state(self.scene, self.spawn, self.needs, self.rules, seeds)

@@ -61,3 +61,17 @@ def test_a_compiled_simulation_spawns_steps_and_resets_as_the_eager_one():
     assert torch.equal(compiled.state.pos[1], fresh.state.pos[1])
     assert not torch.equal(compiled.state.pos[0], fresh.state.pos[0])
     assert eager._arguments["compile"] is False and compiled._arguments["compile"] is True  # replace() keeps it
+
+
+def test_compile_spawn_compiles_the_spawn_alone_and_bad_values_are_named():
+    import rdpe_torch as rt  # noqa: PLC0415
+    from rdpe_torch import rules as R  # noqa: PLC0415
+
+    rules = [R.Gravity(g=5.0), R.Drag(k=0.5), R.BounceWalls(restitution=0.9)]
+    kw = dict(num_worlds=2, dim=2, seed=4, spawn=rt.Spawn(rt.Box(), speed=1.0))
+    sim = rt.Simulation(16, rules, compile="spawn", **kw)
+    sim.step()
+    assert sim._compiled_spawn is not None and sim.program._compiled is None
+    torch.testing.assert_close(sim.state.pos, rt.Simulation(16, rules, **kw).step().pos)
+    with pytest.raises(ValueError, match="compile: expected True, False or 'spawn', got 'yes'"):
+        rt.Simulation(16, rules, compile="yes", **kw)
