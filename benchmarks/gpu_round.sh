@@ -6,8 +6,9 @@
 # the tasks, comma-separated), accuracy (speed against error on the card), viewer (100k particles in
 # the viewer), grads (gradient correctness and timing only), gradtime (gradient timing only),
 # subcells (cells of r/2 against r: benchmarks/subcells.py), vmasprofile (where a VMAS-like step's
-# time goes), flockspawn (FlockSteer with the compiled spawn against the eager one), pack (all of $OUT in one archive: the tool returns 8 files at most). Each stage has its
-# own time limit and log under $OUT, so one that hangs or fails loses only itself.
+# time goes), flockspawn (FlockSteer with the compiled spawn against the eager one), pack (all of
+# $OUT in one archive: the tool returns 8 files at most). Each stage has its own time limit and log
+# under $OUT, so one that hangs or fails loses only itself.
 set -u
 OUT=${OUT:-benchmarks/results}
 mkdir -p "$OUT"
