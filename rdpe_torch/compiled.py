@@ -31,9 +31,11 @@ def compile_method(method: Callable, **options: Any) -> Callable:
 
 
 def compiled_once(owner: Any, attribute: str, method: Callable, enabled: bool) -> Callable:
-    """``method`` (bound) itself where not ``enabled``; else its :func:`compile_method` with static
-    shapes, made at the first call and kept on ``owner`` as ``attribute``."""
-    if not enabled:
+    """``method`` (bound) itself where not ``enabled`` or while an enclosing function is being
+    compiled (inlined there: a nested compiled call would break its graph); else its
+    :func:`compile_method` with static shapes, made at the first call and kept on ``owner`` as
+    ``attribute``."""
+    if not enabled or torch.compiler.is_compiling():
         return method
     compiled = getattr(owner, attribute, None)
     if compiled is None:

@@ -146,15 +146,18 @@ def _compiled_against_eager(name: str, worlds: int = 8, steps: int = 9) -> None:
         for x, y in zip(*outs):
             torch.testing.assert_close(y, x, rtol=1e-4, atol=1e-4, msg=lambda m: f"{name}: {m}")
         dones = [o[2] | o[3] for o in outs]
-    assert set(physics._compiled) == {"step", "score", "spawn"}, "the compiled physics, score and spawn did not run"
-    assert not cores[0].task.physics(cores[0].sim)._compiled
+    # the physics step runs inside the simulation's compiled step program (inlined there)
+    assert set(physics._compiled) == {"score", "spawn"}, "the compiled score and spawn did not run"
+    assert cores[1].sim.program._compiled is not None, "the compiled step program did not run"
+    assert not cores[0].task.physics(cores[0].sim)._compiled and cores[0].sim.program._compiled is None
 
 
 @pytest.mark.parametrize("name", ["VmasPassage", "VmasDispersion"])
 def test_the_compiled_step_equals_the_eager_one(name):
-    """``compile=True`` (the CUDA default): the physics, the score and the spawn through ``torch.compile``
-    equal the eager step up to float32 rounding, restarts included (on the CPU here; every task
-    under ``-m slow``, and bitwise captured against eager on the card in tests/test_cuda.py)."""
+    """``compile=True`` (the CUDA default): the step program (the physics inlined), the score and the
+    spawn through ``torch.compile`` equal the eager step up to float32 rounding, restarts included
+    (on the CPU here; every task under ``-m slow``, and bitwise captured against eager on the card
+    in tests/test_cuda.py)."""
     _compiled_against_eager(name)
 
 
@@ -198,6 +201,7 @@ def test_what_compile_compiles_traces_as_one_graph(name):
     core = EnvCore(task, 2, seed=0)
     sim = core.sim
     physics = task.physics(sim)
+    physics.compile = True  # as on CUDA: the program's physics step must inline, not call its compiled form
     from rdpe_envs.vmas_like.task import body_state  # noqa: PLC0415
 
     traced = {"spawn": (task._spawned, (sim.state.seed, sim.num_worlds, sim.device, sim.scene.dtype)),

@@ -354,8 +354,10 @@ class Physics:
 
     def compiled(self, name: str, method: Callable) -> Callable:
         """``method`` (a bound method), compiled for this physics alone where it was made with
-        ``compile=True`` (:func:`rdpe_torch.compiled.compile_method`, cached under ``name``), else itself."""
-        if not self.compile:
+        ``compile=True`` (:func:`rdpe_torch.compiled.compile_method`, cached under ``name``), else itself;
+        itself too while an enclosing function is being compiled (the simulation's compiled step
+        program): inlined into that graph, where a nested compiled call would break it."""
+        if not self.compile or torch.compiler.is_compiling():
             return method
         if name not in self._compiled:
             self._compiled[name] = compile_method(method, dynamic=False)
