@@ -119,8 +119,8 @@ class VmasTask(AgentTask):
         max_episode_steps: VMAS's ``max_steps`` (100).
         vmas_batch_cull: cull contact pairs across the batch as VMAS does (False: per world,
             VMAS's step with ``num_envs=1`` for each world; see :mod:`.physics`).
-        compile: run the physics, the score, the spawn and the simulation's step and reset
-            (``Simulation(compile=True)``) through ``torch.compile`` (fused kernels:
+        compile: run the physics, the score, the spawn and the simulation's step program and
+            spawn (``Simulation(compile=True)``) through ``torch.compile`` (fused kernels:
             on an H200 at 4,096 worlds, a captured ``Physics.step`` of simple_tag 1.32 -> 0.12 ms);
             compiled on the first step (seconds; cached on disk by Inductor), equal to the eager
             step up to float32 rounding. None: on CUDA where Triton is installed. The CPU default
