@@ -42,3 +42,23 @@ def pytest_collection_modifyitems(config, items):
         heavy = any(item.get_closest_marker(m) for m in ("slow", "interpreter", "cuda"))
         if item.path.name in FAST_FILES and not heavy:
             item.add_marker(pytest.mark.fast)
+
+
+def pytest_collection_finish(session):
+    """The Triton-interpreter runs of the selected tests start in the background (after ``-k`` and
+    ``-m`` have deselected), and the tests that read them go last, so the rest overlaps them."""
+    import interpreter_runs  # noqa: PLC0415
+
+    items = session.items
+    reads = [item for item in items
+             if item.get_closest_marker("interpreter") and item.path.name in interpreter_runs.SCRIPTS]
+    if reads and interpreter_runs.available() and not session.config.option.collectonly:
+        chosen = set(reads)
+        items[:] = [item for item in items if item not in chosen] + reads
+        interpreter_runs.start(list(dict.fromkeys(interpreter_runs.SCRIPTS[item.path.name] for item in reads)))
+
+
+def pytest_sessionfinish(session, exitstatus):
+    import interpreter_runs  # noqa: PLC0415
+
+    interpreter_runs.stop()

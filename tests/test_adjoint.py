@@ -11,13 +11,9 @@
 
 from __future__ import annotations
 
-import importlib.util
-import json
 import math
-import os
-import subprocess
-import sys
 
+import interpreter_runs
 import pytest
 import torch
 
@@ -26,7 +22,6 @@ from rdpe_torch.expr.adjoint import gradients, substitute
 from rdpe_torch.expr.nodes import Expr, Tracer, VecExpr
 from rdpe_torch.spatial.geometry import pair_distance, pair_unit
 
-HERE = os.path.dirname(os.path.abspath(__file__))
 
 _TORCH = {"add": torch.add, "sub": torch.sub, "mul": torch.mul, "div": torch.div, "neg": torch.neg,
           "sqrt": torch.sqrt, "exp": torch.exp, "log": torch.log, "sin": torch.sin, "cos": torch.cos,
@@ -160,17 +155,13 @@ INTERPRETED = ([f"adjoint {name}" for name in SCENE_NAMES] + [f"adjoint cell {na
 
 
 @pytest.fixture(scope="module")
-def interpreted(tmp_path_factory):
+def interpreted():
     """One run of tests/interpret_adjoint.py under TRITON_INTERPRET=1: each check's result by name."""
-    if importlib.util.find_spec("triton") is None:
+    if not interpreter_runs.available():
         pytest.skip("Triton is not installed (the dev extra has it)")
-    out = tmp_path_factory.mktemp("adjoint") / "results.json"
-    env = {**os.environ, "TRITON_INTERPRET": "1", "INTERPRET_RESULTS": str(out),
-           "PYTHONPATH": HERE + os.pathsep + os.environ.get("PYTHONPATH", "")}
-    done = subprocess.run([sys.executable, os.path.join(HERE, "interpret_adjoint.py")], env=env, capture_output=True,
-                          check=False, text=True, timeout=900)
-    assert out.exists(), done.stdout[-4000:] + done.stderr[-4000:]
-    return json.loads(out.read_text()), done.stdout
+    results, log = interpreter_runs.results("interpret_adjoint.py")
+    assert results is not None, log[-8000:]
+    return results, log
 
 
 @pytest.mark.interpreter

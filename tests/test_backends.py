@@ -7,20 +7,14 @@ checks compiled on a GPU.
 
 from __future__ import annotations
 
-import importlib.util
-import json
-import os
-import subprocess
-import sys
 
+import interpreter_runs
 import pytest
 import torch
 
 import rdpe_torch as rt
 from rdpe_torch.pairwise.check import compare_sums
 from rule_catalog import CASES, catalog_scene
-
-HERE = os.path.dirname(os.path.abspath(__file__))
 
 
 @pytest.mark.parametrize("name", CASES)
@@ -95,17 +89,13 @@ INTERPRETED = ([f"forward {name}" for name in CASES] + [f"lists {d}D periodic={p
 
 
 @pytest.fixture(scope="module")
-def interpreted(tmp_path_factory):
+def interpreted():
     """One run of tests/interpret_fused.py under TRITON_INTERPRET=1: each check's result by name."""
-    if importlib.util.find_spec("triton") is None:
+    if not interpreter_runs.available():
         pytest.skip("Triton is not installed (the dev extra has it)")
-    out = tmp_path_factory.mktemp("interpreter") / "results.json"
-    env = {**os.environ, "TRITON_INTERPRET": "1", "INTERPRET_RESULTS": str(out),
-           "PYTHONPATH": HERE + os.pathsep + os.environ.get("PYTHONPATH", "")}
-    done = subprocess.run([sys.executable, os.path.join(HERE, "interpret_fused.py")], env=env, capture_output=True,
-                          text=True, timeout=900)
-    assert out.exists(), done.stdout[-4000:] + done.stderr[-4000:]
-    return json.loads(out.read_text()), done.stdout
+    results, log = interpreter_runs.results("interpret_fused.py")
+    assert results is not None, log[-8000:]
+    return results, log
 
 
 @pytest.mark.interpreter
