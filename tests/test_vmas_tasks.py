@@ -10,6 +10,7 @@ import torch
 from rdpe_envs.core import EnvCore
 from rdpe_envs.vmas_like import VMAS_TASKS
 from rdpe_envs.vmas_like.physics import Body, Physics, WorldConfig
+from rdpe_envs.vmas_like.task import body_state
 
 NAMES = sorted(VMAS_TASKS)
 
@@ -195,15 +196,14 @@ def test_gradients_through_the_compiled_step_equal_the_eager_ones(name):
 def test_what_compile_compiles_traces_as_one_graph(name):
     """The spawn, the score and the simulation's step program of every task trace without a graph
     break (a break splits the compiled function, and torch compiles the rest frame by frame under
-    a recompile limit shared by every task: before torch 2.13 ``str.encode`` in a stream's id did)."""
+    a recompile limit shared by every task: on torch 2.11, the GPU machine's, ``str.encode`` in a
+    stream's id did, and so did a nested compiled physics step on any version)."""
     torch.set_num_threads(1)
     task = VMAS_TASKS[name]()
     core = EnvCore(task, 2, seed=0)
     sim = core.sim
     physics = task.physics(sim)
     physics.compile = True  # as on CUDA: the program's physics step must inline, not call its compiled form
-    from rdpe_envs.vmas_like.task import body_state  # noqa: PLC0415
-
     traced = {"spawn": (task._spawned, (sim.state.seed, sim.num_worlds, sim.device, sim.scene.dtype)),
               "score": (task._scored, (physics, body_state(sim), core.task_state, sim.state.seed, sim.scene.dtype)),
               "step": (sim.program._run, (sim.state, sim.inputs, None))}
