@@ -88,9 +88,9 @@ class Simulation(Runner):
             plus the skin, and eager steps reuse the table until a particle moved half the skin (one
             host sync a step; :mod:`rdpe_torch.spatial.skin`; counts in ``search.tables``).
         compile: run every step program and the spawn through ``torch.compile`` (static shapes,
-            compiled on first use and again when a program is rebuilt): on GPUs a step of many
-            small operations becomes a few fused kernels. Equal to the eager step within
-            rounding, not bitwise; off by default (a compiler and a cold compile of seconds).
+            compiled on first use and when a program is rebuilt): on GPUs many small operations
+            become a few fused kernels (a backend that syncs or calls C runs between graphs). Equal
+            to the eager step within rounding; off by default (a compiler, a cold compile of seconds).
             ``"spawn"``: the spawn alone (where a backend already fuses the step: a reset's draws).
 
     Attributes:
