@@ -30,15 +30,13 @@ def compile_method(method: Callable, **options: Any) -> Callable:
     return torch.compile(types.MethodType(copy, method.__self__), **options)
 
 
-def compiled_once(owner: Any, attribute: str, method: Callable, enabled: bool) -> Callable:
+def compiled_once(cache: dict[str, Callable], name: str, method: Callable, enabled: bool) -> Callable:
     """``method`` (bound) itself where not ``enabled`` or while an enclosing function is being
     compiled (inlined there: a nested compiled call would break its graph); else its
-    :func:`compile_method` with static shapes, made at the first call and kept on ``owner`` as
-    ``attribute``."""
+    :func:`compile_method` with static shapes, made at the first call and kept in ``cache``
+    (the owner's) under ``name``."""
     if not enabled or torch.compiler.is_compiling():
         return method
-    compiled = getattr(owner, attribute, None)
-    if compiled is None:
-        compiled = compile_method(method, dynamic=False)
-        setattr(owner, attribute, compiled)
-    return compiled
+    if name not in cache:
+        cache[name] = compile_method(method, dynamic=False)
+    return cache[name]

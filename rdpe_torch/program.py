@@ -87,7 +87,7 @@ class StepProgram:
         self.scene, self.rules, self.dt, self.substeps = scene, tuple(rules), dt, substeps
         self.integrator, self.backend, self.neighbors, self.hashing = integrator, backend, neighbors, hashing
         self.nan_policy, self.compile = nan_policy, bool(compile)
-        self._compiled: Any = None
+        self._compiled: dict[str, Any] = {}
         self.terms = collect_terms(self.rules)
         conservative = [i for i, r in enumerate(self.rules) if r.conservative]
         self.conservative = tuple(conservative)
@@ -109,7 +109,7 @@ class StepProgram:
     # ------------------------------------------------------------------ the step
     def __call__(self, state: ParticleState, inputs: Mapping[str, Tensor] | None = None,
                  accel: Tensor | None = None) -> tuple[ParticleState, StepInfo]:
-        return compiled_once(self, "_compiled", self._run, self.compile)(state, inputs, accel)
+        return compiled_once(self._compiled, "step", self._run, self.compile)(state, inputs, accel)
 
     def _run(self, state: ParticleState, inputs: Mapping[str, Tensor] | None,
              accel: Tensor | None) -> tuple[ParticleState, StepInfo]:

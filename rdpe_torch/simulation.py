@@ -147,7 +147,7 @@ class Simulation(Runner):
         self.check_finite, self.cuda_graphs, self.world_offset = check_finite, cuda_graphs, world_offset
         self.cell_size, self.max_neighbors, self.neighbor_strategy = cell_size, max_neighbors, neighbor_strategy
         self.neighbor_method, self.skin = neighbor_method, check_skin(skin)
-        self.compile, self._compiled_spawn = compile, None
+        self.compile, self._compiled = compile, {}
         self._input_specs, self.inputs = build.input_slots(self.rules, self.scene)
         self.search = self._make_search()
         self._choose_backend()
@@ -169,7 +169,7 @@ class Simulation(Runner):
         return build.radius_of(rules)
 
     def _spawn(self, seeds: Tensor) -> ParticleState:
-        return compiled_once(self, "_compiled_spawn", self._spawned, bool(self.compile))(seeds)
+        return compiled_once(self._compiled, "spawn", self._spawned, bool(self.compile))(seeds)
 
     def _spawned(self, seeds: Tensor) -> ParticleState:
         return build.spawn_state(self.scene, self.spawn, self.needs, self.rules, seeds)

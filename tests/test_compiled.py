@@ -52,8 +52,8 @@ def test_a_compiled_simulation_spawns_steps_and_resets_as_the_eager_one():
     for _ in range(5):
         eager.step()
         compiled.step()
-    assert compiled.program._compiled is not None and eager.program._compiled is None
-    assert compiled._compiled_spawn is not None and eager._compiled_spawn is None
+    assert "step" in compiled.program._compiled and not eager.program._compiled
+    assert "spawn" in compiled._compiled and not eager._compiled
     torch.testing.assert_close(compiled.state.pos, eager.state.pos, rtol=1e-5, atol=1e-5)
     torch.testing.assert_close(compiled.state.vel, eager.state.vel, rtol=1e-5, atol=1e-5)
     compiled.reset(torch.tensor([False, True, False]), seed=9)
@@ -71,7 +71,7 @@ def test_compile_spawn_compiles_the_spawn_alone_and_bad_values_are_named():
     kw = dict(num_worlds=2, dim=2, seed=4, spawn=rt.Spawn(rt.Box(), speed=1.0))
     sim = rt.Simulation(16, rules, compile="spawn", **kw)
     sim.step()
-    assert sim._compiled_spawn is not None and sim.program._compiled is None
+    assert "spawn" in sim._compiled and not sim.program._compiled
     torch.testing.assert_close(sim.state.pos, rt.Simulation(16, rules, **kw).step().pos)
     with pytest.raises(ValueError, match="compile: expected True, False or 'spawn', got 'yes'"):
         rt.Simulation(16, rules, compile="yes", **kw)

@@ -149,8 +149,8 @@ def _compiled_against_eager(name: str, worlds: int = 8, steps: int = 9) -> None:
         dones = [o[2] | o[3] for o in outs]
     # the physics step runs inside the simulation's compiled step program (inlined there)
     assert set(physics._compiled) == {"score", "spawn"}, "the compiled score and spawn did not run"
-    assert cores[1].sim.program._compiled is not None, "the compiled step program did not run"
-    assert not cores[0].task.physics(cores[0].sim)._compiled and cores[0].sim.program._compiled is None
+    assert "step" in cores[1].sim.program._compiled, "the compiled step program did not run"
+    assert not cores[0].task.physics(cores[0].sim)._compiled and not cores[0].sim.program._compiled
 
 
 @pytest.mark.parametrize("name", ["VmasPassage", "VmasDispersion"])

@@ -42,7 +42,7 @@ from typing import Literal
 import torch
 from torch import Tensor
 
-from rdpe_torch.compiled import compile_method
+from rdpe_torch.compiled import compiled_once
 
 from .geometry import (
     LINE_MIN_DIST,
@@ -354,14 +354,10 @@ class Physics:
 
     def compiled(self, name: str, method: Callable) -> Callable:
         """``method`` (a bound method), compiled for this physics alone where it was made with
-        ``compile=True`` (:func:`rdpe_torch.compiled.compile_method`, cached under ``name``), else itself;
+        ``compile=True`` (:func:`rdpe_torch.compiled.compiled_once`, cached under ``name``), else itself;
         itself too while an enclosing function is being compiled (the simulation's compiled step
         program): inlined into that graph, where a nested compiled call would break it."""
-        if not self.compile or torch.compiler.is_compiling():
-            return method
-        if name not in self._compiled:
-            self._compiled[name] = compile_method(method, dynamic=False)
-        return self._compiled[name]
+        return compiled_once(self._compiled, name, method, self.compile)
 
     def step(self, s: BodyState, force: Tensor) -> BodyState:
         """One environment step: ``force`` ``[B, E, 2]`` (action forces, zero for non-agents), held
