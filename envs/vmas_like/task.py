@@ -103,7 +103,9 @@ def spawn_apart(uniform: Uniform, name: str, n: int, min_dist: float, x_bounds: 
         else:
             ok = torch.ones(c.shape[:2], dtype=torch.bool, device=c.device)
         ok[:, -1] = True
-        first = ok.to(torch.int8).argmax(1)
+        # the first candidate that fits, as a min of indices: torch 2.11's Inductor computed the
+        # argmax of this flag (as int8) wrongly (0 where the first fit came later)
+        first = torch.where(ok, constant(range(tries), torch.int64, c.device), tries).amin(1)
         pos = c[torch.arange(c.shape[0], device=c.device), first]
         placed.append(pos)
         out.append(pos)
