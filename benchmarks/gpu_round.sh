@@ -5,7 +5,8 @@
 # timing sections of benchmarks/gpu_suite.py), envs (env throughput, VMAS like for like; LIKE_ORDER:
 # the tasks, comma-separated), accuracy (speed against error on the card), viewer (100k particles in
 # the viewer), grads (gradient correctness and timing only), gradtime (gradient timing only),
-# subcells (cells of r/2 against r: benchmarks/subcells.py), vmasprofile (where a VMAS-like step's
+# subcells (cells of r/2 against r: benchmarks/subcells.py), hostcost (a captured env step's host
+# work against its graph), vmasprofile (where a VMAS-like step's
 # time goes), flockspawn (FlockSteer with the compiled spawn against the eager one), pack (all of
 # $OUT in one archive: the tool returns 8 files at most). Each stage has its own time limit and log
 # under $OUT, so one that hangs or fails loses only itself.
@@ -80,6 +81,11 @@ for stage in "$@"; do
       log "subcells"
       stage_timeout "${SUBCELLS_S:-60}" python3 benchmarks/subcells.py --device cuda --scenes boids:50000 \
         particle_life:100000 --steps 20 > "$OUT/subcells.log" 2>&1; log "subcells rc $?" ;;
+    hostcost)
+      # a captured env step's host work against its graph (benchmarks/env_host_cost.py; HOST_TASKS)
+      log "env host cost"
+      stage_timeout "${HOST_S:-200}" python3 benchmarks/env_host_cost.py --worlds ${LIKE_WORLDS:-4096} \
+        ${HOST_TASKS:+--tasks $HOST_TASKS} > "$OUT/env_host_cost.log" 2>&1; log "env host cost rc $?" ;;
     pack)
       # the device tool brings back at most 8 files: everything in one archive
       (cd "$OUT" && tar czf /tmp/round.tgz . && rm -rf ./* && mv /tmp/round.tgz .) ;;

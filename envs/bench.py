@@ -161,8 +161,10 @@ LIKE_GRID = [1, 64, 1024]
 LIKE_QUICK = [1, 16]
 
 
-def _like_pair(name: str, worlds: int, device: str, steps: int, seed: int = 0, compile: bool | None = None):
-    """``steps`` env steps of our task (``compile``: the task's option) and of VMAS's scenario (one
+def _like_pair(name: str, worlds: int, device: str, steps: int, seed: int = 0, compile: bool | None = None,
+               compile_step: bool = False):
+    """``steps`` env steps of our task (``compile``: the task's option; ``compile_step``: the env
+    core's) and of VMAS's scenario (one
     call each), from the same pre-drawn uniform random actions (in the task's action range).
     Raises ImportError without vmas."""
     import vmas  # noqa: PLC0415
@@ -171,7 +173,7 @@ def _like_pair(name: str, worlds: int, device: str, steps: int, seed: int = 0, c
     from .vmas_like import VMAS_TASKS  # noqa: PLC0415
 
     task = VMAS_TASKS[name](max_episode_steps=10 ** 9, compile=compile)
-    core = EnvCore(task, worlds, device=device, seed=seed)
+    core = EnvCore(task, worlds, device=device, seed=seed, compile_step=compile_step)
     env = vmas.make_env(task.vmas_scenario, num_envs=worlds, device=device, continuous_actions=True, seed=seed,
                         max_steps=None)
     gen = torch.Generator(device=device).manual_seed(seed)
@@ -191,18 +193,20 @@ def _like_pair(name: str, worlds: int, device: str, steps: int, seed: int = 0, c
 
 
 def compare_like(names, worlds_grid, device: str, steps: int, repeats: int = 5,
-                 compile: bool | None = None) -> list[dict]:
+                 compile: bool | None = None, compile_step: bool = False) -> list[dict]:
     """Rows: env-steps/s of every :mod:`rdpe_envs.vmas_like` task and its VMAS scenario, the median of
     ``repeats`` timed blocks of ``steps`` steps, interleaved (rdpe, VMAS, rdpe, ...: a slow spell of a
     shared machine hits both), warm-up blocks excluded; uniform random actions, no resets.
-    ``compile``: the tasks' option (None: their default, compiled on CUDA)."""
+    ``compile``: the tasks' option (None: their default, compiled on CUDA); ``compile_step``: the
+    env cores' (the captured pass compiled as one function)."""
     from rdpe_torch.bench.timing import time_interleaved  # noqa: PLC0415
 
     rows = []
     for name in names:
         for worlds in worlds_grid:
             try:
-                task, core, ours, theirs = _like_pair(name, worlds, device, steps, compile=compile)
+                task, core, ours, theirs = _like_pair(name, worlds, device, steps, compile=compile,
+                                                      compile_step=compile_step)
             except ImportError:
                 print("VMAS: not installed (pip install vmas)", flush=True)
                 return rows
@@ -210,7 +214,7 @@ def compare_like(names, worlds_grid, device: str, steps: int, repeats: int = 5,
             row = {"task": name, "scenario": task.vmas_scenario, "num_envs": worlds, "agents": task.num_agents,
                    "entities": task.num_particles, "steps_per_block": steps, "repeats": repeats,
                    "threads": torch.get_num_threads(), "actions": "uniform random",
-                   "compiled": task.physics(core.sim).compile}
+                   "compiled": task.physics(core.sim).compile, "compile_step": compile_step}
             for who, t in timings.items():
                 row[f"{who}_env_steps_per_s"] = worlds * steps / t.median
                 row[f"{who}_env_steps_per_s_range"] = (worlds * steps / t.maximum, worlds * steps / t.minimum)
@@ -287,6 +291,8 @@ def main(argv=None) -> None:
     parser.add_argument("--threads", type=int, default=None, help="torch threads on the CPU (default: torch's)")
     parser.add_argument("--compile", choices=("default", "on", "off"), default="default",
                         help="with --like: the tasks' torch.compile option (default: on CUDA only)")
+    parser.add_argument("--compile-step", action="store_true",
+                        help="with --like: EnvCore(compile_step=True), the captured pass compiled as one function")
     args = parser.parse_args(argv)
     if args.threads:  # the engine's policy (it sets torch's count per call) and torch's
         set_threads(args.threads)
@@ -298,7 +304,8 @@ def main(argv=None) -> None:
         names = args.tasks.split(",") if args.tasks else list(VMAS_TASKS)
         grid = [int(w) for w in args.worlds.split(",")] if args.worlds else (LIKE_QUICK if args.quick else LIKE_GRID)
         compile = {"default": None, "on": True, "off": False}[args.compile]
-        rows = compare_like(names, grid, args.device, 4 if args.quick else args.steps, args.repeats, compile)
+        rows = compare_like(names, grid, args.device, 4 if args.quick else args.steps, args.repeats, compile,
+                            args.compile_step)
         md = _like_markdown(machine, rows)
         path = write_report(args.out, f"vmas_like_{args.device}", machine, rows, md)
         print(md)

@@ -235,6 +235,13 @@ class EnvCore:
             runs eagerly. On CUDA with Triton the simulation's spawn is compiled
             (``Simulation.compile = "spawn"``), captured or not: a step with restarts runs a reset's
             draws, fused instead of a kernel per operation.
+        compile_step: with the captured step (``cuda_graph``) of a compiled simulation (the
+            VMAS-like tasks on CUDA), run the whole pass the graph captures through
+            ``torch.compile`` as one function: the env core's action check and bookkeeping and the
+            copies into the graph's buffers fused into the step's kernels (H100, 4,096 worlds:
+            navigation 46.1M env-steps/s, 35.7M without it, in two device calls, the first on a
+            pass since mended). Off by default: the mended pass is checked against the eager step
+            on the CPU with torch 2.11 and 2.13 (``tests/test_vmas_tasks.py``), not yet on a card.
         sync_every: env steps between host synchronizations (default 1 on the CPU, 32 on
             accelerators). In between, steps run with deferred checks: a neighbor-list overflow is
             detected at the next synchronization, the capacity grows, and the overflow is
@@ -254,7 +261,8 @@ class EnvCore:
     """
 
     def __init__(self, task: Task, num_worlds: int, device: torch.device | str = "cpu", seed: int | None = 0,
-                 sync_every: int | None = None, world_offset: int = 0, cuda_graph: bool | None = None) -> None:
+                 sync_every: int | None = None, world_offset: int = 0, cuda_graph: bool | None = None,
+                 compile_step: bool = False) -> None:
         if isinstance(num_worlds, bool) or not (isinstance(num_worlds, int) and num_worlds >= 1):
             raise ValueError(f"num_envs: expected a positive int, got {num_worlds!r}")
         if not isinstance(task, Task):
@@ -278,6 +286,9 @@ class EnvCore:
         self.sync_free = self.device.type != "cpu"
         if self.deferred and self.sim.search is not None:
             self.sim.search.slack = 2.0
+        if not isinstance(compile_step, bool):
+            raise TypeError(f"compile_step: expected a bool, got {type(compile_step).__name__}")
+        self.compile_step = compile_step
         self.cuda_graph = (self.device.type == "cuda" and self.deferred) if cuda_graph is None else bool(cuda_graph)
         if self.cuda_graph and not self.deferred:
             raise ValueError("cuda_graph: a captured step cannot check on the host; use sync_every > 1")
@@ -299,6 +310,12 @@ class EnvCore:
     def action_size(self) -> int:
         return self.task.action_size
 
+    @property
+    def _host_free(self) -> bool:
+        """No host read of a tensor now: on accelerators (``sync_free``) and while the step is being
+        compiled (a read would break its graph)."""
+        return self.sync_free or torch.compiler.is_compiling()
+
     def _neutral(self) -> Tensor:
         return self.task.to_params(torch.zeros(self.num_worlds, *self.task.action_shape, device=self.device))
 
@@ -307,6 +324,10 @@ class EnvCore:
 
     def check_action(self, action: Tensor) -> Tensor:
         """Validate an action batch ``[B, A]`` (``[B, M, A]`` for agents): type, shape, dtype, device, finiteness."""
+        return self._finite(self.check_form(action))
+
+    def check_form(self, action: Tensor) -> Tensor:
+        """:meth:`check_action` without the finiteness check (no device operation): type, shape, dtype, device."""
         shape = (self.num_worlds, *self.task.action_shape)
         if not isinstance(action, Tensor):
             raise TypeError(f"action: expected a tensor or array of shape {shape}, got {type(action).__name__}")
@@ -316,15 +337,26 @@ class EnvCore:
             raise TypeError(f"action: expected a float tensor, got {action.dtype}")
         if action.device != self.device:
             raise ValueError(f"action: on {action.device}, but the environment runs on {self.device}")
+        return action
+
+    def _finite(self, action: Tensor) -> Tensor:
+        """``action`` as float32, checked finite: with deferred checks its non-finite entries are
+        replaced by 0 and remembered (raised at the next synchronization), else raised now."""
         action = action.to(torch.float32)
+        if self.deferred:
+            return self._dropping_non_finite(action)
         finite = torch.isfinite(action)
-        if self.deferred:  # no host sync: remember, and keep the simulation finite until the check
-            self._bad_action = self._bad_action | ~finite.all()
-            return torch.where(finite, action, 0.0)
         if not bool(finite.all()):
             worlds = (~finite).reshape(self.num_worlds, -1).any(1).nonzero().flatten().tolist()
             raise ValueError(f"action: expected finite values in [-1, 1], got NaN or inf in worlds {worlds[:8]}")
         return action
+
+    def _dropping_non_finite(self, action: Tensor) -> Tensor:
+        """``action`` with non-finite entries replaced by 0, remembered in ``_bad_action`` (in place,
+        so that a captured step updates the core's flag)."""
+        finite = torch.isfinite(action)
+        self._bad_action.logical_or_(~finite.all())
+        return torch.where(finite, action, 0.0)
 
     def _start(self, mask: Tensor) -> None:
         """New episodes' task state (and particle placement) in the worlds of ``mask``."""
@@ -332,7 +364,7 @@ class EnvCore:
         self.task_state = merge_state(mask, fresh, self.task_state) if self.task_state else fresh
         if state is not None:
             merged = self.sim.state.where(mask, state)
-            if self.sync_free:  # set_state checks finiteness on the host; the task's placement is finite by design
+            if self._host_free:  # set_state checks finiteness on the host; the task's placement is finite by design
                 self.sim.state = merged
             else:
                 self.sim.set_state(merged)
@@ -376,13 +408,13 @@ class EnvCore:
         synchronization on accelerators (``sync_free``; on the CPU a restart with no world in it is
         skipped).
         """
-        action = self.check_action(action)
+        action = self.check_form(action)
         if self.cuda_graph and self.graphed is None:
             self.graphed = self._capture()
-        if self.graphed is not None:
+        if self.graphed is not None:  # its pass drops (and remembers) non-finite entries on the device
             out = self.graphed.step(action, restart)
         else:
-            out = self._advance(action, restart)
+            out = self._advance(self._finite(action), restart)
         self._unchecked += 1
         if self.deferred and self._unchecked >= self.sync_every:
             self.synchronize()
@@ -397,7 +429,7 @@ class EnvCore:
         for _ in range(task.sim_steps):
             self.sim.step(check=not self.deferred)
         self.episode_step = self.episode_step + 1
-        if restart is not None and (self.sync_free or bool(restart.any())):
+        if restart is not None and (self._host_free or bool(restart.any())):
             self.sim.reset(restart)
             self._start(restart)
             # the reset worlds are observed as after a manual reset: with the neutral action
@@ -446,7 +478,7 @@ class EnvCore:
             self.graphed = None  # the lists grew: the next step captures a new graph
         steps, self._unchecked = self._unchecked, 0
         if bool(self._bad_action):
-            self._bad_action = torch.zeros((), dtype=torch.bool, device=self.device)
+            self._bad_action.zero_()  # in place: a captured step writes this tensor
             raise ValueError(f"action: expected finite values in [-1, 1], got NaN or inf within the last {steps} "
                              "environment steps (replaced by 0 in those steps)")
         if nonfinite:

@@ -25,6 +25,7 @@ from typing import TYPE_CHECKING
 import torch
 from torch import Tensor
 
+from rdpe_torch.compiled import compiled_once
 from rdpe_torch.graphs import capture
 from rdpe_torch.step_flags import FlagTotals
 from rdpe_torch.state import flatten_state, unflatten_state
@@ -33,15 +34,59 @@ if TYPE_CHECKING:
     from .core import EnvCore
 
 
+class Outbox:
+    """A pass's outputs (obs, reward, terminated, truncated) and info, where the next replay
+    overwrites them (one per graph, written at every replay); :meth:`copies` copies them out in
+    one clone per dtype instead of one per tensor.
+
+    Everything but the observation is packed, inside the pass (so inside the graph), into one
+    buffer per dtype (no reinterpreting views between dtypes: Inductor cannot lower a bool's). The
+    observation keeps a clone of its own: a caller that keeps only rewards or flags does not keep
+    the observations alive with them.
+    """
+
+    def __init__(self, outputs: tuple[Tensor, ...], info: dict[str, Tensor]) -> None:
+        self.names = list(info)
+        small = [*outputs[1:], *info.values()]
+        self.forms = [(t.dtype, t.shape) for t in small]
+        self.groups = [(dtype, [i for i, t in enumerate(small) if t.dtype == dtype])
+                       for dtype in dict.fromkeys(t.dtype for t in small)]
+        self.sizes = [[small[i].numel() for i in members] for _, members in self.groups]
+        self.packed = [torch.empty(sum(sizes), dtype=dtype, device=outputs[0].device)
+                       for (dtype, _), sizes in zip(self.groups, self.sizes)]
+        self.obs = outputs[0]
+
+    def fits(self, outputs: tuple[Tensor, ...], info: dict[str, Tensor]) -> bool:
+        return list(info) == self.names and [(t.dtype, t.shape) for t in (*outputs[1:], *info.values())] == self.forms
+
+    def pack(self, outputs: tuple[Tensor, ...], info: dict[str, Tensor]) -> None:
+        """Write a pass's outputs into the buffers (the observation is kept by reference)."""
+        small = [*outputs[1:], *info.values()]
+        for (_, members), packed in zip(self.groups, self.packed):
+            torch.cat([small[i].reshape(-1) for i in members], out=packed)
+        self.obs = outputs[0]
+
+    def copies(self) -> tuple[tuple[Tensor, Tensor, Tensor, Tensor], dict[str, Tensor]]:
+        """(outputs, info) as new tensors (views of one fresh buffer per dtype, but the observation)."""
+        small: list = [None] * len(self.forms)
+        for (_, members), sizes, packed in zip(self.groups, self.sizes, self.packed):
+            for i, part in zip(members, torch.split_with_sizes(packed.clone(), sizes)):
+                shape = self.forms[i][1]
+                small[i] = part if len(shape) == 1 else part.view(shape)
+        outputs = (self.obs.clone(), *small[:3])
+        return outputs, dict(zip(self.names, small[3:]))  # type: ignore[return-value]
+
+
 class GraphedEnvStep:
-    """``core``'s step on static buffers, captured in a CUDA graph where the core lives on CUDA.
+    """``core``'s step on static buffers, captured in a CUDA graph where the core lives on CUDA
+    (``capture=False``: its eager twin there too, the reference the tests hold the graph to).
 
     Attributes:
         action, restart: the static inputs (``[B, ...]`` float32, ``[B]`` bool).
         flags: the simulation's step flags since the last hand-over, added up.
     """
 
-    def __init__(self, core: "EnvCore", warmup: int = 2) -> None:
+    def __init__(self, core: "EnvCore", warmup: int = 2, capture: bool = True) -> None:
         self.core = core
         device = core.device
         b = core.num_worlds
@@ -49,25 +94,26 @@ class GraphedEnvStep:
         self.restart = torch.zeros(b, dtype=torch.bool, device=device)
         self.flags = FlagTotals(device, core.sim.scene.dtype, reports=False)  # reports: the diagnostics
         self._static: dict[str, Tensor] = {}
+        self._outboxes: dict[bool, Outbox] = {}  # by with_restart: each graph writes its own, as the twin does
+        self._compiled: dict = {}  # the compiled pass (rdpe_torch.compiled.compiled_once)
+        self.compiles = bool(core.compile_step) and core.sim.compile is True
+        """Whether each pass runs compiled as one function (``EnvCore(compile_step=True)`` on a
+        compiled simulation)."""
         self._adopt()
         self.graph = None
         self.plain: tuple | None | bool = None
         """The graph of a step without restarts (``step(action, None)``: no reset path) and its
-        outputs, captured at its first use; False where that capture failed (the graph with
+        outbox, captured at its first use; False where that capture failed (the graph with
         restarts then runs, with none)."""
         self._warmup = warmup
-        if device.type == "cuda":
-            self.graph, self.outputs = self._captured(with_restart=True)
-        else:  # the eager twin: one pass to settle the structure (a first step's diagnostics)
-            saved = self._snapshot()
-            try:
-                self._pass(grow=True)
-            finally:
-                self._restore(saved)
+        if device.type == "cuda" and capture:
+            self.graph, self.outbox = self._captured(with_restart=True)
+        else:  # the eager twin
+            self._settle(with_restart=True)
         self.flags.clear()
 
     def _captured(self, with_restart: bool) -> tuple:
-        """(graph, outputs) of one pass; the data left as the core had it."""
+        """(graph, outbox) of one pass; the data left as the core had it."""
         saved = self._snapshot()
         try:
             side = torch.cuda.Stream()
@@ -77,9 +123,13 @@ class GraphedEnvStep:
                     self._pass(grow=k == 0, with_restart=with_restart)
             torch.cuda.current_stream().wait_stream(side)
             self._restore(saved)
-            outputs = []
-            graph = capture(lambda: outputs.append(self._pass(with_restart=with_restart)))
-            return graph, outputs[0]
+            outboxes = []
+            # a compiled pass compiles in the warm-up: one compiled under capture would be another
+            # graph than the twin's (and cannot make its constants), so there it is an error
+            stance = "fail_on_recompile" if self.compiles else "default"
+            with torch.compiler.set_stance(stance):
+                graph = capture(lambda: outboxes.append(self._pass(with_restart=with_restart)))
+            return graph, outboxes[0]
         finally:  # warm-up and capture (also a failed one) leave the data as the core had it
             self._restore(saved)
 
@@ -153,9 +203,12 @@ class GraphedEnvStep:
             self._copy_in(current)
 
     def _snapshot(self) -> dict[str, Tensor]:
-        return {name: value.clone() for name, value in self._static.items()}
+        saved = {name: value.clone() for name, value in self._static.items()}
+        saved["bad_action"] = self.core._bad_action.clone()  # a warm-up pass must not flag an action again
+        return saved
 
     def _restore(self, saved: dict[str, Tensor]) -> None:
+        self.core._bad_action.copy_(saved["bad_action"])
         for name, value in self._static.items():
             if name in saved:
                 value.copy_(saved[name])
@@ -165,17 +218,63 @@ class GraphedEnvStep:
         self.core.sim.deferred.clear()
 
     # ------------------------------------------------------------------ one pass
-    def _pass(self, grow: bool = False, with_restart: bool = True) -> tuple[tuple[Tensor, ...], dict[str, Tensor]]:
-        core, sim = self.core, self.core.sim
-        before = len(sim.deferred)
-        outputs = core._advance(self.action, self.restart if with_restart else None)
-        infos = sim.deferred[before:]
-        del sim.deferred[before:]
-        for info in infos:
+    def _pass(self, grow: bool = False, with_restart: bool = True) -> Outbox:
+        """One step on the statics. With :attr:`compiles` every pass runs compiled as one function
+        (:meth:`_device_pass`): the env core's bookkeeping and the copies into the statics fused
+        into the kernels that compute them."""
+        if with_restart not in self._outboxes:
+            self._settle(with_restart)
+        self._add_flags_of(self._run_pass, with_restart, grow)
+        return self._outboxes[with_restart]
+
+    def _run_pass(self, with_restart: bool, grow: bool) -> None:
+        restart = self.restart if with_restart else None
+        if self.compiles:
+            compiled_once(self._compiled, "pass", self._device_pass, True)(restart)
+        else:
+            self._device_pass(restart, grow)
+
+    def _add_flags_of(self, run, *args) -> None:
+        """``run(*args)``, the step reports it leaves in the simulation added to :attr:`flags`. The
+        pass meets an empty list of reports (nothing for a compile to guard on: a capture's restore
+        empties the list) and the reports are taken out of it here, not in the compiled pass (torch
+        2.11 compiled the pass wrongly, positions off, where the pass cleared the list itself)."""
+        sim = self.core.sim
+        pending, sim.deferred = sim.deferred, []
+        try:
+            run(*args)
+        finally:
+            reports, sim.deferred = sim.deferred, pending
+        for info in reports:
             self.flags.add(info)
-        info = dict(core.info)
+
+    def _settle(self, with_restart: bool) -> None:
+        """A pass of one kind run eagerly and undone (the data, flags and deferred checks left as
+        they were): it makes the kind's outbox and the statics of a first step's diagnostics, so
+        that every pass that counts, in the graph or in its twin, runs as the same (compiled) code."""
+        self.hand_over_flags()
+        deferred = list(self.core.sim.deferred)
+        saved = self._snapshot()
+        try:
+            self._add_flags_of(self._device_pass, self.restart if with_restart else None, True)
+        finally:
+            self._restore(saved)
+            self.core.sim.deferred[:] = deferred
+            self.flags.clear()
+
+    def _device_pass(self, restart: Tensor | None, grow: bool = False) -> None:
+        """:meth:`EnvCore._advance <rdpe_envs.core.EnvCore._advance>` from the static action (its
+        non-finite entries dropped), the outputs packed into the outbox of the pass's kind and the
+        new tensors copied into the statics (the step's reports are left in the simulation's list:
+        :meth:`_add_flags_of`)."""
+        core = self.core
+        outputs = core._advance(core._dropping_non_finite(self.action), restart)
+        kind = restart is not None
+        outbox = self._outboxes.get(kind)
+        if outbox is None or not outbox.fits(outputs, core.info):
+            outbox = self._outboxes[kind] = Outbox(outputs, core.info)
+        outbox.pack(outputs, core.info)
         self._copy_in(self._current(), grow)
-        return outputs, info
 
     def step(self, action: Tensor, restart: Tensor | None) -> tuple[Tensor, Tensor, Tensor, Tensor]:
         """One env step from the core's current tensors; the outputs (and ``core.obs``,
@@ -186,21 +285,21 @@ class GraphedEnvStep:
             self.restart.copy_(restart)
         if self.graph is None:  # as a replay would: from the statics, whatever the core points at
             self._point_core_at_statics()
-            outputs, info = self._pass(with_restart=restart is not None)
+            outbox = self._pass(with_restart=restart is not None)
         else:
             if restart is None and self.plain is None:
                 self.plain = self._capture_plain()
             if restart is None and self.plain:
-                graph, (outputs, info) = self.plain  # it reads no restart mask
+                graph, outbox = self.plain  # it reads no restart mask
             else:
                 if restart is None:  # the second graph could not be captured: no world restarts
                     self.restart.zero_()
-                graph, (outputs, info) = self.graph, self.outputs
+                graph, outbox = self.graph, self.outbox
             graph.replay()
-        outputs = tuple(t.clone() for t in outputs)
+        outputs, info = outbox.copies()
         core = self.core
-        core.obs, core.info = outputs[0], {k: v.clone() for k, v in info.items()}
-        return outputs  # type: ignore[return-value]
+        core.obs, core.info = outputs[0], info
+        return outputs
 
     # ------------------------------------------------------------------ flags
     def hand_over_flags(self) -> None:

@@ -194,7 +194,8 @@ class ParticleVectorEnv(VectorEnv):
             action = torch.as_tensor(action, dtype=torch.float32, device=self.device)
         elif not isinstance(action, torch.Tensor):
             raise TypeError(f"action: expected a numpy array, torch tensor or list, got {type(action).__name__}")
-        return self.core.check_action(action)
+        # a captured step checks finiteness on the device, in its graph
+        return self.core.check_form(action) if self.core.cuda_graph else self.core.check_action(action)
 
     def _mask(self, mask) -> torch.Tensor:
         mask = torch.as_tensor(np.asarray(mask) if not isinstance(mask, torch.Tensor) else mask, device=self.device)

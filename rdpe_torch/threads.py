@@ -101,8 +101,12 @@ def describe() -> int | str:
 
 @contextlib.contextmanager
 def applied(num_particles: int, device: torch.device | str = "cpu") -> Iterator[None]:
-    """Run the block with the thread count the policy gives ``num_particles`` (CPU work only)."""
-    count = count_for(num_particles) if torch.device(device).type == "cpu" else None
+    """Run the block with the thread count the policy gives ``num_particles`` (CPU work only; not
+    while being compiled: the thread count is not traceable, and a compiled caller was run under it)."""
+    if torch.device(device).type != "cpu" or torch.compiler.is_compiling():
+        yield
+        return
+    count = count_for(num_particles)
     before = torch.get_num_threads()
     if count is None or count == before:
         yield

@@ -155,25 +155,85 @@ VMAS_LIKE = ["VmasNavigation", "VmasDispersion", "VmasFlocking", "VmasTransport"
 
 @pytest.mark.parametrize("task", ["FlockSteer", "Herding", "EpidemicContainment", "Flocking", *VMAS_LIKE])
 def test_the_captured_env_step_equals_the_eager_one_bitwise(task):
-    """(The VMAS-like tasks: their CPU twin, tests/test_capture_audit.py, finds nothing uncapturable.)"""
+    """The graph against its passes run eagerly (the twin), bitwise, and against the plain step:
+    bitwise too, except where the pass is compiled (the VMAS-like tasks; then within float32
+    rounding). (The VMAS-like tasks' CPU twin, tests/test_capture_audit.py, finds nothing
+    uncapturable.)"""
     rdpe_envs = pytest.importorskip("rdpe_envs")
     from rdpe_envs.core import EnvCore
     from rdpe_envs.vmas_like import VMAS_TASKS
 
+    from rdpe_envs.graphed import GraphedEnvStep
+
     cls = {**rdpe_envs.TASKS, **rdpe_envs.AGENT_TASKS, **VMAS_TASKS}[task]
     spec = cls(max_episode_steps=7)
-    cores = [EnvCore(spec, 64, device=DEVICE, seed=3, cuda_graph=g, sync_every=8) for g in (False, True)]
+    compile_step = task in VMAS_LIKE  # their pass compiled as one function (EnvCore(compile_step=True))
+    plain, twin, captured = [EnvCore(spec, 64, device=DEVICE, seed=3, cuda_graph=g, sync_every=8,
+                                     compile_step=compile_step) for g in (False, False, True)]
+    twin.graphed = GraphedEnvStep(twin, capture=False)  # the captured passes, run eagerly
+    compiled_pass = twin.graphed.compiles
     gen = torch.Generator(device=DEVICE).manual_seed(0)
-    dones = [torch.zeros(64, dtype=torch.bool, device=DEVICE)] * 2
+    dones = [torch.zeros(64, dtype=torch.bool, device=DEVICE)] * 3
     for t in range(40):
         action = torch.rand(64, *spec.action_shape, generator=gen, device=DEVICE) * 2 - 1
         # every fifth step without restarts: the second graph (no reset path), captured at its first use
-        outs = [core.step(action, restart=None if t % 5 == 4 else d) for core, d in zip(cores, dones)]
-        for x, y in zip(*outs):
-            assert torch.equal(x, y)
+        outs = [core.step(action, restart=None if t % 5 == 4 else d)
+                for core, d in zip((plain, twin, captured), dones)]
+        for x, y, z in zip(*outs):
+            assert torch.equal(z, y), t  # the graph replays its passes bitwise
+            if compiled_pass:  # Inductor fuses the pass's arithmetic: rounding may differ from the plain step's
+                torch.testing.assert_close(z, x, rtol=1e-4, atol=1e-4)
+            else:
+                assert torch.equal(z, x), t
         dones = [o[2] | o[3] for o in outs]
-    assert cores[1].graphed is not None and cores[1].graphed.graph is not None, "the env step was not captured"
-    assert cores[1].graphed.plain, "the env step without restarts was not captured"
+    assert captured.graphed is not None and captured.graphed.graph is not None, "the env step was not captured"
+    assert captured.graphed.plain, "the env step without restarts was not captured"
+    assert captured.graphed.compiles is compiled_pass and ("pass" in captured.graphed._compiled) is compiled_pass
+
+
+@pytest.mark.parametrize("task", VMAS_LIKE)
+def test_the_compiled_spawn_places_as_the_eager_one(task):
+    """The captured-env tests compare compiled steps with compiled steps; this holds the compiled
+    spawn to the eager one (torch 2.11's Inductor once computed the spawn's first fitting candidate,
+    an argmax over a flag, wrongly: other places in most worlds)."""
+    pytest.importorskip("rdpe_envs")
+    from rdpe_envs.core import EnvCore
+    from rdpe_envs.vmas_like import VMAS_TASKS
+
+    spec = VMAS_TASKS[task]()
+    core = EnvCore(spec, 256, device=DEVICE, seed=5)
+    sim, physics = core.sim, spec.physics(core.sim)
+    args = (sim.state.seed, sim.num_worlds, sim.device, sim.scene.dtype)
+    eager_ts, eager = spec._spawned(*args)
+    compiled_ts, compiled = physics.compiled("spawn", spec._spawned)(*args)
+    for name in ("pos", "vel", "rot", "ang_vel"):
+        torch.testing.assert_close(getattr(compiled, name), getattr(eager, name), rtol=1e-6, atol=1e-6)
+    assert eager_ts.keys() == compiled_ts.keys()
+
+
+def test_the_captured_env_step_drops_non_finite_actions_as_the_eager_one():
+    """Finiteness is checked in the graph: NaN and inf entries become 0 as in the eager deferred
+    step (bitwise), reported once at the synchronization; the second graph's capture (its warm-up
+    passes read the same action) does not report it again."""
+    rdpe_envs = pytest.importorskip("rdpe_envs")
+    from rdpe_envs.core import EnvCore
+
+    spec = rdpe_envs.TASKS["Herding"](max_episode_steps=50)
+    cores = [EnvCore(spec, 16, device=DEVICE, seed=1, cuda_graph=g, sync_every=4) for g in (False, True)]
+    bad = torch.zeros(16, 2, device=DEVICE)
+    bad[3, 0], bad[7, 1] = float("nan"), float("-inf")
+    restart = torch.zeros(16, dtype=torch.bool, device=DEVICE)
+    for t, (action, r) in enumerate([(bad, restart), (bad, None), (torch.zeros_like(bad), None)]):
+        outs = [core.step(action, restart=r) for core in cores]
+        for x, y in zip(*outs):
+            assert torch.equal(x, y), t
+    for core in cores:
+        with pytest.raises(ValueError, match="action: expected finite values.*within the last 4"):
+            core.step(torch.zeros_like(bad))
+    for _ in range(9):
+        outs = [core.step(torch.full_like(bad, 0.3)) for core in cores]
+        assert all(torch.equal(x, y) for x, y in zip(*outs))
+    assert cores[1].graphed is not None and cores[1].graphed.plain
 
 
 @pytest.mark.parametrize("kwargs", [{}, {"half": True}, {"box": [1.0, 1.0, 1.0]}, {"loop": True, "sort": False},

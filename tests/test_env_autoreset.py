@@ -182,6 +182,32 @@ def test_graphed_step_passes_equal_the_plain_step_bitwise(name):
     assert ended >= 3  # episodes ended (and restarted inside the step)
 
 
+def test_graphed_step_drops_non_finite_actions_as_the_plain_deferred_step():
+    """The graph checks finiteness on the device: a NaN or inf entry is replaced by 0 as in the plain
+    deferred step (the same outputs, bitwise) and reported at the same synchronization; the step's
+    outputs are its own (the next step does not overwrite them) and do not share the observation's
+    memory."""
+    task = _make("Herding")
+    cores = [EnvCore(task, 2, seed=0, sync_every=3, cuda_graph=g) for g in (False, True)]
+    bad = torch.zeros(2, 2)
+    bad[1, 0], bad[0, 1] = float("nan"), float("inf")
+    first = [core.step(bad) for core in cores]
+    for x, y in zip(*first):
+        assert torch.equal(x, y)
+    kept = [t.clone() for t in first[1]]
+    second = [core.step(torch.full((2, 2), 0.5)) for core in cores]
+    assert all(torch.equal(x, y) for x, y in zip(first[1], kept))  # not overwritten by the next step
+    obs, reward = second[1][0], second[1][1]
+    assert reward.untyped_storage().data_ptr() != obs.untyped_storage().data_ptr()
+    for core in cores:
+        with pytest.raises(ValueError, match="action: expected finite values.*within the last 3"):
+            core.step(torch.zeros(2, 2))
+    for _ in range(3):  # reported once: the flag was cleared
+        outs = [core.step(torch.zeros(2, 2)) for core in cores]
+        assert all(torch.equal(x, y) for x, y in zip(*outs))
+    assert cores[1].graphed is not None
+
+
 def test_the_captured_env_step_is_the_default_on_cuda_only():
     import rdpe_envs
     from rdpe_envs.core import EnvCore

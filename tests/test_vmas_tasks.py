@@ -135,37 +135,50 @@ def test_contact_sums_gathered_per_body_equal_index_add():
             assert torch.equal(pairs.add_in_order(zero, terms), zero.index_add(1, both, terms))  # the CPU's
 
 
-def _compiled_against_eager(name: str, worlds: int = 8, steps: int = 9) -> None:
+def _compiled_against_eager(name: str, worlds: int = 8, steps: int = 9, twin: bool = False) -> None:
+    """``twin``: also the captured step's eager twin with ``compile=True, compile_step=True`` (its
+    pass compiled as one function), against the eager step."""
     torch.set_num_threads(1)
     cores = [EnvCore(VMAS_TASKS[name](max_episode_steps=4, compile=c), worlds, seed=3) for c in (False, True)]
+    if twin:
+        cores.append(EnvCore(VMAS_TASKS[name](max_episode_steps=4, compile=True), worlds, seed=3, sync_every=4,
+                             cuda_graph=True, compile_step=True))
     physics = cores[1].task.physics(cores[1].sim)
     gen = torch.Generator().manual_seed(0)
-    dones = [torch.zeros(worlds, dtype=torch.bool)] * 2
-    for _ in range(steps):  # with restarts inside
+    dones = [torch.zeros(worlds, dtype=torch.bool)] * len(cores)
+    for t in range(steps):  # with restarts inside (and every third step without, for the twin's second pass)
         action = torch.rand(worlds, *cores[0].task.action_shape, generator=gen) * 2 - 1
-        outs = [core.step(action, restart=d) for core, d in zip(cores, dones)]
-        for x, y in zip(*outs):
-            torch.testing.assert_close(y, x, rtol=1e-4, atol=1e-4, msg=lambda m: f"{name}: {m}")
+        outs = [core.step(action, restart=None if twin and t % 3 == 2 else d) for core, d in zip(cores, dones)]
+        for x, *others in zip(*outs):
+            for y in others:
+                torch.testing.assert_close(y, x, rtol=1e-4, atol=1e-4, msg=lambda m: f"{name}: {m}")
         dones = [o[2] | o[3] for o in outs]
+    if twin:
+        assert "pass" in cores[2].graphed._compiled, "the twin's pass did not run compiled"
+        # what a capture meets: reports pending in the simulation (a hand-over) must not recompile the pass
+        cores[2].graphed.hand_over_flags()
+        with torch.compiler.set_stance("fail_on_recompile"):
+            for r in (None, dones[2]):
+                cores[2].step(action, restart=r)
     # the physics step runs inside the simulation's compiled step program (inlined there)
     assert set(physics._compiled) == {"score", "spawn"}, "the compiled score and spawn did not run"
     assert "step" in cores[1].sim.program._compiled, "the compiled step program did not run"
     assert not cores[0].task.physics(cores[0].sim)._compiled and not cores[0].sim.program._compiled
 
 
-@pytest.mark.parametrize("name", ["VmasPassage", "VmasDispersion"])
-def test_the_compiled_step_equals_the_eager_one(name):
+@pytest.mark.parametrize("name,twin", [("VmasPassage", False), ("VmasDispersion", True)])
+def test_the_compiled_step_equals_the_eager_one(name, twin):
     """``compile=True`` (the CUDA default): the step program (the physics inlined), the score and the
-    spawn through ``torch.compile`` equal the eager step up to float32 rounding, restarts included
-    (on the CPU here; every task under ``-m slow``, and bitwise captured against eager on the card
-    in tests/test_cuda.py)."""
-    _compiled_against_eager(name)
+    spawn through ``torch.compile`` equal the eager step up to float32 rounding, restarts included;
+    so does the captured step's pass compiled as one function (``twin``; on the CPU here; every task
+    under ``-m slow``, and captured against its twin bitwise on the card in tests/test_cuda.py)."""
+    _compiled_against_eager(name, twin=twin)
 
 
 @pytest.mark.slow
 @pytest.mark.parametrize("name", NAMES)
 def test_every_compiled_task_equals_its_eager_step(name):
-    _compiled_against_eager(name)
+    _compiled_against_eager(name, twin=True)
 
 
 @pytest.mark.slow
@@ -194,19 +207,25 @@ def test_gradients_through_the_compiled_step_equal_the_eager_ones(name):
 
 @pytest.mark.parametrize("name", NAMES)
 def test_what_compile_compiles_traces_as_one_graph(name):
-    """The spawn, the score and the simulation's step program of every task trace without a graph
-    break (a break splits the compiled function, and torch compiles the rest frame by frame under
-    a recompile limit shared by every task: on torch 2.11, the GPU machine's, ``str.encode`` in a
-    stream's id did, and so did a nested compiled physics step on any version)."""
+    """The spawn, the score, the simulation's step program and the captured env pass (both kinds)
+    of every task trace without a graph break (a break splits the compiled function, and torch
+    compiles the rest frame by frame under a recompile limit shared by every task: on torch 2.11,
+    the GPU machine's, ``str.encode`` in a stream's id did, and so did a nested compiled physics
+    step on any version, and the thread count's context in the simulation's step)."""
     torch.set_num_threads(1)
     task = VMAS_TASKS[name]()
-    core = EnvCore(task, 2, seed=0)
+    core = EnvCore(task, 2, seed=0, sync_every=4, cuda_graph=True)  # the captured step's eager twin
+    restart = torch.tensor([True, False])
+    for r in (restart, None):  # a pass of each kind (with and without restarts) settles its outputs
+        core.step(torch.zeros(2, *task.action_shape), restart=r)
     sim = core.sim
     physics = task.physics(sim)
     physics.compile = True  # as on CUDA: the program's physics step must inline, not call its compiled form
     traced = {"spawn": (task._spawned, (sim.state.seed, sim.num_worlds, sim.device, sim.scene.dtype)),
               "score": (task._scored, (physics, body_state(sim), core.task_state, sim.state.seed, sim.scene.dtype)),
-              "step": (sim.program._run, (sim.state, sim.inputs, None))}
+              "step": (sim.program._run, (sim.state, sim.inputs, None)),
+              "env pass": (core.graphed._device_pass, (restart,)),
+              "env pass without restarts": (core.graphed._device_pass, (None,))}
     for what, (fn, args) in traced.items():
         torch._dynamo.reset()
         ex = torch._dynamo.explain(fn)(*args)
