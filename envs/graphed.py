@@ -13,6 +13,10 @@ Two graphs at most: the step with restarts (the reset path runs every step, mask
 host cannot know without a synchronization whether a world restarts) and, at the first step
 called without them (``restart=None``), the step without the reset path.
 
+Per step the host only refreshes the statics where the core replaced a tensor, copies the action in,
+replays, and copies the outputs out (:class:`Outbox`: one clone per dtype); the action's finiteness
+check runs in the graph. With ``EnvCore(compile_step=True)`` each pass is one compiled function.
+
 On the CPU (no graphs) the same passes run eagerly: the tests check them against the plain step,
 bitwise. A step that cannot be captured raises at construction; the core then steps eagerly.
 """
