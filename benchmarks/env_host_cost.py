@@ -94,7 +94,7 @@ def measure(name: str, worlds: int, device: str, compile_step: bool = False) -> 
         outbox = g._outboxes[False]
         graph = type("Pass", (), {"replay": staticmethod(lambda: g._pass(with_restart=False))})
     else:
-        graph, outbox = g.plain if g.plain else (g.graph, g.outbox)
+        graph, outbox = (g.plain, g._outboxes[False]) if g.plain else (g.graph, g._outboxes[True])
     a = actions[0]
     steps = iter(range(10 ** 9))
 

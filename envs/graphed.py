@@ -105,39 +105,37 @@ class GraphedEnvStep:
         compiled simulation)."""
         self._adopt()
         self.graph = None
-        self.plain: tuple | None | bool = None
-        """The graph of a step without restarts (``step(action, None)``: no reset path) and its
-        outbox, captured at its first use; False where that capture failed (the graph with
-        restarts then runs, with none)."""
+        self.plain = None
+        """The graph of a step without restarts (``step(action, None)``: no reset path), captured
+        at its first use; False where that capture failed (the graph with restarts then runs,
+        with none)."""
         self._warmup = warmup
         if device.type == "cuda" and capture:
-            self.graph, self.outbox = self._captured(with_restart=True)
+            self.graph = self._captured(with_restart=True)
         else:  # the eager twin
             self._settle(with_restart=True)
         self.flags.clear()
 
-    def _captured(self, with_restart: bool) -> tuple:
-        """(graph, outbox) of one pass; the data left as the core had it."""
+    def _captured(self, with_restart: bool):
+        """The graph of one pass (it writes the kind's outbox); the data left as the core had it."""
         saved = self._snapshot()
         try:
             side = torch.cuda.Stream()
             side.wait_stream(torch.cuda.current_stream())
             with torch.cuda.stream(side):  # kernel compilation, cached constants, allocator pools
-                for k in range(self._warmup):
-                    self._pass(grow=k == 0, with_restart=with_restart)
+                for _ in range(self._warmup):
+                    self._pass(with_restart=with_restart)
             torch.cuda.current_stream().wait_stream(side)
             self._restore(saved)
-            outboxes = []
             # a compiled pass compiles in the warm-up: one compiled under capture would be another
             # graph than the twin's (and cannot make its constants), so there it is an error
             stance = "fail_on_recompile" if self.compiles else "default"
             with torch.compiler.set_stance(stance):
-                graph = capture(lambda: outboxes.append(self._pass(with_restart=with_restart)))
-            return graph, outboxes[0]
+                return capture(lambda: self._pass(with_restart=with_restart))
         finally:  # warm-up and capture (also a failed one) leave the data as the core had it
             self._restore(saved)
 
-    def _capture_plain(self) -> tuple | bool:
+    def _capture_plain(self):
         """:attr:`plain`, captured now (the flags so far handed over first, the simulation's
         deferred checks kept)."""
         self.hand_over_flags()
@@ -222,21 +220,15 @@ class GraphedEnvStep:
         self.core.sim.deferred.clear()
 
     # ------------------------------------------------------------------ one pass
-    def _pass(self, grow: bool = False, with_restart: bool = True) -> Outbox:
+    def _pass(self, with_restart: bool = True) -> Outbox:
         """One step on the statics. With :attr:`compiles` every pass runs compiled as one function
         (:meth:`_device_pass`): the env core's bookkeeping and the copies into the statics fused
         into the kernels that compute them."""
         if with_restart not in self._outboxes:
             self._settle(with_restart)
-        self._add_flags_of(self._run_pass, with_restart, grow)
+        pass_ = compiled_once(self._compiled, "pass", self._device_pass, self.compiles)
+        self._add_flags_of(pass_, self.restart if with_restart else None)
         return self._outboxes[with_restart]
-
-    def _run_pass(self, with_restart: bool, grow: bool) -> None:
-        restart = self.restart if with_restart else None
-        if self.compiles:
-            compiled_once(self._compiled, "pass", self._device_pass, True)(restart)
-        else:
-            self._device_pass(restart, grow)
 
     def _add_flags_of(self, run, *args) -> None:
         """``run(*args)``, the step reports it leaves in the simulation added to :attr:`flags`. The
@@ -294,11 +286,11 @@ class GraphedEnvStep:
             if restart is None and self.plain is None:
                 self.plain = self._capture_plain()
             if restart is None and self.plain:
-                graph, outbox = self.plain  # it reads no restart mask
+                graph, outbox = self.plain, self._outboxes[False]  # it reads no restart mask
             else:
                 if restart is None:  # the second graph could not be captured: no world restarts
                     self.restart.zero_()
-                graph, outbox = self.graph, self.outbox
+                graph, outbox = self.graph, self._outboxes[True]
             graph.replay()
         outputs, info = outbox.copies()
         core = self.core

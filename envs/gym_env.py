@@ -194,8 +194,9 @@ class ParticleVectorEnv(VectorEnv):
             action = torch.as_tensor(action, dtype=torch.float32, device=self.device)
         elif not isinstance(action, torch.Tensor):
             raise TypeError(f"action: expected a numpy array, torch tensor or list, got {type(action).__name__}")
-        # a captured step checks finiteness on the device, in its graph
-        return self.core.check_form(action) if self.core.cuda_graph else self.core.check_action(action)
+        # with deferred checks the step itself drops non-finite entries (and raises later): no
+        # second pass over the action here; without, the error is raised now, before the others
+        return self.core.check_form(action) if self.core.deferred else self.core.check_action(action)
 
     def _mask(self, mask) -> torch.Tensor:
         mask = torch.as_tensor(np.asarray(mask) if not isinstance(mask, torch.Tensor) else mask, device=self.device)
